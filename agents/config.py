@@ -106,6 +106,37 @@ class CoordinatorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     """Feedforward above this (or non-finite) is treated as a model fault: fall back to zero."""
 
 
+class CameraConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A camera recorded with the demonstrations (``[cameras.NAME]``)."""
+
+    kind: Literal["opencv", "synthetic"] = "opencv"
+    """``opencv``: a real camera through OpenCV; ``synthetic``: a rendering of the emulated scene."""
+    device: str = "0"
+    """OpenCV: a device index ("0"), a path (/dev/video0, /dev/v4l/by-id/...) or a stream URL."""
+    width_px: int = 640
+    height_px: int = 480
+    fps: float = 30.0
+    eye_m: list[float] = msgspec.field(default_factory=lambda: [0.9, -0.9, 0.7])
+    """Synthetic: where the virtual camera sits, in the UI's world frame."""
+    target_m: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.15])
+    """Synthetic: the point it looks at."""
+    fov_deg: float = 60.0
+    """Synthetic: vertical field of view."""
+    arms: list[str] = msgspec.field(default_factory=list)
+    """Synthetic: the arms it draws; empty = every arm."""
+
+
+class RecordingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How demonstrations are recorded (``igbt record``)."""
+
+    fps: float = 50.0
+    """Dataset frame rate, sampled from the faster control loop."""
+    force_action: bool = False
+    """Also record the leader's currents as a force action (``action.effort``, Bi-ACT style)."""
+    episode_time_s: float = 30.0
+    reset_time_s: float = 10.0
+
+
 class RigConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     name: str
     description: str = ""
@@ -113,6 +144,8 @@ class RigConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     pairs: list[PairConfig]
     coordinator: CoordinatorConfig = CoordinatorConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    cameras: dict[str, CameraConfig] = msgspec.field(default_factory=dict)
+    recording: RecordingConfig = RecordingConfig()
     path: str = ""
     """Where the file was loaded from (set by :func:`load_rig`, not written in files)."""
 
@@ -187,6 +220,22 @@ def validate(rig: RigConfig) -> RigConfig:
         if pair.feedforward and rig.arms[pair.follower].urdf is None:
             raise _fail(p, f"{key}.feedforward", f"needs the follower {pair.follower!r} to have a urdf "
                         "(or set feedforward = false)")
+    for name, cam in rig.cameras.items():
+        key = f"cameras.{name}"
+        if any(c in name for c in "/*$?# ."):
+            raise _fail(p, key, "camera names may not contain / * $ ? # . or spaces")
+        if not (16 <= cam.width_px <= 4096 and 16 <= cam.height_px <= 4096):
+            raise _fail(p, key, f"{cam.width_px}x{cam.height_px} px is outside 16..4096 per side")
+        if not 1.0 <= cam.fps <= 240.0:
+            raise _fail(p, f"{key}.fps", f"{cam.fps} is outside 1..240")
+        unknown = [a for a in cam.arms if a not in rig.arms]
+        if unknown:
+            raise _fail(p, f"{key}.arms", f"{unknown} are not arms; arms: {', '.join(rig.arms)}")
+        for field in ("eye_m", "target_m"):
+            if len(getattr(cam, field)) != 3:
+                raise _fail(p, f"{key}.{field}", "needs 3 values (x, y, z in metres)")
+    if not 1.0 <= rig.recording.fps <= 1000.0:
+        raise _fail(p, "recording.fps", f"{rig.recording.fps} is outside 1..1000 Hz (50 is usual)")
     used = [a for pair in rig.pairs for a in (pair.leader, pair.follower)]
     dup = sorted({a for a in used if used.count(a) > 1})
     if dup:
