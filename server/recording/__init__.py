@@ -1,0 +1,1 @@
+"""Demonstration recording (issue 7): cameras, LeRobot-format dataset writing, replay."""
