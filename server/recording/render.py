@@ -260,7 +260,7 @@ class SceneRenderer:
         self.view = Pinhole(cam)
         self.arms = {a: ArmModel(rig, a, urdfs[a], place[a]) for a in arms}
         light = self.view.eye - np.asarray(cam.target_m, dtype=np.float64)
-        light = 0.6 * light / max(np.linalg.norm(light), 1e-9) + np.array([0.2, -0.3, 0.8])
+        light = 0.8 * light / max(np.linalg.norm(light), 1e-9) + np.array([0.0, 0.0, 0.6])  # over the camera
         self.light = light / np.linalg.norm(light)
         self.background = np.empty((cam.height_px, cam.width_px, 3), dtype=np.uint8)
         self.background[:] = BACKGROUND_RGB
