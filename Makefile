@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv test-deps bench clean
+.PHONY: demo test venv test-deps bench clean lerobot-venv
 
 venv: $(STAMP)
 
@@ -24,11 +24,22 @@ demo: venv
 test-deps:
 	bash scripts/install_test_deps.sh
 
-test: venv test-deps
+# LeRobot 0.4.4 in its own venv, only for tests/test_recording_lerobot.py (LeRobot loads what we
+# write); its pins never touch .venv. About 2 minutes from scratch, then nothing (stamp file).
+LEROBOT_STAMP := .venv-lerobot/.installed
+
+lerobot-venv: $(LEROBOT_STAMP)
+
+$(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
+	@echo "building .venv-lerobot (lerobot 0.4.4 + CPU-run torch from this disk) for the LeRobot load test"
+	bash scripts/install_lerobot_venv.sh .venv-lerobot
+	touch $(LEROBOT_STAMP)
+
+test: venv test-deps $(LEROBOT_STAMP)
 	$(PY) -m pytest
 
 bench: venv
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) .venv-lerobot build *.egg-info

@@ -1,1 +1,1 @@
-"""Demonstration recording (issue 7): cameras, LeRobot-format dataset writing, replay."""
+"""Demonstration recording: LeRobotDataset v3.0 datasets written and read on local disk."""

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Builds .venv-lerobot: LeRobot 0.4.4 in its own venv, only to prove that LeRobot loads the datasets
+# igbt-teleop writes (tests/test_recording_lerobot.py). The product's .venv never gets these pins.
+#
+# The fast recipe (about 2 minutes here, no multi-GB CUDA download):
+#   - torch 2.14.1 + torchvision 0.29.1, the pair this machine keeps on disk for Python 3.11
+#     (pip takes them from there; lerobot asks torch<2.11, whose wheels would be downloaded);
+#   - lerobot==0.4.4 with --no-deps, then only what lerobot.datasets imports, within lerobot's
+#     own bounds (datasets, huggingface-hub, accelerate, av 15, packaging);
+#   - torchcodec 1.0.0 (torchvision 0.29 has no video reader left, so LeRobot's "pyav" backend
+#     cannot work; torchcodec can), which decodes with the system's FFmpeg shared libraries:
+#     Debian's ffmpeg, installed with apt-get when missing.
+# Usage: scripts/install_lerobot_venv.sh [VENV_DIR]   (default .venv-lerobot)
+set -euo pipefail
+VENV=${1:-.venv-lerobot}
+PYTHON=${PYTHON:-python3}
+if ! ldconfig -p 2>/dev/null | grep -q 'libavcodec\.so\.'; then
+    if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "installing Debian's ffmpeg (shared libraries for torchcodec) with apt-get"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -q >/dev/null
+        apt-get install -y -q --no-install-recommends ffmpeg >/dev/null
+    else
+        echo "FFmpeg's shared libraries are missing: run 'sudo apt-get install ffmpeg' (torchcodec needs them)" >&2
+        exit 1
+    fi
+fi
+test -x "$VENV/bin/python" || "$PYTHON" -m venv "$VENV"
+PIP=("$VENV/bin/python" -m pip install -q --disable-pip-version-check)
+if [ "$(uname -m)" = "x86_64" ]; then
+    "${PIP[@]}" torch==2.14.1 torchvision==0.29.1
+    TORCHCODEC=torchcodec==1.0.0
+else  # untested here: the aarch64 CPU pair the machine notes name, inside lerobot's own bounds
+    "${PIP[@]}" torch==2.9.1 torchvision==0.24.1
+    TORCHCODEC="torchcodec>=0.8,<0.10"
+fi
+"${PIP[@]}" --no-deps lerobot==0.4.4
+"${PIP[@]}" "datasets>=4.0.0,<5.0.0" "huggingface-hub>=0.34.2,<0.36.0" "accelerate>=1.10.0,<2.0.0" \
+    "av>=15.0.0,<16.0.0" "packaging>=24.2,<26.0" pandas pyarrow "$TORCHCODEC"
+HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
+    "from torchcodec.decoders import VideoDecoder; from lerobot.datasets.lerobot_dataset import LeRobotDataset"
+echo "$VENV ready: lerobot 0.4.4 loads datasets offline"
