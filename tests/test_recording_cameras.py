@@ -21,7 +21,7 @@ import pytest
 
 from agents.config import CameraConfig, load_rig
 from agents.errors import ConfigError, IgbtError
-from server.recording.cameras import (CameraError, CameraFrame, OpenCVCamera, SyntheticCamera, open_cameras)
+from server.recording.cameras import CameraError, CameraFrame, OpenCVCamera, SyntheticCamera, open_cameras
 from server.recording.render import OBSTACLE_COLOUR
 from server.ui.scene import default_placements, load_urdf, role_rgb
 

@@ -30,8 +30,15 @@ import yourdfpy
 
 from agents.config import CameraConfig, RigConfig
 from server.ui.placement import Placement
-from server.ui.scene import (OBSTACLE_RGB, _frame_with_z, _single_link_walls, default_placements,
-                             load_urdf, role_rgb)
+from server.ui.scene import (
+    OBSTACLE_RGB,
+    _frame_with_z,
+    _reach_m,
+    _single_link_walls,
+    default_placements,
+    load_urdf,
+    role_rgb,
+)
 
 SHIFT = 4
 """Sub-pixel bits of OpenCV's polygon fill (smooth motion at low resolution)."""
@@ -207,13 +214,14 @@ class Pinhole:
 
 
 def _grid_lines(view: Pinhole, img: np.ndarray, half_m: float = 1.0) -> None:
-    """The UI's floor: a 2 m plane with 5 cm cells and 25 cm sections, clipped at the near plane."""
+    """The UI's floor: 2 m square, 5 cm cells, 25 cm sections (bigger: 25 cm / 1 m), clipped at the near plane."""
     corners = np.array([[-half_m, -half_m, 0], [half_m, -half_m, 0], [half_m, half_m, 0], [-half_m, half_m, 0]])
     _fill_clipped(view, img, corners, FLOOR_RGB)
-    ticks = np.round(np.arange(-half_m, half_m + 1e-9, 0.05), 4)
+    cell, every = (0.05, 0.25) if half_m <= 1.0 else (0.25, 1.0)  # a big floor: coarser lines
+    ticks = np.round(np.arange(-half_m, half_m + 1e-9, cell), 4)
     for section in (False, True):
         for t in ticks:
-            if (abs(t / 0.25 - round(t / 0.25)) < 1e-6) != section:
+            if (abs(t / every - round(t / every)) < 1e-6) != section:
                 continue
             for a, b in (((t, -half_m, 0), (t, half_m, 0)), ((-half_m, t, 0), (half_m, t, 0))):
                 seg = _clip_segment(view.camera(np.array([a, b])))
@@ -264,7 +272,10 @@ class SceneRenderer:
         self.light = light / np.linalg.norm(light)
         self.background = np.empty((cam.height_px, cam.width_px, 3), dtype=np.uint8)
         self.background[:] = BACKGROUND_RGB
-        _grid_lines(self.view, self.background)
+        # The UI's 2 m floor, grown (in whole sections) until it is under every arm.
+        reach = max((_reach_m(u) for u in urdfs.values()), default=0.1)
+        far = max((max(abs(p.xyz_m[0]), abs(p.xyz_m[1])) + reach for p in place.values()), default=0.0)
+        _grid_lines(self.view, self.background, half_m=max(1.0, math.ceil(far / 0.25) * 0.25 + 0.25))
         self.obstacles: list[tuple[float, np.ndarray | tuple, float]] = []
         """(depth, polygon in fixed point or (centre, radius) of a disc, alpha) per obstacle face, static."""
         for a in arms:
