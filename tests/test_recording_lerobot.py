@@ -1,0 +1,80 @@
+"""LeRobot 0.4.4 itself loads the datasets our writer makes (also after a SIGKILL'd recording).
+
+LeRobot lives in the separate .venv-lerobot (`make test` builds it with
+scripts/install_lerobot_venv.sh); tests/lerobot_load_check.py runs there with HF_HUB_OFFLINE=1
+and prints what `LeRobotDataset("local/test", root=ROOT)` saw as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import recording_synth as synth
+from server.recording.dataset import DatasetWriter, open_dataset
+from test_recording_dataset import kill_mid_episode
+
+REPO = Path(__file__).resolve().parents[1]
+LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
+
+
+def lerobot_load(root: Path) -> dict:
+    if not LEROBOT_PY.exists():
+        pytest.fail(f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or run "
+                    "`make lerobot-venv`, about 2 minutes)")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf-home")}
+    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "lerobot_load_check.py"), str(root)],
+                          capture_output=True, text=True, env=env, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, f"LeRobot failed to load {root}:\n{proc.stderr[-4000:]}"
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("lerobot") / "ds"
+    with DatasetWriter.create(root, repo_id="local/test", fps=synth.FPS, features=synth.features(True),
+                              robot_type="koch") as w:
+        for e in range(2):  # 2 s each at 50 fps
+            synth.record(w, e, 100, True, task=f"task {e}")
+    return root, lerobot_load(root)
+
+
+def test_lerobot_counts_and_features(written: tuple[Path, dict]) -> None:
+    root, out = written
+    assert (out["num_episodes"], out["num_frames"], out["len"], out["fps"]) == (2, 200, 200, 50)
+    assert out["features"]["observation.state"] == {"dtype": "float32", "shape": [6], "names": synth.JOINTS}
+    assert out["features"][synth.CAM]["shape"] == [48, 64, 3]
+    assert out["video_keys"] == [synth.CAM]
+    assert [(e["from"], e["to"]) for e in out["episodes"]] == [(0, 100), (100, 200)]
+    assert {"observation.state", synth.CAM, "timestamp"} <= set(out["stats_keys"])
+
+
+def test_lerobot_items_equal_written(written: tuple[Path, dict]) -> None:
+    root, out = written
+    np.testing.assert_allclose(out["timestamps"], [i / 50 for e in range(2) for i in range(100)], atol=1e-6)
+    for idx, item in out["items"].items():
+        ep, i = divmod(int(idx), 100)
+        assert (item["episode_index"], item["frame_index"], item["task"]) == (ep, i, f"task {ep}")
+        assert item["shapes"][synth.CAM] == [3, 48, 64] and item["shapes"]["action"] == [6]
+        np.testing.assert_allclose(item["numeric"]["action"], synth.numeric(ep, i)["action"], rtol=1e-6)
+        np.testing.assert_allclose(item["numeric"]["observation.gate"], synth.numeric(ep, i)["observation.gate"][0])
+        written_means = synth.image(ep, i).reshape(-1, 3).mean(axis=0) / 255.0
+        np.testing.assert_allclose(item["video_channel_mean"][synth.CAM], written_means, atol=0.03)
+
+
+def test_lerobot_loads_after_sigkill(tmp_path: Path) -> None:
+    root = tmp_path / "killed"
+    kill_mid_episode(root, video=True)
+    out = lerobot_load(root)  # before any repair: the partial episode is invisible
+    assert (out["num_episodes"], out["num_frames"]) == (2, 200)
+    with DatasetWriter.open(root, fps=synth.FPS, features=synth.features(True)) as w:
+        assert w.recovered.startswith("discarded")
+        synth.record(w, 2, 20)
+    out = lerobot_load(root)
+    assert (out["num_episodes"], out["num_frames"]) == (3, 220)
+    assert open_dataset(root).num_frames == 220
