@@ -206,7 +206,9 @@ def test_synthetic_thread_start_latest_stop():
         renders = cam.renders
         cam.update_state("follower", np.array([0.8, -0.5, 1.0, 0.2, 0.0, -1.0]))
         moved = cam.wait_frame(timeout_s=10.0, after_ns=stamps[-1])
-        while cam.renders == renders or moved.image is first.image:
+        for _ in range(200):  # the frame rendered after the update (a few frames at most)
+            if cam.renders > renders and moved.image is not first.image:
+                break
             moved = cam.wait_frame(timeout_s=10.0, after_ns=moved.stamp_ns)
         assert not np.array_equal(moved.image, first.image)
         with pytest.raises(CameraError, match="follower"):
@@ -316,3 +318,41 @@ def test_opencv_missing_file_and_unplayable_file(tmp_path):
     junk.write_bytes(b"not a video" * 10)
     with pytest.raises(CameraError, match="'side'.*could not open"):
         OpenCVCamera("side", CameraConfig(device=str(junk))).start()
+
+
+def follower_with_urdf(rig, text: str, path: Path):
+    path.write_text(text)
+    arm = msgspec.structs.replace(rig.arm("follower"), urdf=str(path))
+    return msgspec.structs.replace(rig, arms={**rig.arms, "follower": arm})
+
+
+def test_links_without_visuals_are_sticks_and_meshes_their_boxes(tmp_path):
+    import re
+
+    import trimesh
+
+    rig = rig_with_camera("koch", **KOCH_CAM)
+    cam_cfg = rig.cameras["scene"]
+    urdf_text = Path(rig.resolve(rig.arm("follower").urdf)).read_text()
+    arm, _, q = POSES["koch"]
+    reference = SyntheticCamera("scene", cam_cfg, rig)
+    reference.update_state(arm, np.array(q))
+    ref_img = reference.render_now()
+    pts = frame_points(rig, arm, np.array(q), reference.renderer.placements[arm])
+    mid = project(cam_cfg, (pts["upper_arm_link"] + pts["forearm_link"]) / 2)
+    # No <visual> at all: every link is drawn as sticks between its joints.
+    bare = follower_with_urdf(rig, re.sub(r"<visual>.*?</visual>", "", urdf_text, flags=re.S), tmp_path / "bare.urdf")
+    sticks = SyntheticCamera("scene", cam_cfg, bare)
+    sticks.update_state(arm, np.array(q))
+    img = sticks.render_now()
+    assert_arm_colour(img, mid, role_rgb(rig.arm(arm)))
+    assert not np.array_equal(img, ref_img)
+    # The upper arm's box as a mesh file: drawn as its oriented bounding box, i.e. the same box.
+    trimesh.creation.box(extents=(0.02, 0.03, 0.1)).export(tmp_path / "upper.stl")
+    meshed_text = urdf_text.replace('<box size="0.02 0.03 0.1"/>', '<mesh filename="upper.stl"/>')
+    assert meshed_text != urdf_text
+    meshed = SyntheticCamera("scene", cam_cfg, follower_with_urdf(rig, meshed_text, tmp_path / "meshed.urdf"))
+    meshed.update_state(arm, np.array(q))
+    img = meshed.render_now()
+    assert_arm_colour(img, mid, role_rgb(rig.arm(arm)))
+    assert np.count_nonzero(np.any(img != ref_img, axis=2)) < 0.002 * img.shape[0] * img.shape[1]

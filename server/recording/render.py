@@ -110,6 +110,19 @@ def _mesh_obb(urdf: yourdfpy.URDF, link: str, vis) -> tuple[np.ndarray, np.ndarr
     return None
 
 
+def _sticks(urdf: yourdfpy.URDF, link: str) -> list[tuple[np.ndarray, np.ndarray, list[list[int]], np.ndarray]]:
+    """For a link without visuals: a 2 cm square stick from its frame to each child joint."""
+    out = []
+    for joint in urdf.joint_map.values():
+        t = (joint.origin if joint.origin is not None else np.eye(4))[:3, 3]
+        if joint.parent == link and np.linalg.norm(t) > 0.005:
+            origin = np.eye(4)
+            origin[:3, :3] = _frame_with_z(t)
+            origin[:3, 3] = t / 2
+            out.append((origin, *_box((0.02, 0.02, float(np.linalg.norm(t))))))
+    return out
+
+
 class ArmModel:
     """One arm's visual solids, gathered per body frame, and its forward kinematics."""
 
@@ -135,7 +148,7 @@ class ArmModel:
             if not self.model.existFrame(link):
                 continue
             fid = self.model.getFrameId(link)
-            for origin, v, f, nrm in _visual_solids(urdf, link):
+            for origin, v, f, nrm in _visual_solids(urdf, link) or _sticks(urdf, link):
                 p = len(frames)
                 frames.append(fid)
                 origins.append(origin)
