@@ -228,6 +228,7 @@ def test_low_disk_refused_up_front(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="MB free on the disk"):
         DatasetWriter.create(tmp_path / "big", repo_id="x/y", fps=50, features=synth.features(),
                              expected_episode_s=1e12)
+    DatasetWriter.create(tmp_path / "big", repo_id="x/y", fps=50, features=synth.features()).close()
 
 
 def test_enospc_during_commit_keeps_committed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

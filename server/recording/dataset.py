@@ -59,6 +59,19 @@ def _probe_writable(root: Path) -> None:
                            "--dataset path (a directory you own on a disk with space)") from exc
 
 
+def _check_space(root: Path, features: Mapping[str, Feature], fps: int, expected_episode_s: float,
+                 what: str) -> None:
+    """Refuse when the disk has less than twice a generous estimate of one episode (or 64 MB)."""
+    per_frame = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in features.values() if not f.is_video)
+    per_frame += sum(f.shape[0] * f.shape[1] * 3 / 20 for f in features.values() if f.is_video)
+    need = max(MIN_FREE_BYTES, 2 * (per_frame + 64) * fps * expected_episode_s)
+    free = shutil.disk_usage(root).free
+    if free < need:
+        raise DatasetError(f"only {free / 1e6:.0f} MB free on the disk of {root} while {what}; an episode "
+                           f"of {expected_episode_s:.0f} s needs about {need / 1e6:.0f} MB: free space or "
+                           "choose another --dataset path")
+
+
 class DatasetWriter:
     """Appends episodes to one dataset; one writer per dataset at a time (a lock file says so)."""
 
@@ -98,6 +111,7 @@ class DatasetWriter:
             raise DatasetError(f"{root} exists and is not empty: append with `--append`/DatasetWriter.open, "
                                "or choose a new --dataset path")
         _probe_writable(root)
+        _check_space(root, feats, int(fps), expected_episode_s, "creating the dataset")
         info = {
             "codebase_version": lm.CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": 0, "total_frames": 0, "total_tasks": 0,
@@ -109,7 +123,6 @@ class DatasetWriter:
                          **{k: {"dtype": dt, "shape": [1], "names": None} for k, dt in lm.INDEX_FEATURES.items()}},
         }
         w = cls(root, info, feats, codec=codec, expected_episode_s=expected_episode_s)
-        w._check_space("creating the dataset")
         with lm.disk_errors("creating the dataset", root):
             lm.write_json_atomic(root / lm.IGBT_PATH, {"repo_id": repo_id, "created_at": _now(),
                                                       "writer": "igbt-teleop", "metadata": dict(metadata or {})})
@@ -137,11 +150,15 @@ class DatasetWriter:
                                + "\n  ".join(diffs) + "\nrecord to a new --dataset path, or change the rig/"
                                "recording config back")
         _probe_writable(root)
+        _check_space(root, feats, int(fps), expected_episode_s, "opening the dataset")
         w = cls(root, info, feats, codec=codec, expected_episode_s=expected_episode_s)
-        with lm.disk_errors("opening the dataset", root):
-            w._load_committed()
-            w._repair()
-        w._check_space("opening the dataset")
+        try:
+            with lm.disk_errors("opening the dataset", root):
+                w._load_committed()
+                w._repair()
+        except BaseException:
+            w.close()
+            raise
         return w
 
     @classmethod
@@ -210,18 +227,8 @@ class DatasetWriter:
         return removed
 
     # ------------------------------------------------------------ space
-    def _episode_bytes(self) -> float:
-        per_frame = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in self.features.values() if not f.is_video)
-        per_frame += sum(f.shape[0] * f.shape[1] * 3 / 20 for f in self.features.values() if f.is_video)
-        return (per_frame + 64) * self.fps * self.expected_episode_s
-
     def _check_space(self, what: str) -> None:
-        need = max(MIN_FREE_BYTES, 2 * self._episode_bytes())
-        free = shutil.disk_usage(self.root).free
-        if free < need:
-            raise DatasetError(f"only {free / 1e6:.0f} MB free on the disk of {self.root} while {what}; an episode "
-                               f"of {self.expected_episode_s:.0f} s needs about {need / 1e6:.0f} MB: free space or "
-                               "choose another --dataset path")
+        _check_space(self.root, self.features, self.fps, self.expected_episode_s, what)
 
     # ------------------------------------------------------------ episodes
     @property
