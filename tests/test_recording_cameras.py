@@ -356,3 +356,18 @@ def test_links_without_visuals_are_sticks_and_meshes_their_boxes(tmp_path):
     img = meshed.render_now()
     assert_arm_colour(img, mid, role_rgb(rig.arm(arm)))
     assert np.count_nonzero(np.any(img != ref_img, axis=2)) < 0.002 * img.shape[0] * img.shape[1]
+
+
+def test_opencv_camera_restarts_after_stop(tmp_path):
+    video = tmp_path / "clip.avi"
+    write_video(video, n_frames=4)
+    cam = OpenCVCamera("wrist", CameraConfig(device=str(video), width_px=64, height_px=48, fps=50.0))
+    last_ns = -1
+    for _ in range(2):
+        cam.start()
+        frame = cam.wait_frame(timeout_s=10.0, after_ns=last_ns)
+        assert frame is not None and frame.stamp_ns > last_ns and frame.image.shape == (48, 64, 3)
+        last_ns = frame.stamp_ns
+        cam.stop()
+        assert not cam.running and not cam.stale
+    assert cam.frames >= 2

@@ -114,8 +114,13 @@ class Camera:
 
     def start(self) -> None:
         """Open the device (or set up the renderer) and start capturing; CameraError if it cannot."""
-        if self.running:
+        if self.running and not self._stop.is_set():
             return
+        if self.running:  # stopped but its thread is still leaving (a read() that blocks)
+            self._thread.join(timeout=2.0)
+            if self.running:
+                raise CameraError(f"camera {self.name!r} ({self.describe()}): still stopping (its capture thread "
+                                  f"is blocked); {self.hint()}")
         self._open()
         self._stop.clear()
         self._last_mono = time.monotonic()
@@ -231,10 +236,12 @@ class OpenCVCamera(Camera):
         self._cap = cap
 
     def _run(self) -> None:
+        cap = self._cap
         try:
-            self._capture(self._cap)
+            self._capture(cap)
         finally:  # the thread owns the capture once started
-            cap, self._cap = self._cap, None
+            if self._cap is cap:
+                self._cap = None
             if cap is not None:
                 cap.release()
 
