@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -288,3 +289,43 @@ def test_lerobot_would_glob_only_committed(two: Path) -> None:
     """LeRobot loads every data/*/*.parquet: temporary names must never match that pattern."""
     assert lm.tmp_path_for(two / "data/chunk-000/file-000.parquet").suffix != ".parquet"
     assert sum(pq.read_metadata(p).num_rows for p in (two / "data").glob("*/*.parquet")) == 210
+
+
+def test_real_disk_full_on_tiny_tmpfs(tmp_path: Path) -> None:
+    """A real ENOSPC: a 70 MB tmpfs, filled up after the up-front check passed."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=70m", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root); the injected-ENOSPC tests still run")
+    try:
+        root = mnt / "ds"
+        w = DatasetWriter.create(root, repo_id="x/y", fps=50, features=synth.features(False),
+                                 expected_episode_s=10)
+        try:
+            synth.record(w, 0, 50, video=False)
+
+            def fill() -> None:  # leave ~64 kB
+                st = os.statvfs(mnt)
+                with open(mnt / "filler", "wb") as f:
+                    f.write(b"\0" * (st.f_bavail * st.f_frsize - 64 * 1024))
+
+            fill()
+            with pytest.raises(DatasetError, match="MB free on the disk"):
+                w.begin_episode(task="t")  # refused up front
+            (mnt / "filler").unlink()
+            w.begin_episode(task="t")
+            fill()
+            with pytest.raises(DatasetError, match="disk full"):
+                for i in range(100_000):
+                    w.add_frame(synth.frame(1, i, False), timestamp_s=i / 50)
+            assert not w.in_episode
+        finally:
+            w.close()
+        ds = open_dataset(root)
+        assert (ds.num_episodes, ds.num_frames) == (1, 50)
+        (mnt / "filler").unlink()
+        with DatasetWriter.open(root, fps=50, features=synth.features(False), expected_episode_s=10) as w2:
+            assert synth.record(w2, 1, 10, video=False) == 1
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
