@@ -86,7 +86,7 @@ class Agent:
         # Joints whose motor cannot measure or limit current (ALOHA's XL430 leader gripper) run
         # position mode with Goal PWM as the gate; their current is estimated from Present Load.
         self.measures_current = np.array([m.measures_current for m in bus.models], dtype=bool)
-        self.stall_a = np.array([m.stall_current_a for m in bus.models], dtype=float)
+        self.stall_a = np.array([m.stall_current_a for m in bus.models], dtype=float) * bus.units.servos
         self.counts: Counter = Counter()
         self.slot = CommandSlot(arm_name, self.n, self.counts)
         self.shaper: GoalShaper | None = None

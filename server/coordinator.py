@@ -45,10 +45,13 @@ class PairRuntime:
         self.n = lead.n_joints
         l_models = [j.model for j in lead.bus.joints]
         f_models = [j.model for j in foll.bus.joints]
-        self.alpha = np.array(cfg.alpha if cfg.alpha is not None else default_alpha(l_models, f_models))
+        l_servos = [j.servos for j in lead.bus.joints]
+        f_servos = [j.servos for j in foll.bus.joints]
+        self.alpha = np.array(cfg.alpha if cfg.alpha is not None
+                              else default_alpha(l_models, f_models, l_servos, f_servos))
         self.beta = np.array(cfg.beta if cfg.beta is not None else [1.0] * self.n)
-        self.leader_limit_a = full_current_limit_a(l_models)
-        self.follower_limit_a = full_current_limit_a(f_models)
+        self.leader_limit_a = full_current_limit_a(l_models, l_servos)
+        self.follower_limit_a = full_current_limit_a(f_models, f_servos)
         self.feedforward_enabled = cfg.feedforward
         self.gravity = (GravityModel(rig.resolve(foll.urdf), foll.joint_names, f_models,
                                      rig.coordinator.max_feedforward_a)

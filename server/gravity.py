@@ -66,28 +66,35 @@ class GravityModel:
         return np.zeros(len(self.idx_v))
 
 
-def default_alpha(leader_models: Sequence[str], follower_models: Sequence[str]) -> list[float]:
+def default_alpha(leader_models: Sequence[str], follower_models: Sequence[str],
+                  leader_servos: Sequence[int] | None = None,
+                  follower_servos: Sequence[int] | None = None) -> list[float]:
     """Per joint, the force scale between unlike actuators as a current ratio.
 
     The paper scales by the ratio of the actuators' nominal maximum torques; with
     currents on both sides that is ``(tau_l / tau_f) * (kt_f / kt_l)``, the ratio
-    of the stall currents. Identical motors give 1.
+    of the stall currents. Identical motors give 1. A joint driven by ``servos`` motors
+    (a primary and its shadows) has that many times one motor's torque.
     """
+    n = len(leader_models)
+    ls = leader_servos if leader_servos is not None else [1] * n
+    fs = follower_servos if follower_servos is not None else [1] * n
     out = []
-    for lm, fm in zip(leader_models, follower_models):
+    for lm, fm, nl, nf in zip(leader_models, follower_models, ls, fs):
         lead, foll = get_model(lm), get_model(fm)
-        ratio = (lead.stall_torque_n_m / foll.stall_torque_n_m) * (
+        ratio = (nl * lead.stall_torque_n_m / (nf * foll.stall_torque_n_m)) * (
             foll.torque_constant_n_m_per_a / lead.torque_constant_n_m_per_a)
         out.append(ratio if math.isfinite(ratio) and ratio > 0 else 1.0)
     return out
 
 
-def full_current_limit_a(models: Sequence[str]) -> np.ndarray:
+def full_current_limit_a(models: Sequence[str], servos: Sequence[int] | None = None) -> np.ndarray:
     """The factory Current Limit of each motor, A.
 
     A motor that cannot control current (XL430) is gated through Goal PWM instead;
     its limit is the current-equivalent of its factory PWM Limit (stall current times
-    the PWM fraction), the same conversion its agent applies.
+    the PWM fraction), the same conversion its agent applies. A joint of ``servos``
+    motors draws that many times one motor's current.
     """
     out = []
     for m in models:
@@ -96,4 +103,4 @@ def full_current_limit_a(models: Sequence[str]) -> np.ndarray:
             out.append(model.stall_current_a * model.reg("pwm_limit").default / model.pwm_max_raw)
         else:
             out.append(model.reg("current_limit").default * model.current_unit_a)
-    return np.array(out)
+    return np.array(out) * np.asarray(servos if servos is not None else [1] * len(out), dtype=float)

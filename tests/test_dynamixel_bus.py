@@ -14,7 +14,7 @@ from agents.dynamixel.errors import (BaudRateError, BusCommunicationError, Error
                                      MotorMismatchError, PortBusyError, PortNotFoundError)
 from agents.dynamixel.modes import OperatingMode
 from agents.dynamixel.table import HardwareError, get_model
-from agents.errors import IgbtError
+from agents.errors import ConfigError, IgbtError
 from agents.sim.emulator import Emulator, ServoSpec
 
 XM = "XM430-W350"
@@ -300,3 +300,23 @@ def test_close_is_idempotent_and_turns_torque_off(emu):
     assert bus.stats().transactions > 0
     bus.connect()                       # the port was released
     bus.close(torque_off=False)
+
+
+def test_configured_position_gains_are_written_at_connect_and_after_a_reboot(emu):
+    joints = (JointConfig(name="j1", dxl_id=1, model=XM, position_p_gain=1500, position_d_gain=600),
+              JointConfig(name="j2", dxl_id=2, model=XM))
+    factory_p = get_model(XM).reg("position_p_gain").default
+    with DynamixelBus(BusConfig(port=emu.port_path, joints=joints)) as bus:
+        assert bus.position_gains("j1") == {"position_p_gain": 1500, "position_i_gain": 0,
+                                            "position_d_gain": 600}
+        assert emu.read_register(2, "position_p_gain") == factory_p   # unset: left alone
+        emu.write_register(1, "position_p_gain", factory_p)            # as a power cycle would
+        emu.faults.overload(1)
+        bus.reboot(["j1"])
+        assert emu.read_register(1, "position_p_gain") == 1500
+        assert emu.read_register(1, "position_d_gain") == 600
+
+
+def test_position_gain_out_of_range_is_refused_naming_the_joint():
+    with pytest.raises(ConfigError, match=r"joint 'j1': position_p_gain=20000 is outside 0..16383"):
+        BusConfig(port="/dev/null", joints=(JointConfig(name="j1", dxl_id=1, model=XM, position_p_gain=20000),))

@@ -150,3 +150,18 @@ retries_per_tick = 1
         BusConfig(port="p", joints=(j,), watchdog_ms=5)
     with pytest.raises(msgspec.ValidationError):
         msgspec.toml.decode(b'port = "p"\njoints = []\nbaud = 1', type=BusConfig)
+
+
+def test_a_joint_with_a_shadow_servo_reads_and_writes_the_joints_current():
+    joints = [JointConfig(name="shoulder", dxl_id=2, model="XM540-W270", servos=2),
+              JointConfig(name="wrist", dxl_id=7, model="XM540-W270")]
+    u = JointUnits(joints)
+    unit = get_model("XM540-W270").current_unit_a
+    # The primary measures half of a doubled joint's current.
+    assert u.raw_to_current_a(np.array([100, 100])) == pytest.approx([200 * unit, 100 * unit])
+    assert u.current_a_to_raw(np.array([200 * unit, 200 * unit])).tolist() == [100, 200]
+
+
+def test_servos_per_joint_out_of_range_names_the_joint():
+    with pytest.raises(ConfigError, match=r"joint 'shoulder': servos=0"):
+        BusConfig(port="/dev/null", joints=(JointConfig(name="shoulder", dxl_id=2, model="XM540-W270", servos=0),))

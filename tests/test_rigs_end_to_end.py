@@ -67,24 +67,22 @@ CASES = {
         "koch", "pair", "leader", "follower", push_joint=1, push_n_m=-0.05, contact_rad=-0.60,
         free_tol_rad=0.10, hand_kp=0.15, hand_kd=0.015, hand_max_n_m=0.06,
         poses=((0.0, 0.0, 1.57, 0.0, 0.0, 0.0), (0.9, -0.30, 1.00, 0.30, 0.0, 0.0), (-0.5, -0.50, 0.90, 0.40, 0.0, 0.0)),
-        gate_small_a=0.15,
-        known_gap="emulated Koch is not reliable yet: the arms are light and the XL330 / XL430 default "
-                  "position gains (P only) weak, so a pushed follower lags its leader by 0.3-0.4 rad and the "
-                  "contact with the block becomes a limit cycle (the leader bounces off it); the hands-off "
-                  "hold was seen passing. LeRobot raises the follower's gains on the real arm; the bus "
-                  "config has no per-joint gains yet"),
+        gate_small_a=0.15),
     "aloha": RigCase(
         "aloha", "left", "left_leader", "left_follower", push_joint=1, push_n_m=0.8, contact_rad=0.75,
-        # The emulated ViperX carries each doubled joint (shoulder, elbow) on one XM540 with the
-        # servo's P-only position loop: it sags up to about 0.15 rad when the arm leans out.
+        # The emulated ViperX's doubled shoulder and elbow (servos = 2) run raised gains; the arm is
+        # heavy and still sags a little when it leans out.
         free_tol_rad=0.20, hand_kp=6.0, hand_kd=1.5, hand_max_n_m=3.0,
-        poses=((0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0), (0.0, 0.10, -1.30, 0.0, 0.30, 0.0, 0.0),
+        # Poses clear of the box (leaning forward over it, the arm would rest on it).
+        poses=((0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0), (-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0),
                (0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0)),
         gate_small_a=0.25, contact_margin_rad=0.15,
-        known_gap="emulated ALOHA is not reliable yet: the ViperX's doubled shoulder and elbow run on one "
-                  "P-only XM540 each (sag 0.1-0.2 rad), the pair leaves the upright start pose under gravity "
-                  "when disturbed, and the leader's PWM-gated XL430 wrist joints were seen to latch Overload "
-                  "when the test's virtual hand fights them; seen passing and failing on this loaded machine"),
+        known_gap="emulated ALOHA is not reliable yet: with the ViperX's doubled shoulder and elbow "
+                  "(servos = 2) and raised follower gains the push-into-contact test passes, but the contact "
+                  "rings (the gate swings 0.1-2 A at about 12 Hz) and the hands-off hold at loaded poses can "
+                  "run away (the heavy follower falls to a joint limit) when the rig's states arrive with "
+                  "the processes' latency; the same poses hold in the lockstep check "
+                  "(server/tools/ff_check.py)"),
 }
 
 
@@ -196,14 +194,36 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
     n = run.rig.arm(case.leader).n_joints
     j = case.push_joint
     hand(run, case, case.poses[0])
+
+    def engaged() -> bool:
+        fs = obs.states.get(case.follower)
+        return fs is not None and not fs.holding and not pair_status(run, case).gated_off
+
+    wait_for(engaged, 10.0)  # after start-up the follower ramps to the leader first
     start = world_q(run, case.follower)[j]
     torque = [0.0] * n
     torque[j] = case.push_n_m
     direction = np.sign(case.push_n_m)
     free_err, offs = [], []
-    obs.push(case.leader, torque)
+    pose = np.asarray(case.poses[0], dtype=float)
+    others = np.arange(n) != j
+    stall = np.array([get_model(jc.model).stall_torque_n_m for jc in run.rig.arm(case.leader).bus.joints])
+    limit = np.minimum(case.hand_max_n_m, 0.5 * stall)
+
+    def push() -> None:
+        """A hand that grips the other joints firmly at the start pose and pushes joint j with up to
+        ``push_n_m``, with a hand's damping on it (a human arm damps the contact it feels)."""
+        w = obs.worlds[case.leader]
+        q, dq = np.asarray(w.q_rad), np.asarray(w.dq_rad_s)
+        tau = 4.0 * (case.hand_kp * (pose - q) - case.hand_kd * dq)
+        tau = np.where(others, np.clip(tau, -limit, limit), 0.0)
+        tau[j] = float(np.clip(torque[j] - 4.0 * case.hand_kd * dq[j], -abs(torque[j]), abs(torque[j])))
+        obs.push(case.leader, tau.tolist())
+
+    push()
     t_end = time.monotonic() + 10.0
     while time.monotonic() < t_end:
+        push()
         ql, qf = world_q(run, case.leader)[j], world_q(run, case.follower)[j]
         if direction * (qf - case.contact_rad) > -0.15:  # free motion ends short of the obstacle
             break
@@ -214,13 +234,18 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
             offs.append(st.reason or fs.hold_reason)
         time.sleep(0.02)
     t_end = time.monotonic() + 1.5  # pushing on against the obstacle
+    gates = []
     while time.monotonic() < t_end:
+        push()
         st = pair_status(run, case)
         if st.gated_off:
             offs.append(st.reason)
+        gates.append(st.gate_a[j])
         time.sleep(0.02)
     ql, qf = world_q(run, case.leader)[j], world_q(run, case.follower)[j]
-    gate = pair_status(run, case).gate_a[j]
+    # The gate over the last half second of pushing (a stiff contact sampled at 100 Hz rings).
+    gate = float(np.median(gates[len(gates) // 3:]))
+    print(f"push on joint {j}: gate {np.round(gates, 2).tolist()}")
     obs.push(case.leader, [0.0] * n)
     return free_err, ql, qf, gate, offs
 
@@ -242,7 +267,7 @@ def test_follower_follows_in_free_motion_and_the_leader_feels_the_contact(rig):
     assert abs(ql - qf) < case.free_tol_rad + 0.04, f"the leader passed through (leader {ql:.3f}, follower {qf:.3f}): no force feedback"
     contact = np.abs(np.asarray(run.observer.worlds[case.follower].contact_torque_n_m)).max()
     assert contact > 0.01, "the follower is not touching the obstacle"
-    assert gate > 0.1, f"the gate should be open in contact, got {gate:.3f} A"
+    assert gate > 0.1, f"the gate should be open in contact, got {gate:.3f} A (median of the last second)"
     hand(run, case, case.poses[0])
 
 

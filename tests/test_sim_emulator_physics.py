@@ -352,3 +352,20 @@ def test_locked_holds_the_realtime_physics_still() -> None:
         while emu.time_s <= t0 and time.monotonic() < deadline:
             time.sleep(0.005)
         assert emu.time_s > t0                     # and it catches up afterwards
+
+
+def test_a_shadow_servo_doubles_the_joints_torque() -> None:
+    """Two emulated joints with the same goal current: the doubled one balances twice the load."""
+    specs = [ServoSpec(dxl_id=1), ServoSpec(dxl_id=2, servos=2)]
+    with Emulator(specs, baud_rate_bps=BAUD, clock="manual") as emu:
+        b = Bus(emu)
+        tau = 200 * XM.current_unit_a * XM.torque_constant_n_m_per_a
+        for i in (1, 2):
+            assert b.w("operating_mode", 0, i) == 0
+            assert b.w("torque_enable", 1, i) == 0
+            assert b.w("goal_current", 200, i) == 0
+            emu.set_external_torque(i, -2 * tau)   # twice what one servo makes at 200 units
+        emu.advance(0.3)
+        assert abs(b.r("present_velocity", 2)) <= 1   # doubled: balanced
+        assert b.r("present_velocity", 1) < -10       # single: pushed back
+        b.port.closePort()

@@ -123,6 +123,7 @@ class DynamixelBus:
             self.firmware = check_motors(tx, self.config, self.models)
             self._tx = self._last_tx = tx
             for k in range(self.n):
+                self._write_gains(k)
                 self._refresh(k)
             self.fast_sync_read = cfg.use_fast_sync_read and all(
                 fw >= m.fast_sync_read_min_firmware for fw, m in zip(self.firmware, self.models))
@@ -150,6 +151,16 @@ class DynamixelBus:
         self._transport().write(self.ids[k], r.address, r.size, int(value),
                                 what=f"write {name} of joint {self.names[k]!r}")
 
+    def _write_gains(self, k: int) -> None:
+        """The joint's configured position gains (RAM: lost at reboot or power-off)."""
+        for name, value in self.config.joints[k].position_gains().items():
+            self._write_reg(k, name, value)
+
+    def position_gains(self, joint: str | int) -> dict[str, int]:
+        """Position P, I and D Gain as the motor has them now (raw register units)."""
+        k = self._indices([joint])[0]
+        return {n: self._read_reg(k, n) for n in ("position_p_gain", "position_i_gain", "position_d_gain")}
+
     def _refresh(self, k: int) -> None:
         """Re-read one motor's mode, torque, limits and goal block (connect, reboot, mode change)."""
         m = self.models[k]
@@ -160,7 +171,7 @@ class DynamixelBus:
         self._pos_limit_raw[1, k] = self._read_reg(k, "max_position_limit")
         if m.has("current_limit"):
             self._current_limit_raw[k] = self._read_reg(k, "current_limit")
-            self.current_limit_a[k] = self._current_limit_raw[k] * m.current_unit_a
+            self.current_limit_a[k] = self._current_limit_raw[k] * self.units.current_unit_a[k]
         for name in self._goal_block.regs:
             if m.has(name):
                 self._goal[name][k] = self._read_reg(k, name)
@@ -377,6 +388,7 @@ class DynamixelBus:
                         f"ID {self.ids[k]} (joint {self.names[k]!r}) on {self.port} did not come back "
                         f"within {timeout_s:g} s of a reboot; power-cycle it and check its cable",
                         self.port, [self.ids[k]], "no answer after reboot")
+            self._write_gains(k)
             self._refresh(k)
         if self.config.watchdog_ms is not None:
             self.arm_watchdog()

@@ -31,6 +31,21 @@ class JointConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     offset_rad: float = 0.0
     sign: int = 1
     min_firmware: int | None = None  # refuse to connect to older firmware
+    servos: int = 1
+    """Servos driving this joint together: 2 for a joint doubled by a shadow servo (Interbotix's
+    Secondary ID), which follows the primary's goals and shares the load. Only the primary is on
+    the bus; its current is 1/servos of the joint's, so currents are scaled by this factor."""
+    position_p_gain: int | None = None
+    """Position P Gain (register 84, raw units as in the e-Manual); None keeps the motor's value.
+    Written at connect and after every reboot (the gains live in RAM)."""
+    position_i_gain: int | None = None
+    position_d_gain: int | None = None
+
+    def position_gains(self) -> dict[str, int]:
+        """The configured position gains by register name (only those set)."""
+        gains = {"position_p_gain": self.position_p_gain, "position_i_gain": self.position_i_gain,
+                 "position_d_gain": self.position_d_gain}
+        return {k: v for k, v in gains.items() if v is not None}
 
 
 class ErrorBudget(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -77,6 +92,13 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 raise ConfigError(f"joint {j.name!r}: dxl_id={j.dxl_id} is outside 0..252")
             if j.sign not in (1, -1):
                 raise ConfigError(f"joint {j.name!r}: sign={j.sign}; use +1 or -1")
+            if not 1 <= j.servos <= 4:
+                raise ConfigError(f"joint {j.name!r}: servos={j.servos}; use 1, or 2 for a joint with "
+                                  "a shadow servo (up to 4)")
+            for reg, value in j.position_gains().items():
+                if not 0 <= value <= 16383:
+                    raise ConfigError(f"joint {j.name!r}: {reg}={value} is outside 0..16383 (raw "
+                                      "register units, e-Manual Position PID Gain)")
             if not j.min_rad < j.max_rad:
                 raise ConfigError(f"joint {j.name!r}: min_rad={j.min_rad} must be below "
                                   f"max_rad={j.max_rad}")

@@ -52,8 +52,11 @@ class JointUnits:
         self.zero_tick = np.array([float(m.position_zero_tick) for m in models])
         self.rad_per_tick = _TWO_PI / self.ticks_per_rev
         self.velocity_unit_rad_s = np.array([float(m.velocity_unit_rad_s) for m in models])
+        # A joint driven by several servos (a primary and its shadows) draws that many times the
+        # primary's current: currents in and out are the joint's.
+        self.servos = np.array([float(j.servos) for j in joints])
         self.current_unit_a = np.array([np.nan if m.current_unit_a is None else float(m.current_unit_a)
-                                        for m in models])
+                                        for m in models]) * self.servos
         self.load_unit_percent = np.array([np.nan if m.load_unit_percent is None
                                            else float(m.load_unit_percent) for m in models])
         self.pwm_unit_frac = np.array([float(m.pwm_unit_percent) / 100.0 for m in models])

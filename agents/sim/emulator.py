@@ -79,6 +79,9 @@ class ServoSpec(msgspec.Struct, frozen=True, kw_only=True):
     model: str = "XM430-W350"
     joint_index: int | None = None
     """World joint this servo drives; None: its position in the servo list."""
+    servos: int = 1
+    """Servos on this joint: shadows (not on the bus) follow this one's goals and add their
+    torque, so the joint gets ``servos`` times this servo's torque."""
 
 
 class Emulator:
@@ -117,7 +120,8 @@ class Emulator:
             if by_bps[baud_rate_bps] > (servo.model.reg("baud_rate").maximum or 7):
                 raise ConfigError(f"{servo.model.name} does not support {baud_rate_bps} bps")
         joints = [s.joint_index if s.joint_index is not None else k for k, s in enumerate(servos)]
-        self.physics = BusPhysics(self.servos, joints, world, edge_rate_hz)
+        self.physics = BusPhysics(self.servos, joints, world, edge_rate_hz,
+                                  servos_per_joint=[s.servos for s in servos])
         self.world = self.physics.world
         self.logic = BusLogic(self.servos, self.physics)
         self.faults = Faults(self)

@@ -46,7 +46,7 @@ def servo_specs(rig: RigConfig, arm_name: str, world: World) -> list[ServoSpec]:
             raise ConfigError(f"{rig.path}: arms.{arm_name}.bus.joints[{k}] ({j.name}): an emulated arm "
                               "needs offset_rad = 0 and sign = 1 (the world's angles are the joint angles)")
         index = names.index(j.name) if names and j.name in names else k
-        specs.append(ServoSpec(dxl_id=j.dxl_id, model=j.model, joint_index=index))
+        specs.append(ServoSpec(dxl_id=j.dxl_id, model=j.model, joint_index=index, servos=j.servos))
     return specs
 
 

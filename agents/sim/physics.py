@@ -119,7 +119,7 @@ class BusPhysics:
     """Vectorised physics of the servos of one bus, stepping a shared world."""
 
     def __init__(self, servos: list[Servo], joint_index: list[int], world: World | None,
-                 edge_rate_hz: float) -> None:
+                 edge_rate_hz: float, servos_per_joint: list[int] | None = None) -> None:
         n = len(servos)
         self.servos = servos
         self.n = n
@@ -134,7 +134,9 @@ class BusPhysics:
         models = [s.model for s in servos]
         self.i_stall = np.array([m.stall_current_a for m in models])
         self.w0 = np.array([m.no_load_speed_rad_s for m in models])
-        self.kt = np.array([m.torque_constant_n_m_per_a for m in models])
+        # Torque on the joint per ampere of this servo: a shadow servo doubles it.
+        self.kt = np.array([m.torque_constant_n_m_per_a for m in models]) * np.asarray(
+            servos_per_joint if servos_per_joint is not None else [1] * n, dtype=float)
         self.rpt = np.array([m.radians_per_tick for m in models])
         self.unit_a = np.array([command_unit_a(m) for m in models])
         self.vel_unit = np.array([m.velocity_unit_rad_s for m in models])

@@ -40,8 +40,9 @@ POSES: dict[str, list[list[float]]] = {
                           [-0.9, 0.20, -1.20, 0.30, 0.0], [0.9, 0.30, -1.10, 0.40, 0.0]],
     "koch": [[0.0, 0.0, 1.57, 0.0, 0.0, 0.0], [0.5, 0.2, 1.2, -0.3, 0.0, 0.0],
              [0.9, -0.3, 1.0, 0.3, 0.0, 0.0], [-0.5, -0.5, 0.9, 0.4, 0.0, 0.0]],
+    # Clear of the emulated box: leaning out over it (shoulder > 0) the arm comes to rest on it.
     "aloha": [[0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0], [0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0],
-              [0.0, 0.20, -1.20, 0.0, 0.40, 0.0, 0.0], [-0.6, 0.40, -0.90, 0.0, 0.30, 0.0, 0.0]],
+              [-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0], [0.0, -0.60, -0.40, 0.0, 0.30, 0.0, 0.0]],
 }
 
 
@@ -64,7 +65,8 @@ class _Arm:
         self.bus.connect()
         self.models = [get_model(j.model) for j in self.cfg.bus.joints]
         self.has_current = np.array([m.measures_current for m in self.models])
-        self.stall_a = np.array([m.stall_current_a for m in self.models])
+        self.servos = [j.servos for j in self.cfg.bus.joints]
+        self.stall_a = np.array([m.stall_current_a for m in self.models]) * np.array(self.servos, dtype=float)
         modes = [OperatingMode.CURRENT_BASED_POSITION if c else OperatingMode.POSITION for c in self.has_current]
         self.bus.set_operating_mode(modes)
         self.ids = [j.dxl_id for j in self.cfg.bus.joints]
@@ -102,10 +104,11 @@ def check_rig(rig: RigConfig, poses: list[list[float]], *, settle_s: float = 2.0
         f_models = [j.model for j in foll.cfg.bus.joints]
         n = len(l_models)
         params = CouplingParams(
-            np.array(pair.alpha if pair.alpha is not None else default_alpha(l_models, f_models)),
+            np.array(pair.alpha if pair.alpha is not None
+                     else default_alpha(l_models, f_models, lead.servos, foll.servos)),
             np.array(pair.beta if pair.beta is not None else [1.0] * n),
-            np.where(lead.has_current, full_current_limit_a(l_models), lead.stall_a),
-            np.where(foll.has_current, full_current_limit_a(f_models), foll.stall_a))
+            np.where(lead.has_current, full_current_limit_a(l_models, lead.servos), lead.stall_a),
+            np.where(foll.has_current, full_current_limit_a(f_models, foll.servos), foll.stall_a))
         gravity = GravityModel(rig.resolve(foll.cfg.urdf), foll.cfg.joint_names, f_models,
                                rig.coordinator.max_feedforward_a)
         rate = rate_hz or foll.cfg.rate_hz
