@@ -4,7 +4,9 @@ Writes episodes as the recorder will (50 Hz; follower/leader state, effort, acti
 float32 vectors; one camera) as fast as the writer takes them, to a temporary directory.
 Prints median and p99 of add_frame (the cost inside the recording loop: validation, the staged
 record, a copy to the encoder thread) and of end_episode (encoder flush, Parquet, metadata,
-fsyncs), frames/s over whole episodes, and bytes per frame on disk.
+fsyncs), frames/s over whole episodes, and bytes per frame on disk. Unpaced runs push frames as
+fast as the writer takes them (add_frame's p99 then includes waiting for the encoder's queue);
+the paced run feeds them at 50 Hz, as a recording does.
 
 Usage:
     .venv/bin/python benchmarks/bench_recording.py [--episodes 5] [--seconds 10] [--width 320 --height 240]
@@ -22,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.recording.dataset import DatasetWriter, Feature, open_dataset  # noqa: E402
+from server.recording.dataset import DatasetWriter, Feature, open_dataset
 
 JOINTS = [f"joint_{i}" for i in range(6)]
 
@@ -40,7 +42,7 @@ def pct(xs: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(xs) * 1e3, q))
 
 
-def run(episodes: int, seconds: float, width: int, height: int, video: bool) -> None:
+def run(episodes: int, seconds: float, width: int, height: int, video: bool, paced: bool = False) -> None:
     fps = 50
     n = int(seconds * fps)
     rng = np.random.default_rng(0)
@@ -54,7 +56,10 @@ def run(episodes: int, seconds: float, width: int, height: int, video: bool) -> 
         with DatasetWriter.create(root, repo_id="local/bench", fps=fps, features=feats) as w:
             for e in range(episodes):
                 w.begin_episode(task="bench", metadata={"mode": "igbt"})
+                t_ep = time.perf_counter()
                 for i in range(n):
+                    if paced:  # frames arrive at the recorder's rate, as in a real session
+                        time.sleep(max(0.0, t_ep + i / fps - time.perf_counter()))
                     frame = {k: rng.standard_normal(6).astype(np.float32) for k, f in feats.items() if not f.is_video}
                     if video:
                         img = np.empty((height, width, 3), np.uint8)
@@ -74,11 +79,12 @@ def run(episodes: int, seconds: float, width: int, height: int, video: bool) -> 
         data_bytes = sum(p.stat().st_size for p in (root / "data").rglob("*.parquet"))
         video_bytes = sum(p.stat().st_size for p in (root / "videos").rglob("*.mp4")) if video else 0
         frames = ds.num_frames
-    label = f"{width}x{height} {codec}" if video else "numeric only"
+    label = (f"{width}x{height} {codec}" if video else "numeric only") + (", paced at 50 Hz" if paced else "")
     print(f"recording, {label}: {episodes} episodes x {n} frames, {len(feats)} features")
     print(f"  add_frame   median {pct(add_s, 50):.3f} ms  p99 {pct(add_s, 99):.3f} ms")
     print(f"  end_episode median {pct(end_s, 50):.1f} ms  p99 {pct(end_s, 99):.1f} ms")
-    print(f"  throughput  {frames / total_s:.0f} frames/s (wall, incl. end_episode; the recorder needs {fps})")
+    if not paced:
+        print(f"  throughput  {frames / total_s:.0f} frames/s (wall, incl. end_episode; the recorder needs {fps})")
     print(f"  on disk     {data_bytes / frames:.0f} B/frame numeric (Parquet)"
           + (f", {video_bytes / frames:.0f} B/frame video" if video else ""))
 
@@ -92,6 +98,7 @@ def main() -> int:
     a = ap.parse_args()
     run(a.episodes, a.seconds, a.width, a.height, video=False)
     run(a.episodes, a.seconds, a.width, a.height, video=True)
+    run(2, 5.0, a.width, a.height, video=True, paced=True)
     return 0
 
 

@@ -8,6 +8,8 @@ adding frames (sleeping) until it is killed (it gives up after 3000 frames).
 
 from __future__ import annotations
 
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -16,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.recording.dataset import DatasetWriter, Feature  # noqa: E402
+from server.recording.dataset import DatasetWriter, Feature
 
 JOINTS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]
 FPS = 50
@@ -68,6 +70,18 @@ def record(w: DatasetWriter, episode: int, n: int, video: bool = True, task: str
     for i in range(n):
         w.add_frame(frame(episode, i, video), timestamp_s=i / FPS)
     return w.end_episode(success=success, notes=f"episode {episode}")
+
+
+def kill_mid_episode(root: Path, video: bool) -> None:
+    """Run tests/recording_synth.py until it stages a third episode, then SIGKILL it."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), str(root), "--finished", "2"]
+    proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert proc.stdout.readline().strip() == "STAGING"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
 
 
 def main(argv: list[str]) -> int:

@@ -5,21 +5,17 @@ from __future__ import annotations
 import errno
 import json
 import os
-import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import recording_synth as synth
 
 from server.recording import dataset_cli
 from server.recording import lerobot_meta as lm
 from server.recording.dataset import DatasetError, DatasetWriter, Feature, open_dataset
-import recording_synth as synth
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def make(root: Path, episodes: int = 2, n: int = 100, video: bool = True) -> None:
@@ -158,26 +154,14 @@ def test_discard_leaves_nothing(tmp_path: Path) -> None:
 
 
 def test_second_writer_refused(two: Path) -> None:
-    with DatasetWriter.open(two, fps=50, features=synth.features()):
-        with pytest.raises(DatasetError, match="another process is writing"):
-            DatasetWriter.open(two, fps=50, features=synth.features())
-
-
-def kill_mid_episode(root: Path, video: bool) -> None:
-    """Run tests/recording_synth.py until it stages a third episode, then SIGKILL it."""
-    cmd = [sys.executable, str(REPO / "tests" / "recording_synth.py"), str(root), "--finished", "2"]
-    proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=REPO)
-    try:
-        assert proc.stdout.readline().strip() == "STAGING"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
+    with DatasetWriter.open(two, fps=50, features=synth.features()), \
+            pytest.raises(DatasetError, match="another process is writing"):
+        DatasetWriter.open(two, fps=50, features=synth.features())
 
 
 def test_sigkill_with_video_discards_partial(tmp_path: Path) -> None:
     root = tmp_path / "k"
-    kill_mid_episode(root, video=True)
+    synth.kill_mid_episode(root, video=True)
     assert (root / lm.PARTIAL_DIR).exists()
     assert open_dataset(root).num_episodes == 2  # loadable before any repair
     with DatasetWriter.open(root, fps=50, features=synth.features()) as w:
@@ -192,7 +176,7 @@ def test_sigkill_with_video_discards_partial(tmp_path: Path) -> None:
 
 def test_sigkill_numeric_only_recovers_partial(tmp_path: Path) -> None:
     root = tmp_path / "n"
-    kill_mid_episode(root, video=False)
+    synth.kill_mid_episode(root, video=False)
     with DatasetWriter.open(root, fps=50, features=synth.features(False)) as w:
         assert w.recovered.startswith("recovered the interrupted episode 2 (")
     ds = open_dataset(root)
@@ -296,7 +280,7 @@ def test_real_disk_full_on_tiny_tmpfs(tmp_path: Path) -> None:
     mnt = tmp_path / "tiny"
     mnt.mkdir()
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=70m", "tmpfs", str(mnt)],
-                      capture_output=True).returncode != 0:
+                      capture_output=True, check=False).returncode != 0:
         pytest.skip("cannot mount a tmpfs here (needs root); the injected-ENOSPC tests still run")
     try:
         root = mnt / "ds"

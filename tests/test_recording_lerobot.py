@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import recording_synth as synth
+
 from server.recording.dataset import DatasetWriter, open_dataset
-from test_recording_dataset import kill_mid_episode
 
 REPO = Path(__file__).resolve().parents[1]
 LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
@@ -29,7 +28,7 @@ def lerobot_load(root: Path) -> dict:
                     "`make lerobot-venv`, about 2 minutes)")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf-home")}
     proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "lerobot_load_check.py"), str(root)],
-                          capture_output=True, text=True, env=env, timeout=300, cwd=REPO)
+                          capture_output=True, text=True, env=env, timeout=300, cwd=REPO, check=False)
     assert proc.returncode == 0, f"LeRobot failed to load {root}:\n{proc.stderr[-4000:]}"
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -45,7 +44,7 @@ def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 
 
 def test_lerobot_counts_and_features(written: tuple[Path, dict]) -> None:
-    root, out = written
+    _, out = written
     assert (out["num_episodes"], out["num_frames"], out["len"], out["fps"]) == (2, 200, 200, 50)
     assert out["features"]["observation.state"] == {"dtype": "float32", "shape": [6], "names": synth.JOINTS}
     assert out["features"][synth.CAM]["shape"] == [48, 64, 3]
@@ -55,7 +54,7 @@ def test_lerobot_counts_and_features(written: tuple[Path, dict]) -> None:
 
 
 def test_lerobot_items_equal_written(written: tuple[Path, dict]) -> None:
-    root, out = written
+    _, out = written
     np.testing.assert_allclose(out["timestamps"], [i / 50 for e in range(2) for i in range(100)], atol=1e-6)
     for idx, item in out["items"].items():
         ep, i = divmod(int(idx), 100)
@@ -69,7 +68,7 @@ def test_lerobot_items_equal_written(written: tuple[Path, dict]) -> None:
 
 def test_lerobot_loads_after_sigkill(tmp_path: Path) -> None:
     root = tmp_path / "killed"
-    kill_mid_episode(root, video=True)
+    synth.kill_mid_episode(root, video=True)
     out = lerobot_load(root)  # before any repair: the partial episode is invisible
     assert (out["num_episodes"], out["num_frames"]) == (2, 200)
     with DatasetWriter.open(root, fps=synth.FPS, features=synth.features(True)) as w:

@@ -28,48 +28,23 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from server.recording import checks, staging
 from server.recording import episode_files as ef
 from server.recording import lerobot_meta as lm
-from server.recording import staging
 from server.recording import stats as st
 from server.recording.lerobot_meta import DatasetError, Feature
-from server.recording.reader import Dataset, open_dataset  # noqa: F401 - public API
+from server.recording.reader import Dataset, open_dataset
 from server.recording.video import VideoEncoder, pick_codec, video_info
 
-__all__ = ["DatasetWriter", "Feature", "DatasetError", "open_dataset", "Dataset"]
+__all__ = ["Dataset", "DatasetError", "DatasetWriter", "Feature", "open_dataset"]
 
 TIMESTAMP_TOLERANCE_S = 1e-4
-MIN_FREE_BYTES = 64 * 1024 * 1024
+CODEC_OF = {"av1": "libsvtav1", "h264": "libx264", "mpeg4": "mpeg4"}  # info.json codec -> encoder
 DEFAULT_EPISODE_S = 120.0
 
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def _probe_writable(root: Path) -> None:
-    """Create ``root`` and a file in it (as root, permission bits say nothing: try it)."""
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        probe = root / f"{lm.TMP_PREFIX}probe.{os.getpid()}"
-        probe.write_bytes(b"x")
-        probe.unlink()
-    except OSError as exc:
-        raise DatasetError(f"cannot write the dataset at {root} ({exc.strerror or exc}): choose a writable "
-                           "--dataset path (a directory you own on a disk with space)") from exc
-
-
-def _check_space(root: Path, features: Mapping[str, Feature], fps: int, expected_episode_s: float,
-                 what: str) -> None:
-    """Refuse when the disk has less than twice a generous estimate of one episode (or 64 MB)."""
-    per_frame = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in features.values() if not f.is_video)
-    per_frame += sum(f.shape[0] * f.shape[1] * 3 / 20 for f in features.values() if f.is_video)
-    need = max(MIN_FREE_BYTES, 2 * (per_frame + 64) * fps * expected_episode_s)
-    free = shutil.disk_usage(root).free
-    if free < need:
-        raise DatasetError(f"only {free / 1e6:.0f} MB free on the disk of {root} while {what}; an episode "
-                           f"of {expected_episode_s:.0f} s needs about {need / 1e6:.0f} MB: free space or "
-                           "choose another --dataset path")
 
 
 class DatasetWriter:
@@ -82,6 +57,9 @@ class DatasetWriter:
         self.features = features
         self.fps = int(info["fps"])
         self.video_keys = [k for k, f in features.items() if f.is_video]
+        if codec is None and self.video_keys:  # on append, keep the codec the dataset already uses
+            used = info["features"][self.video_keys[0]].get("info", {}).get("video.codec")
+            codec = CODEC_OF.get(used or "")
         self.codec = pick_codec(codec) if self.video_keys else ""
         self.expected_episode_s = float(expected_episode_s)
         self.recovered = ""
@@ -105,13 +83,14 @@ class DatasetWriter:
         root = Path(root)
         feats = {k: Feature(f.dtype, tuple(f.shape), list(f.names) if f.names else None) for k, f in features.items()}
         lm.validate_features(feats)
+        metadata = checks.json_metadata(metadata, "dataset")
         if int(fps) != fps or fps <= 0:
             raise DatasetError(f"fps {fps} is not a positive whole number: LeRobot datasets need one")
         if root.exists() and any(root.iterdir()):
             raise DatasetError(f"{root} exists and is not empty: append with `--append`/DatasetWriter.open, "
                                "or choose a new --dataset path")
-        _probe_writable(root)
-        _check_space(root, feats, int(fps), expected_episode_s, "creating the dataset")
+        checks.probe_writable(root)
+        checks.check_space(root, feats, int(fps), expected_episode_s, "creating the dataset")
         info = {
             "codebase_version": lm.CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": 0, "total_frames": 0, "total_tasks": 0,
@@ -149,8 +128,8 @@ class DatasetWriter:
             raise DatasetError(f"cannot append to {root}: its features differ from the recorder's:\n  "
                                + "\n  ".join(diffs) + "\nrecord to a new --dataset path, or change the rig/"
                                "recording config back")
-        _probe_writable(root)
-        _check_space(root, feats, int(fps), expected_episode_s, "opening the dataset")
+        checks.probe_writable(root)
+        checks.check_space(root, feats, int(fps), expected_episode_s, "opening the dataset")
         w = cls(root, info, feats, codec=codec, expected_episode_s=expected_episode_s)
         try:
             with lm.disk_errors("opening the dataset", root):
@@ -228,7 +207,7 @@ class DatasetWriter:
 
     # ------------------------------------------------------------ space
     def _check_space(self, what: str) -> None:
-        _check_space(self.root, self.features, self.fps, self.expected_episode_s, what)
+        checks.check_space(self.root, self.features, self.fps, self.expected_episode_s, what)
 
     # ------------------------------------------------------------ episodes
     @property
@@ -245,6 +224,7 @@ class DatasetWriter:
             raise DatasetError("an episode is already in progress: end_episode() or discard_episode() first")
         if not task:
             raise DatasetError("an episode needs a task text (--task 'push the block')")
+        metadata = checks.json_metadata(metadata, "episode")
         self._check_space("starting an episode")
         index = len(self._rows)
         header = {"episode_index": index, "task": task, "metadata": dict(metadata or {}),
@@ -282,7 +262,7 @@ class DatasetWriter:
             raise DatasetError(f"frame {i} keys differ from the features: missing {sorted(missing)}, "
                                f"unknown {sorted(extra)}")
         values: dict[str, np.ndarray] = {}
-        for k, a in ep["cols"].items():
+        for k in ep["cols"]:
             v = np.asarray(frame[k], dtype=self.features[k].dtype).reshape(-1)
             if v.shape != tuple(self.features[k].shape):
                 raise DatasetError(f"frame {i}: {k} has shape {v.shape}, the feature says {self.features[k].shape}")

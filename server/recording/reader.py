@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from server.recording import lerobot_meta as lm
@@ -106,7 +107,7 @@ class Dataset:
         ep = self._episode(episode_index)
         path = self.root / lm.DATA_PATH.format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])
         table = pq.read_table(path)
-        table = table.filter(pa.compute.equal(table.column("episode_index"), episode_index))
+        table = table.filter(pc.equal(table.column("episode_index"), episode_index))
         return {name: _column_to_numpy(table.column(name)) for name in table.column_names}
 
     def video_path(self, episode_index: int, key: str) -> Path:
