@@ -39,4 +39,4 @@ fi
     "av>=15.0.0,<16.0.0" "packaging>=24.2,<26.0" pandas pyarrow "$TORCHCODEC"
 HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
     "from torchcodec.decoders import VideoDecoder; from lerobot.datasets.lerobot_dataset import LeRobotDataset"
-echo "$VENV ready: lerobot 0.4.4 loads datasets offline"
+echo "$VENV ready: lerobot 0.4.4 loads datasets offline (pip's resolver complaints above, that lerobot pins other torch/torchvision/torchcodec versions and packages left out, are expected)"

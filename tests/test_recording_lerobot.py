@@ -77,3 +77,18 @@ def test_lerobot_loads_after_sigkill(tmp_path: Path) -> None:
     out = lerobot_load(root)
     assert (out["num_episodes"], out["num_frames"]) == (3, 220)
     assert open_dataset(root).num_frames == 220
+
+
+def test_lerobot_loads_recovered_numeric_only(tmp_path: Path) -> None:
+    root = tmp_path / "numeric"
+    synth.kill_mid_episode(root, video=False)
+    with DatasetWriter.open(root, fps=synth.FPS, features=synth.features(False)) as w:
+        assert w.recovered.startswith("recovered")
+    ours = open_dataset(root)
+    out = lerobot_load(root)
+    assert out["num_episodes"] == 3 and out["video_keys"] == []
+    assert out["num_frames"] == ours.num_frames == 200 + ours.episodes[2]["length"]
+    last = out["items"][str(out["num_frames"] - 1)]
+    assert (last["episode_index"], last["task"]) == (2, "interrupted")
+    np.testing.assert_allclose(last["numeric"]["observation.state"],
+                               synth.numeric(2, last["frame_index"])["observation.state"], rtol=1e-6)

@@ -48,7 +48,11 @@ def _now() -> str:
 
 
 class DatasetWriter:
-    """Appends episodes to one dataset; one writer per dataset at a time (a lock file says so)."""
+    """Appends episodes to one dataset; one writer per dataset at a time (a lock file says so).
+
+    Not thread-safe: call it from one thread (the recorder's). Video encoding runs in a thread of
+    its own per camera behind a bounded queue.
+    """
 
     def __init__(self, root: Path, info: dict[str, Any], features: dict[str, Feature], *,
                  codec: str | None, expected_episode_s: float) -> None:
