@@ -236,6 +236,56 @@ class SimWorldState(_Message):
     sim_time_s: float
 
 
+RecorderAction = Literal["record", "next", "stop", "discard", "mark_failed", "quit"]
+RecorderPhase = Literal["idle", "recording", "resetting", "saving", "done", "error"]
+
+
+class RecorderControl(_Message):
+    """``igbt/<rig>/recorder/control`` put: the UI's (or a script's) recording buttons.
+
+    record: start an episode now (also ends a reset period early); next: save the episode in
+    progress and go on (to the reset period); stop: save the episode in progress and stay
+    idle; discard: drop the episode in progress (redo); mark_failed: the episode in progress
+    will be saved with success = false; quit: stop and end the recording session.
+    """
+
+    action: RecorderAction
+    notes: str = ""
+    """Operator notes stored with the episode in progress (empty: keep them)."""
+
+
+class RecorderStatus(_Message):
+    """``igbt/<rig>/recorder/status``: the recorder's state, about 5 Hz and on every change."""
+
+    rig: str
+    dataset: str
+    """Dataset folder on the recorder's machine."""
+    task: str
+    phase: RecorderPhase
+    episode_index: int
+    """Index of the episode in progress or next to record."""
+    episodes_saved: int
+    """Episodes saved in this session."""
+    episodes_total: int
+    """Episodes in the dataset (including earlier sessions)."""
+    episodes_target: int
+    """Episodes this session means to record (0: until stopped)."""
+    elapsed_s: float
+    """Time in the current phase."""
+    phase_time_s: float
+    """Length of the current phase when it ends by itself (episode or reset time; 0: no limit)."""
+    frames: int
+    """Frames in the episode in progress."""
+    fps: float
+    """Dataset frame rate."""
+    success: bool = True
+    """Of the episode in progress: false after mark_failed."""
+    stale_frames: int = 0
+    """Frames of the episode in progress sampled while an arm's state was older than stale_ms."""
+    message: str = ""
+    """Last event or error, for the banner."""
+
+
 M = TypeVar("M", bound=_Message)
 
 

@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("agents.calibration_cli", "record joint offsets and directions of an arm"),
     "scan": ("agents.dynamixel.scan_cli", "list the motors on a Dynamixel bus"),
     "doctor": ("agents.dynamixel.doctor_cli", "check a serial port and its motors, print fixes"),
+    "record": ("server.recording.record_cli", "record demonstrations into a LeRobot dataset"),
     "dataset": ("server.recording.dataset_cli", "inspect a recorded LeRobot dataset (info)"),
 }
 

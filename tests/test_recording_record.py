@@ -1,0 +1,203 @@
+"""`igbt record` on the emulated XM430 pair: real router, coordinator, agents and emulators, real
+Zenoh, the recorder as a real `igbt record` process with a synthetic camera; a scripted operator
+pushes the leader. The datasets it writes are checked frame by frame, loaded by LeRobot itself,
+survive a SIGKILL mid-episode, and the UI's recording actions (over Zenoh) drive it."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+from rig_runner import RigRun, free_tcp_port
+from test_recording_lerobot import lerobot_load
+
+from agents import messages as wire
+from server.launcher import wait_for
+from server.recording.dataset import DatasetWriter, open_dataset
+from server.recording.features import rig_layout
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+FPS = 50
+pytestmark = pytest.mark.slow
+
+
+def _config(tmp: Path) -> Path:
+    raw = msgspec.toml.decode((CONFIGS / "xm430_pair.toml").read_bytes())
+    raw["cameras"] = {"scene": {"kind": "synthetic", "width_px": 64, "height_px": 48, "fps": 25.0}}
+    raw.setdefault("coordinator", {})["stale_ms"] = 300.0   # a loaded 2-core test machine
+    for arm in raw["arms"].values():
+        arm["deadman_ms"] = 300.0
+    path = tmp / "xm430_pair.toml"
+    path.write_bytes(msgspec.toml.encode(raw))
+    (tmp / "urdf").symlink_to(CONFIGS / "urdf")
+    return path
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rec")
+    with RigRun(_config(tmp), f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as run:
+        stop = threading.Event()
+
+        def operator():  # a slow push back and forth on the leader (period 2 s)
+            t0 = time.monotonic()
+            while not stop.is_set():
+                run.observer.push("leader", [0.10 * math.sin(math.pi * (time.monotonic() - t0))])
+                time.sleep(0.02)
+
+        t = threading.Thread(target=operator, daemon=True)
+        t.start()
+        yield run
+        stop.set()
+        t.join(2)
+
+
+def _record(run: RigRun, dataset: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "record", "--config", run.config_path, "--dataset", str(dataset),
+         "--task", "push the link", "--no-keyboard", "--connect", run.endpoint, *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+class StatusWatch:
+    """The recorder's RecorderStatus messages, newest kept."""
+
+    def __init__(self, run: RigRun) -> None:
+        self.latest: wire.RecorderStatus | None = None
+        dec = wire.WireDecoder(wire.RecorderStatus)
+
+        def on(s):
+            m = dec.try_decode(s.payload.to_bytes())
+            if m is not None:
+                self.latest = m
+        self.sub = run.observer.session.declare_subscriber(wire.key(run.rig.name, "recorder", "status"), on)
+        self.run, self.seq = run, 0
+
+    def act(self, action: str, notes: str = "") -> None:
+        self.seq += 1
+        self.run.observer.session.put(wire.key(self.run.rig.name, "recorder", "control"), wire.encode(
+            wire.RecorderControl(seq=self.seq, stamp_ns=time.time_ns(), action=action, notes=notes)))
+
+    def wait(self, pred, timeout_s: float = 20.0) -> wire.RecorderStatus:
+        assert wait_for(lambda: self.latest is not None and pred(self.latest), timeout_s), \
+            f"recorder status never matched: {self.latest}"
+        return self.latest
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+def test_recorded_episodes_hold_the_frames_timestamps_names_and_statistics(rig, tmp_path):
+    root = tmp_path / "ds"
+    proc = _record(rig, root, "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5")
+    out, _ = proc.communicate(timeout=90)
+    assert proc.returncode == 0, out
+    ds = open_dataset(root)
+    assert ds.num_episodes == 2 and ds.fps == FPS
+    layout = rig_layout(rig.rig)
+    assert set(ds.features) == set(layout.features)
+    assert ds.features["observation.state"].names == rig.rig.arm("follower").joint_names
+    for ep in range(2):
+        fr = ds.frames(ep)
+        n = len(fr["timestamp"])
+        fr = {k: (v.reshape(n, -1) if k in layout.features else v) for k, v in fr.items()}
+        assert 95 <= n <= 115, f"episode {ep}: {n} frames for 2 s at {FPS} fps"
+        np.testing.assert_allclose(fr["timestamp"], np.arange(n) / FPS, atol=1e-6)
+        assert fr["frame_index"].tolist() == list(range(n))
+        for key, f in layout.features.items():
+            if not f.is_video:
+                assert fr[key].shape == (n, f.shape[0]), key
+        leader, action = fr["observation.leader.state"][:, 0], fr["action"][:, 0]
+        assert np.ptp(leader) > 0.05, "the pushed leader did not move in the recording"
+        # The follower's commanded position is the leader's (beta = 1), a tick or two behind.
+        assert np.median(np.abs(action - leader)) < 0.05
+        assert np.all(fr["observation.mode"][:, 0] == 2)          # IGBT
+        assert np.all(np.isfinite(fr["observation.gate"]))
+        frames = list(ds.video_frames(ep, "observation.images.scene"))
+        assert len(frames) == n and frames[0][1].shape == (48, 64, 3)
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    allq = np.concatenate([ds.frames(e)["observation.state"].reshape(-1, 1) for e in range(2)])
+    np.testing.assert_allclose(stats["observation.state"]["mean"], allq.mean(axis=0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(stats["observation.state"]["max"], allq.max(axis=0), rtol=1e-5, atol=1e-6)
+    meta = ds.episodes[0]
+    assert meta["length"] == len(ds.frames(0)["timestamp"])
+    seen = lerobot_load(root)
+    assert seen["num_episodes"] == 2 and seen["num_frames"] == ds.num_frames
+
+
+def test_a_sigkill_mid_episode_leaves_every_finished_episode_loadable(rig, tmp_path):
+    root = tmp_path / "ds"
+    watch = StatusWatch(rig)
+    proc = _record(rig, root, "--episode-time", "1.5", "--reset-time", "0.3")
+    try:
+        watch.wait(lambda s: s.episodes_saved >= 1 and s.phase == "recording" and s.frames > 20, 60)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    saved = open_dataset(root).num_episodes
+    assert saved >= 1
+    with DatasetWriter.open(root, fps=FPS, features=rig_layout(rig.rig).features) as w:
+        assert w.num_episodes == saved
+        assert "discard" in w.recovered or "recover" in w.recovered, w.recovered
+    assert lerobot_load(root)["num_episodes"] == saved
+
+
+def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):
+    root = tmp_path / "ds"
+    watch = StatusWatch(rig)
+    proc = _record(rig, root, "--start-idle", "--episode-time", "0", "--reset-time", "30")
+    try:
+        watch.wait(lambda s: s.phase == "idle")
+        watch.act("record")
+        watch.wait(lambda s: s.phase == "recording" and s.frames > 10)
+        watch.act("mark_failed", notes="slipped")
+        watch.wait(lambda s: not s.success)
+        watch.act("next")
+        watch.wait(lambda s: s.episodes_saved == 1 and s.phase == "resetting")
+        watch.act("record")                      # cut the reset short
+        watch.wait(lambda s: s.phase == "recording" and s.frames > 5)
+        watch.act("discard")
+        watch.wait(lambda s: s.phase == "resetting" and "discarded" in s.message)
+        watch.act("record")
+        watch.wait(lambda s: s.phase == "recording" and s.frames > 5)
+        watch.act("quit")
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    ds = open_dataset(root)
+    assert ds.num_episodes == 2
+    eps = ds.episodes
+    assert [bool(e["success"]) for e in eps] == [False, True], eps
+    assert "slipped" in eps[0]["notes"]
+    assert eps[0]["metadata"]["mode"] == "igbt" and eps[0]["metadata"]["fps"] == FPS
+
+
+def test_appending_with_other_features_is_refused_naming_them(rig, tmp_path):
+    root = tmp_path / "ds"
+    layout = rig_layout(rig.rig)
+    other = {k: v for k, v in layout.features.items() if k != "observation.images.scene"}
+    DatasetWriter.create(root, repo_id="local/x", fps=FPS, features=other).close()
+    proc = _record(rig, root, "--episodes", "1", "--episode-time", "1")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert "observation.images.scene" in out and "cannot append" in out, out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-v"]))
