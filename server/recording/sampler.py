@@ -36,7 +36,7 @@ class EpisodeClock:
 
     def due(self, now_s: float) -> int:
         """Frames due by ``now_s`` (the slot at now included)."""
-        return max(0, int((now_s - self.t0_s) * self.fps) + 1 - self.next_k)
+        return max(0, int((now_s - self.t0_s) * self.fps + 1e-6) + 1 - self.next_k)
 
 
 class FrameSampler:
