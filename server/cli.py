@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "doctor": ("agents.dynamixel.doctor_cli", "check a serial port and its motors, print fixes"),
     "record": ("server.recording.record_cli", "record demonstrations into a LeRobot dataset"),
     "dataset": ("server.recording.dataset_cli", "inspect a recorded LeRobot dataset (info)"),
+    "replay": ("server.recording.replay_cli", "replay a recorded episode in the browser (and on the follower)"),
 }
 
 

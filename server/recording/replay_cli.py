@@ -1,0 +1,115 @@
+"""Replay a recorded episode in the browser and, with --drive, on the follower.
+
+The page (default http://127.0.0.1:8081) shows both arms in 3D posed from the recorded
+positions (the follower's ghost at the recorded action), the currents and the IGBT gate of one
+joint around the current time, the camera frames, a time slider, play / pause and speed.
+
+With --drive the recorded actions go to the follower's agent over Zenoh at the dataset's fps
+(the agent's clamps, max step, engage ramp and deadman apply). Stop the coordinator first; keep
+the router and the follower's agent (and on emulated rigs its emulated bus) running. A real
+(non-emulated) follower is only driven with --real.
+
+Examples:
+  igbt replay --dataset data/push --episode 0
+  igbt replay --dataset data/push --episode 2 --drive --speed 0.5 --router tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+import msgspec
+
+from agents.signals import install_stop_handlers, restore_handlers
+from agents.zenoh_session import merged, open_session
+from server.recording.reader import open_dataset
+from server.recording.replay_drive import DriveOptions, FollowerDrive
+from server.recording.replay_model import describe, load_episode
+from server.recording.replay_ui import ReplayApp, ReplayOptions
+
+
+class ReplayConfig(msgspec.Struct, frozen=True, kw_only=True):
+    dataset: str
+    episode: int = 0
+    config: str | None = None
+    """The rig config; default: the one the dataset's meta/igbt.json names."""
+    host: str = "127.0.0.1"
+    port: int = 8081
+    ui: bool = True
+    drive: bool = False
+    real: bool = False
+    speed: float = 1.0
+    router: tuple[str, ...] = ()
+    """Zenoh endpoints to connect to (added to the rig's [zenoh] table)."""
+    keep_open: bool = True
+    """After a drive, keep the page up until Ctrl+C."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", required=True, metavar="PATH", help="the dataset's folder")
+    p.add_argument("--episode", type=int, default=0, metavar="N", help="episode index (default 0)")
+    p.add_argument("--config", metavar="RIG.toml", help="rig config (default: the one the dataset was recorded with)")
+    p.add_argument("--host", default="127.0.0.1", help="address the page listens on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8081, help="port of the page (default 8081)")
+    p.add_argument("--no-ui", action="store_true", help="no page (with --drive: drive only)")
+    p.add_argument("--drive", action="store_true", help="drive the follower along the recorded actions")
+    p.add_argument("--real", action="store_true", help="allow --drive on a real (non-emulated) follower")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1.0)")
+    p.add_argument("--router", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])")
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(ReplayConfig(dataset=args.dataset, episode=args.episode, config=args.config, host=args.host,
+                             port=args.port, ui=not args.no_ui, drive=args.drive, real=args.real,
+                             speed=args.speed, router=tuple(args.router), keep_open=not args.no_ui))
+
+
+def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> int:
+    stop = stop or threading.Event()
+    dataset = open_dataset(cfg.dataset)
+    model, cameras = load_episode(dataset, cfg.episode, cfg.config)
+    d = describe(model)
+    log(f"[replay] {cfg.dataset} episode {d['episode']}: {d['task']!r}, {d['frames']} frames at {d['fps']} fps "
+        f"({d['duration_s']} s), mode {d['mode']}, success {d['success']}, rig {d['rig']}")
+    if not cfg.ui and not cfg.drive:
+        log("[replay] nothing to do: --no-ui without --drive")
+        return 0
+    previous = install_stop_handlers(stop)
+    session = drive = app = None
+    try:
+        if cfg.drive:
+            session = open_session(merged(model.rig.zenoh, connect=cfg.router))
+            drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real), log=log)
+            for note in drive.preflight():
+                log(f"[replay] {note}")
+        if cfg.ui:
+            for cam in cameras:
+                cam.start()
+            app = ReplayApp(model, cameras, ReplayOptions(host=cfg.host, port=cfg.port, speed=cfg.speed),
+                            clock=(lambda: drive.t_s) if drive is not None else None)
+            log(f"[replay] page at {app.url}")
+        if drive is not None:
+            log(f"[replay] driving {', '.join(drive.followers)} at {cfg.speed:g}x; Ctrl+C stops (the agents then hold)")
+            res = drive.run(stop)
+            for note in res.notes:
+                log(f"[replay] {note}")
+            end = f"stopped early: {res.stopped_early}" if res.stopped_early else "episode done"
+            log(f"[replay] drive {end}: {res.frames} frames in {res.duration_s:.1f} s; the followers hold "
+                "where they are (deadman)")
+            if res.stopped_early and res.stopped_early != "stopped":
+                if app is None or not cfg.keep_open:
+                    return 1
+        if app is not None and cfg.keep_open and not stop.is_set():
+            log("[replay] Ctrl+C quits")
+            stop.wait()
+        return 0
+    finally:
+        if app is not None:
+            app.close()
+        if drive is not None:
+            drive.close()
+        if session is not None:
+            session.close()
+        restore_handlers(previous)

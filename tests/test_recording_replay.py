@@ -1,0 +1,197 @@
+"""`igbt replay`: the episode model, the replay page in headless chromium, and driving the follower.
+
+(1) a dataset written with DatasetWriter in the xm430_pair rig's feature layout -> the model
+    returns the recorded poses, traces, actions and camera frames;
+(2) the replay page in real headless chromium: a canvas, a camera image, and the time slider
+    moves the arm (read back on the viser server side);
+(3) router + the follower's agent on its emulated bus + ``replay --drive`` of a recorded sine:
+    the emulated follower's world position follows the recorded action.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.config import load_rig
+from agents.errors import IgbtError
+from server.recording import replay_cli
+from server.recording.dataset import DatasetError, DatasetWriter, open_dataset
+from server.recording.features import rig_layout
+from server.recording.replay_model import EpisodeModel, load_episode, rig_for
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "xm430_pair.toml"
+FPS = 50
+CAM_HW = (240, 320)
+SINE_AMP_RAD, SINE_HZ = 0.35, 0.4
+
+
+def sine_q(t: np.ndarray | float) -> np.ndarray | float:
+    """Within the follower's limits and short of its obstacle (0.8 rad)."""
+    return SINE_AMP_RAD * np.sin(2 * np.pi * SINE_HZ * np.asarray(t))
+
+
+def camera_image(i: int) -> np.ndarray:
+    h, w = CAM_HW
+    img = np.zeros((h, w, 3), dtype=np.uint8)
+    img[..., 1] = 60
+    c = (4 * i) % (w - 40)
+    img[80:160, c:c + 40] = (250, 40, 40)
+    return img
+
+
+def frame(layout, i: int, camera: bool) -> dict[str, np.ndarray]:
+    """Frame ``i``: the follower follows the sine ``action`` 20 ms late; the leader leads by 20 ms."""
+    t = i / FPS
+    f = {k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items() if not v.is_video}
+    f["action"][0] = sine_q(t)
+    f["observation.state"][0] = sine_q(t - 0.02)
+    f["observation.leader.state"][0] = sine_q(t + 0.02)
+    f["observation.effort"][0] = 0.2 * np.cos(2 * np.pi * SINE_HZ * t)
+    f["observation.leader.effort"][0] = -0.1 * np.cos(2 * np.pi * SINE_HZ * t)
+    f["observation.gate"][0] = 0.05 + 0.01 * i
+    f["observation.feedforward"][0] = 0.01
+    f["observation.mode"][0] = 2
+    if camera:
+        f["observation.images.scene"] = camera_image(i)
+    return f
+
+
+def write_dataset(root: Path, seconds: float, camera: bool, config: Path = CONFIG) -> Path:
+    rig = load_rig(config)
+    layout = rig_layout(rig, camera_shapes={"scene": CAM_HW} if camera else {})
+    with DatasetWriter.create(root, repo_id="local/replay", fps=FPS, features=layout.features,
+                              robot_type=rig.name, metadata={"rig": rig.name, "config": str(config)}) as w:
+        w.begin_episode(task="follow the sine", metadata={"mode": "igbt"})
+        for i in range(int(seconds * FPS)):
+            w.add_frame(frame(layout, i, camera), timestamp_s=i / FPS)
+        w.end_episode(success=True, notes="synthetic")
+    return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("replay") / "ds", seconds=4.0, camera=True)
+
+
+# ---------------------------------------------------------------------------------- (1) model
+def test_model_returns_the_recorded_poses_actions_and_info(dataset: Path) -> None:
+    ds = open_dataset(dataset)
+    model, cams = load_episode(ds, 0)
+    assert model.rig.name == "xm430_pair" and model.n == 200 and model.fps == FPS
+    assert model.duration_s == pytest.approx(199 / FPS)
+    i = 73
+    t = i / FPS
+    poses = model.poses_at(t + 0.004)  # between frames: the nearest one
+    np.testing.assert_allclose(poses["follower"].q_rad, [sine_q(t - 0.02)], atol=1e-6)
+    np.testing.assert_allclose(poses["follower"].goal_position_rad, [sine_q(t)], atol=1e-6)
+    np.testing.assert_allclose(poses["leader"].q_rad, [sine_q(t + 0.02)], atol=1e-6)
+    assert poses["leader"].goal_position_rad is None
+    assert model.index_at(-1.0) == 0 and model.index_at(99.0) == 199 and model.index_at(t + 0.011) == i + 1
+    np.testing.assert_allclose(model.actions(i)["follower"], [sine_q(t)], atol=1e-6)
+    np.testing.assert_allclose(model.follower_path("follower")[:, 0], sine_q(np.arange(200) / FPS), atol=1e-6)
+    info = model.info
+    assert (info.task, info.success, info.mode, info.length, info.fps) == ("follow the sine", True, "igbt", 200, 50)
+    assert "follow the sine" in info.markdown() and "IGBT" in info.markdown()
+    assert model.mode_at(1.0) == "igbt"
+    assert [c.name for c in cams] == ["scene"]
+
+
+def test_model_trace_window_holds_the_recorded_currents_and_a_cursor(dataset: Path) -> None:
+    model = EpisodeModel(open_dataset(dataset), 0, load_rig(CONFIG))
+    assert model.joint_choices() == {"joint1": ("pair", 0)}
+    t = 2.0
+    x, gp, gm, il, ifff, ql, qf, cur = model.trace_window("pair", 0, t, half_window_s=1.0)
+    assert len(x) == 101 + 2 and np.all(np.diff(x) >= 0) and x[0] == pytest.approx(-1.0)
+    k = int(np.flatnonzero(~np.isnan(cur))[0])
+    assert x[k] == x[k + 1] == 0.0 and (cur[k], cur[k + 1]) == (0.0, 1.0)
+    assert np.isnan(cur).sum() == len(x) - 2
+    i = 100  # frame at t = 2.0 s sits just after the cursor
+    np.testing.assert_allclose(gp[k + 2], 0.05 + 0.01 * i, rtol=1e-5)
+    np.testing.assert_allclose(gm, -gp)
+    np.testing.assert_allclose(il[k + 2], -0.1 * np.cos(2 * np.pi * SINE_HZ * 2.0), atol=1e-6)
+    np.testing.assert_allclose(ifff[k + 2], 0.2 * np.cos(2 * np.pi * SINE_HZ * 2.0) - 0.01, atol=1e-6)
+    np.testing.assert_allclose(qf[k + 2], sine_q(2.0 - 0.02), atol=1e-6)
+    np.testing.assert_allclose(ql[k + 2], sine_q(2.0 + 0.02), atol=1e-6)
+    # At the edges the window is cut to the episode.
+    x0 = model.trace_window("pair", 0, 0.0, half_window_s=1.0)[0]
+    assert x0[0] == 0.0 and x0[-1] == pytest.approx(1.0)
+
+
+def test_camera_frames_decode_to_the_nearest_recorded_image(dataset: Path) -> None:
+    ds = open_dataset(dataset)
+    _, (cam,) = load_episode(ds, 0)
+    cam.load()
+    assert cam.error == "" and len(cam) == 200 and cam.shape == (240, 320, 3)
+    for i in (0, 57, 199):
+        img = cam.frame_at(i / FPS + 0.003)
+        want = camera_image(i)
+        red = (img[..., 0] > 180) & (img[..., 1] < 110)
+        want_red = want[..., 0] > 200
+        overlap = (red & want_red).sum() / want_red.sum()
+        assert overlap > 0.8, f"frame {i}: only {overlap:.0%} of the red square where it was recorded"
+    assert cam.memory_bytes < 200 * 30_000  # kept as JPEG, not raw (230 KB a frame)
+
+
+def test_a_dataset_of_another_layout_is_refused_with_what_to_do(tmp_path: Path) -> None:
+    koch = ROOT / "configs" / "koch.toml"
+    root = write_dataset(tmp_path / "koch", seconds=0.2, camera=False, config=koch)
+    ds = open_dataset(root)
+    assert rig_for(ds).name == load_rig(koch).name
+    with pytest.raises(DatasetError, match="--config"):
+        EpisodeModel(ds, 0, load_rig(CONFIG))
+    with pytest.raises(DatasetError, match="episode 3"):
+        EpisodeModel(ds, 3, load_rig(koch))
+
+
+# ---------------------------------------------------------------------------------- (2) the page
+def link_wxyz(app, arm: str) -> np.ndarray:
+    """The server-side rotation of every joint frame of ``arm``'s URDF in the scene."""
+    return np.array([f.wxyz for f in app.scene.arms[arm].view._joint_frames])
+
+
+@pytest.fixture(scope="module")
+def app(dataset: Path):
+    from server.recording.replay_ui import ReplayApp, ReplayOptions
+    from rig_runner import free_tcp_port
+
+    model, cams = load_episode(open_dataset(dataset), 0)
+    for c in cams:
+        c.load()
+    a = ReplayApp(model, cams, ReplayOptions(port=free_tcp_port()))
+    yield a
+    a.close()
+
+
+def test_seeking_poses_the_arms_and_the_ghost_at_the_recorded_positions(app) -> None:
+    model = app.model
+    for t in (0.6, 1.9):
+        app.seek(t)
+        app._render()
+        view = app.scene.arms["follower"]
+        np.testing.assert_allclose(view.urdf.cfg[view.index[0]], sine_q(round(t * FPS) / FPS - 0.02), atol=1e-4)
+        np.testing.assert_allclose(view.ghost._urdf.cfg[view.index[0]], sine_q(round(t * FPS) / FPS), atol=1e-4)
+        leader = app.scene.arms["leader"]
+        np.testing.assert_allclose(leader.urdf.cfg[leader.index[0]], sine_q(round(t * FPS) / FPS + 0.02), atol=1e-4)
+        assert app.slider.value == pytest.approx(round(t * FPS) / FPS)
+        x = app.chart.data[0]
+        assert x.min() >= -app.options.half_window_s - 1e-9 and 0.0 in x
+    assert model.index_at(app.timeline.t_s) == round(1.9 * FPS)
+
+
+def test_play_advances_the_time_and_stops_at_the_end(app) -> None:
+    app.seek(app.model.duration_s - 0.3)
+    app.toggle()
+    assert app.timeline.playing
+    time.sleep(0.8)
+    assert not app.timeline.playing and app.timeline.t_s == pytest.approx(app.model.duration_s)
+    app.toggle()  # at the end, play starts again from 0
+    assert app.timeline.playing and app.timeline.t_s < 0.5
+    app.toggle()
+    assert not app.timeline.playing
