@@ -43,10 +43,13 @@ class DemoConfig(msgspec.Struct, frozen=True, kw_only=True):
     ui: bool = True
     """Serve the browser UI (``igbt ui``) on 127.0.0.1:``ui_port``."""
     ui_port: int = 8080
+    record: str | None = None
+    """A dataset folder: also run `igbt record` on it, controlled from the UI's recording panel."""
+    task: str = "teleoperation demo"
 
 
 def start_rig(launcher: Launcher, config_path: str, listen: str, mode: str | None, link_dir: str,
-              ui_port: int | None = None) -> dict:
+              ui_port: int | None = None, record: str | None = None, task: str = "") -> dict:
     """Start the coordinator, one emulated bus and one agent per arm, then the UI (unless
     ``ui_port`` is None); return what runs where."""
     rig = load_rig(config_path)
@@ -69,6 +72,11 @@ def start_rig(launcher: Launcher, config_path: str, listen: str, mode: str | Non
         launcher.start("agent", arm, ["agent", "--config", config_path, "--arm", arm, "--port", links[arm],
                                       "--connect", listen], lambda line: "agent of rig" in line)
         where[arm] = f"agent of {arm} ({rig.arm(arm).rate_hz:g} Hz) on {links[arm]}"
+    if record is not None:
+        launcher.start("record", "record", ["record", "--config", config_path, "--dataset", record, "--task", task,
+                                            "--start-idle", "--no-keyboard", "--connect", listen],
+                       lambda line: line.startswith("[record]") and "episodes so far" in line)
+        where["record"] = f"recorder into {record} (Record / Stop in the UI)"
     if ui_port is not None:
         launcher.start("ui", "ui", ["ui", "--config", config_path, "--port", str(ui_port), "--connect", listen],
                        lambda line: line.startswith("[ui] serving"))
@@ -132,7 +140,7 @@ def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
     try:
         with tempfile.TemporaryDirectory(prefix="igbt-demo-") as link_dir:
             where = start_rig(launcher, config_path, config.listen, config.mode, link_dir,
-                              config.ui_port if config.ui else None)
+                              config.ui_port if config.ui else None, config.record, config.task)
             print(f"\nigbt demo: rig {rig.name!r} on emulated buses, Zenoh on {config.listen}")
             for name, what in where.items():
                 print(f"  {name:>12}: {what}")
@@ -171,9 +179,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, dest="duration_s", metavar="S", help="stop after S seconds")
     p.add_argument("--no-ui", action="store_false", dest="ui", help="do not start the browser UI")
     p.add_argument("--ui-port", type=int, default=d.ui_port, help=f"port of the browser UI (default {d.ui_port})")
+    p.add_argument("--record", metavar="DATASET", help="also record demonstrations into DATASET (UI: Record / Stop)")
+    p.add_argument("--task", default=d.task, help="task text of the recorded episodes")
 
 
 def run(args: argparse.Namespace) -> int:
     return main(DemoConfig(rig=args.rig, config=args.config, listen=args.listen, mode=args.mode,
                            push_n_m=args.push_n_m, duration_s=args.duration_s, ui=args.ui,
-                           ui_port=args.ui_port))
+                           ui_port=args.ui_port, record=args.record, task=args.task))

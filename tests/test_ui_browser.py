@@ -47,9 +47,11 @@ def demo(tmp_path_factory):
     zenoh_port, ui_port = free_tcp_port(), free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     config = lenient_config(CONFIG, tmp_path_factory.mktemp("rig"), rate_hz=250.0)
+    dataset = tmp_path_factory.mktemp("rec") / "ds"
     observer = child = None
     for attempt in (1, 2, 3):  # a loaded shared machine can fault an emulated bus at start-up
-        child = start_demo(config, endpoint, "--ui-port", str(ui_port))
+        child = start_demo(config, endpoint, "--ui-port", str(ui_port), "--record", str(dataset),
+                           "--task", "browser test")
         try:
             observer = Observer(load_rig(config), endpoint)
         except Exception:
@@ -67,7 +69,7 @@ def demo(tmp_path_factory):
     else:
         raise AssertionError("igbt demo never came up with states and a status")
     try:
-        yield {"url": f"http://127.0.0.1:{ui_port}", "observer": observer, "child": child}
+        yield {"url": f"http://127.0.0.1:{ui_port}", "observer": observer, "child": child, "dataset": dataset}
     finally:
         if observer is not None:
             observer.close()
@@ -159,3 +161,21 @@ def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
     html = page.content()
     i = html.find("alive")
     assert ok, f"status does not show all of {names}: ...{html[max(0, i - 300):i + 900]}"
+
+
+def test_the_recording_panel_records_and_saves_an_episode(page, demo):
+    """`igbt demo --record DS` runs a recorder; the panel's Record and Save buttons drive it."""
+    from server.recording.dataset import open_dataset
+
+    alive(demo)
+    assert wait_for(lambda: "IDLE" in page.content(), 20), "the recording banner does not show the recorder"
+    page.get_by_role("button", name="Record", exact=True).click()
+    assert wait_for(lambda: "RECORDING" in page.content() and "REC" in page.title() + page.content(), 15)
+    time.sleep(1.5)
+    page.get_by_role("button", name="Save & next").click()
+    assert wait_for(lambda: "saved episode 0" in page.content(), 20), "the banner never said the episode was saved"
+    ds = open_dataset(demo["dataset"])
+    assert ds.num_episodes == 1 and ds.num_frames > 30
+    assert ds.episodes[0]["tasks"] == ["browser test"] or "browser test" in str(ds.episodes[0])
+    page.get_by_role("button", name="Stop", exact=True).click()   # out of the reset period: idle
+    assert wait_for(lambda: "IDLE" in page.content(), 15)

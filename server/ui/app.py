@@ -27,6 +27,7 @@ from agents.config import RigConfig
 from server.ui.controls import ControlPublisher, Controls
 from server.ui.operator import LeaderOperator
 from server.ui.placement import Placement
+from server.ui.recording import RecordingPanel, title_suffix
 from server.ui.scene import LEADER_RGB, RigScene
 from server.ui.status import StatusPanel
 from server.ui.telemetry import Telemetry
@@ -74,6 +75,7 @@ class UiApp:
             control_width="medium", dark_mode=False, show_logo=False, show_share_button=False,
             brand_color=BRAND_RGB)
         self.mode_shown = rig.coordinator.mode
+        self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)
         self.scene = RigScene(server, rig, opts.placements)
         gui = server.gui
@@ -88,6 +90,7 @@ class UiApp:
         self.operators = [LeaderOperator(server, rig, p.leader, session, self.telemetry,
                                          self.scene.arms[p.leader].root if p.leader in self.scene.arms else None)
                           for p in rig.pairs]
+        self.recording = RecordingPanel(server, rig, session)
         self.side = gui.add_panel()
         with self.side.add_tab("Live", icon=viser.Icon.CHART_LINE):
             self.traces = TracePanel(server, rig, self.telemetry)
@@ -136,9 +139,9 @@ class UiApp:
     def _panel_tick(self) -> None:
         self.traces.update()
         self.status.update()
+        self.recording.update()
         st = self.telemetry.status()
-        if st is not None:
-            self._show_mode(st.mode, st.stopped)
+        self._show_mode(st.mode if st is not None else self.mode_shown, st.stopped if st is not None else False)
 
     def _sync_tick(self) -> None:
         self.controls.sync(self.publisher.settings(timeout_s=0.5))
@@ -147,9 +150,10 @@ class UiApp:
         text = self._header(mode, stopped)
         if text != self.header.content:
             self.header.content = text
-        if mode != self.mode_shown:
-            self.mode_shown = mode
-            self.server.gui.set_panel_label(title_text(self.rig, mode))
+        label = title_text(self.rig, mode) + title_suffix(self.recording.status())
+        if label != self.label_shown:
+            self.mode_shown, self.label_shown = mode, label
+            self.server.gui.set_panel_label(label)
 
     def close(self) -> None:
         self._stop.set()
@@ -162,5 +166,6 @@ class UiApp:
         except zenoh.ZError:
             pass
         self.publisher.close()
+        self.recording.close()
         self.telemetry.close()
         self.server.stop()
