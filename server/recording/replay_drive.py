@@ -69,6 +69,8 @@ class DriveResult:
     holds: int = 0
     """Follower states that reported a hold during the episode (e.g. a late command)."""
     notes: list[str] = field(default_factory=list)
+    sent: list[tuple[int, int]] = field(default_factory=list)
+    """(wall clock ``time.time_ns()``, frame index) of every published episode frame."""
 
 
 class _Watch:
@@ -296,6 +298,7 @@ class FollowerDrive:
                 t_ep = (time.monotonic() - start) * self.options.speed
                 i = min(int(round(t_ep * self.model.fps)), self.model.n - 1)
                 self._publish(i)
+                res.sent.append((time.time_ns(), i))
                 self.t_s = i / self.model.fps
                 res.frames += 1
                 if k % 5 == 0:

@@ -188,7 +188,7 @@ class ReplayApp:
         i = self.model.index_at(t)
         who = "driving the follower" if self.clock is not None else (
             "playing" if self.timeline.playing else "paused")
-        return f"**{t:6.2f} s** / {self.model.duration_s:.2f} s · frame {i} · {self.model.mode_at(t).upper()} · {who}"
+        return f"**{t:.2f} s** / {self.model.duration_s:.2f} s · frame {i} · {self.model.mode_at(t).upper()} · {who}"
 
     # -- rendering -------------------------------------------------------------------------
     def _loop(self) -> None:
