@@ -240,13 +240,13 @@ def test_config_refuses_a_camera_of_an_unknown_arm(tmp_path):
     (tmp_path / "urdf").symlink_to(CONFIGS / "urdf")
     text = (CONFIGS / "koch.toml").read_text()
     path = tmp_path / "koch_cam.toml"
-    path.write_text(text + '\n[cameras.scene]\nkind = "synthetic"\narms = ["follower", "nope"]\n')
+    path.write_text(text + '\n[cameras.side]\nkind = "synthetic"\narms = ["follower", "nope"]\n')
     with pytest.raises(ConfigError, match="nope"):
         load_rig(path)
-    path.write_text(text + '\n[cameras.scene]\nkind = "synthetic"\narms = ["follower"]\n'
+    path.write_text(text + '\n[cameras.side]\nkind = "synthetic"\narms = ["follower"]\n'
                     '[cameras.wrist]\ndevice = "/dev/video0"\n')
     cams = open_cameras(load_rig(path))
-    assert isinstance(cams["scene"], SyntheticCamera) and isinstance(cams["wrist"], OpenCVCamera)
+    assert isinstance(cams["side"], SyntheticCamera) and isinstance(cams["wrist"], OpenCVCamera)
 
 
 # ------------------------------------------------------------------------------------------------
