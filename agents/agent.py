@@ -29,8 +29,14 @@ from agents.rate import RateLimiter
 from agents.safety import CBP, Goals, GoalShaper
 
 
+SENDER_SILENCE_S = 1.0
+"""After this long without an accepted command, any ``seq`` is taken again: a new sender (a
+restarted coordinator, ``igbt replay --drive``) counts from its own start."""
+
+
 class CommandSlot:
-    """The latest acceptable command: newer ``seq`` only, not older than the deadman."""
+    """The latest acceptable command: newer ``seq`` only (or any, after :data:`SENDER_SILENCE_S`
+    of silence), not older than the deadman."""
 
     def __init__(self, arm: str, n_joints: int, counts: Counter) -> None:
         self.arm = arm
@@ -48,7 +54,8 @@ class CommandSlot:
             self.counts["ArmCommand.wrong_arm"] += 1
             return
         with self._lock:
-            if msg.seq <= self._last_seq:
+            silent = self._latest is None or time.monotonic() - self._latest[1] > SENDER_SILENCE_S
+            if msg.seq <= self._last_seq and not silent:
                 self.counts["ArmCommand.out_of_order"] += 1
                 return
             self._last_seq = msg.seq

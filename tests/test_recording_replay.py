@@ -438,3 +438,36 @@ def test_drive_without_an_agent_says_to_start_it(follower_rig) -> None:
     finally:
         d.close()
         session.close()
+
+
+@pytest.mark.slow
+def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(follower_rig) -> None:
+    """The drive's sequence numbers start at the wall clock (above any coordinator's counter); the
+    agent takes a lower ``seq`` again once the previous sender has been silent for a second."""
+    from agents import messages as wire
+    from server.recording.replay_drive import DriveOptions, FollowerDrive
+
+    model = EpisodeModel(open_dataset(follower_rig["dataset"]), 0, load_rig(follower_rig["config"]))
+    session = _session(follower_rig["endpoint"])
+    got: list[wire.ArmState] = []
+    dec = wire.WireDecoder(wire.ArmState)
+    sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "state"),
+                                     lambda s: got.append(dec.try_decode(s.payload.to_bytes())))
+    d = FollowerDrive(model, session, DriveOptions(speed=4.0))
+    try:
+        d.preflight()
+        assert d.run().stopped_early == ""
+        time.sleep(1.3)
+        pub = session.declare_publisher(wire.key(model.rig.name, "follower", "command"))
+        q = got[-1].q_rad[0]
+        for k in range(1, 60):
+            pub.put(wire.encode(wire.ArmCommand(seq=k, stamp_ns=time.time_ns(), arm="follower", operating_mode=5,
+                                                goal_position_rad=[q], goal_current_a=[2.0])))
+            time.sleep(0.01)
+        pub.undeclare()
+        applied = [s.command_seq for s in got[-30:] if s is not None]
+    finally:
+        sub.undeclare()
+        d.close()
+        session.close()
+    assert max(applied) > 0 and max(applied) < 60, f"the agent ignored the new sender's commands: {applied}"
