@@ -135,6 +135,10 @@ class RecordingConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     """Also record the leader's currents as a force action (``action.effort``, Bi-ACT style)."""
     episode_time_s: float = 30.0
     reset_time_s: float = 10.0
+    codec: Literal["h264", "av1"] = "h264"
+    """Camera video codec: h264 (libx264, a third of AV1's CPU) or av1 (libsvtav1, LeRobot's default)."""
+    nice: int = 10
+    """The recorder lowers its own CPU priority by this much so the control loop keeps its share."""
 
 
 class RigConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -12,6 +12,7 @@ Example:  igbt record --config configs/koch.toml --dataset data/koch_push --task
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import threading
 from pathlib import Path
@@ -121,9 +122,14 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
                        reset_time_s=rec.reset_time_s if opts.reset_time_s is None else opts.reset_time_s,
                        start_idle=opts.start_idle, notes=opts.notes)
     root = Path(opts.dataset)
+    if rec.nice > 0:
+        try:
+            os.nice(rec.nice)   # frames are stamped on the grid; a late sampler fills, never skips
+        except OSError:
+            pass
     writer = DatasetWriter.open_or_create(
         root, repo_id=opts.repo_id or f"local/{root.resolve().name}", fps=fps, features=layout.features,
-        robot_type=rig.name, expected_episode_s=episode_s or 120.0,
+        robot_type=rig.name, expected_episode_s=episode_s or 120.0, codec=rec.codec,
         metadata={"rig": rig.name, "config": rig.path, "units": NUMERIC_UNITS,
                   "pairs": [{"pair": p.pair, "leader": p.leader, "follower": p.follower,
                              "start": p.start, "stop": p.stop} for p in layout.pairs]})
