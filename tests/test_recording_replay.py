@@ -197,6 +197,7 @@ def test_play_advances_the_time_and_stops_at_the_end(app) -> None:
     assert not app.timeline.playing
 
 
+@pytest.mark.slow
 def test_the_page_in_headless_chromium_has_a_canvas_an_image_and_its_slider_moves_the_arm(app) -> None:
     from chromium import CHROMIUM, launch
 
@@ -427,6 +428,7 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
         session.close()
 
 
+@pytest.mark.slow
 def test_drive_without_an_agent_says_to_start_it(follower_rig) -> None:
     from server.recording.replay_drive import DriveOptions, DriveRefused, FollowerDrive
 
@@ -471,3 +473,50 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
         d.close()
         session.close()
     assert max(applied) > 0 and max(applied) < 60, f"the agent ignored the new sender's commands: {applied}"
+
+
+def test_a_bimanual_rig_poses_each_arm_from_its_own_slice(tmp_path: Path) -> None:
+    aloha = ROOT / "configs" / "aloha.toml"
+    rig = load_rig(aloha)
+    layout = rig_layout(rig, camera_shapes={})
+    root = tmp_path / "aloha"
+    with DatasetWriter.create(root, repo_id="local/aloha", fps=FPS, features=layout.features, robot_type=rig.name,
+                              metadata={"rig": rig.name, "config": str(aloha)}) as w:
+        w.begin_episode(task="two arms")
+        for i in range(10):
+            f = {k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items()}
+            f["observation.state"][:] = np.arange(layout.n) + i
+            f["observation.leader.state"][:] = -np.arange(layout.n) - i
+            f["action"][:] = np.arange(layout.n) + 0.5
+            w.add_frame(f, timestamp_s=i / FPS)
+        w.end_episode()
+    model, _ = load_episode(open_dataset(root), 0)
+    poses = model.poses_at(3 / FPS)
+    for ps in layout.pairs:
+        np.testing.assert_allclose(poses[ps.follower].q_rad, np.arange(ps.start, ps.stop) + 3)
+        np.testing.assert_allclose(poses[ps.leader].q_rad, -np.arange(ps.start, ps.stop) - 3)
+        np.testing.assert_allclose(model.actions(3)[ps.follower], np.arange(ps.start, ps.stop) + 0.5)
+    assert set(poses) == set(rig.arms) and len(layout.pairs) == 2
+    label = next(iter(model.joint_choices()))
+    assert label.startswith("left_") and model.joint_choices()[label] == ("left", 0)
+
+
+@pytest.mark.slow
+def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, capsys) -> None:
+    from rig_runner import free_tcp_port
+
+    lines: list[str] = []
+    cfg = replay_cli.ReplayConfig(dataset=str(follower_rig["dataset"]), episode=0, port=free_tcp_port(), drive=True,
+                                  speed=4.0, router=(follower_rig["endpoint"],), keep_open=False)
+    assert replay_cli.main(cfg, log=lines.append) == 0
+    text = "\n".join(lines)
+    assert "drive the cosine" in text and "page at http://127.0.0.1:" in text, text
+    assert "follower: emulated" in text and "drive episode done" in text, text
+
+
+def test_igbt_replay_refuses_a_missing_episode_with_the_info_command(dataset: Path, capsys) -> None:
+    from server.cli import main as igbt
+
+    assert igbt(["replay", "--dataset", str(dataset), "--episode", "5", "--no-ui"]) == 1
+    err = capsys.readouterr().err
+    assert "episode 5" in err and "igbt dataset info" in err, err
