@@ -1,0 +1,124 @@
+"""The Recorder in-process on a real Zenoh session (one peer on loopback; a thread stands in for the
+agents and the coordinator, publishing their messages): write errors stop it cleanly, stale arms
+are counted, a stop request saves the episode in progress."""
+
+from __future__ import annotations
+
+import errno
+import threading
+import time
+
+import pytest
+
+from agents import messages as wire
+from agents.config import load_rig, shipped_config
+from agents.zenoh_session import ZenohConfig, open_session
+from server.launcher import wait_for
+from server.recording.dataset import DatasetError, DatasetWriter, open_dataset
+from server.recording.features import rig_layout
+from server.recording.recorder import Recorder, SessionPlan
+
+FPS = 50
+
+
+class FakeRig:
+    """Publishes ArmStates of both arms at 200 Hz and a CoordinatorStatus at 50 Hz."""
+
+    def __init__(self, session, rig) -> None:
+        self.session, self.rig = session, rig
+        self.silent: set[str] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        seq, t0 = 0, time.monotonic()
+        while not self._stop.is_set():
+            seq += 1
+            t = time.monotonic() - t0
+            for arm in self.rig.arms:
+                if arm in self.silent:
+                    continue
+                st = wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.1 * t], dq_rad_s=[0.1],
+                                   current_a=[0.01], hardware_error=[0], operating_mode=[5], torque_on=[True],
+                                   goal_position_rad=[0.1 * t], goal_current_a=[0.5], tick_rate_hz=200.0)
+                self.session.put(wire.key(self.rig.name, arm, "state"), wire.encode(st))
+            if seq % 4 == 0:
+                ps = wire.PairStatus(name="pair", gate_a=[0.02], feedforward_a=[0.0], follower_current_a=[0.01],
+                                     leader_current_a=[0.01], gated_off=False)
+                cs = wire.CoordinatorStatus(seq=seq, stamp_ns=time.time_ns(), rig=self.rig.name, mode="igbt",
+                                            feedforward=True, stopped=False, pairs=[ps], rate_hz=200.0,
+                                            state_age_ms={}, latency_ms={}, rejected={}, alive={}, faults=[])
+                self.session.put(wire.key(self.rig.name, "coordinator", "status"), wire.encode(cs))
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+@pytest.fixture
+def setup(tmp_path):
+    rig = load_rig(shipped_config("xm430_pair"))
+    session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))
+    fake = FakeRig(session, rig)
+    layout = rig_layout(rig, camera_shapes={})
+    writer = DatasetWriter.create(tmp_path / "ds", repo_id="local/t", fps=FPS, features=layout.features)
+    yield rig, session, fake, layout, writer, tmp_path / "ds"
+    fake.close()
+    session.close()
+
+
+def _run(recorder: Recorder) -> tuple[threading.Thread, threading.Event, list]:
+    stop, result = threading.Event(), []
+    t = threading.Thread(target=lambda: result.append(recorder.run(stop)), daemon=True)
+    t.start()
+    return t, stop, result
+
+
+def test_a_write_error_mid_episode_stops_cleanly_and_keeps_the_saved_episodes(setup):
+    rig, session, fake, layout, writer, root = setup
+    rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0.4, reset_time_s=0.1),
+                   fps=FPS)
+    real_add = writer.add_frame
+
+    def add_frame(frame, timestamp_s):
+        if writer.num_episodes >= 1 and timestamp_s > 0.2:   # the second episode hits a full disk
+            raise DatasetError(f"no space left on the device ({errno.ENOSPC}); free some space")
+        real_add(frame, timestamp_s=timestamp_s)
+
+    writer.add_frame = add_frame
+    t, stop, result = _run(rec)
+    t.join(20)
+    assert result == [1], "the recorder should end with an error"
+    assert rec.phase == "error" and "no space left" in rec.message and "intact" in rec.message
+    ds = open_dataset(root)
+    assert ds.num_episodes == 1 and 18 <= ds.num_frames <= 25
+
+
+def test_frames_taken_while_an_arm_is_silent_are_counted_as_stale(setup):
+    rig, session, fake, layout, writer, root = setup
+    rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episodes=1, episode_time_s=1.0), fps=FPS)
+    t, stop, result = _run(rec)
+    assert wait_for(lambda: rec.phase == "recording" and rec.sampler.clock and rec.sampler.clock.next_k > 10, 10)
+    fake.silent.add("follower")
+    t.join(20)
+    assert result == [0]
+    ep = open_dataset(root).episodes[0]
+    assert "stale" in ep["notes"], ep
+
+
+def test_a_stop_request_saves_the_episode_in_progress(setup):
+    rig, session, fake, layout, writer, root = setup
+    rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0), fps=FPS)
+    t, stop, result = _run(rec)
+    assert wait_for(lambda: rec.sampler.clock is not None and rec.sampler.clock.next_k > 20, 10)
+    stop.set()
+    t.join(20)
+    assert result == [0]
+    ds = open_dataset(root)
+    assert ds.num_episodes == 1 and ds.num_frames > 20
+    # Positions ramp at 0.1 rad/s: the recorded state follows the published one on the grid.
+    fr = ds.frames(0)
+    q = fr["observation.state"].reshape(-1)
+    assert q[-1] > q[0]
