@@ -225,6 +225,32 @@ class SimOperatorInput(_Message):
         return {"torque_n_m": self.torque_n_m}
 
 
+SimFaultName = Literal["drop", "corrupt", "unplug", "replug", "power_cycle", "overload", "overheat",
+                       "electrical_shock", "freeze", "unfreeze"]
+
+
+class SimFaultRequest(_Message):
+    """``igbt/<rig>/<arm>/sim/fault`` put: inject a fault into an emulated bus (tests, soak).
+
+    drop / corrupt: the next ``count`` status packets (of ``dxl_id``, or any when -1) are not
+    sent / go out with a bad CRC; unplug / replug / power_cycle: the whole bus; overload,
+    overheat, electrical_shock: latch that hardware error on ``dxl_id`` (torque off until a
+    reboot); freeze / unfreeze: ``dxl_id`` stops / resumes answering.
+    """
+
+    arm: str
+    fault: SimFaultName
+    dxl_id: int = -1
+    count: int = 1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.count < 1 or self.count > 100_000:
+            raise ValueError(f"count must be 1..100000, got {self.count}")
+        if self.fault in ("overload", "overheat", "electrical_shock", "freeze", "unfreeze") and self.dxl_id < 0:
+            raise ValueError(f"fault {self.fault!r} needs a dxl_id")
+
+
 class SimWorldState(_Message):
     """``igbt/<rig>/<arm>/sim/world``: ground truth of an emulated arm (tests, UI), about 50 Hz."""
 

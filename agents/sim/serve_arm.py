@@ -22,7 +22,8 @@ import zenoh
 
 from agents import messages as wire
 from agents.config import RigConfig
-from agents.errors import ConfigError
+from agents.dynamixel.table import HardwareError
+from agents.errors import ConfigError, IgbtError
 from agents.sim.emulator import Emulator
 from agents.sim.from_config import build_emulator
 from agents.zenoh_session import ZenohConfig, open_session
@@ -46,6 +47,9 @@ class ArmSideChannel:
         self.counts: dict = {}
         self._decoder = wire.WireDecoder(wire.SimOperatorInput, len(self.ids))
         self._sub = session.declare_subscriber(wire.key(rig.name, arm, "sim", "operator"), self._on_operator)
+        self._fault_decoder = wire.WireDecoder(wire.SimFaultRequest, None, self._decoder.counts)
+        self._fault_sub = session.declare_subscriber(wire.key(rig.name, arm, "sim", "fault"), self._on_fault)
+        self.faults_applied = 0
         self._pub = session.declare_publisher(wire.key(rig.name, arm, "sim", "world"))
         self.seq = 0
 
@@ -66,6 +70,32 @@ class ArmSideChannel:
             elif hasattr(world, "clear_operator_forces"):
                 world.clear_operator_forces()
 
+    def _on_fault(self, sample: zenoh.Sample) -> None:
+        msg = self._fault_decoder.try_decode(sample.payload.to_bytes())
+        if msg is None or msg.arm != self.arm:
+            return
+        f, target = self.emu.faults, (None if msg.dxl_id < 0 else msg.dxl_id)
+        try:
+            if msg.fault == "drop":
+                f.drop_next(msg.count, target)
+            elif msg.fault == "corrupt":
+                f.corrupt_next(msg.count, target)
+            elif msg.fault == "unplug":
+                f.unplug()
+            elif msg.fault in ("replug", "power_cycle"):
+                f.replug(power_cycle=msg.fault == "power_cycle")
+            elif msg.fault == "freeze":
+                f.freeze(msg.dxl_id)
+            elif msg.fault == "unfreeze":
+                f.unfreeze(msg.dxl_id)
+            else:
+                bit = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
+                       "electrical_shock": HardwareError.ELECTRICAL_SHOCK}[msg.fault]
+                self.emu.latch_hardware_error(msg.dxl_id, bit)
+            self.faults_applied += 1
+        except IgbtError:  # an unknown ID from a client must not kill the bus
+            self._decoder.counts["SimFaultRequest.bad_target"] += 1
+
     def publish(self) -> None:
         with self.emu.locked() as world:  # a consistent snapshot of the physics
             q = np.asarray(world.q_rad, dtype=float).tolist()
@@ -80,6 +110,7 @@ class ArmSideChannel:
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._fault_sub.undeclare()
         self._pub.undeclare()
 
 
