@@ -197,6 +197,26 @@ def test_play_advances_the_time_and_stops_at_the_end(app) -> None:
     assert not app.timeline.playing
 
 
+def test_while_driving_the_page_follows_the_drive_clock_and_locks_its_controls(dataset: Path) -> None:
+    from rig_runner import free_tcp_port
+    from server.recording.replay_ui import ReplayApp, ReplayOptions
+
+    model, _ = load_episode(open_dataset(dataset), 0)
+    clock = {"t": 1.3}
+    a = ReplayApp(model, [], ReplayOptions(port=free_tcp_port()), clock=lambda: clock["t"])
+    try:
+        assert a.slider.disabled and a.play.disabled and a.speed.disabled
+        a._render()
+        assert a.slider.value == pytest.approx(1.3) and "driving the follower" in a.status.content
+        clock["t"] = 2.5
+        a._render()
+        view = a.scene.arms["follower"]
+        np.testing.assert_allclose(view.urdf.cfg[view.index[0]], sine_q(2.5 - 0.02), atol=1e-4)
+        assert a.timeline.t_s == pytest.approx(2.5)
+    finally:
+        a.close()
+
+
 @pytest.mark.slow
 def test_the_page_in_headless_chromium_has_a_canvas_an_image_and_its_slider_moves_the_arm(app) -> None:
     from chromium import CHROMIUM, launch

@@ -188,7 +188,13 @@ class ReplayApp:
         i = self.model.index_at(t)
         who = "driving the follower" if self.clock is not None else (
             "playing" if self.timeline.playing else "paused")
-        return f"**{t:.2f} s** / {self.model.duration_s:.2f} s · frame {i} · {self.model.mode_at(t).upper()} · {who}"
+        text = f"**{t:.2f} s** / {self.model.duration_s:.2f} s · frame {i} · {self.model.mode_at(t).upper()} · {who}"
+        for cam in self.cameras:
+            if cam.error:
+                text += f"  \ncamera {cam.name}: {cam.error}"
+            elif not cam.done.is_set():
+                text += f"  \ncamera {cam.name}: decoding ({len(cam)} frames so far)"
+        return text
 
     # -- rendering -------------------------------------------------------------------------
     def _loop(self) -> None:
