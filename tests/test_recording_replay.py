@@ -213,6 +213,11 @@ def test_while_driving_the_page_follows_the_drive_clock_and_locks_its_controls(d
         view = a.scene.arms["follower"]
         np.testing.assert_allclose(view.urdf.cfg[view.index[0]], sine_q(2.5 - 0.02), atol=1e-4)
         assert a.timeline.t_s == pytest.approx(2.5)
+        a.release_clock()  # the drive is over: the controls are the user's again
+        assert not (a.slider.disabled or a.play.disabled or a.speed.disabled)
+        a.seek(0.5)
+        a._render()
+        assert a.slider.value == pytest.approx(0.5) and "paused" in a.status.content
     finally:
         a.close()
 

@@ -93,6 +93,8 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> i
         if drive is not None:
             log(f"[replay] driving {', '.join(drive.followers)} at {cfg.speed:g}x; Ctrl+C stops (the agents then hold)")
             res = drive.run(stop)
+            if app is not None:
+                app.release_clock()
             for note in res.notes:
                 log(f"[replay] {note}")
             end = f"stopped early: {res.stopped_early}" if res.stopped_early else "episode done"

@@ -223,7 +223,7 @@ class FollowerDrive:
                     raise DriveRefused(f"follower {arm!r} is far from the episode's first frame at {joints} and its "
                                        "agent refuses to engage there (start = 'refuse'): move it within "
                                        f"{cfg.start_tolerance_rad} rad of the first frame, or set start = 'ramp'")
-                slow = float(np.max(np.abs(gap[far]))) / cfg.ramp_speed_rad_s
+                slow = (float(np.max(np.abs(gap[far]))) - cfg.start_tolerance_rad) / cfg.ramp_speed_rad_s
                 notes.append(f"{arm} is far from the first frame at {joints}: its agent ramps there at "
                              f"{cfg.ramp_speed_rad_s} rad/s (about {slow:.1f} s) before the episode starts")
         return notes
@@ -289,7 +289,7 @@ class FollowerDrive:
                 time.sleep(max(next_t - time.monotonic(), 0.0))
             self.engaging = False
             res.ramp_s = time.monotonic() - t0
-            if res.ramp_s > 0.5:
+            if res.ramp_s > 0.2:
                 res.notes.append(f"engaged at the first frame after {res.ramp_s:.1f} s")
             start = time.monotonic()
             next_t = start

@@ -7,8 +7,8 @@ the time, a time slider, play / pause, speed and the episode's info.
 
 One thread renders at ``render_rate_hz`` (poses, camera, slider) and pushes the traces at
 ``trace_rate_hz``; nothing is sent when the time has not moved. With ``--drive`` the page
-follows the drive's clock (server/recording/replay_drive.py) and its time controls are disabled:
-the follower's path is not scrubbed.
+follows the drive's clock (server/recording/replay_drive.py) and its time controls are disabled
+until the drive ends: the follower's path is not scrubbed.
 """
 
 from __future__ import annotations
@@ -182,6 +182,13 @@ class ReplayApp:
 
     def seek(self, t_s: float) -> None:
         self.timeline.seek(t_s)
+
+    def release_clock(self) -> None:
+        """The drive is over: the time controls are the user's again (from where the drive ended)."""
+        if self.clock is not None:
+            self.timeline.seek(self.clock())
+        self.clock = None
+        self.slider.disabled = self.play.disabled = self.speed.disabled = False
 
     def _status_text(self) -> str:
         t = self.clock() if self.clock is not None else self.timeline.t_s
