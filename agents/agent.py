@@ -5,6 +5,12 @@ shape it with the safety rules (:mod:`agents.safety`), one bus write. The
 agent holds on its own whenever commands stop (deadman), on a stop request, on
 a hardware error or a bus fault, and shuts down idempotently.
 
+A hardware error or a lost bus latches a fault: the arm holds (a lost bus cannot be
+commanded: the agent withdraws its liveliness token, publishes the fault and reconnects
+when the bus answers again) and re-arms only on an operator's recover
+(``ControlRequest.recover``): reboot the faulted motors, Goal Position = Present
+Position, torque on.
+
 Zenoh keys (docs/protocol.md): publishes ``igbt/<rig>/<arm>/state``, listens to
 ``igbt/<rig>/<arm>/command`` and to ``igbt/<rig>/control`` (stop / torque /
 recover), declares ``igbt/<rig>/alive/<arm>``.
@@ -108,6 +114,7 @@ class Agent:
         self._lock = threading.Lock()
         self._pending_torque: bool | None = None
         self._recover = False
+        self._last_q = np.zeros(self.n)
         self._pub = session.declare_publisher(wire.key(rig.name, arm_name, "state"), express=True)
         self._subs = [
             session.declare_subscriber(wire.key(rig.name, arm_name, "command"), self.slot.on_sample),
@@ -126,6 +133,8 @@ class Agent:
                 self.stopped = msg.stop
             if msg.torque is not None and self.name in msg.torque:
                 self._pending_torque = msg.torque[self.name]
+            if msg.recover is not None and self.name in msg.recover:
+                self._recover = True
 
     # -- start-up ------------------------------------------------------------------------
     def bus_modes(self, mode: OperatingMode) -> list[int]:
@@ -159,6 +168,7 @@ class Agent:
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self, stop: threading.Event, log=print) -> None:
+        """Tick until ``stop``. A lost bus latches a fault and waits (see :meth:`wait_for_recovery`)."""
         self.rate = RateLimiter(self.arm.rate_hz, warn=lambda m: log(f"[{self.name}] {m}"))
         if self.shaper is None:
             self.arm_motors()
@@ -167,11 +177,94 @@ class Agent:
                 self.tick()
             except IgbtError as exc:
                 self._enter_fault(f"{type(exc).__name__}: {exc}", log)
-                return
+                if not self.wait_for_recovery(stop, log):
+                    return
+                continue
+            if self.fault and self._take_recover():
+                self.recover_hardware(log)
             self.rate.sleep()
+
+    def _take_recover(self) -> bool:
+        with self._lock:
+            want, self._recover = self._recover, False
+        return want
+
+    def recover_hardware(self, log=print) -> None:
+        """An operator's recover after a hardware error: reboot those motors, Goal = Present, torque on."""
+        bad = [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)]
+        try:
+            if bad:
+                self.bus.reboot(bad)   # clears the latched error; the motors come back torque off
+                self.bus.enable_torque(bad)   # Goal Position = Present Position first
+            self.hw_error = self.bus.hardware_error_status().astype(np.int64)
+        except IgbtError as exc:
+            log(f"[{self.name}] recover failed: {exc}")
+            return
+        if self.hw_error.any():
+            log(f"[{self.name}] recover: the hardware error is still there on "
+                f"{[self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)]}; fix its cause first")
+            return
+        log(f"[{self.name}] recovered from: {self.fault} (rebooted {', '.join(bad) or 'nothing'})")
+        self.fault = ""
+
+    def wait_for_recovery(self, stop: threading.Event, log=print) -> bool:
+        """The bus is lost: withdraw the liveliness token, publish the fault, reconnect when it answers
+        and re-arm only on an operator's recover. True once running again; False on ``stop``."""
+        reason = self.fault
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        try:
+            self.bus.close(torque_off=False)   # cannot reach the motors; they keep their last goals
+        except IgbtError:
+            pass
+        self._take_recover()   # a recover sent before the fault does not count
+        back_since = None
+        while not stop.wait(0.2):
+            if back_since is None:
+                try:
+                    self.bus.connect()
+                    back_since = time.monotonic()
+                    self.fault = f"{reason} (the bus answers again: send recover to re-arm)"
+                    log(f"[{self.name}] the bus on {self.bus.port} answers again; waiting for an operator's recover")
+                except IgbtError:
+                    self._publish_fault()
+                    continue
+            try:
+                js = self.bus.read()
+                self.hw_error = self.bus.hardware_error_status().astype(np.int64)
+            except IgbtError:
+                back_since = None
+                self.fault = reason
+                try:
+                    self.bus.close(torque_off=False)
+                except IgbtError:
+                    pass
+                continue
+            try:   # the motors still run their last goals: hold (follower) / close the gate (leader)
+                self.last_goals = self.shaper.hold(js.q_rad, self.fault)
+                self._write(self.last_goals)
+            except IgbtError:
+                continue
+            self.publish(js, time.time_ns())
+            if self._take_recover():
+                try:
+                    if self.hw_error.any():
+                        self.bus.reboot([self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)])
+                        self.hw_error[:] = 0
+                    self.arm_motors()   # mode, Goal Position = Present Position, torque on, hold
+                except IgbtError as exc:
+                    log(f"[{self.name}] recover failed: {exc}")
+                    continue
+                self.fault = ""
+                self._token = self.session.liveliness().declare_token(wire.key(self.rig.name, "alive", self.name))
+                log(f"[{self.name}] recovered after: {reason}")
+                return True
+        return False
 
     def tick(self) -> None:
         js = self.bus.read()
+        self._last_q = js.q_rad
         read_ns = time.time_ns()
         if js.alert.any():
             self._check_hardware(js)
@@ -236,6 +329,7 @@ class Agent:
             bus_errors=self._bus_errors(),
             tick_rate_hz=self.rate.achieved_hz if self.rate else 0.0,
             latency_ns=self.latency_ns,
+            rejected=sum(self.counts.values()),
         )
         self.seq += 1
         self._pub.put(wire.encode(msg))
@@ -250,12 +344,17 @@ class Agent:
     def _enter_fault(self, reason: str, log) -> None:
         self.fault = reason
         log(f"[{self.name}] FAULT: {reason}")
+        self._publish_fault()
+
+    def _publish_fault(self) -> None:
+        """A state that says "faulted" with the last positions read (nothing new can be measured)."""
+        q = self._last_q.tolist()
         msg = wire.ArmState(
-            seq=self.seq, stamp_ns=time.time_ns(), arm=self.name, q_rad=[0.0] * self.n,
+            seq=self.seq, stamp_ns=time.time_ns(), arm=self.name, q_rad=q,
             dq_rad_s=[0.0] * self.n, current_a=[0.0] * self.n, hardware_error=self.hw_error.tolist(),
             operating_mode=[int(m) for m in self.bus.operating_modes], torque_on=[False] * self.n,
-            goal_position_rad=[0.0] * self.n, goal_current_a=[0.0] * self.n, holding=True,
-            hold_reason="fault", fault=reason)
+            goal_position_rad=q, goal_current_a=[0.0] * self.n, holding=True,
+            hold_reason="fault", fault=self.fault)
         self.seq += 1
         self._pub.put(wire.encode(msg))
 
@@ -287,7 +386,8 @@ class Agent:
                 pass
         for sub in self._subs:
             sub.undeclare()
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
         self._pub.undeclare()
         summary = f"[{self.name}] shut down: " + ", ".join(what)
         log(summary)

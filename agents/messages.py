@@ -78,6 +78,8 @@ class ArmState(_Message):
     """Achieved loop rate over the last second."""
     latency_ns: int = -1
     """On a leader: follower bus read to this bus write, from the applied command (-1: unknown)."""
+    rejected: int = 0
+    """Messages this agent rejected so far (malformed, out of order, late, wrong arm...)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -138,6 +140,9 @@ class ControlRequest(_Message):
     """True: every arm into its safe hold; False: release the stop."""
     torque: dict[str, bool] | None = None
     """Per arm name: torque on (True) or off (False)."""
+    recover: list[str] | None = None
+    """Arms to recover from a latched fault: reboot the motors with a hardware error (or wait for a
+    lost bus to answer again), Goal Position = Present Position, torque on. Never automatic."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
