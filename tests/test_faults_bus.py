@@ -109,7 +109,7 @@ def test_2_unplugged_follower_bus_latches_a_fault_until_an_operator_recovers(run
     assert abs(obs.worlds["follower"].q_rad[0] - q_before) < 0.05
     record(2, "follower bus unplugged mid-teleop, then replugged",
            "typed fault, liveliness lost, leader gate closed; re-armed only on recover, Goal = Present first",
-           f"gate closed {gate_ms:.0f} ms (leader holds, gate shut, {t["leader"]:.0f} ms), typed fault {fault_ms:.0f} ms, "
+           f"gate closed {gate_ms:.0f} ms (leader holds, gate shut, {t['leader']:.0f} ms), typed fault {fault_ms:.0f} ms, "
            f"liveliness lost {alive_ms:.0f} ms; "
            f"re-armed {rec_ms:.0f} ms after recover", True,
            fault_ms=fault_ms, gate_off_ms=gate_ms, liveliness_lost_ms=alive_ms, recover_ms=rec_ms)
