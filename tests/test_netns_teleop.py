@@ -28,6 +28,7 @@ from pathlib import Path
 import pytest
 
 from netns import Topology, sweep_stale, unavailable
+from reliability import record
 from netns_rig import HERE, NetnsRig, Proc, cut_follower_link, measure, rig_variant
 
 CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parent / "configs" / "xm430_pair.toml"))
@@ -190,3 +191,9 @@ def test_a_cut_link_trips_the_deadman_and_gates_the_pair_off(rig):
     assert c["coordinator_gate_off_ms"] is not None and "follower" in c["coordinator_reason"], c
     assert c["leader_gate_closed_ms"] is not None, f"the leader's gate never closed: {c}"
     assert c["recovered"], f"teleop did not resume after the link came back: {c}"
+    record(4, "network partition: the follower's machine cut off (network namespaces, link down 1 s)",
+           "the follower's own deadman holds it, the coordinator gates the pair off, the leader's gate closes",
+           f"follower deadman {c['deadman_trip_ms']:.0f} ms, gate off {c['coordinator_gate_off_ms']:.0f} ms, "
+           f"leader gate closed {c['leader_gate_closed_ms']:.0f} ms; resumed after the link came back", True,
+           deadman_ms=c["deadman_trip_ms"], gate_off_ms=c["coordinator_gate_off_ms"],
+           leader_closed_ms=c["leader_gate_closed_ms"])

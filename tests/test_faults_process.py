@@ -1,0 +1,166 @@
+"""Fault suite, processes and commands (issue 8, scenarios 3, 4, 7, 8) on the emulated XM430 pair:
+a SIGKILLed agent and coordinator, far-apart arms at (re)start, and commands that jump or leave the
+joint limits, sent by an impostor that takes the coordinator's place."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reliability import Stopwatch, record
+from rig_runner import RigRun, free_tcp_port
+
+from agents import messages as wire
+from server.launcher import wait_for
+
+CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def run():
+    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as r:
+        yield r
+
+
+def pair(run: RigRun) -> wire.PairStatus:
+    return run.observer.status.pairs[0]
+
+
+def engaged(run: RigRun) -> bool:
+    f = run.observer.states.get("follower")
+    return f is not None and not f.fault and not f.holding and not pair(run).gated_off
+
+
+def latest(run: RigRun, name: str):
+    return [c for _, c in run.launcher.children if c.name == name][-1]
+
+
+class Impostor:
+    """Publishes ArmCommands for one arm as the coordinator would (tests only)."""
+
+    def __init__(self, run: RigRun, arm: str) -> None:
+        self.pub = run.observer.session.declare_publisher(wire.key(run.rig.name, arm, "command"), express=True)
+        self.arm, self.seq = arm, 10_000_000
+
+    def send(self, q: float, current: float = 1.0, seq: int | None = None, stamp_ns: int | None = None) -> int:
+        self.seq += 1
+        s = self.seq if seq is None else seq
+        now = time.time_ns() if stamp_ns is None else stamp_ns
+        self.pub.put(wire.encode(wire.ArmCommand(seq=s, stamp_ns=now, arm=self.arm, operating_mode=5,
+                                                 goal_position_rad=[q], goal_current_a=[current],
+                                                 source_stamp_ns=now)))
+        return s
+
+    def close(self) -> None:
+        self.pub.undeclare()
+
+
+def test_3_a_sigkilled_agent_gates_the_pair_off_and_its_restart_attaches_without_a_jerk(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    deadman_ms = run.rig.arm("follower").deadman_ms
+    sw = Stopwatch().start()
+    latest(run, "follower").proc.send_signal(signal.SIGKILL)
+    t = sw.first({"alive": lambda: not obs.status.alive.get("follower", True),
+                  "gate": lambda: pair(run).gated_off, "leader": lambda: obs.states["leader"].holding}, 10)
+    assert None not in t.values(), t
+    q_before = np.array(obs.worlds["follower"].q_rad)
+    run.start_agent("follower")
+    assert wait_for(lambda: engaged(run), 20), (obs.states["follower"].hold_reason, pair(run).reason)
+    jerk = float(np.abs(np.array(obs.worlds["follower"].q_rad) - q_before).max())
+    assert jerk < 0.03, f"the follower jumped {jerk:.3f} rad when its agent attached"
+    record(3, "an agent SIGKILLed, then restarted",
+           f"the coordinator sees it within one deadman period ({deadman_ms:.0f} ms) and gates off; the "
+           "restarted agent attaches without a torque jerk",
+           f"gate off {t['gate']:.0f} ms, liveliness lost {t['alive']:.0f} ms, leader holds {t['leader']:.0f} ms; "
+           f"restart moved the follower {jerk * 1e3:.1f} mrad", t["gate"] <= deadman_ms,
+           gate_off_ms=t["gate"], liveliness_lost_ms=t["alive"], restart_jerk_rad=jerk)
+    assert t["gate"] <= deadman_ms, f"gated off after {t['gate']:.0f} ms, more than the deadman ({deadman_ms} ms)"
+
+
+def test_4_a_sigkilled_coordinator_leaves_each_agent_holding_on_its_own_deadman(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    obs.push("leader", [0.05])
+    try:
+        sw = Stopwatch().start()
+        latest(run, "coordinator").proc.send_signal(signal.SIGKILL)
+        t = sw.first({"follower": lambda: "deadman" in obs.states["follower"].hold_reason,
+                      "leader": lambda: obs.states["leader"].holding and obs.states["leader"].goal_current_a == [0.0]},
+                     10)
+        assert None not in t.values(), (t, obs.states["follower"].hold_reason, obs.states["leader"].hold_reason)
+        q_hold = obs.worlds["follower"].q_rad[0]
+        time.sleep(0.5)   # the leader is pushed on: the follower must not follow
+        drift = abs(obs.worlds["follower"].q_rad[0] - q_hold)
+        assert drift < 0.02, f"the follower moved {drift:.3f} rad without a coordinator"
+    finally:
+        obs.push("leader", [0.0])
+    run.start_coordinator()
+    assert wait_for(lambda: engaged(run), 20), "teleop did not resume with a restarted coordinator"
+    deadman_ms = run.rig.arm("follower").deadman_ms
+    record(4, "the coordinator SIGKILLed (then restarted)",
+           "each agent's own deadman holds the follower and frees the leader (gate closed)",
+           f"follower holds {t['follower']:.0f} ms, leader gate closed {t['leader']:.0f} ms (deadman "
+           f"{deadman_ms:.0f} ms); a restarted coordinator re-engages", True,
+           follower_hold_ms=t["follower"], leader_closed_ms=t["leader"])
+
+
+def test_7_far_apart_at_restart_ramps_naming_the_joints(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    latest(run, "coordinator").stop()
+    obs.push("leader", [0.15])                   # the free leader moves away while nothing couples
+    assert wait_for(lambda: obs.worlds["leader"].q_rad[0] - obs.worlds["follower"].q_rad[0] > 0.4, 10)
+    obs.push("leader", [0.0])
+    time.sleep(0.3)
+    gap = obs.worlds["leader"].q_rad[0] - obs.worlds["follower"].q_rad[0]
+    sw = Stopwatch().start()
+    run.start_coordinator()
+    ramping = sw.until(lambda: "ramping to the leader: joint1" in obs.states["follower"].hold_reason, 20)
+    assert ramping is not None, obs.states["follower"].hold_reason
+    done = sw.until(lambda: engaged(run), 20)
+    assert done is not None
+    speed = run.rig.arm("follower").ramp_speed_rad_s
+    record(7, "leader and follower far apart at (re)start",
+           f"refuse (start = 'refuse': hold, naming the joints) or ramp at {speed} rad/s (the shipped config)",
+           f"{gap:.2f} rad apart: ramping (hold reason names joint1) from {ramping:.0f} ms, engaged after "
+           f"{done / 1e3:.1f} s", True, gap_rad=gap, engage_s=done / 1e3)
+
+
+def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_is_published(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    joint = run.rig.arm("follower").bus.joints[0]
+    step = run.rig.arm("follower").max_step_rad
+    latest(run, "coordinator").stop()
+    imp = Impostor(run, "follower")
+    try:
+        q0 = obs.states["follower"].q_rad[0]
+        for _ in range(10):                       # engage at the present position
+            imp.send(q0)
+            time.sleep(0.01)
+        seen: list[float] = []
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:           # a jump far beyond the joint limit
+            imp.send(joint.max_rad + 5.0)
+            seen.append(obs.states["follower"].goal_position_rad[0])
+            time.sleep(0.004)
+        steps = np.abs(np.diff(np.array(seen)))
+        assert max(seen) <= joint.max_rad + 1e-6, f"goal {max(seen)} beyond max_rad {joint.max_rad}"
+        # Consecutive published goals are at most a few ticks of max_step_rad apart (samples skip ticks).
+        assert steps.max() <= 4 * step + 1e-6, f"goal jumped {steps.max():.3f} rad (max_step_rad {step})"
+        assert wait_for(lambda: obs.states["follower"].goal_position_rad[0] >= joint.max_rad - 1e-3, 10)
+        assert obs.worlds["follower"].q_rad[0] <= joint.max_rad + 0.05
+    finally:
+        imp.close()
+        run.start_coordinator()
+    assert wait_for(lambda: engaged(run), 30), (obs.states["follower"].hold_reason, pair(run).reason,
+                                                obs.worlds["follower"].q_rad, obs.worlds["leader"].q_rad)
+    record(8, "commands that jump or leave the joint limits",
+           "clamped to the limits and to max_step_rad per tick; the goal actually sent is published",
+           f"a jump to max + 5 rad: published goals rose by <= {steps.max():.3f} rad per sample and stopped at "
+           f"max_rad {joint.max_rad:.2f}", True, max_published_step_rad=float(steps.max()))
