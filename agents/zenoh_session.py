@@ -11,12 +11,22 @@ Zenoh config file, then from ``KEY:VALUE`` overrides given on the command line
 (JSON5 values, as in the zenoh-python examples), then from ``--connect`` /
 ``--listen`` endpoints. Multicast scouting is off unless asked for, so a lab
 network sees nothing it was not pointed at.
+
+Security (docs/security.md): relative file paths inside a Zenoh config file (TLS
+certificates and keys, the user/password dictionary) are resolved against that
+file's directory, so ``configs/zenoh/*.json5`` work from any working directory.
+Credentials for user/password authentication come only from the environment
+(``IGBT_ZENOH_USER`` and ``IGBT_ZENOH_PASSWORD``, or ``IGBT_ZENOH_PASSWORD_FILE``
+naming a file that holds the password), never from the command line, and are
+never printed: error messages blank them out.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Literal
 
 import msgspec
@@ -59,14 +69,57 @@ def merged(base: ZenohConfig, *, connect: Sequence[str] = (), listen: Sequence[s
     )
 
 
-def build_config(cfg: ZenohConfig) -> zenoh.Config:
+PATH_KEYS = ("transport/link/tls/root_ca_certificate", "transport/link/tls/listen_certificate",
+             "transport/link/tls/listen_private_key", "transport/link/tls/connect_certificate",
+             "transport/link/tls/connect_private_key", "transport/auth/usrpwd/dictionary_file")
+"""Config keys holding file paths; relative ones in a config file are taken from the file's directory."""
+
+ENV_USER, ENV_PASSWORD, ENV_PASSWORD_FILE = "IGBT_ZENOH_USER", "IGBT_ZENOH_PASSWORD", "IGBT_ZENOH_PASSWORD_FILE"
+
+
+def credentials(env: Mapping[str, str] | None = None) -> tuple[str, str] | None:
+    """The user/password from the environment, or None when none is set."""
+    env = os.environ if env is None else env
+    user, password, pw_file = env.get(ENV_USER), env.get(ENV_PASSWORD), env.get(ENV_PASSWORD_FILE)
+    if not (user or password or pw_file):
+        return None
+    if password is None and pw_file:
+        try:
+            password = Path(pw_file).read_text().strip("\r\n")
+        except OSError as exc:
+            raise ConfigError(f"{ENV_PASSWORD_FILE}={pw_file!r} could not be read ({exc.strerror}): "
+                              "point it at a readable file holding only the password") from None
+    if not user or not password:
+        raise ConfigError(f"Zenoh user/password authentication needs both {ENV_USER} and {ENV_PASSWORD} "
+                          f"(or {ENV_PASSWORD_FILE}); only {'the user' if user else 'the password'} is set")
+    return user, password
+
+
+def _redact(text: str, secrets: Sequence[str]) -> str:
+    for secret in secrets:
+        if secret:
+            text = text.replace(secret, "***")
+    return text
+
+
+def _resolve_paths(conf: zenoh.Config, base: Path) -> None:
+    for k in PATH_KEYS:
+        value = json.loads(conf.get_json(k))
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            conf.insert_json5(k, json.dumps(str(base / value)))
+
+
+def build_config(cfg: ZenohConfig, env: Mapping[str, str] | None = None) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
     except (zenoh.ZError, OSError) as exc:
         raise ConfigError(f"zenoh config file {cfg.config_file!r} could not be read: {exc}") from None
+    if cfg.config_file:
+        _resolve_paths(conf, Path(cfg.config_file).resolve().parent)
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
-    connect = list(cfg.connect) or ([DEFAULT_ROUTER] if cfg.mode == "client" else [])
+    from_file = json.loads(conf.get_json("connect/endpoints")) if cfg.config_file else None
+    connect = list(cfg.connect) or ([DEFAULT_ROUTER] if cfg.mode == "client" and not from_file else [])
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if cfg.listen:
@@ -76,22 +129,35 @@ def build_config(cfg: ZenohConfig) -> zenoh.Config:
         if not sep or not k:
             raise ConfigError(f"zenoh override {item!r} is not KEY:VALUE "
                               "(e.g. 'transport/unicast/lowlatency:true')")
+        if k.strip("/").startswith("transport/auth/usrpwd/password"):
+            raise ConfigError("a Zenoh password on the command line would show in `ps` and shell history: "
+                              f"set {ENV_PASSWORD} or {ENV_PASSWORD_FILE} instead")
         try:
             conf.insert_json5(k, v)
         except zenoh.ZError as exc:
             raise ConfigError(f"zenoh override {item!r} was refused: {exc}") from None
+    creds = credentials(env)
+    if creds is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
     return conf
 
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
     """Open a session; a failure says which endpoint and what to check."""
+    creds = credentials()
     try:
         return zenoh.open(build_config(cfg))
     except zenoh.ZError as exc:
+        exc = _redact(str(exc), [creds[1]] if creds else [])
         hint = ""
         if cfg.mode == "client":
             hint = (f" A client needs a Zenoh router at {list(cfg.connect) or [DEFAULT_ROUTER]}: start one with "
                     "`igbt router` (igbt demo starts its own), or pass --connect tcp/HOST:PORT.")
+        if cfg.config_file:
+            hint += (f" With {cfg.config_file}: are the router and this process using certificates of the same "
+                     "CA, is this process's certificate/user allowed, and does the endpoint use tls/ with the "
+                     "host name in the router's certificate? (docs/security.md)")
         if "Address already in use" in str(exc):
             hint = (" Another process already listens there: stop it (is an `igbt demo` running?) "
                     "or pick another port with --listen.")

@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "coordinator": ("server.coordinator_cli", "couple leaders and followers (SPBT, FRBT, IGBT)"),
     "bench": ("server.bench", "measure loop rates, jitter, latency and CPU of the running system"),
     "router": ("server.router_cli", "run a Zenoh router for a rig's processes"),
+    "certs": ("server.certs_cli", "make a lab's TLS certificates for Zenoh (CA, router, one per process)"),
     "ui": ("server.ui.ui_cli", "serve the browser UI of a rig"),
     "emulate": ("agents.sim.emulate_cli", "serve an emulated Dynamixel bus on a pty"),
     "calibrate": ("agents.calibration_cli", "record joint offsets and directions of an arm"),

@@ -1,0 +1,176 @@
+"""Make a lab's TLS certificates for Zenoh: a CA, the router's certificate and one per process.
+
+Writes into --out DIR (created if missing):
+
+  ca.pem, ca.key            the lab's certificate authority (keep ca.key offline once done)
+  router.pem, router.key    the router's certificate; its names (SANs) are the --router-host values
+  NAME.pem, NAME.key        one client certificate per --client NAME, with common name (CN) NAME;
+                            the ACL in configs/zenoh/router-acl.json5 matches these names
+
+Keys are written with mode 0600 and never printed. Existing files are refused unless
+--force. Paths inside configs/zenoh/*.json5 are relative to the config file's directory
+and expect DIR to be configs/zenoh/certs (or pass absolute paths with -o, see docs/security.md).
+
+Example:  igbt certs --out configs/zenoh/certs --router-host localhost --router-host 192.0.2.10
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import ipaddress
+import os
+from pathlib import Path
+
+import msgspec
+
+from agents.errors import ConfigError
+
+DEFAULT_CLIENTS = ("leader", "follower", "coordinator", "ui", "recorder", "sim", "viewer")
+"""The process names a rig uses (the subjects of configs/zenoh/router-acl.json5)."""
+
+
+class CertsConfig(msgspec.Struct, frozen=True, kw_only=True):
+    out: str
+    ca_name: str = "igbt lab CA"
+    router_hosts: tuple[str, ...] = ("localhost", "127.0.0.1")
+    clients: tuple[str, ...] = DEFAULT_CLIENTS
+    days: int = 825
+    force: bool = False
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help="directory to write into (e.g. configs/zenoh/certs)")
+    p.add_argument("--ca-name", default=CertsConfig.ca_name, metavar="NAME", help="the CA's common name")
+    p.add_argument("--router-host", action="append", dest="router_hosts", metavar="HOST",
+                   help="a host name or IP address the router is reached at (repeatable; "
+                        "default localhost and 127.0.0.1)")
+    p.add_argument("--client", action="append", dest="clients", metavar="NAME",
+                   help=f"a client certificate to make, CN = NAME (repeatable; default {', '.join(DEFAULT_CLIENTS)})")
+    p.add_argument("--days", type=int, default=CertsConfig.days, help="validity in days (default %(default)s)")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = CertsConfig(out=args.out, ca_name=args.ca_name,
+                      router_hosts=tuple(args.router_hosts or CertsConfig.router_hosts),
+                      clients=tuple(args.clients or DEFAULT_CLIENTS), days=args.days, force=args.force)
+    for line in main(cfg):
+        print(line)
+    return 0
+
+
+def _imports():
+    try:
+        from cryptography import x509
+        from cryptography.hazmat.primitives import hashes, serialization
+        from cryptography.hazmat.primitives.asymmetric import ec
+        from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    except ImportError as exc:  # pragma: no cover - a dependency of the package
+        raise ConfigError(f"igbt certs needs the 'cryptography' package ({exc}): "
+                          "`.venv/bin/pip install cryptography`") from None
+    return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
+
+
+def _san(host: str):
+    x509 = _imports()[0]
+    try:
+        return x509.IPAddress(ipaddress.ip_address(host))
+    except ValueError:
+        return x509.DNSName(host)
+
+
+def _write(path: Path, data: bytes, secret: bool) -> None:
+    # O_EXCL: never follow a planted file; the mode is set at creation, before any byte is written.
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    if path.exists():
+        path.unlink()
+    fd = os.open(path, flags, 0o600 if secret else 0o644)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    if secret:
+        os.chmod(path, 0o600)
+
+
+def main(cfg: CertsConfig) -> list[str]:
+    """Write the files; return the lines to print (file names and which config reads them)."""
+    x509, hashes, serialization, ec, EKU, NameOID = _imports()
+    if cfg.days < 1:
+        raise ConfigError(f"--days {cfg.days}: a certificate must be valid for at least one day")
+    if not cfg.router_hosts:
+        raise ConfigError("at least one --router-host is needed (the name or IP the clients connect to)")
+    names = list(dict.fromkeys(cfg.clients))
+    bad = [n for n in names if not n or n in ("ca", "router") or "/" in n or n.startswith(".")]
+    if bad:
+        raise ConfigError(f"client names {bad} are not usable file names (or clash with ca/router): "
+                          "pick plain names such as leader, follower, coordinator, ui")
+    out = Path(cfg.out)
+    files = ["ca.pem", "ca.key", "router.pem", "router.key"] + [f"{n}{s}" for n in names for s in (".pem", ".key")]
+    existing = [f for f in files if (out / f).exists()]
+    if existing and not cfg.force:
+        raise ConfigError(f"{out} already holds {', '.join(existing)}: refusing to overwrite them "
+                          "(pass --force to replace them; every process then needs the new files)")
+    out.mkdir(parents=True, exist_ok=True)
+
+    now = dt.datetime.now(dt.timezone.utc)
+    start, end = now - dt.timedelta(minutes=5), now + dt.timedelta(days=cfg.days)
+
+    def key():
+        return ec.generate_private_key(ec.SECP256R1())
+
+    def pem_key(k) -> bytes:
+        return k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                               serialization.NoEncryption())
+
+    def name(cn: str):
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn),
+                          x509.NameAttribute(NameOID.ORGANIZATION_NAME, "igbt-teleop")])
+
+    ca_key = key()
+    ca_name = name(cfg.ca_name)
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
+          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+          .not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+          .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+          .sign(ca_key, hashes.SHA256()))
+
+    def leaf(cn: str, hosts: tuple[str, ...], usage) -> tuple[bytes, bytes]:
+        k = key()
+        b = (x509.CertificateBuilder().subject_name(name(cn)).issuer_name(ca_name)
+             .public_key(k.public_key()).serial_number(x509.random_serial_number())
+             .not_valid_before(start).not_valid_after(end)
+             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+             .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, content_commitment=False,
+                                          data_encipherment=False, key_agreement=True, key_cert_sign=False,
+                                          crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
+             .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False))
+        if hosts:
+            b = b.add_extension(x509.SubjectAlternativeName([_san(h) for h in hosts]), critical=False)
+        cert = b.sign(ca_key, hashes.SHA256())
+        return cert.public_bytes(serialization.Encoding.PEM), pem_key(k)
+
+    _write(out / "ca.pem", ca.public_bytes(serialization.Encoding.PEM), secret=False)
+    _write(out / "ca.key", pem_key(ca_key), secret=True)
+    # The router also connects out (router to router) with the same identity, hence both usages.
+    r_pem, r_key = leaf("router", cfg.router_hosts, [EKU.SERVER_AUTH, EKU.CLIENT_AUTH])
+    _write(out / "router.pem", r_pem, secret=False)
+    _write(out / "router.key", r_key, secret=True)
+    for n in names:
+        c_pem, c_key = leaf(n, (), [EKU.CLIENT_AUTH])
+        _write(out / f"{n}.pem", c_pem, secret=False)
+        _write(out / f"{n}.key", c_key, secret=True)
+
+    lines = [f"[certs] wrote into {out} (keys mode 0600; valid {cfg.days} days; router names "
+             f"{', '.join(cfg.router_hosts)}):",
+             f"  ca.pem        the CA: every process needs it (root_ca_certificate in every configs/zenoh file)",
+             f"  ca.key        the CA's key: only to make more certificates; keep it off the lab network",
+             f"  router.pem/.key  igbt router --zenoh-config configs/zenoh/router-{{tls,mtls,usrpwd,acl}}.json5"]
+    for n in names:
+        lines.append(f"  {n}.pem/.key  the '{n}' process with client-mtls.json5 "
+                     f"(-o transport/link/tls/connect_certificate / connect_private_key, see docs/security.md)")
+    return lines
