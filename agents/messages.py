@@ -247,11 +247,15 @@ class SimFaultRequest(_Message):
     fault: SimFaultName
     dxl_id: int = -1
     count: int = 1
+    duration_ms: float = 0.0
+    """freeze: unfreeze by itself after this long, timed by the emulator (0: until an unfreeze)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.count < 1 or self.count > 100_000:
             raise ValueError(f"count must be 1..100000, got {self.count}")
+        if not (0.0 <= self.duration_ms <= 60_000.0):
+            raise ValueError(f"duration_ms must be 0..60000, got {self.duration_ms}")
         if self.fault in ("overload", "overheat", "electrical_shock", "freeze", "unfreeze") and self.dxl_id < 0:
             raise ValueError(f"fault {self.fault!r} needs a dxl_id")
 

@@ -72,6 +72,16 @@ def _sleep_until(t: float) -> None:
             time.sleep(left - _SPIN_S)
 
 
+class _Sink:
+    """Collects what :meth:`Emulator.serve_bytes` would have written to the pty."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def write(self, data: bytes) -> None:
+        self.data += data
+
+
 class ServoSpec(msgspec.Struct, frozen=True, kw_only=True):
     """One servo on the emulated bus."""
 
@@ -382,6 +392,24 @@ class Emulator:
                 frame = frame[:-1] + bytes((frame[-1] ^ 0xFF,))
             frames.append((fast_delay, frame))
         return frames
+
+    # ---- in-process serving (tests, fuzzing) ------------------------------------------
+    def serve_bytes(self, data: bytes, baud_bps: int | None = None) -> bytes:
+        """Serve ``data`` as if it arrived on the wire at ``baud_bps`` (default: the first
+        servo's baud) and return the bytes the bus answers, without the pty. Only on an
+        emulator that is not started (the serving thread owns the parser); no wire timing."""
+        if self._thread is not None:
+            raise IgbtError("serve_bytes() is for an emulator that is not started; write to its pty instead")
+        sink = _Sink()
+        bps = baud_bps if baud_bps is not None else self.servos[0].baud_bps
+        for pkt in self._parser.feed(data):
+            self._serve_packet(sink, pkt, bps, time.monotonic())  # type: ignore[arg-type]
+        return bytes(sink.data)
+
+    @property
+    def parser_pending_bytes(self) -> int:
+        """Bytes the parser holds while it waits for the rest of a packet (bounded by its max_length)."""
+        return self._parser.pending
 
     # ---- introspection ------------------------------------------------------------
     @property

@@ -86,6 +86,10 @@ class ArmSideChannel:
                 f.replug(power_cycle=msg.fault == "power_cycle")
             elif msg.fault == "freeze":
                 f.freeze(msg.dxl_id)
+                if msg.duration_ms > 0:   # timed here, so the sender's latency does not stretch it
+                    t = threading.Timer(msg.duration_ms / 1e3, self._thaw, (msg.dxl_id,))
+                    t.daemon = True
+                    t.start()
             elif msg.fault == "unfreeze":
                 f.unfreeze(msg.dxl_id)
             else:
@@ -95,6 +99,12 @@ class ArmSideChannel:
             self.faults_applied += 1
         except IgbtError:  # an unknown ID from a client must not kill the bus
             self._decoder.counts["SimFaultRequest.bad_target"] += 1
+
+    def _thaw(self, dxl_id: int) -> None:
+        try:
+            self.emu.faults.unfreeze(dxl_id)
+        except IgbtError:   # already unfrozen by an explicit unfreeze
+            pass
 
     def publish(self) -> None:
         with self.emu.locked() as world:  # a consistent snapshot of the physics
