@@ -1,0 +1,226 @@
+"""Zenoh security on loopback: mutual TLS, the ACL, user/password, and the real rig under mTLS + ACL.
+
+Certificates are made in the test with `igbt certs`' code; the shipped configs/zenoh/*.json5
+files are copied next to them (their relative paths then point at the test's certificates).
+Routers and clients are real Zenoh sessions over tls/ on 127.0.0.1; the user/password and rig
+tests run real `igbt` processes.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from agents import messages as wire
+from agents.errors import IgbtError
+from agents.zenoh_session import ZenohConfig, open_session
+from rig_runner import free_tcp_port
+from server.certs_cli import CertsConfig, main as make_certs
+from server.launcher import Child, Launcher, igbt_argv, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs" / "zenoh"
+RIG = "r"
+PASSWORD = "pw-7f3a9c1e-not-for-logs"
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("pki")
+    make_certs(CertsConfig(out=str(d / "certs"),
+                           clients=("leader", "follower", "coordinator", "ui", "viewer", "intruder")))
+    make_certs(CertsConfig(out=str(d / "other-ca"), ca_name="someone else's CA", clients=("coordinator",)))
+    for f in CONFIGS.glob("*.json5"):
+        shutil.copy(f, d)
+    users = d / "certs" / "users.txt"
+    users.write_text(f"coordinator:{PASSWORD}\n")
+    users.chmod(0o600)
+    return d
+
+
+def identity(pki: Path, name: str, certs: str = "certs") -> tuple[str, ...]:
+    return (f'transport/link/tls/connect_certificate:"{pki / certs / name}.pem"',
+            f'transport/link/tls/connect_private_key:"{pki / certs / name}.key"')
+
+
+class Net:
+    """A router with one of the shipped configs on a fresh tls/ port, and clients of it."""
+
+    def __init__(self, pki: Path, router_config: str) -> None:
+        self.pki = pki
+        self.endpoint = f"tls/localhost:{free_tcp_port()}"
+        self.router = open_session(ZenohConfig(mode="router", listen=(self.endpoint,),
+                                               config_file=str(pki / router_config)))
+        self.sessions = [self.router]
+
+    def client(self, name: str | None, config: str = "client-mtls.json5", certs: str = "certs",
+               endpoint: str | None = None):
+        overrides = identity(self.pki, name, certs) if name else ()
+        s = open_session(ZenohConfig(mode="client", connect=(endpoint or self.endpoint,),
+                                     config_file=str(self.pki / config), overrides=overrides))
+        self.sessions.append(s)
+        return s
+
+    def close(self) -> None:
+        for s in reversed(self.sessions):
+            s.close()
+
+
+@pytest.fixture
+def acl_net(pki):
+    net = Net(pki, "router-acl.json5")
+    yield net
+    net.close()
+
+
+class Inbox:
+    """Payloads received on a key expression, decoded when possible."""
+
+    def __init__(self, session, key: str) -> None:
+        self.items: list[bytes] = []
+        self._sub = session.declare_subscriber(key, lambda s: self.items.append(s.payload.to_bytes()))
+
+
+def command(seq: int, goal_rad: float, arm: str = "follower") -> bytes:
+    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=time.time_ns(), arm=arm, operating_mode=5,
+                                       goal_position_rad=[goal_rad], goal_current_a=[1.0]))
+
+
+def control(seq: int, **fields) -> bytes:
+    return wire.encode(wire.ControlRequest(seq=seq, stamp_ns=time.time_ns(), **fields))
+
+
+def state(seq: int, arm: str = "follower") -> bytes:
+    return wire.encode(wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.0], dq_rad_s=[0.0],
+                                     current_a=[0.0], hardware_error=[0], operating_mode=[5], torque_on=[True],
+                                     goal_position_rad=[0.0], goal_current_a=[0.0]))
+
+
+def settle(*inboxes: Inbox, s: float = 0.6) -> None:
+    """Let declarations and samples cross the router (an absence can only be shown by waiting)."""
+    time.sleep(s)
+
+
+def seqs(inbox: Inbox, kind) -> list[int]:
+    return [m.seq for m in (wire.WireDecoder(kind).try_decode(p) for p in inbox.items) if m is not None]
+
+
+# (1) the legitimate path
+def test_mtls_acl_lets_the_coordinator_command_the_agent_and_the_ui_control_it(acl_net):
+    agent = acl_net.client("follower")
+    cmds, ctls = Inbox(agent, wire.key(RIG, "follower", "command")), Inbox(agent, wire.key(RIG, "control"))
+    coord = acl_net.client("coordinator")
+    states = Inbox(coord, wire.key(RIG, "*", "state"))
+    coord.declare_queryable(wire.key(RIG, "control"), lambda q: q.reply(wire.key(RIG, "control"), b"settings"))
+    ui = acl_net.client("ui")
+    settle()
+    coord.put(wire.key(RIG, "follower", "command"), command(1, 0.2))
+    ui.put(wire.key(RIG, "control"), control(1, mode="frbt"))
+    agent.put(wire.key(RIG, "follower", "state"), state(1))
+    assert wait_for(lambda: seqs(cmds, wire.ArmCommand) == [1] and seqs(ctls, wire.ControlRequest) == [1]
+                    and seqs(states, wire.ArmState) == [1], 5), (cmds.items, ctls.items, states.items)
+    replies = [r.ok.payload.to_bytes() for r in ui.get(wire.key(RIG, "control"), timeout=3.0) if r.ok]
+    assert replies == [b"settings"]
+
+
+# (2) no credentials: no session at all; a certificate with an unknown name: nothing gets through
+def test_a_client_without_a_lab_certificate_cannot_connect_or_reach_the_agent(acl_net, pki):
+    agent = acl_net.client("follower")
+    cmds, ctls = Inbox(agent, wire.key(RIG, "follower", "command")), Inbox(agent, wire.key(RIG, "control"))
+    port = acl_net.endpoint.rsplit(":", 1)[1]
+    with pytest.raises(IgbtError, match="could not open a Zenoh session"):     # plain TCP to the TLS port
+        open_session(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+    with pytest.raises(IgbtError, match="could not open a Zenoh session"):     # TLS, no client certificate
+        acl_net.client(None, config="client-tls.json5")
+    with pytest.raises(IgbtError, match="could not open a Zenoh session"):     # a certificate of another CA
+        acl_net.client("coordinator", certs="other-ca")
+    # A certificate of the lab CA whose name is in no ACL subject: connected, but denied everything.
+    intruder = acl_net.client("intruder")
+    spy = Inbox(intruder, wire.key(RIG, "*", "state"))
+    settle()
+    intruder.put(wire.key(RIG, "follower", "command"), command(10**9, 1.5))
+    intruder.put(wire.key(RIG, "control"), control(10**9, stop=True))
+    agent.put(wire.key(RIG, "follower", "state"), state(7))
+    settle()
+    assert cmds.items == [] and ctls.items == [], "an unlisted certificate reached the agent"
+    assert spy.items == [], "an unlisted certificate read the states"
+
+
+# (3) the viewer: reads states and statuses, nothing else
+def test_the_viewer_reads_states_but_cannot_command_control_or_read_commands(acl_net):
+    agent = acl_net.client("follower")
+    cmds, ctls = Inbox(agent, wire.key(RIG, "follower", "command")), Inbox(agent, wire.key(RIG, "control"))
+    coord = acl_net.client("coordinator")
+    coord.declare_queryable(wire.key(RIG, "control"), lambda q: q.reply(wire.key(RIG, "control"), b"settings"))
+    viewer = acl_net.client("viewer")
+    v_states = Inbox(viewer, wire.key(RIG, "*", "state"))
+    v_status = Inbox(viewer, wire.key(RIG, "coordinator", "status"))
+    v_cmds = Inbox(viewer, wire.key(RIG, "*", "command"))
+    v_ctls = Inbox(viewer, wire.key(RIG, "control"))
+    watcher = acl_net.client("viewer")          # a separate session: its own puts are not delivered locally
+    w_all = Inbox(watcher, "igbt/**")           # wider than the ACL allows: refused, not filtered
+    settle()
+    viewer.put(wire.key(RIG, "follower", "command"), command(10**9, 1.5))
+    viewer.put(wire.key(RIG, "control"), control(10**9, mode="spbt", stop=True))
+    settle()
+    assert cmds.items == [] and ctls.items == [], "the viewer's command or control reached the agent"
+    assert [r for r in viewer.get(wire.key(RIG, "control"), timeout=1.0) if r.ok] == [], \
+        "the viewer's query was answered"
+    v_cmds.items.clear(), v_ctls.items.clear()  # the viewer's own puts, delivered inside its session
+    coord.put(wire.key(RIG, "follower", "command"), command(2, 0.1))
+    coord.put(wire.key(RIG, "coordinator", "status"), b"status")
+    agent.put(wire.key(RIG, "follower", "state"), state(3))
+    assert wait_for(lambda: seqs(v_states, wire.ArmState) == [3] and v_status.items == [b"status"], 5), \
+        (v_states.items, v_status.items)
+    assert wait_for(lambda: seqs(cmds, wire.ArmCommand) == [2], 5)   # commands flowed meanwhile
+    settle()
+    assert v_cmds.items == [] and v_ctls.items == [] and w_all.items == [], \
+        "the viewer read commands or control, or a subscription wider than the ACL allows"
+
+
+# (4) user/password over TLS, with real `igbt` processes
+def _output(child: Child) -> str:
+    child._reader.join(timeout=5)
+    return "\n".join(child.lines)
+
+
+def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path):
+    endpoint = f"tls/localhost:{free_tcp_port()}"
+    rig_cfg = ROOT / "configs" / "xm430_pair.toml"
+    router = Child("router", igbt_argv("router", "--zenoh-config", str(pki / "router-usrpwd.json5"),
+                                       "--listen", endpoint), lambda l: "listening" in l, echo=False)
+    children = [router]
+    try:
+        router.wait_ready(20)
+        coord_args = igbt_argv("coordinator", "--config", str(rig_cfg), "--connect", endpoint,
+                               "--zenoh-config", str(pki / "client-usrpwd.json5"))
+        wrong = Child("wrong", coord_args, lambda l: False, echo=False,
+                      env={"IGBT_ZENOH_USER": "coordinator", "IGBT_ZENOH_PASSWORD": PASSWORD[::-1]})
+        children.append(wrong)
+        assert wrong.proc.wait(30) == 1
+        assert "could not open a Zenoh session" in _output(wrong)
+        nobody = Child("nobody", coord_args, lambda l: False, echo=False, env={})
+        children.append(nobody)
+        assert nobody.proc.wait(30) == 1
+        pw_file = tmp_path / "pw"
+        pw_file.write_text(PASSWORD + "\n")
+        right = Child("right", coord_args, lambda l: "[coordinator] rig" in l, echo=False,
+                      env={"IGBT_ZENOH_USER": "coordinator", "IGBT_ZENOH_PASSWORD_FILE": str(pw_file)})
+        children.append(right)
+        right.wait_ready(30)
+        assert right.proc.poll() is None
+        # A password on the command line is refused before anything is opened (it would show in `ps`).
+        argv_pw = Child("argv", coord_args + ["-o", f'transport/auth/usrpwd/password:"{PASSWORD}"'],
+                        lambda l: False, echo=False)
+        children.append(argv_pw)
+        assert argv_pw.proc.wait(30) == 1
+        assert "IGBT_ZENOH_PASSWORD" in _output(argv_pw)
+    finally:
+        for c in reversed(children):
+            c.stop(timeout_s=5)
+    for c in children:
+        out = _output(c)
+        assert PASSWORD not in out and PASSWORD[::-1] not in out, f"{c.name} printed a password:\n{out}"
