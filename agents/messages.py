@@ -31,6 +31,23 @@ def _check_finite(name: str, values) -> None:
             raise ValueError(f"{name} contains a non-finite number ({v})")
 
 
+def _check_all_finite(struct: msgspec.Struct, where: str = "") -> None:
+    """Every float in ``struct`` (in lists, dict values and nested structs too) is finite."""
+    for name in struct.__struct_fields__:
+        v = getattr(struct, name)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                raise ValueError(f"{where}{name} is not a finite number ({v})")
+        elif isinstance(v, list) and v:
+            if isinstance(v[0], msgspec.Struct):
+                for i, item in enumerate(v):
+                    _check_all_finite(item, f"{where}{name}[{i}].")
+            elif isinstance(v[0], float):
+                _check_finite(f"{where}{name}", v)
+        elif isinstance(v, dict) and v:
+            _check_finite(f"{where}{name}", [x for x in v.values() if isinstance(x, float)])
+
+
 class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_defaults=False):
     schema: int = SCHEMA_VERSION
     """Schema version; a receiver rejects any other."""
@@ -44,6 +61,7 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
             raise ValueError(f"schema {self.schema} is not supported (this build speaks {SCHEMA_VERSION})")
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
+        _check_all_finite(self)   # every message type, not only those with per-joint checks
 
 
 class ArmState(_Message):

@@ -19,6 +19,7 @@ import os
 import struct
 from datetime import timedelta
 
+import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -195,11 +196,14 @@ def test_every_instruction_with_random_parameters(packets: list[bytes]) -> None:
 
 
 @FUZZ
-@given(st.binary(max_size=300), st.integers(0, 0xFFFF), st.binary(max_size=40))
+@given(st.binary(max_size=300), st.one_of(st.integers(0, 0xFFFF), st.integers(-4, 8)), st.binary(max_size=40))
 def test_resynchronises_after_garbage_and_lying_headers(garbage: bytes, claimed: int, body: bytes) -> None:
-    """A fake header (any claimed length, 65535 included) in the garbage never swallows the
-    valid packet after it, and never makes the parser buffer more than one maximal packet."""
+    """A fake header (any claimed length, 65535 included, or one that ends a few bytes into the
+    next packet) in the garbage never swallows the valid packet after it, and never makes the
+    parser buffer more than one maximal packet."""
     parser = PacketParser()
+    if claimed < 16:   # relative: the claimed packet ends ``claimed`` bytes past the body
+        claimed = max(0, len(body) + claimed)
     fake = HEADER + bytes((1,)) + struct.pack("<H", claimed) + body
     valid = build_instruction(1, Inst.READ, bytes((132, 0, 4, 0)))
     got = parser.feed(garbage + fake)
@@ -216,6 +220,39 @@ def test_the_bus_answers_a_ping_after_garbage(garbage: bytes) -> None:
     emu.serve_bytes(garbage)
     out = emu.serve_bytes(build_instruction(1, Inst.PING))
     assert (1, True) in status_packets(out)
+
+
+@pytest.mark.parametrize("overlap", [1, 2, 3, 4])
+@pytest.mark.parametrize("body_len", [3, 10])
+def test_a_lying_length_ending_inside_the_next_header_does_not_swallow_it(body_len: int, overlap: int) -> None:
+    """Regression (found by fuzzing): a cut-short packet whose claimed length ended one or two
+    bytes into the next packet's header took those bytes as its CRC and the next packet was lost."""
+    parser = PacketParser()
+    valid = build_instruction(1, Inst.READ, bytes((132, 0, 4, 0)))
+    fake = HEADER + b"\x01" + struct.pack("<H", body_len + overlap) + bytes(range(1, body_len + 1))
+    got = parser.feed(fake) + parser.feed(valid)
+    assert [p.raw for p in got if p.crc_ok] == [valid]
+    assert parser.pending == 0
+
+
+def test_a_valid_packet_whose_crc_looks_like_a_header_start_is_kept() -> None:
+    """The other side of that rule: a whole packet with a valid CRC stays one packet even when its
+    last bytes and the next ones read FF FF FD 00."""
+    found = {}
+    for v in range(1 << 20):   # Write packets to ID 1 whose CRC reads FF FF, or ends in FF
+        pkt = build_instruction(1, Inst.WRITE, struct.pack("<HI", 116, v))
+        if pkt[-2:] == b"\xff\xff":
+            found.setdefault(2, pkt)
+        elif pkt[-1:] == b"\xff":
+            found.setdefault(1, pkt)
+        if len(found) == 2:
+            break
+    assert len(found) == 2
+    ping = build_instruction(1, Inst.PING)
+    for overlap, pkt in found.items():
+        tail = HEADER[overlap:]   # with the packet's last bytes, they read FF FF FD 00
+        got = PacketParser().feed(pkt + tail + ping)
+        assert [p.raw for p in got if p.crc_ok] == [pkt, ping]
 
 
 def test_huge_length_field_does_not_make_the_parser_wait() -> None:

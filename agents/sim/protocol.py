@@ -184,8 +184,10 @@ class PacketParser:
             total = 7 + length
             # A header inside the body means this packet was cut short and a new one began:
             # stuffing keeps FF FF FD 00 out of every well-formed body (the CRC is excluded).
-            cut = buf.find(HEADER, 4, min(len(buf), total + 1))
-            if 0 < cut < total - 2 and not (cut == total - 4 and self._complete_and_valid(total)):
+            # The header may also start in the claimed CRC (a lying length that ends one or two
+            # bytes into the next packet): then only a valid CRC keeps the packet whole.
+            cut = buf.find(HEADER, 4, min(len(buf), total + 3))
+            if 0 < cut < total and not (cut >= total - 4 and self._complete_and_valid(total)):
                 self.dropped_bytes += cut
                 del buf[:cut]
                 continue
