@@ -22,6 +22,7 @@ import threading
 import time
 from collections import Counter
 
+import msgspec
 import numpy as np
 import zenoh
 
@@ -219,6 +220,9 @@ class Agent:
         except IgbtError:
             pass
         self._take_recover()   # a recover sent before the fault does not count
+        # Reconnect at the configured baud only: a late answer while probing others can pass for a
+        # motor at another rate.
+        self.bus.config = msgspec.structs.replace(self.bus.config, probe_other_baud_rates=False)
         back_since = None
         while not stop.wait(0.2):
             if back_since is None:

@@ -1,0 +1,153 @@
+"""Fault suite, the wire (issue 8, scenarios 5 and 9) on the emulated XM430 pair: late, duplicated and
+reordered samples, and malformed, truncated, NaN/Inf, wrong-length and unknown-field messages on every
+key the rig listens to. They are dropped and counted, never acted on or forwarded."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+from reliability import record
+from rig_runner import RigRun, free_tcp_port
+
+from agents import messages as wire
+from server.launcher import wait_for
+
+CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def run():
+    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as r:
+        yield r
+
+
+def pair(run: RigRun) -> wire.PairStatus:
+    return run.observer.status.pairs[0]
+
+
+def engaged(run: RigRun) -> bool:
+    f = run.observer.states.get("follower")
+    return f is not None and not f.fault and not f.holding and not pair(run).gated_off
+
+
+def latest(run: RigRun, name: str):
+    return [c for _, c in run.launcher.children if c.name == name][-1]
+
+
+def rejected(run: RigRun) -> int:
+    return sum(run.observer.status.rejected.values())
+
+
+def _command(seq: int, q: float, stamp_ns: int | None = None) -> bytes:
+    now = time.time_ns() if stamp_ns is None else stamp_ns
+    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=now, arm="follower", operating_mode=5,
+                                       goal_position_rad=[q], goal_current_a=[1.0], source_stamp_ns=now))
+
+
+def test_5_late_duplicated_and_reordered_samples_are_dropped_by_sequence_and_age_and_counted(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    # States to the coordinator: a duplicate and an older copy of the follower's newest state.
+    newest = obs.states["follower"]
+    before = dict(obs.status.rejected)
+    key_state = wire.key(run.rig.name, "follower", "state")
+    for k in range(10):   # duplicates and older copies (Zenoh may drop a put under load: 9 of 10 must count)
+        obs.session.put(key_state, wire.encode(msgspec.structs.replace(newest, seq=max(1, newest.seq - 5 * k))))
+        time.sleep(0.005)
+    assert wait_for(lambda: obs.status.rejected.get("ArmState.out_of_order", 0)
+                    >= before.get("ArmState.out_of_order", 0) + 9, 5), (before, obs.status.rejected)
+    assert not pair(run).gated_off
+    # Commands to the follower, with the coordinator replaced by this test: in order, then
+    # duplicates, reordered and late ones.
+    latest(run, "coordinator").stop()
+    pub = obs.session.declare_publisher(wire.key(run.rig.name, "follower", "command"), express=True)
+    try:
+        q = obs.states["follower"].q_rad[0]
+        seq = 5_000_000
+        for _ in range(30):
+            seq += 1
+            pub.put(_command(seq, q))
+            time.sleep(0.005)
+        assert wait_for(lambda: obs.states["follower"].command_seq == seq, 5)
+        r0 = obs.states["follower"].rejected
+        good = seq
+        for s in (good, good - 1, good - 10):            # duplicate and reordered
+            pub.put(_command(s, q + 0.3))
+        late_seq = good + 1                                # newer, but sent 2 s ago
+        pub.put(_command(late_seq, q + 0.3, stamp_ns=time.time_ns() - 2_000_000_000))
+        time.sleep(0.2)
+        f = obs.states["follower"]
+        # Holding (command_seq -1) on the late command, or still on the last good one; never the others.
+        assert f.command_seq in (good, -1) and abs(f.goal_position_rad[0] - q) < 0.05, \
+            f"a duplicate, reordered or late command was acted on: {f.command_seq}, goal {f.goal_position_rad}"
+        assert wait_for(lambda: obs.states["follower"].rejected >= r0 + 4, 5), (r0, obs.states["follower"].rejected)
+        assert "after they were sent" in obs.states["follower"].hold_reason or obs.states["follower"].holding
+        n_rejected = obs.states["follower"].rejected - r0
+    finally:
+        pub.undeclare()
+        run.start_coordinator()
+    assert wait_for(lambda: engaged(run), 30)
+    record(5, "late, duplicated and reordered samples (states and commands injected on the wire)",
+           "dropped by sequence and age, counted (CoordinatorStatus.rejected, ArmState.rejected), never acted on",
+           f"10 duplicated / reordered states counted by the coordinator; {n_rejected} of 4 bad commands counted by the follower, "
+           "none applied (the late one holds the follower: no fresh command)", True, rejected_commands=n_rejected)
+
+
+def _bad_payloads(good: dict) -> list[tuple[str, bytes]]:
+    """Ways a message can be wrong, from one good message as a dict."""
+    enc = msgspec.msgpack.encode
+    out = [("garbage", b"\x93\xff\x00not msgpack"), ("empty", b""), ("truncated", enc(good)[:-7])]
+    floats = [k for k, v in good.items() if isinstance(v, list) and v and isinstance(v[0], float)]
+    if floats:
+        out.append(("NaN", enc({**good, floats[0]: [float("nan")] * len(good[floats[0]])})))
+        out.append(("Inf", enc({**good, floats[0]: [float("inf")] * len(good[floats[0]])})))
+        out.append(("wrong length", enc({**good, floats[0]: good[floats[0]] * 3})))
+    out.append(("unknown field", enc({**good, "sneaky": 1})))
+    out.append(("missing field", enc({k: v for k, v in good.items() if k != "seq"})))
+    out.append(("wrong type", enc({**good, "seq": "one"})))
+    out.append(("other schema", enc({**good, "schema": 99})))
+    return out
+
+
+def test_9_malformed_messages_on_every_key_are_rejected_counted_and_never_forwarded(run):
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    name = run.rig.name
+    now = time.time_ns()
+    state = msgspec.to_builtins(obs.states["follower"])
+    state["seq"] = 10**12
+    command = msgspec.to_builtins(wire.ArmCommand(seq=10**12, stamp_ns=now, arm="follower", operating_mode=5,
+                                                  goal_position_rad=[1.2], goal_current_a=[9.0]))
+    control = msgspec.to_builtins(wire.ControlRequest(seq=10**12, stamp_ns=now, mode="frbt", stop=True))
+    operator = msgspec.to_builtins(wire.SimOperatorInput(seq=10**12, stamp_ns=now, arm="leader", torque_n_m=[0.5]))
+    rec = msgspec.to_builtins(wire.RecorderControl(seq=10**12, stamp_ns=now, action="record"))
+    keys = {wire.key(name, "follower", "state"): state, wire.key(name, "leader", "state"): {**state, "arm": "leader"},
+            wire.key(name, "follower", "command"): command, wire.key(name, "control"): control,
+            wire.key(name, "leader", "sim", "operator"): operator, wire.key(name, "recorder", "control"): rec}
+    coord0, agent0 = rejected(run), obs.states["follower"].rejected
+    sent = 0
+    for key, good in keys.items():
+        for _, payload in _bad_payloads(good):
+            obs.session.put(key, payload)
+            sent += 1
+            time.sleep(0.002)
+    time.sleep(0.5)
+    # Never acted on: the mode, the stop, the follower's goal and the leader are as before.
+    settings = obs.settings()
+    assert settings.mode == run.rig.coordinator.mode and not settings.stopped, settings
+    f = obs.states["follower"]
+    assert f.command_seq < 10**12 and f.goal_position_rad[0] < 1.0, f
+    assert engaged(run), (f.hold_reason, pair(run).reason)
+    assert abs(obs.worlds["leader"].q_rad[0]) < 0.3, "a malformed operator push moved the leader"
+    # Counted: the coordinator (states, control) and the follower agent (commands, control).
+    assert wait_for(lambda: rejected(run) - coord0 >= 3 * 8, 5), obs.status.rejected
+    assert wait_for(lambda: obs.states["follower"].rejected - agent0 >= 2 * 8, 5), obs.states["follower"].rejected
+    record(9, "malformed, truncated, NaN/Inf, wrong-length, unknown-field messages on every key",
+           "rejected and counted, never forwarded or acted on",
+           f"{sent} bad messages on {len(keys)} keys: coordinator counted {rejected(run) - coord0}, follower "
+           f"agent {obs.states['follower'].rejected - agent0}; mode, stop, goals and arms unchanged", True,
+           sent=sent)
