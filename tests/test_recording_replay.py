@@ -6,6 +6,7 @@
     moves the arm (read back on the viser server side);
 (3) router + the follower's agent on its emulated bus + ``replay --drive`` of a recorded sine:
     the emulated follower's world position follows the recorded action.
+End to end from `igbt record` to the replay: tests/test_recording_replay_e2e.py.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import numpy as np
 import pytest
 
 from agents.config import load_rig
-from agents.errors import IgbtError
 from server.recording import replay_cli
 from server.recording.dataset import DatasetError, DatasetWriter, open_dataset
 from server.recording.features import rig_layout
@@ -158,8 +158,9 @@ def link_wxyz(app, arm: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def app(dataset: Path):
-    from server.recording.replay_ui import ReplayApp, ReplayOptions
     from rig_runner import free_tcp_port
+
+    from server.recording.replay_ui import ReplayApp, ReplayOptions
 
     model, cams = load_episode(open_dataset(dataset), 0)
     for c in cams:
@@ -199,6 +200,7 @@ def test_play_advances_the_time_and_stops_at_the_end(app) -> None:
 
 def test_while_driving_the_page_follows_the_drive_clock_and_locks_its_controls(dataset: Path) -> None:
     from rig_runner import free_tcp_port
+
     from server.recording.replay_ui import ReplayApp, ReplayOptions
 
     model, _ = load_episode(open_dataset(dataset), 0)
@@ -248,8 +250,8 @@ def test_the_page_in_headless_chromium_has_a_canvas_an_image_and_its_slider_move
             for _ in range(40):  # 40 steps of 1/fps: 0.8 s into the episode
                 page.keyboard.press("ArrowRight")
             page.wait_for_timeout(300)
-            deadline = time.monotonic() + 15
-            while time.monotonic() < deadline and app.timeline.t_s < 0.5:
+            deadline = time.monotonic() + 40  # software rendering on a busy 2-core machine
+            while time.monotonic() < deadline and abs(app.timeline.t_s - 0.8) > 0.01:
                 time.sleep(0.1)
             assert app.timeline.t_s == pytest.approx(0.8, abs=0.05), "the slider did not move the time"
             time.sleep(0.3)  # a render tick
@@ -290,10 +292,11 @@ def write_drive_dataset(root: Path, config: Path) -> Path:
 @pytest.fixture(scope="module")
 def follower_rig(tmp_path_factory):
     """Router + the follower's emulated bus (a thread) + the follower's agent (a process); no coordinator."""
-    from agents.sim.serve_arm import ServeArmConfig, serve
-    from agents.zenoh_session import ZenohConfig
     from rig_runner import RigRun, free_tcp_port
     from ui_rig import lenient_config
+
+    from agents.sim.serve_arm import ServeArmConfig, serve
+    from agents.zenoh_session import ZenohConfig
 
     folder = tmp_path_factory.mktemp("rig")
     config = lenient_config(CONFIG, folder, rate_hz=250.0)
@@ -545,3 +548,4 @@ def test_igbt_replay_refuses_a_missing_episode_with_the_info_command(dataset: Pa
     assert igbt(["replay", "--dataset", str(dataset), "--episode", "5", "--no-ui"]) == 1
     err = capsys.readouterr().err
     assert "episode 5" in err and "igbt dataset info" in err, err
+

@@ -100,9 +100,8 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> i
             end = f"stopped early: {res.stopped_early}" if res.stopped_early else "episode done"
             log(f"[replay] drive {end}: {res.frames} frames in {res.duration_s:.1f} s; the followers hold "
                 "where they are (deadman)")
-            if res.stopped_early and res.stopped_early != "stopped":
-                if app is None or not cfg.keep_open:
-                    return 1
+            if res.stopped_early and res.stopped_early != "stopped" and (app is None or not cfg.keep_open):
+                return 1
         if app is not None and cfg.keep_open and not stop.is_set():
             log("[replay] Ctrl+C quits")
             stop.wait()

@@ -296,7 +296,7 @@ class FollowerDrive:
             k = 0
             while not stop.is_set():
                 t_ep = (time.monotonic() - start) * self.options.speed
-                i = min(int(round(t_ep * self.model.fps)), self.model.n - 1)
+                i = min(round(t_ep * self.model.fps), self.model.n - 1)
                 self._publish(i)
                 res.sent.append((time.time_ns(), i))
                 self.t_s = i / self.model.fps

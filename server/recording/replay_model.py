@@ -53,8 +53,8 @@ class EpisodeInfo:
     def markdown(self) -> str:
         ok = {True: "yes", False: "no", None: "?"}[self.success]
         lines = [f"**Episode {self.index}** · {self.task}",
-                 f"success: **{ok}** · mode: **{self.mode.upper()}** · {self.length} frames · "
-                 f"{self.duration_s:.2f} s at {self.fps} fps"]
+                 (f"success: **{ok}** · mode: **{self.mode.upper()}** · {self.length} frames · "
+                  f"{self.duration_s:.2f} s at {self.fps} fps")]
         if self.recovered:
             lines.append("recovered after an interrupted recording")
         if self.notes:

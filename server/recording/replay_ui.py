@@ -82,7 +82,7 @@ def _trace_chart(gui, model: EpisodeModel, pair: str, joint: int, half: float) -
         vu.Series(label="follower q", stroke=ORANGE, width=1.5, dash=(6, 4), scale="rad"),
         vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True),
     )
-    soft = lambda h: {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}  # noqa: E731
+    soft = lambda h: {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}
     return gui.add_uplot(
         data=model.trace_window(pair, joint, 0.0, half),
         series=series,
