@@ -164,3 +164,47 @@ def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_
            "clamped to the limits and to max_step_rad per tick; the goal actually sent is published",
            f"a jump to max + 5 rad: published goals rose by <= {steps.max():.3f} rad per sample and stopped at "
            f"max_rad {joint.max_rad:.2f}", True, max_published_step_rad=float(steps.max()))
+
+
+def test_12_loop_overruns_under_cpu_load_are_logged_never_burst_and_stale_state_is_never_used(run):
+    import subprocess
+    import sys
+
+    obs = run.observer
+    assert wait_for(lambda: engaged(run), 20)
+    arm = run.rig.arm("follower")
+    period_s = 1.0 / arm.rate_hz
+    stale_ms = run.rig.coordinator.stale_ms
+    n0 = len(obs.history["follower"])
+    statuses = []
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(3)]
+    try:
+        t_end = time.monotonic() + 4.0
+        while time.monotonic() < t_end:
+            statuses.append(obs.status)
+            time.sleep(0.01)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    states = obs.history["follower"][n0:]
+    stamps = np.array([s.stamp_ns for s in states]) / 1e9
+    gaps = np.diff(stamps)
+    rate = len(states) / 4.0
+    # No bursts: never three ticks in a row closer than half a period (a loop catching up would).
+    short = gaps < 0.5 * period_s
+    bursts = int(np.sum(short[:-2] & short[1:-1] & short[2:])) if len(short) > 2 else 0
+    out = "\n".join(latest(run, "follower").lines + latest(run, "leader").lines)
+    late = "loop late by" in out
+    # Stale state never used: whenever the pair was coupled, every state the coordinator had was fresh.
+    used_stale = [s for s in statuses if s is not None and not s.pairs[0].gated_off
+                  and max(s.state_age_ms.values()) > 2 * stale_ms]
+    assert bursts == 0, f"{bursts} bursts of ticks closer than {period_s * 500:.1f} ms"
+    assert rate >= 0.97 * arm.rate_hz or late, f"the loop ran at {rate:.0f} Hz but no overrun was logged"
+    assert not used_stale, f"coupled with a state {max(used_stale[0].state_age_ms.values()):.0f} ms old"
+    assert wait_for(lambda: engaged(run), 20)
+    record(12, "loop overruns under CPU load (three busy processes for 4 s)",
+           "overruns logged with their slack, no bursts to catch up, stale state never used (the pair gates off)",
+           f"follower {rate:.0f} Hz of {arm.rate_hz:g} Hz, overrun logged: {'yes' if late else 'no (none)'}, "
+           f"bursts {bursts}, gap p99 {np.percentile(gaps, 99) * 1e3:.1f} ms, coupled on stale state 0 times",
+           True, rate_hz=rate, gap_p99_ms=float(np.percentile(gaps, 99) * 1e3))

@@ -201,3 +201,36 @@ def test_appending_with_other_features_is_refused_naming_them(rig, tmp_path):
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-v"]))
+
+
+def test_14_recording_through_a_killed_and_restarted_follower_agent_loses_no_finished_episode(rig, tmp_path):
+    from reliability import record
+
+    root = tmp_path / "ds"
+    watch = StatusWatch(rig)
+    proc = _record(rig, root, "--episode-time", "1.5", "--reset-time", "0.3")
+    try:
+        watch.wait(lambda s: s.episodes_saved >= 1 and s.phase == "recording" and s.frames > 10, 60)
+        follower = [c for _, c in rig.launcher.children if c.name == "follower"][-1]
+        follower.proc.send_signal(signal.SIGKILL)
+        st = watch.wait(lambda s: s.episodes_saved >= 2, 30)
+        rig.start_agent("follower")
+        watch.wait(lambda s: s.episodes_saved >= 4, 60)
+        watch.act("quit")
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+    ds = open_dataset(root)
+    assert ds.num_episodes >= 4
+    notes = [e["notes"] for e in ds.episodes]
+    assert any("stale" in n for n in notes), notes
+    assert lerobot_load(root)["num_episodes"] == ds.num_episodes
+    assert wait_for(lambda: rig.observer.states["follower"].holding is False, 20)
+    record(14, "recording while the follower agent is SIGKILLed and restarted",
+           "finished episodes never lost; frames while an arm is silent are counted stale in the episode",
+           f"{ds.num_episodes} episodes saved and loadable by LeRobot; {sum('stale' in n for n in notes)} "
+           "marked with stale frames", True, episodes=ds.num_episodes)
+    assert st is not None
