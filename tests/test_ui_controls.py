@@ -69,3 +69,26 @@ def test_sync_shows_the_coordinators_settings_without_sending(setup):
     assert controls.mode.value == "SPBT"
     assert controls.alpha["pair"][0].value == pytest.approx(0.5)
     assert len(pub.sent) == sent, "showing the settings sent a request back"
+
+
+def test_recover_is_enabled_by_a_faulted_arm_and_asks_for_exactly_those_arms(setup):
+    import time
+
+    from agents import messages as wire
+
+    rig, coord, pub, controls = setup
+    controls.sync(None)
+    assert controls.recover_button.disabled
+    controls.recover()
+    assert not any(m.recover for m in pub.sent), "recover with no faulted arm sent a request"
+    n = 1
+    faulted = wire.ArmState(seq=5, stamp_ns=time.time_ns(), arm="follower", q_rad=[0.0], dq_rad_s=[0.0],
+                            current_a=[0.0], hardware_error=[32], operating_mode=[5], torque_on=[False],
+                            goal_position_rad=[0.0], goal_current_a=[0.0] * n, holding=True,
+                            fault="joint1 (ID 1): Overload")
+    pub.session.put(wire.key(rig.name, "follower", "state"), wire.encode(faulted))
+    assert wait_for(lambda: controls.telemetry.state("follower") is not None, 5)
+    controls.sync(None)
+    assert not controls.recover_button.disabled
+    controls.recover()
+    assert pub.sent[-1].recover == ["follower"]

@@ -5,6 +5,9 @@
 - Mode: SPBT / FRBT / IGBT, switched live.
 - Per pair and joint: alpha (force scale) and beta (position scale).
 - Gravity feedforward on/off; torque on/off per arm.
+- Recover: ``recover=[arms with a latched fault]`` (reboot a motor with a hardware error, or
+  re-arm a bus that answers again; Goal = Present before torque on). Disabled while no arm
+  reports a fault.
 
 The widgets show what is in force: :meth:`Controls.sync` reads the coordinator's
 settings (a query on the same key) and the arms' states, and updates the widgets
@@ -78,6 +81,11 @@ class Controls:
         self.feedforward = gui.add_checkbox("Gravity feedforward", True,
                                             hint="i_ff from the follower's URDF (pinocchio)")
         self.feedforward.on_update(lambda _: self._send(feedforward=self.feedforward.value))
+        self.recover_button = gui.add_button("Recover faulted arms", color="orange", icon=viser.Icon.REFRESH,
+                                             hint="reboot motors with a hardware error / re-arm a bus that "
+                                                  "answers again (Goal = Present before torque on)",
+                                             disabled=True)
+        self.recover_button.on_click(lambda _: self.recover())
         self.torque: dict[str, viser.GuiCheckboxHandle] = {}
         with gui.add_folder("Torque"):
             for arm in rig.arms:
@@ -119,6 +127,15 @@ class Controls:
     def release(self) -> None:
         self.pub.send(stop=False)
 
+    def faulted(self) -> list[str]:
+        """Arms whose newest state reports a latched fault."""
+        return [a for a in self.rig.arms if (st := self.telemetry.state(a)) is not None and st.fault]
+
+    def recover(self) -> None:
+        arms = self.faulted()
+        if arms:
+            self.pub.send(recover=arms)
+
     # -- showing what is in force ---------------------------------------------------------
     def _set(self, handle, value) -> None:
         self._muted.on = True
@@ -139,6 +156,9 @@ class Controls:
                     if len(handles) == len(values):
                         for h, v in zip(handles, values):
                             self._set(h, float(min(max(v, h.min), h.max)))
+        faulted = self.faulted()
+        if self.recover_button.disabled != (not faulted):
+            self.recover_button.disabled = not faulted
         for arm, box in self.torque.items():
             st = self.telemetry.state(arm)
             if st is not None:
