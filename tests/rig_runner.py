@@ -92,7 +92,7 @@ class Observer:
 class RigRun:
     def __init__(self, config_path: str | Path, endpoint: str, mode: str | None = None, *,
                  emulator_processes: bool = False, engage_timeout_s: float = 20.0,
-                 emulator_priority: int | None = None) -> None:
+                 emulator_priority: int | None = -5) -> None:
         self.config_path = str(config_path)
         self.rig = load_rig(config_path)
         self.endpoint = endpoint
