@@ -28,32 +28,35 @@ from agents.errors import ConfigError
 
 DEFAULT_CLIENTS = ("leader", "follower", "coordinator", "ui", "recorder", "sim", "viewer")
 """The process names a rig uses (the subjects of configs/zenoh/router-acl.json5)."""
+DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1")
+DEFAULT_CA_NAME = "igbt lab CA"
+DEFAULT_DAYS = 825
 
 
 class CertsConfig(msgspec.Struct, frozen=True, kw_only=True):
     out: str
-    ca_name: str = "igbt lab CA"
-    router_hosts: tuple[str, ...] = ("localhost", "127.0.0.1")
+    ca_name: str = DEFAULT_CA_NAME
+    router_hosts: tuple[str, ...] = DEFAULT_ROUTER_HOSTS
     clients: tuple[str, ...] = DEFAULT_CLIENTS
-    days: int = 825
+    days: int = DEFAULT_DAYS
     force: bool = False
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write into (e.g. configs/zenoh/certs)")
-    p.add_argument("--ca-name", default=CertsConfig.ca_name, metavar="NAME", help="the CA's common name")
+    p.add_argument("--ca-name", default=DEFAULT_CA_NAME, metavar="NAME", help="the CA's common name")
     p.add_argument("--router-host", action="append", dest="router_hosts", metavar="HOST",
                    help="a host name or IP address the router is reached at (repeatable; "
                         "default localhost and 127.0.0.1)")
     p.add_argument("--client", action="append", dest="clients", metavar="NAME",
                    help=f"a client certificate to make, CN = NAME (repeatable; default {', '.join(DEFAULT_CLIENTS)})")
-    p.add_argument("--days", type=int, default=CertsConfig.days, help="validity in days (default %(default)s)")
+    p.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days (default %(default)s)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = CertsConfig(out=args.out, ca_name=args.ca_name,
-                      router_hosts=tuple(args.router_hosts or CertsConfig.router_hosts),
+                      router_hosts=tuple(args.router_hosts or DEFAULT_ROUTER_HOSTS),
                       clients=tuple(args.clients or DEFAULT_CLIENTS), days=args.days, force=args.force)
     for line in main(cfg):
         print(line)
@@ -165,12 +168,16 @@ def main(cfg: CertsConfig) -> list[str]:
         _write(out / f"{n}.pem", c_pem, secret=False)
         _write(out / f"{n}.key", c_key, secret=True)
 
-    lines = [f"[certs] wrote into {out} (keys mode 0600; valid {cfg.days} days; router names "
-             f"{', '.join(cfg.router_hosts)}):",
-             f"  ca.pem        the CA: every process needs it (root_ca_certificate in every configs/zenoh file)",
-             f"  ca.key        the CA's key: only to make more certificates; keep it off the lab network",
-             f"  router.pem/.key  igbt router --zenoh-config configs/zenoh/router-{{tls,mtls,usrpwd,acl}}.json5"]
+    routers = "router-tls.json5, router-mtls.json5, router-usrpwd.json5, router-acl.json5"
+    lines = [f"[certs] wrote into {out} (keys mode 0600, never printed; valid {cfg.days} days; "
+             f"router names {', '.join(cfg.router_hosts)}):",
+             "  ca.pem          root_ca_certificate of every configs/zenoh/*.json5 (copy it to every machine)",
+             "  ca.key          signs certificates; only `igbt certs` needs it: keep it off the lab machines",
+             f"  router.pem      listen_certificate of {routers}",
+             f"  router.key      listen_private_key of the same (on the router's machine only)"]
     for n in names:
-        lines.append(f"  {n}.pem/.key  the '{n}' process with client-mtls.json5 "
-                     f"(-o transport/link/tls/connect_certificate / connect_private_key, see docs/security.md)")
+        lines.append(f"  {n + '.pem':<15} connect_certificate of the '{n}' process (client-mtls.json5 + -o; CN {n})")
+        lines.append(f"  {n + '.key':<15} connect_private_key of the same (on that process's machine only)")
+    lines.append("  configs/zenoh/*.json5 read certs/ next to themselves, i.e. configs/zenoh/certs/; elsewhere, "
+                 "copy the configs beside DIR or give absolute paths with -o (docs/security.md)")
     return lines

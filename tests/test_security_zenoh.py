@@ -8,10 +8,12 @@ tests run real `igbt` processes.
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from agents import messages as wire
@@ -224,3 +226,123 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
     for c in children:
         out = _output(c)
         assert PASSWORD not in out and PASSWORD[::-1] not in out, f"{c.name} printed a password:\n{out}"
+
+
+# (5) the real rig over mTLS + the ACL, with intruders
+class SecureRig:
+    """Router (router-acl.json5), coordinator and agents of the XM430 pair as `igbt` processes over mTLS,
+    each with its own certificate; the emulated buses as `igbt emulate` processes (no Zenoh side channel)."""
+
+    CONFIG = ROOT / "configs" / "xm430_pair.toml"
+
+    def __init__(self, pki: Path) -> None:
+        self.pki = pki
+        self.endpoint = f"tls/localhost:{free_tcp_port()}"
+        self.launcher = Launcher(echo=False)
+        self.client_cfg = ("--connect", self.endpoint, "--zenoh-config", str(pki / "client-mtls.json5"))
+
+    def _as(self, name: str) -> list[str]:
+        return [a for o in identity(self.pki, name) for a in ("-o", o)]
+
+    def __enter__(self) -> SecureRig:
+        try:
+            L, cfg = self.launcher, str(self.CONFIG)
+            L.start("router", "router", ["router", "--zenoh-config", str(self.pki / "router-acl.json5"),
+                                         "--listen", self.endpoint], lambda l: "listening" in l)
+            L.start("coordinator", "coordinator", ["coordinator", "--config", cfg, *self.client_cfg,
+                                                   *self._as("coordinator")], lambda l: "[coordinator] rig" in l)
+            for arm in ("leader", "follower"):
+                link = str(self.pki / f"{arm}-{self.endpoint.rsplit(':', 1)[1]}.pty")
+                emu = L.start("emulate", f"emu-{arm}", ["emulate", "--config", cfg, "--arm", arm, "--link", link],
+                              lambda l, link=link: l.strip() == link)
+                try:    # the emulated buses stand for hardware, which never stalls (as in rig_runner)
+                    os.setpriority(os.PRIO_PROCESS, emu.proc.pid, -5)
+                except OSError:
+                    pass
+                L.start("agent", arm, ["agent", "--config", cfg, "--arm", arm, "--port", link, *self.client_cfg,
+                                       *self._as(arm)], lambda l: "agent of rig" in l)
+        except BaseException:
+            self.launcher.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.launcher.stop()
+
+
+@pytest.mark.slow
+def test_the_rig_keeps_running_over_mtls_while_intruders_try_to_command_and_stop_it(pki):
+    rig_name = "xm430_pair"
+    with SecureRig(pki) as rig:
+        net = Net.__new__(Net)      # clients of the rig's router (no router of its own)
+        net.pki, net.endpoint, net.sessions = pki, rig.endpoint, []
+        try:
+            ui = net.client("ui")
+            states: dict[str, list[wire.ArmState]] = {"leader": [], "follower": []}
+            status: list[wire.CoordinatorStatus] = []
+            dec_s, dec_c = wire.WireDecoder(wire.ArmState), wire.WireDecoder(wire.CoordinatorStatus)
+
+            def on_state(s):
+                m = dec_s.try_decode(s.payload.to_bytes())
+                if m is not None:
+                    states[m.arm].append(m)
+
+            def on_status(s):
+                m = dec_c.try_decode(s.payload.to_bytes())
+                if m is not None:
+                    status.append(m)
+
+            ui.declare_subscriber(wire.key(rig_name, "*", "state"), on_state)
+            ui.declare_subscriber(wire.key(rig_name, "coordinator", "status"), on_status)
+            assert wait_for(lambda: status and not any(p.gated_off for p in status[-1].pairs)
+                            and states["follower"] and not states["follower"][-1].holding, 30), \
+                f"the rig never engaged over mTLS: {status[-1:]}"
+            q0 = states["follower"][-1].q_rad[0]
+
+            port = rig.endpoint.rsplit(":", 1)[1]
+            with pytest.raises(IgbtError):
+                open_session(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+            with pytest.raises(IgbtError):
+                net.client(None, config="client-tls.json5")
+            intruders = [net.client("viewer"), net.client("intruder")]
+            time.sleep(0.5)
+            n_states, n_status = len(states["follower"]), len(status)
+            evil_seq = 10**9
+            for i in range(100):                           # 1 s of attacks at 100 Hz
+                for s in intruders:
+                    for arm in ("leader", "follower"):
+                        s.put(wire.key(rig_name, arm, "command"), command(evil_seq + i, q0 + 1.5, arm=arm))
+                    s.put(wire.key(rig_name, "control"), control(evil_seq + i, mode="spbt", stop=True,
+                                                                 torque={"follower": False, "leader": False}))
+                time.sleep(0.01)
+            time.sleep(0.5)
+            after_f, after_s = states["follower"][n_states:], status[n_status:]
+            assert len(after_f) > 100 and len(after_s) > 20, "the rig stopped publishing during the attack"
+            assert all(m.command_seq < evil_seq for arm in states for m in states[arm]), \
+                "an agent applied an intruder's command"
+            # Under load an agent may briefly hold on its own deadman (timing, not the intruders): what
+            # must never happen is the intruders' effect: their stop, mode, torque-off or goal.
+            assert all(all(m.torque_on) for arm in states for m in states[arm][n_states:]), \
+                "an intruder turned torque off"
+            modes = {arm: states[arm][n_states - 1].operating_mode for arm in states}
+            assert all(m.operating_mode == modes[arm] for arm in states for m in states[arm][n_states:]), \
+                "an arm changed its operating mode during the attack"
+            assert not any("stop" in m.hold_reason for arm in states for m in states[arm]), \
+                "an agent obeyed an intruder's stop"
+            assert all(abs(m.q_rad[0] - q0) < 0.2 for m in after_f), "the follower moved toward the intruder's goal"
+            assert all(st.mode == "igbt" and not st.stopped for st in after_s), \
+                "the intruders changed the mode or stopped the rig"
+            settings = [msgspec.msgpack.decode(r.ok.payload.to_bytes(), type=wire.ControlSettings)
+                        for r in ui.get(wire.key(rig_name, "control"), timeout=3.0) if r.ok]
+            assert [(c.mode, c.stopped) for c in settings] == [("igbt", False)], settings
+            assert wait_for(lambda: not any(p.gated_off for p in status[-1].pairs)
+                            and not states["follower"][-1].holding, 10), "the pair did not keep teleoperating"
+            # The legitimate UI still controls the rig through the same router.
+            ui.put(wire.key(rig_name, "control"), control(1, mode="frbt"))
+            assert wait_for(lambda: status[-1].mode == "frbt", 5), "the UI's control did not get through"
+            ui.put(wire.key(rig_name, "control"), control(2, mode="igbt"))
+            assert wait_for(lambda: status[-1].mode == "igbt", 5)
+            dead = rig.launcher.dead()
+            assert not dead, f"{[c.name for c in dead]} died"
+        finally:
+            net.close()

@@ -1,0 +1,132 @@
+"""`igbt certs` (server/certs_cli.py) and the secrets handling of agents/zenoh_session.py.
+
+The certificates are checked with `cryptography` itself (names, SANs, the CA signature, key usage);
+the files' modes and the refusal to overwrite are checked on disk; the config loader's relative
+paths and environment credentials are checked on the zenoh.Config it builds.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import stat
+from pathlib import Path
+
+import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from agents.errors import ConfigError, IgbtError
+from agents.zenoh_session import ZenohConfig, build_config, credentials, open_session
+from server import cli
+from server.certs_cli import CertsConfig, main as make_certs
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "zenoh"
+
+
+def load(path: Path) -> x509.Certificate:
+    return x509.load_pem_x509_certificate(path.read_bytes())
+
+
+def cn(cert: x509.Certificate) -> str:
+    return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+
+
+def test_certs_makes_a_ca_a_router_and_one_client_per_name_signed_by_it(tmp_path):
+    lines = make_certs(CertsConfig(out=str(tmp_path), router_hosts=("lab-pc", "192.0.2.10"),
+                                   clients=("leader", "ui"), days=30))
+    ca, router = load(tmp_path / "ca.pem"), load(tmp_path / "router.pem")
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    sans = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert sans.get_values_for_type(x509.DNSName) == ["lab-pc"]
+    assert [str(ip) for ip in sans.get_values_for_type(x509.IPAddress)] == ["192.0.2.10"]
+    for name in ("router", "leader", "ui"):
+        cert = load(tmp_path / f"{name}.pem")
+        assert cn(cert) == name
+        cert.verify_directly_issued_by(ca)       # raises if not signed by the lab CA
+        assert (cert.not_valid_after_utc - cert.not_valid_before_utc).days in (30, 29)
+    eku = load(tmp_path / "leader.pem").extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert list(eku) == [ExtendedKeyUsageOID.CLIENT_AUTH]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"{n}.{s}" for n in ("ca", "router", "leader", "ui") for s in ("pem", "key"))
+    for key in tmp_path.glob("*.key"):
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
+        k = key.read_bytes()
+        assert b"PRIVATE KEY" in k and not any(k.decode() in line for line in lines)
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+    assert isinstance(load_pem_private_key((tmp_path / "ui.key").read_bytes(), None), ec.EllipticCurvePrivateKey)
+    text = "\n".join(lines)
+    assert "ui.pem" in text and "router-acl.json5" in text and "client-mtls.json5" in text
+
+
+def test_certs_refuses_to_overwrite_unless_forced_and_rejects_bad_names(tmp_path):
+    make_certs(CertsConfig(out=str(tmp_path), clients=("ui",)))
+    before = (tmp_path / "ca.pem").read_bytes()
+    with pytest.raises(ConfigError, match="refusing to overwrite.*--force"):
+        make_certs(CertsConfig(out=str(tmp_path), clients=("ui",)))
+    assert (tmp_path / "ca.pem").read_bytes() == before
+    make_certs(CertsConfig(out=str(tmp_path), clients=("ui",), force=True))
+    assert (tmp_path / "ca.pem").read_bytes() != before
+    assert stat.S_IMODE((tmp_path / "ca.key").stat().st_mode) == 0o600
+    for bad in ("../evil", "router", ""):
+        with pytest.raises(ConfigError, match="not usable"):
+            make_certs(CertsConfig(out=str(tmp_path / "x"), clients=(bad,)))
+
+
+def test_igbt_certs_command_prints_what_it_wrote_and_never_a_key(tmp_path, capsys):
+    assert cli.main(["certs", "--out", str(tmp_path / "c"), "--client", "viewer", "--router-host", "lab-pc"]) == 0
+    out = capsys.readouterr().out
+    assert "viewer.pem" in out and "lab-pc" in out and "PRIVATE KEY" not in out
+    assert cli.main(["certs", "--out", str(tmp_path / "c"), "--client", "viewer"]) == 1   # exists: refused
+    assert "refusing to overwrite" in capsys.readouterr().err
+
+
+def test_shipped_configs_parse_and_their_relative_paths_follow_the_file(tmp_path):
+    for f in CONFIGS.glob("*.json5"):
+        shutil.copy(f, tmp_path)
+    assert len(list(tmp_path.glob("*.json5"))) == 7
+    conf = build_config(ZenohConfig(mode="router", config_file=str(tmp_path / "router-acl.json5")))
+    tls = json.loads(conf.get_json("transport/link/tls"))
+    assert tls["root_ca_certificate"] == str(tmp_path / "certs" / "ca.pem")
+    assert tls["listen_private_key"] == str(tmp_path / "certs" / "router.key")
+    assert tls["enable_mtls"] is True
+    acl = json.loads(conf.get_json("access_control"))
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert {s["id"] for s in acl["subjects"]} >= {"agents", "coordinator", "ui", "viewer"}
+    # A client config keeps its own endpoint when no --connect is given; --connect replaces it.
+    c = build_config(ZenohConfig(config_file=str(tmp_path / "client-mtls.json5")))
+    assert json.loads(c.get_json("connect/endpoints")) == ["tls/localhost:7447"]
+    c = build_config(ZenohConfig(config_file=str(tmp_path / "client-mtls.json5"), connect=("tls/lab-pc:7447",)))
+    assert json.loads(c.get_json("connect/endpoints")) == ["tls/lab-pc:7447"]
+    # -o overrides are taken as given (relative to the working directory, as Zenoh does).
+    c = build_config(ZenohConfig(config_file=str(tmp_path / "client-mtls.json5"),
+                                 overrides=('transport/link/tls/connect_certificate:"/abs/ui.pem"',)))
+    assert json.loads(c.get_json("transport/link/tls/connect_certificate")) == "/abs/ui.pem"
+    usr = build_config(ZenohConfig(mode="router", config_file=str(tmp_path / "router-usrpwd.json5")))
+    assert json.loads(usr.get_json("transport/auth/usrpwd/dictionary_file")) == str(tmp_path / "certs" / "users.txt")
+
+
+def test_credentials_come_from_the_environment_and_never_from_argv(tmp_path):
+    assert credentials({}) is None
+    assert credentials({"IGBT_ZENOH_USER": "ui", "IGBT_ZENOH_PASSWORD": "pw1"}) == ("ui", "pw1")
+    (tmp_path / "pw").write_text("pw2\n")
+    assert credentials({"IGBT_ZENOH_USER": "ui", "IGBT_ZENOH_PASSWORD_FILE": str(tmp_path / "pw")}) == ("ui", "pw2")
+    with pytest.raises(ConfigError, match="needs both"):
+        credentials({"IGBT_ZENOH_USER": "ui"})
+    with pytest.raises(ConfigError, match="could not be read") as e:
+        credentials({"IGBT_ZENOH_USER": "ui", "IGBT_ZENOH_PASSWORD_FILE": str(tmp_path / "missing")})
+    conf = build_config(ZenohConfig(), env={"IGBT_ZENOH_USER": "ui", "IGBT_ZENOH_PASSWORD": "s3cret"})
+    assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "ui"
+    assert json.loads(conf.get_json("transport/auth/usrpwd/password")) == "s3cret"
+    with pytest.raises(ConfigError, match="IGBT_ZENOH_PASSWORD") as e:
+        build_config(ZenohConfig(overrides=('transport/auth/usrpwd/password:"s3cret"',)), env={})
+    assert "s3cret" not in str(e.value)
+
+
+def test_a_failed_session_does_not_echo_the_password(monkeypatch):
+    monkeypatch.setenv("IGBT_ZENOH_USER", "ui")
+    monkeypatch.setenv("IGBT_ZENOH_PASSWORD", "pw-visible-nowhere")
+    with pytest.raises(IgbtError) as e:   # nothing listens on port 1
+        open_session(ZenohConfig(connect=("tcp/127.0.0.1:1",), overrides=("scouting/timeout:200",)))
+    assert "could not open a Zenoh session" in str(e.value) and "pw-visible-nowhere" not in str(e.value)
