@@ -112,16 +112,20 @@ def seqs(inbox: Inbox, kind) -> list[int]:
 
 # (1) the legitimate path
 def test_mtls_acl_lets_the_coordinator_command_the_agent_and_the_ui_control_it(acl_net):
-    agent = acl_net.client("follower")
+    # Declared publishers first, subscribers after, as the real processes start in any order: the
+    # router must be allowed to tell each publisher where its subscribers are.
+    coord, agent, ui = acl_net.client("coordinator"), acl_net.client("follower"), acl_net.client("ui")
+    cmd_pub = coord.declare_publisher(wire.key(RIG, "follower", "command"))
+    state_pub = agent.declare_publisher(wire.key(RIG, "follower", "state"))
+    ctl_pub = ui.declare_publisher(wire.key(RIG, "control"))
+    settle()
     cmds, ctls = Inbox(agent, wire.key(RIG, "follower", "command")), Inbox(agent, wire.key(RIG, "control"))
-    coord = acl_net.client("coordinator")
     states = Inbox(coord, wire.key(RIG, "*", "state"))
     coord.declare_queryable(wire.key(RIG, "control"), lambda q: q.reply(wire.key(RIG, "control"), b"settings"))
-    ui = acl_net.client("ui")
     settle()
-    coord.put(wire.key(RIG, "follower", "command"), command(1, 0.2))
-    ui.put(wire.key(RIG, "control"), control(1, mode="frbt"))
-    agent.put(wire.key(RIG, "follower", "state"), state(1))
+    cmd_pub.put(command(1, 0.2))
+    ctl_pub.put(control(1, mode="frbt"))
+    state_pub.put(state(1))
     assert wait_for(lambda: seqs(cmds, wire.ArmCommand) == [1] and seqs(ctls, wire.ControlRequest) == [1]
                     and seqs(states, wire.ArmState) == [1], 5), (cmds.items, ctls.items, states.items)
     replies = [r.ok.payload.to_bytes() for r in ui.get(wire.key(RIG, "control"), timeout=3.0) if r.ok]
