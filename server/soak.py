@@ -182,13 +182,42 @@ def load_avg() -> float:
         return math.nan
 
 
-def _arm_window(states: list[wire.ArmState], leader: bool) -> ArmWindow:
+def pin_autogroup_priority(pids: list[int]) -> int:
+    """Give each process's scheduler autogroup the process's own niceness; the count done.
+
+    With ``kernel.sched_autogroup_enabled`` (the default on desktop and many server kernels)
+    every session is one scheduling group and competes as a whole at the group's niceness, so
+    the ``nice -n -10`` of a rig process started in its own session (the launcher's children)
+    would not count against other sessions' work. Needs root (or CAP_SYS_NICE) for negative values.
+    """
+    done = 0
+    for pid in pids:
+        try:
+            nice = os.getpriority(os.PRIO_PROCESS, pid)
+            with open(f"/proc/{pid}/autogroup", "w") as f:
+                f.write(str(nice))
+            done += 1
+        except OSError:
+            pass
+    return done
+
+
+def _new_errors(states: list[wire.ArmState], before: int) -> tuple[int, int]:
+    """Bus errors counted in ``states`` after ``before`` (a drop means the counter restarted)."""
+    new, prev = 0, before
+    for s in states:
+        new += s.bus_errors - prev if s.bus_errors >= prev else s.bus_errors
+        prev = s.bus_errors
+    return new, prev
+
+
+def _arm_window(states: list[wire.ArmState], leader: bool, new_errors: int = 0) -> ArmWindow:
     rates = [s.tick_rate_hz for s in states]
     lat = [s.latency_ns / 1e6 for s in states if s.latency_ns >= 0] if leader else []
     return ArmWindow(states=len(states), rate_p50_hz=percentile(rates, 50), rate_p1_hz=percentile(rates, 1),
                      latency_p50_ms=percentile(lat, 50), latency_p99_ms=percentile(lat, 99),
                      holds=sum(s.holding for s in states), faulted=sum(bool(s.fault) for s in states),
-                     bus_errors=states[-1].bus_errors if states else 0)
+                     bus_errors=states[-1].bus_errors if states else 0, new_bus_errors=new_errors)
 
 
 def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=print) -> dict:
@@ -200,16 +229,19 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
     rates: dict[int, dict[str, list[float]]] = {}
     faults_seen: set[str] = set()
     hold_reasons: Counter = Counter()
+    last_errors: dict[str, int] = {}
     with RigHarness(rig, emulators="processes") as h:
         mon, inj, rec = Monitor(h), FaultInjector(h, config, rng), Recoverer(h)
         procs = {c.name: c.proc.pid for _, c in h.launcher.children}
+        pinned = pin_autogroup_priority(list(procs.values()))
         procs["soak"] = os.getpid()
         cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
         t0 = t_last = time.monotonic()
         next_sample = t0 + config.sample_every_s
         mon.take()
         log(f"[soak] rig {rig.name!r} up ({', '.join(f'{a} {rig.arm(a).rate_hz:g} Hz' for a in rig.arms)}); "
-            f"running {config.seconds / 60:.1f} min, a fault every ~{config.fault_every_s:g} s")
+            f"running {config.seconds / 60:.1f} min, a fault every ~{config.fault_every_s:g} s; "
+            f"autogroup priority set for {pinned} of {len(procs)} processes")
         try:
             while not stop.wait(0.05):
                 now = time.monotonic()
@@ -225,7 +257,10 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
                 win, gated = mon.take()
                 span = max(now - t_last, 1e-6)
                 cpu1 = {n: _cpu_s(p) if os.path.exists(f"/proc/{p}") else math.nan for n, p in procs.items()}
-                arms = {a: _arm_window(win[a], a in leaders) for a in rig.arms}
+                arms = {}
+                for a in rig.arms:
+                    new, last_errors[a] = _new_errors(win[a], last_errors.get(a, 0))
+                    arms[a] = _arm_window(win[a], a in leaders, new)
                 minute = int((now - t0) // 60)
                 for a, states in win.items():
                     rates.setdefault(minute, {}).setdefault(a, []).extend(s.tick_rate_hz for s in states)
@@ -239,11 +274,12 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
                            arms=arms, rejected=(sum(st.rejected.values()) if st else 0) + sum(
                                getattr(m, "rejected", 0) for m in h.recorder.latest_state.values()),
                            gated_off=gated, faults_injected=dict(inj.counts),
-                           dead=[c.name for c in h.launcher.dead()], recovers=rec.sent, load_avg_1min=load_avg())
+                           dead=[c.name for c in h.launcher.dead()], recovers=rec.sent, load_avg_1min=load_avg(),
+                           rejected_by_reason=dict(st.rejected) if st else {})
                 samples.append(s)
                 cpu0, t_last = cpu1, now
                 log(f"[soak] {s.t_s / 60:5.1f} min: " + "; ".join(
-                    f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.bus_errors} bus errors)"
+                    f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.new_bus_errors} bus errors)"
                     for a, w in arms.items())
                     + f"; latency p50 {percentile(latency.get(minute, []), 50):.2f} ms; rejected {s.rejected}; "
                     f"faults injected {sum(inj.counts.values())}; load {s.load_avg_1min:.1f}"
@@ -258,6 +294,9 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
     table = minute_table(samples, latency, rates, leaders[0])
     for line in table + format_verdict(v):
         log(line)
+    if samples and samples[-1].rejected_by_reason:
+        log("[soak] rejected by the coordinator: " + ", ".join(
+            f"{r} x{n}" for r, n in sorted(samples[-1].rejected_by_reason.items())))
     if hold_reasons:
         log("[soak] held ticks by reason: " + "; ".join(f"{r} x{n}" for r, n in hold_reasons.most_common(8)))
     if faults_seen:

@@ -32,6 +32,8 @@ class ArmWindow(msgspec.Struct, kw_only=True):
     """States with a latched ``fault``."""
     bus_errors: int = 0
     """The agent's cumulative transient bus errors at the end of the window."""
+    new_bus_errors: int = 0
+    """Bus errors during the window (the agent's counter starts again after a reconnect)."""
 
 
 class Sample(msgspec.Struct, kw_only=True):
@@ -52,6 +54,8 @@ class Sample(msgspec.Struct, kw_only=True):
     """Cumulative injected faults by kind."""
     dead: list[str]
     """Processes that had exited by this sample."""
+    rejected_by_reason: dict[str, int] = {}
+    """The coordinator's rejected-message counts by reason (cumulative)."""
     recovers: int = 0
     """Cumulative recover requests the soak sent after latched faults."""
     load_avg_1min: float = 0.0
@@ -106,18 +110,16 @@ def minute_table(samples: list[Sample], latency: dict[int, list[float]], rates: 
     by_min: dict[int, list[Sample]] = {}
     for s in samples:
         by_min.setdefault(int(s.t_s // 60), []).append(s)
-    prev_err = 0
     for m in sorted(by_min):
         last = by_min[m][-1]
         rss = " ".join(f"{last.rss_mb.get(p, math.nan):>9.1f}MB" for p in procs)
         r = rates.get(m, {}).get(leader, [])
         lat = latency.get(m, [])
-        errs = sum(a.bus_errors for a in last.arms.values())
+        errs = sum(a.new_bus_errors for s in by_min[m] for a in s.arms.values())
         holds = sum(a.holds for s in by_min[m] for a in s.arms.values())
         lines.append(f"{m:>3} | {rss} | {percentile(r, 50):6.0f} / {percentile(r, 1):4.0f} | "
-                     f"{percentile(lat, 50):7.2f} / {percentile(lat, 99):6.2f} | {errs - prev_err:5d} {holds:5d} | "
+                     f"{percentile(lat, 50):7.2f} / {percentile(lat, 99):6.2f} | {errs:5d} {holds:5d} | "
                      f"{last.load_avg_1min:4.1f}")
-        prev_err = errs
     return lines
 
 

@@ -31,7 +31,7 @@ from agents.sim.protocol import BROADCAST_ID, HEADER, Inst, PacketParser, build_
 
 EXAMPLES = int(os.environ.get("IGBT_FUZZ_EXAMPLES", "400"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+                database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 IDS = (1, 2)
 _FMT = {(1, False): "<B", (1, True): "<b", (2, False): "<H", (2, True): "<h", (4, False): "<I", (4, True): "<i"}
 
@@ -264,7 +264,7 @@ def test_huge_length_field_does_not_make_the_parser_wait() -> None:
     assert parser.pending == 0
 
 
-@settings(max_examples=min(EXAMPLES, 25), deadline=timedelta(seconds=5), derandomize=True,
+@settings(max_examples=min(EXAMPLES, 25), deadline=timedelta(seconds=5), derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(garbage=st.binary(min_size=1, max_size=200))
 def test_sdk_over_the_pty_after_garbage(garbage: bytes) -> None:

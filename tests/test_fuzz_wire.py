@@ -28,7 +28,7 @@ from agents.config import load_rig, shipped_config
 
 EXAMPLES = int(os.environ.get("IGBT_FUZZ_EXAMPLES", "300"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+                database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 N = 2
 NOW = time.time_ns()
 
@@ -271,8 +271,8 @@ def coordinator():
     session.close()
 
 
-@settings(max_examples=min(EXAMPLES, 300), deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+@settings(max_examples=min(EXAMPLES, 2000), deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
+          database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                                  HealthCheck.data_too_large])
 @given(mutated_maps(kinds=(wire.ArmState, wire.ControlRequest), base=one_joint))
 def test_coordinator_inputs_take_only_valid_messages(coordinator, case: tuple[type, bytes]) -> None:
@@ -291,3 +291,57 @@ def test_coordinator_inputs_take_only_valid_messages(coordinator, case: tuple[ty
         assert len(pr.alpha) == pr.n and len(pr.beta) == pr.n
         assert all(math.isfinite(v) for v in (*pr.alpha, *pr.beta)) and all(b != 0 for b in pr.beta)
     assert coordinator.mode.value in ("spbt", "frbt", "igbt")
+
+
+@pytest.fixture(scope="module")
+def side_channel():
+    from agents.sim.from_config import build_emulator
+    from agents.sim.serve_arm import ArmSideChannel
+    from agents.zenoh_session import ZenohConfig, open_session
+
+    rig = load_rig(shipped_config("xm430_pair"))
+    emu = build_emulator(rig, "leader", clock="manual")   # not started: the callbacks need no pty
+    session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))
+    ch = ArmSideChannel(rig, "leader", emu, session)
+    yield ch
+    ch.close()
+    session.close()
+
+
+@st.composite
+def side_channel_inputs(draw) -> bytes:
+    kind = draw(st.sampled_from((wire.SimFaultRequest, wire.SimOperatorInput)))
+    raw = one_joint(msgspec.to_builtins(SAMPLES[kind]))
+    raw["arm"] = "leader"
+    if kind is wire.SimFaultRequest:
+        raw["fault"] = draw(st.sampled_from(["drop", "corrupt", "unplug", "replug", "power_cycle", "overload",
+                                             "overheat", "electrical_shock", "freeze", "unfreeze", "melt"]))
+        raw["dxl_id"] = draw(st.sampled_from((-1, 0, 1, 2, 252, 253, 2**40)))
+        raw["count"] = draw(st.sampled_from((0, 1, 3, 100_000, 100_001)))
+        raw["duration_ms"] = draw(st.sampled_from((0.0, 1.0, 50.0, -1.0, 1e9, math.nan)))
+    else:
+        raw["frame"] = draw(st.sampled_from(("", "link1", "no_such_frame", "\x00")))
+        raw["torque_n_m"] = draw(st.sampled_from(([0.1], [1e308], [math.inf], [], [0.0, 0.0])))
+    if draw(st.booleans()):
+        raw[draw(st.sampled_from(sorted(raw)))] = draw(odd_values)
+    try:
+        return msgspec.msgpack.encode(raw)
+    except (OverflowError, TypeError):
+        return b"\xc1"
+
+
+@settings(max_examples=min(EXAMPLES, 2000), deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
+          database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(side_channel_inputs())
+def test_the_emulators_side_channel_takes_any_payload(side_channel, payload: bytes) -> None:
+    """sim/fault and sim/operator callbacks: a bad request is counted, never raised into Zenoh."""
+    ch = side_channel
+    before = (ch.faults_applied, sum(ch._decoder.counts.values()))
+    ch._on_fault(Carrier(payload))
+    ch._on_operator(Carrier(payload))
+    after = (ch.faults_applied, sum(ch._decoder.counts.values()))
+    assert after != before or decode_checked(wire.SimOperatorInput, payload, 1) is not None
+    ext = ch.emu.world.external_torque_n_m
+    assert all(math.isfinite(float(v)) for v in ext)
+    ch.emu.faults.frozen.clear()
+    ch.emu.faults.unplugged = False
