@@ -143,18 +143,20 @@ def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_
         for _ in range(10):                       # engage at the present position
             imp.send(q0)
             time.sleep(0.01)
-        seen: list[float] = []
+        n0 = len(obs.history["follower"])
         t_end = time.monotonic() + 1.5
         while time.monotonic() < t_end:           # a jump far beyond the joint limit
             imp.send(joint.max_rad + 5.0)
-            seen.append(obs.states["follower"].goal_position_rad[0])
             time.sleep(0.004)
-        steps = np.abs(np.diff(np.array(seen)))
+        hist = obs.history["follower"][n0:]
+        seen = [h.goal_position_rad[0] for h in hist]
+        # Published goals of consecutive ticks (seq k and k + 1) differ by at most max_step_rad.
+        steps = np.array([abs(b.goal_position_rad[0] - a.goal_position_rad[0])
+                          for a, b in zip(hist, hist[1:]) if b.seq == a.seq + 1])
         assert max(seen) <= joint.max_rad + 1e-6, f"goal {max(seen)} beyond max_rad {joint.max_rad}"
-        # Consecutive published goals are at most a few ticks of max_step_rad apart (samples skip ticks).
-        assert steps.max() <= 4 * step + 1e-6, f"goal jumped {steps.max():.3f} rad (max_step_rad {step})"
-        assert wait_for(lambda: obs.states["follower"].goal_position_rad[0] >= joint.max_rad - 1e-3, 10)
-        assert obs.worlds["follower"].q_rad[0] <= joint.max_rad + 0.05
+        assert steps.size > 10 and steps.max() <= step + 1e-6, \
+            f"goal jumped {steps.max():.3f} rad in one tick (max_step_rad {step})"
+        assert max(seen) >= joint.max_rad - 1e-3, f"the goal never reached the limit: {max(seen)}"
     finally:
         imp.close()
         run.start_coordinator()
@@ -162,7 +164,7 @@ def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_
                                                 obs.worlds["follower"].q_rad, obs.worlds["leader"].q_rad)
     record(8, "commands that jump or leave the joint limits",
            "clamped to the limits and to max_step_rad per tick; the goal actually sent is published",
-           f"a jump to max + 5 rad: published goals rose by <= {steps.max():.3f} rad per sample and stopped at "
+           f"a jump to max + 5 rad: published goals rose by <= {steps.max():.3f} rad per tick and stopped at "
            f"max_rad {joint.max_rad:.2f}", True, max_published_step_rad=float(steps.max()))
 
 

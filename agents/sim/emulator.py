@@ -15,7 +15,9 @@ does not match the baud the client set on the port ignore the traffic.
 
 Clock. The physics (agents/sim/physics.py: one EdgeController per bus at
 ``edge_rate_hz``, the motor model, the world) runs on the emulator's own clock.
-With ``clock="realtime"`` the clock follows the wall clock: before every packet,
+With ``clock="realtime"`` the clock follows the wall clock: before every packet
+(at most a few steps; after a stall the backlog runs once the answer is out, so a
+starved emulator answers on time with physics a few ms old instead of timing out),
 and every couple of milliseconds while the bus is idle, the physics catches up in
 whole edge steps; if it falls more than ``max_catchup_s`` behind (a stalled
 process), the excess is skipped and counted in ``stats["skipped_steps"]``. With
@@ -58,6 +60,8 @@ from agents.sim.servo import Servo
 __all__ = ["Emulator", "ServoSpec"]
 
 _IDLE_TICK_S = 0.002
+_PRE_REPLY_STEPS = 8
+"""Physics steps an answer may wait for (4 ms of a 2 kHz edge); a larger backlog runs after it."""
 _COALESCE_S = 0.0003
 _SPIN_S = 0.0002
 
@@ -138,7 +142,8 @@ class Emulator:
         self.wire_timing = wire_timing
         self.clock = clock
         self.max_catchup_steps = max(1, int(max_catchup_s * edge_rate_hz))
-        self.stats = {"packets": 0, "replies": 0, "ignored_wrong_baud": 0, "skipped_steps": 0}
+        self.stats = {"packets": 0, "replies": 0, "ignored_wrong_baud": 0, "skipped_steps": 0,
+                      "deferred_steps": 0}
         self._lock = threading.RLock()
         self._port: PtyPort | None = None
         self._thread: threading.Thread | None = None
@@ -261,7 +266,8 @@ class Emulator:
                 self.logic.reboot(k)
 
     # ---- serving --------------------------------------------------------------------
-    def _catch_up(self) -> None:
+    def _catch_up(self, limit: int | None = None) -> None:
+        """Run the physics up to the wall clock (at most ``limit`` steps now; the rest later)."""
         if self.clock != "realtime" or self._thread is None:
             return
         ph = self.physics
@@ -272,6 +278,9 @@ class Emulator:
             self.stats["skipped_steps"] += skip
             self._wall0 += skip * ph.dt_s
             n = self.max_catchup_steps
+        if limit is not None and n > limit:
+            self.stats["deferred_steps"] += n - limit
+            n = limit
         for _ in range(n):
             ph.step()
 
@@ -312,7 +321,9 @@ class Emulator:
             # the instruction occupies the half-duplex bus after whatever was on it before
             self._bus_free_at = max(t_rx, self._bus_free_at) + len(pkt.raw) * 10.0 / baud
         with self._lock:
-            self._catch_up()
+            # A few steps before answering; after a stall (this process starved of CPU) the rest
+            # runs after the answer is out, so a backlog of physics never makes the answer late.
+            self._catch_up(limit=_PRE_REPLY_STEPS)
             self.stats["packets"] += 1
             if self.faults.unplugged:
                 return
@@ -346,6 +357,8 @@ class Emulator:
                 self._bus_free_at = self._paced_write(port, frames, self._bus_free_at, bus_bps)
             else:
                 port.write(b"".join(f for _, f in frames))
+        with self._lock:
+            self._catch_up()
 
     @staticmethod
     def _paced_write(port: PtyPort, frames: list[tuple[float, bytes]], t: float, bps: int) -> float:
