@@ -26,7 +26,7 @@ import msgspec
 
 from agents.errors import ConfigError
 
-DEFAULT_CLIENTS = ("leader", "follower", "coordinator", "ui", "recorder", "sim", "viewer")
+DEFAULT_CLIENTS = ("leader", "follower", "coordinator", "ui", "recorder", "sim", "viewer", "replay")
 """The process names a rig uses (the subjects of configs/zenoh/router-acl.json5)."""
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1")
 DEFAULT_CA_NAME = "igbt lab CA"
