@@ -146,13 +146,15 @@ def build_config(cfg: ZenohConfig, env: Mapping[str, str] | None = None) -> zeno
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
     """Open a session; a failure says which endpoint and what to check."""
     creds = credentials()
+    conf = build_config(cfg)
+    connect = json.loads(conf.get_json("connect/endpoints")) or list(cfg.connect)
     try:
-        return zenoh.open(build_config(cfg))
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         exc = _redact(str(exc), [creds[1]] if creds else [])
         hint = ""
         if cfg.mode == "client":
-            hint = (f" A client needs a Zenoh router at {list(cfg.connect) or [DEFAULT_ROUTER]}: start one with "
+            hint = (f" A client needs a Zenoh router at {connect}: start one with "
                     "`igbt router` (igbt demo starts its own), or pass --connect tcp/HOST:PORT.")
         if cfg.config_file:
             hint += (f" With {cfg.config_file}: are the router and this process using certificates of the same "
@@ -162,4 +164,4 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
             hint = (" Another process already listens there: stop it (is an `igbt demo` running?) "
                     "or pick another port with --listen.")
         raise IgbtError(f"could not open a Zenoh session (mode {cfg.mode}, listen {list(cfg.listen)}, "
-                        f"connect {list(cfg.connect)}): {exc}.{hint}") from None
+                        f"connect {connect}): {exc}.{hint}") from None
