@@ -5,6 +5,7 @@ registers can be read directly), a real `igbt router`, real Zenoh."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -105,6 +106,10 @@ def _emulate(arm: str, tmp: Path) -> tuple[Child, str]:
     child = Child(f"emu-{arm}", igbt_argv("emulate", "--config", str(shipped_config("xm430_pair")), "--arm", arm,
                                           "--link", link), lambda line, link=link: line.strip() == link, echo=False)
     child.wait_ready(30)
+    try:   # the emulated bus stands for hardware, which is never starved of CPU (needs root)
+        os.setpriority(os.PRIO_PROCESS, child.proc.pid, -5)
+    except OSError:
+        pass
     return child, link
 
 

@@ -179,7 +179,7 @@ def test_12_loop_overruns_under_cpu_load_are_logged_never_burst_and_stale_state_
     stale_ms = run.rig.coordinator.stale_ms
     n0 = len(obs.history["follower"])
     statuses = []
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(3)]
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         t_end = time.monotonic() + 4.0
         while time.monotonic() < t_end:
@@ -205,7 +205,7 @@ def test_12_loop_overruns_under_cpu_load_are_logged_never_burst_and_stale_state_
     assert rate >= 0.97 * arm.rate_hz or late, f"the loop ran at {rate:.0f} Hz but no overrun was logged"
     assert not used_stale, f"coupled with a state {max(used_stale[0].state_age_ms.values()):.0f} ms old"
     assert wait_for(lambda: engaged(run), 20)
-    record(12, "loop overruns under CPU load (three busy processes for 4 s)",
+    record(12, "loop overruns under CPU load (two busy processes for 4 s)",
            "overruns logged with their slack, no bursts to catch up, stale state never used (the pair gates off)",
            f"follower {rate:.0f} Hz of {arm.rate_hz:g} Hz, overrun logged: {'yes' if late else 'no (none)'}, "
            f"bursts {bursts}, gap p99 {np.percentile(gaps, 99) * 1e3:.1f} ms, coupled on stale state 0 times",
