@@ -88,7 +88,9 @@ def igbt_argv(*args: str) -> list[str]:
 class Launcher:
     """A group of children stopped in reverse start order within groups (see module docstring)."""
 
-    STOP_ORDER = ("agent", "coordinator", "ui", "emulate", "router")
+    STOP_ORDER = ("record", "agent", "coordinator", "ui", "emulate", "router")
+    """The recorder first (it saves the episode in progress while states still flow), then the
+    agents (they leave the arms safe), ...; kinds not listed stop last, before nothing."""
 
     def __init__(self, echo: bool = True) -> None:
         self.children: list[tuple[str, Child]] = []
@@ -111,7 +113,8 @@ class Launcher:
         if self._stopped:
             return codes
         self._stopped = True
-        for kind in self.STOP_ORDER:
+        others = tuple(dict.fromkeys(k for k, _ in self.children if k not in self.STOP_ORDER))
+        for kind in (*self.STOP_ORDER[:-1], *others, self.STOP_ORDER[-1]):
             group = [c for k, c in self.children if k == kind]
             for c in group:  # signal the whole group first, then wait: faster and still ordered
                 c.signal(signal.SIGINT)
