@@ -6,48 +6,15 @@ reach it and records it for docs/reliability.md (tests/reliability.py)."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 from reliability import Stopwatch, record
-from rig_runner import RigRun, free_tcp_port
+from fault_rig import inject, pair, engaged, recover, run  # noqa: F401 (run: the fixture)
 
-from agents import messages as wire
 from agents.dynamixel.table import HardwareError
 from server.launcher import wait_for
 
-CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def run():
-    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as r:
-        yield r
-
-
-_seq = [0]
-
-
-def inject(run: RigRun, arm: str, fault: str, **kw) -> None:
-    _seq[0] += 1
-    run.observer.session.put(wire.key(run.rig.name, arm, "sim", "fault"), wire.encode(
-        wire.SimFaultRequest(seq=_seq[0], stamp_ns=time.time_ns(), arm=arm, fault=fault, **kw)))
-
-
-def pair(run: RigRun) -> wire.PairStatus:
-    return run.observer.status.pairs[0]
-
-
-def engaged(run: RigRun) -> bool:
-    f = run.observer.states.get("follower")
-    return (f is not None and not f.fault and not f.holding and run.observer.status is not None
-            and not pair(run).gated_off)
-
-
-def recover(run: RigRun, arm: str) -> None:
-    run.observer.control(recover=[arm])
 
 
 def test_1_sporadic_bus_errors_are_retried_then_past_the_budget_the_pair_gates_off(run):

@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.from_config import build_emulator
 from agents.zenoh_session import ZenohConfig, open_session
 from server.coordinator import Coordinator
-from server.launcher import Child, igbt_argv, wait_for
+from server.launcher import Child, igbt_argv
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 pytestmark = pytest.mark.slow

@@ -6,37 +6,17 @@ from __future__ import annotations
 
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from reliability import Stopwatch, record
-from rig_runner import RigRun, free_tcp_port
+from fault_rig import engaged, latest, pair, run  # noqa: F401 (run: the fixture)
+from rig_runner import RigRun
 
 from agents import messages as wire
 from server.launcher import wait_for
 
-CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def run():
-    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as r:
-        yield r
-
-
-def pair(run: RigRun) -> wire.PairStatus:
-    return run.observer.status.pairs[0]
-
-
-def engaged(run: RigRun) -> bool:
-    f = run.observer.states.get("follower")
-    return f is not None and not f.fault and not f.holding and not pair(run).gated_off
-
-
-def latest(run: RigRun, name: str):
-    return [c for _, c in run.launcher.children if c.name == name][-1]
 
 
 class Impostor:

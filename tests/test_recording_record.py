@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import msgspec
@@ -97,6 +97,19 @@ class StatusWatch:
         self.sub.undeclare()
 
 
+@contextmanager
+def recording(rig: RigRun, root: Path, *extra: str):
+    """`igbt record` with a StatusWatch on it; both cleaned up whatever the test does."""
+    watch = StatusWatch(rig)
+    proc = _record(rig, root, *extra)
+    try:
+        yield proc, watch
+    finally:
+        watch.close()
+        if proc.poll() is None:
+            proc.kill()
+
+
 def test_recorded_episodes_hold_the_frames_timestamps_names_and_statistics(rig, tmp_path):
     root = tmp_path / "ds"
     proc = _record(rig, root, "--episodes", "2", "--episode-time", "2", "--reset-time", "0.5")
@@ -137,16 +150,10 @@ def test_recorded_episodes_hold_the_frames_timestamps_names_and_statistics(rig, 
 
 def test_a_sigkill_mid_episode_leaves_every_finished_episode_loadable(rig, tmp_path):
     root = tmp_path / "ds"
-    watch = StatusWatch(rig)
-    proc = _record(rig, root, "--episode-time", "1.5", "--reset-time", "0.3")
-    try:
+    with recording(rig, root, "--episode-time", "1.5", "--reset-time", "0.3") as (proc, watch):
         watch.wait(lambda s: s.episodes_saved >= 1 and s.phase == "recording" and s.frames > 20, 60)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
     saved = open_dataset(root).num_episodes
     assert saved >= 1
     with DatasetWriter.open(root, fps=FPS, features=rig_layout(rig.rig).features) as w:
@@ -157,9 +164,7 @@ def test_a_sigkill_mid_episode_leaves_every_finished_episode_loadable(rig, tmp_p
 
 def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):
     root = tmp_path / "ds"
-    watch = StatusWatch(rig)
-    proc = _record(rig, root, "--start-idle", "--episode-time", "0", "--reset-time", "30")
-    try:
+    with recording(rig, root, "--start-idle", "--episode-time", "0", "--reset-time", "30") as (proc, watch):
         watch.wait(lambda s: s.phase == "idle")
         watch.act("record")
         watch.wait(lambda s: s.phase == "recording" and s.frames > 10)
@@ -176,10 +181,6 @@ def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):
         watch.act("quit")
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0, out
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
     ds = open_dataset(root)
     assert ds.num_episodes == 2
     eps = ds.episodes
@@ -199,17 +200,11 @@ def test_appending_with_other_features_is_refused_naming_them(rig, tmp_path):
     assert "observation.images.scene" in out and "cannot append" in out, out
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(pytest.main([__file__, "-v"]))
-
-
 def test_14_recording_through_a_killed_and_restarted_follower_agent_loses_no_finished_episode(rig, tmp_path):
     from reliability import record
 
     root = tmp_path / "ds"
-    watch = StatusWatch(rig)
-    proc = _record(rig, root, "--episode-time", "1.5", "--reset-time", "0.3")
-    try:
+    with recording(rig, root, "--episode-time", "1.5", "--reset-time", "0.3") as (proc, watch):
         watch.wait(lambda s: s.episodes_saved >= 1 and s.phase == "recording" and s.frames > 10, 60)
         follower = [c for _, c in rig.launcher.children if c.name == "follower"][-1]
         follower.proc.send_signal(signal.SIGKILL)
@@ -219,10 +214,6 @@ def test_14_recording_through_a_killed_and_restarted_follower_agent_loses_no_fin
         watch.act("quit")
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0, out
-    finally:
-        watch.close()
-        if proc.poll() is None:
-            proc.kill()
     ds = open_dataset(root)
     assert ds.num_episodes >= 4
     notes = [e["notes"] for e in ds.episodes]
