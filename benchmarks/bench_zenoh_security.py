@@ -5,7 +5,7 @@ state key; the round trip (two hops through the router each way) is timed for pl
 TLS, mTLS and mTLS + the shipped ACL (configs/zenoh/), with certificates made by `igbt certs`.
 Prints median and p99 per setup. Loopback on a shared machine: compare setups, not absolutes.
 
-    .venv/bin/python benchmarks/bench_zenoh_security.py [--n 2000]
+    .venv/bin/python benchmarks/bench_zenoh_security.py [--n 2000] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -82,6 +82,7 @@ def measure(d: Path, setup: str, n: int) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
@@ -89,10 +90,11 @@ def main() -> None:
         for f in CONFIGS.glob("*.json5"):
             shutil.copy(f, d)
         print(f"round trip coordinator -> router -> agent -> router -> coordinator, {args.n} samples")
-        for setup in SETUPS:
-            us = measure(d, setup, args.n)
-            print(f"  {setup:<9} median {np.median(us):7.0f} us   p99 {np.percentile(us, 99):7.0f} us   "
-                  f"({len(us)} of {args.n} answered)")
+        for r in range(args.rounds):     # interleaved rounds: a shared machine's load drifts
+            for setup in SETUPS:
+                us = measure(d, setup, args.n)
+                print(f"  round {r + 1} {setup:<9} median {np.median(us):7.0f} us   "
+                      f"p99 {np.percentile(us, 99):7.0f} us   ({len(us)} of {args.n} answered)")
 
 
 if __name__ == "__main__":
