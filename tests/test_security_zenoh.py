@@ -101,7 +101,7 @@ def state(seq: int, arm: str = "follower") -> bytes:
                                      goal_position_rad=[0.0], goal_current_a=[0.0]))
 
 
-def settle(*inboxes: Inbox, s: float = 0.6) -> None:
+def settle(s: float = 0.6) -> None:
     """Let declarations and samples cross the router (an absence can only be shown by waiting)."""
     time.sleep(s)
 
