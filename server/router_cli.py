@@ -51,9 +51,14 @@ def main(opts: RouterOptions, stop: threading.Event | None = None) -> int:
     session = open_session(cfg)
     try:
         print(f"[router] Zenoh router listening on {', '.join(opts.listen)}", flush=True)
-        if any(e.split("/")[1].split(":")[0] not in ("127.0.0.1", "localhost", "[::1]") for e in opts.listen):
-            print("[router] warning: reachable from the network; anyone who can reach it can read the "
-                  "states and command the arms (see docs/protocol.md)", flush=True)
+        exposed = any(e.split("/")[1].split(":")[0] not in ("127.0.0.1", "localhost", "[::1]") for e in opts.listen)
+        if exposed and not opts.zenoh_config:
+            print("[router] warning: reachable from the network without TLS or access control; anyone who "
+                  "can reach it can read the states and command the arms. Use --zenoh-config "
+                  "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)", flush=True)
+        elif exposed:
+            print(f"[router] reachable from the network with {opts.zenoh_config}: only what that config's "
+                  "TLS and access control allow gets in (docs/security.md)", flush=True)
         stop.wait()
         return 0
     finally:
