@@ -21,6 +21,8 @@ from typing import Generic, Literal, TypeVar
 import msgspec
 
 SCHEMA_VERSION = 1
+SCALE_MIN, SCALE_MAX = 1e-3, 1e3
+"""Bounds of ``ControlRequest`` alpha (|alpha| <= max) and beta (min <= |beta| <= max)."""
 
 ModeName = Literal["spbt", "frbt", "igbt"]
 
@@ -61,7 +63,6 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
             raise ValueError(f"schema {self.schema} is not supported (this build speaks {SCHEMA_VERSION})")
         if self.seq < 0:
             raise ValueError(f"seq must be >= 0, got {self.seq}")
-        _check_all_finite(self)   # every message type, not only those with per-joint checks
 
 
 class ArmState(_Message):
@@ -170,6 +171,11 @@ class ControlRequest(_Message):
                 _check_finite(name, v)
         if self.beta is not None and any(b == 0 for b in self.beta):
             raise ValueError("beta must be non-zero per joint")
+        # finite is not enough: beta 5e-324 made y_f / beta infinite, alpha 1e308 an infinite gate
+        if self.alpha is not None and any(abs(a) > SCALE_MAX for a in self.alpha):
+            raise ValueError(f"alpha must be within +-{SCALE_MAX:g} per joint")
+        if self.beta is not None and any(not SCALE_MIN <= abs(b) <= SCALE_MAX for b in self.beta):
+            raise ValueError(f"|beta| must be within {SCALE_MIN:g}..{SCALE_MAX:g} per joint")
 
 
 class PairSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -371,6 +377,10 @@ class WireDecoder(Generic[M]):
             raise RejectedMessage("invalid", str(exc)) from None
         except msgspec.DecodeError as exc:
             raise RejectedMessage("malformed", str(exc)) from None
+        try:   # every message type, not only those with their own checks (on decode only: a sender's
+            _check_all_finite(msg)   # own status with an inf must not raise inside its publisher)
+        except ValueError as exc:
+            raise RejectedMessage("invalid", str(exc)) from None
         if self.n_joints is not None and hasattr(msg, "joint_fields"):
             for name, values in msg.joint_fields().items():
                 if len(values) != self.n_joints:

@@ -345,3 +345,22 @@ def test_the_emulators_side_channel_takes_any_payload(side_channel, payload: byt
     assert all(math.isfinite(float(v)) for v in ext)
     ch.emu.faults.frozen.clear()
     ch.emu.faults.unplugged = False
+
+
+@pytest.mark.parametrize("field,value", [("beta", [5e-324]), ("beta", [1e-4]), ("beta", [1e4]),
+                                         ("alpha", [1.7e308]), ("alpha", [-1e4])])
+def test_control_scales_that_overflow_the_law_are_rejected(field: str, value: list[float]) -> None:
+    """Regression (found by fuzzing): finite but absurd scales passed: beta 5e-324 made the leader's
+    goal y_f / beta infinite (the coordinator then raised building every command), alpha 1e308 made
+    the gate infinite (and its status unreadable)."""
+    raw = {"schema": 1, "seq": 1, "stamp_ns": NOW, field: value}
+    assert decode_checked(wire.ControlRequest, msgspec.msgpack.encode(raw), None) is None
+
+
+def test_a_senders_own_status_with_an_infinity_does_not_raise_but_is_rejected_on_decode() -> None:
+    """Non-finite numbers are refused where messages are decoded, never where a sender builds one
+    (the coordinator's status thread must not die on a bad value), so a receiver counts them."""
+    status = msgspec.structs.replace(SAMPLES[wire.CoordinatorStatus], rate_hz=math.inf)
+    dec = wire.WireDecoder(wire.CoordinatorStatus)
+    assert dec.try_decode(wire.encode(status)) is None
+    assert dec.counts["CoordinatorStatus.invalid"] == 1

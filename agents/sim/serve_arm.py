@@ -113,13 +113,9 @@ class ArmSideChannel:
             contact = np.asarray(world.contact_torque_n_m(), dtype=float).tolist()
             ext = np.asarray(world.external_torque_n_m, dtype=float).tolist()
             t = float(self.emu.time_s)
-        try:
-            msg = wire.SimWorldState(seq=self.seq, stamp_ns=time.time_ns(), arm=self.arm, q_rad=q, dq_rad_s=dq,
-                                     contact_torque_n_m=contact, external_torque_n_m=ext, sim_time_s=t)
-        except ValueError:   # a non-finite value from the physics: never on the wire, counted
-            self._decoder.counts["SimWorldState.non_finite"] += 1
-            return
-        self._pub.put(wire.encode(msg))
+        self._pub.put(wire.encode(wire.SimWorldState(seq=self.seq, stamp_ns=time.time_ns(), arm=self.arm,
+                                                     q_rad=q, dq_rad_s=dq, contact_torque_n_m=contact,
+                                                     external_torque_n_m=ext, sim_time_s=t)))
         self.seq += 1
 
     def close(self) -> None:
