@@ -255,6 +255,32 @@ def test_a_valid_packet_whose_crc_looks_like_a_header_start_is_kept() -> None:
         assert [p.raw for p in got if p.crc_ok] == [pkt, ping]
 
 
+def test_a_fast_read_of_an_impossible_length_does_not_kill_the_bus() -> None:
+    """Regression (found by the 50 000-example run): a Fast Sync Read of 65531 bytes at address 7
+    failed (Access error) and the emulator built a zero-filled slot of the asked length, which no
+    status packet can hold; the ValueError would have stopped the serving thread (a silent bus)."""
+    emu = make_emulator()
+    before = identity(emu)
+    out = emu.serve_bytes(bytes.fromhex("fffffd000103000119 4e".replace(" ", ""))
+                          + bytes.fromhex("fffffd00fe08008a0700fbff017fbd"))
+    assert (1, True) in status_packets(out)     # the ping; the impossible read answers with its error
+    fast = [p for p in PacketParser().feed(out) if p.dxl_id == BROADCAST_ID]
+    assert fast and fast[0].crc_ok and fast[0].params[0] & 0x7F == 7   # ACCESS error in the slot
+    check_consistent(emu, before)
+
+
+def test_fast_reads_answer_each_servo_once_even_when_listed_many_times() -> None:
+    emu = make_emulator()
+    ids = bytes([1] * 300 + [2] * 300)
+    for inst, params in ((Inst.FAST_SYNC_READ, struct.pack("<HH", 132, 4) + ids),
+                         (Inst.FAST_BULK_READ, b"".join(bytes((i,)) + struct.pack("<HH", 132, 4) for i in ids[:100] + ids[300:400]))):
+        out = emu.serve_bytes(build_instruction(BROADCAST_ID, inst, params))
+        fast = [p for p in PacketParser().feed(out) if p.dxl_id == BROADCAST_ID]
+        assert len(fast) == 1 and fast[0].crc_ok
+        assert len(fast[0].params) == 2 * (2 + 4 + 2) - 2   # (ERR ID DATA CRC) x 2, the last CRC is the packet's
+    assert emu.stats["oversized_answers"] == 0
+
+
 def test_huge_length_field_does_not_make_the_parser_wait() -> None:
     """FF FF FD 00 | ID | FF FF: the parser drops it at once and parses what follows."""
     parser = PacketParser()

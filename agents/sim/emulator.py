@@ -143,7 +143,7 @@ class Emulator:
         self.clock = clock
         self.max_catchup_steps = max(1, int(max_catchup_s * edge_rate_hz))
         self.stats = {"packets": 0, "replies": 0, "ignored_wrong_baud": 0, "skipped_steps": 0,
-                      "deferred_steps": 0}
+                      "deferred_steps": 0, "oversized_answers": 0}
         self._lock = threading.RLock()
         self._port: PtyPort | None = None
         self._thread: threading.Thread | None = None
@@ -399,6 +399,9 @@ class Emulator:
             if corrupt:
                 frame = frame[:-1] + bytes((frame[-1] ^ 0xFF,))
             frames.append((self.servos[r.k].return_delay_s, frame))
+        if fast_slots and 1 + sum(len(d) + 4 for _, _, d in fast_slots) > 0xFFFF:
+            self.stats["oversized_answers"] += 1   # cannot be framed (16-bit length): a servo stays silent
+            fast_slots = []
         if fast_slots:
             frame = build_fast_status(fast_slots)
             if fast_corrupt:

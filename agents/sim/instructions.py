@@ -186,6 +186,11 @@ class BusLogic:
         self.physics.overload_s[k] = 0.0
         self.physics.refresh(k, 0, len(self.servos[k].mem))
 
+    def _fast_filler(self, k: int, length: int) -> bytes:
+        """The data of a Fast Read slot whose read failed: zeros, at most the control table's size
+        (a length of 65535 would not fit in any status packet)."""
+        return bytes(min(length, len(self.servos[k].mem)))
+
     def _group(self, inst: int, p: bytes, present: dict[int, int], out: Outcome) -> None:
         if inst in (Inst.SYNC_READ, Inst.FAST_SYNC_READ, Inst.SYNC_WRITE):
             if len(p) < 4:
@@ -202,26 +207,29 @@ class BusLogic:
                         self._write(k, address, bytes(body[j + 1:j + step]), out)
                 return
             fast = inst == Inst.FAST_SYNC_READ
-            for i in body:
+            for i in dict.fromkeys(body):   # a servo answers once, at its first place in the list
                 k = present.get(i)
                 if k is None or not self._answers(self.servos[k], inst) or (fast and not self._has_fast(k)):
                     continue
                 err, data = self._read(k, address, length)
                 out.replies.append(Reply(k, i, self._err(self.servos[k], err),
-                                         data if not err else bytes(length) if fast else b"", fast))
+                                         data if not err else self._fast_filler(k, length) if fast else b"", fast))
             return
         if inst in (Inst.BULK_READ, Inst.FAST_BULK_READ):
             if len(p) % 5:
                 return
             fast = inst == Inst.FAST_BULK_READ
+            seen: set[int] = set()
             for j in range(0, len(p), 5):
                 i, address, length = p[j], p[j + 1] | p[j + 2] << 8, p[j + 3] | p[j + 4] << 8
                 k = present.get(i)
-                if k is None or not self._answers(self.servos[k], inst) or (fast and not self._has_fast(k)):
+                if k is None or i in seen or not self._answers(self.servos[k], inst) or (
+                        fast and not self._has_fast(k)):
                     continue
+                seen.add(i)
                 err, data = self._read(k, address, length)
                 out.replies.append(Reply(k, i, self._err(self.servos[k], err),
-                                         data if not err else bytes(length) if fast else b"", fast))
+                                         data if not err else self._fast_filler(k, length) if fast else b"", fast))
             return
         # bulk write: [ID, addr L, addr H, len L, len H, data...]*
         j = 0
