@@ -82,7 +82,8 @@ CASES = {
                   "rings (the gate swings 0.1-2 A at about 12 Hz) and the hands-off hold at loaded poses can "
                   "run away (the heavy follower falls to a joint limit) when the rig's states arrive with "
                   "the processes' latency; the same poses hold in the lockstep check "
-                  "(server/tools/ff_check.py)"),
+                  "(server/tools/ff_check.py); with the leaders' D gain 300 both tests passed once and "
+                  "failed the next run"),
 }
 
 
