@@ -7,6 +7,7 @@ import threading
 from collections.abc import Callable
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_SIGNALLED = "_signalled"
 
 
 def install_stop_handlers(stop: threading.Event, on_repeat: Callable[[], None] | None = None) -> dict:
@@ -17,15 +18,25 @@ def install_stop_handlers(stop: threading.Event, on_repeat: Callable[[], None] |
     """
     if threading.current_thread() is not threading.main_thread():
         return {}
+    signalled = threading.Event()
 
     def handler(_signum, _frame) -> None:
         if stop.is_set() and on_repeat is not None:
             on_repeat()
+        signalled.set()
         stop.set()
 
-    return {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
+    previous: dict = {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
+    previous[_SIGNALLED] = signalled
+    return previous
 
 
 def restore_handlers(previous: dict) -> None:
+    """Put the previous handlers back, except after a stop signal: the process is on its way
+    out, and a repeated Ctrl+C in its last steps (closing Zenoh) must not kill it with a
+    traceback or a signal exit code, so further stop signals are then ignored."""
+    signalled = previous.get(_SIGNALLED)
     for sig, handler in previous.items():
-        signal.signal(sig, handler)
+        if sig == _SIGNALLED:
+            continue
+        signal.signal(sig, signal.SIG_IGN if signalled is not None and signalled.is_set() else handler)

@@ -171,9 +171,18 @@ class Coordinator:
         return ""
 
     def _command(self, pr: PairRuntime, target: str) -> None:
-        """Compute and publish the command of ``target`` ("leader" or "follower") of ``pr``."""
+        """Compute and publish the command of ``target`` ("leader" or "follower") of ``pr``; if the
+        computation fails or is not finite (absurd but valid-looking states), gate the pair off."""
+        try:
+            with np.errstate(all="ignore"):
+                self._command_or_hold(pr, target, "")
+        except Exception as exc:  # noqa: BLE001 - never let a state kill the callback: hold instead
+            self.counts["Coordinator.command_error"] += 1
+            self._command_or_hold(pr, target, f"command not computable ({type(exc).__name__}: {exc})")
+
+    def _command_or_hold(self, pr: PairRuntime, target: str, forced: str) -> None:
         now = time.monotonic()
-        why = self._why_not(pr, now)
+        why = forced or self._why_not(pr, now)
         arm = pr.cfg.leader if target == "leader" else pr.cfg.follower
         source = pr.follower.msg if target == "leader" else pr.leader.msg
         if why:
@@ -198,11 +207,11 @@ class Coordinator:
         # Hold the follower while the leader is still switching operating mode.
         required = int(self.mode.leader_operating_mode)
         leader_ready = all(equivalent(required, m) for m in lead.operating_mode)
+        cmd = l_cmd if target == "leader" else f_cmd
+        if not (np.all(np.isfinite(cmd.goal_position_rad)) and np.all(np.isfinite(cmd.goal_current_a))):
+            raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
         if target == "leader":
-            cmd = l_cmd
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))
-        else:
-            cmd = f_cmd
         pr.gated_off, pr.reason = False, "" if leader_ready else "leader switching mode"
         self._publish(arm, wire.ArmCommand(
             seq=self._next_seq(), stamp_ns=time.time_ns(), arm=arm, operating_mode=int(cmd.operating_mode),
@@ -260,13 +269,17 @@ class Coordinator:
     def _status_loop(self) -> None:
         period = 1.0 / self.rig.coordinator.status_rate_hz
         while not self._stop.wait(period):
-            self._status_pub.put(wire.encode(self.status()))
-            with self._lock:  # a pair whose states stopped arriving must still be gated off
-                now = time.monotonic()
-                for pr in self.pairs:
-                    if self._why_not(pr, now) and not pr.gated_off:
-                        self._command(pr, "leader")
-                        self._command(pr, "follower")
+            try:
+                self._status_pub.put(wire.encode(self.status()))
+                with self._lock:  # a pair whose states stopped arriving must still be gated off
+                    now = time.monotonic()
+                    for pr in self.pairs:
+                        if self._why_not(pr, now) and not pr.gated_off:
+                            self._command(pr, "leader")
+                            self._command(pr, "follower")
+            except Exception as exc:  # noqa: BLE001 - the stale-gating loop must outlive any glitch
+                self.counts["Coordinator.status_error"] += 1
+                print(f"[coordinator] status loop: {type(exc).__name__}: {exc}", flush=True)
 
     def _fixed_rate_loop(self) -> None:
         from agents.rate import RateLimiter

@@ -138,3 +138,24 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.
             return True
         time.sleep(poll_s)
     return predicate()
+
+
+def set_priority(pid: int, nice: int) -> bool:
+    """Give a process (and its scheduler autogroup) the niceness ``nice``; False if refused.
+
+    With ``kernel.sched_autogroup_enabled`` every session is one scheduling group competing at
+    the group's niceness, so the nice value of a child started in its own session counts for
+    nothing against other sessions' work unless the group gets it too (/proc/PID/autogroup).
+    Negative values need root (or CAP_SYS_NICE).
+    """
+    ok = True
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+    except OSError:
+        ok = False
+    try:
+        with open(f"/proc/{pid}/autogroup", "w") as f:
+            f.write(str(nice))
+    except OSError:
+        pass
+    return ok

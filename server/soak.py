@@ -34,6 +34,7 @@ import msgspec
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.signals import install_stop_handlers, restore_handlers
+from server.launcher import set_priority
 from server.bench import _cpu_s, with_rate
 from server.experiments.harness import RigHarness
 from server.soak_stats import ArmWindow, Sample, format_verdict, minute_table, percentile, verdict
@@ -193,10 +194,7 @@ def pin_autogroup_priority(pids: list[int]) -> int:
     done = 0
     for pid in pids:
         try:
-            nice = os.getpriority(os.PRIO_PROCESS, pid)
-            with open(f"/proc/{pid}/autogroup", "w") as f:
-                f.write(str(nice))
-            done += 1
+            done += set_priority(pid, os.getpriority(os.PRIO_PROCESS, pid))
         except OSError:
             pass
     return done

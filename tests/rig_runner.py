@@ -9,7 +9,6 @@ observer session reads what they publish.
 
 from __future__ import annotations
 
-import os
 import socket
 import tempfile
 import threading
@@ -22,7 +21,7 @@ from agents import messages as wire
 from agents.config import RigConfig, load_rig
 from agents.sim.serve_arm import ServeArmConfig, serve
 from agents.zenoh_session import ZenohConfig, open_session
-from server.launcher import Launcher, wait_for
+from server.launcher import Launcher, set_priority, wait_for
 
 
 def free_tcp_port() -> int:
@@ -128,10 +127,7 @@ class RigRun:
                                     lambda line, link=link: line.strip() == link)
                 self.links[arm] = link
                 if self.emulator_priority is not None:
-                    try:
-                        os.setpriority(os.PRIO_PROCESS, self.child(f"emu-{arm}").proc.pid, self.emulator_priority)
-                    except OSError:
-                        pass
+                    set_priority(self.child(f"emu-{arm}").proc.pid, self.emulator_priority)
             return
         for arm in self.rig.arms:
             link = str(Path(self._tmp.name) / f"{arm}.pty")

@@ -5,7 +5,6 @@ registers can be read directly), a real `igbt router`, real Zenoh."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import threading
@@ -25,7 +24,7 @@ from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.from_config import build_emulator
 from agents.zenoh_session import ZenohConfig, open_session
 from server.coordinator import Coordinator
-from server.launcher import Child, igbt_argv
+from server.launcher import Child, igbt_argv, set_priority
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 pytestmark = pytest.mark.slow
@@ -105,10 +104,7 @@ def _emulate(arm: str, tmp: Path) -> tuple[Child, str]:
     child = Child(f"emu-{arm}", igbt_argv("emulate", "--config", str(shipped_config("xm430_pair")), "--arm", arm,
                                           "--link", link), lambda line, link=link: line.strip() == link, echo=False)
     child.wait_ready(30)
-    try:   # the emulated bus stands for hardware, which is never starved of CPU (needs root)
-        os.setpriority(os.PRIO_PROCESS, child.proc.pid, -5)
-    except OSError:
-        pass
+    set_priority(child.proc.pid, -5)   # the emulated bus stands for hardware, never starved (root)
     return child, link
 
 
@@ -258,3 +254,32 @@ def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_sa
     record(13, f"the gravity model misbehaving: {misbehaviour}",
            "feedforward bounded, falls back to zero and says why (CoordinatorStatus.faults); commands stay finite "
            "and within the limits", f"fell back at once ({fell_back:.0f} ms): {pr.gravity.last_fault[:60]}", True)
+
+
+def test_absurd_but_finite_states_gate_the_pair_off_instead_of_breaking_the_coordinator():
+    """A state with q = 1e306 passes the wire checks (finite) but overflows the law: the coordinator
+    holds the pair, counts it and keeps running (found by fuzzing the coordinator's inputs)."""
+    rig = load_rig(shipped_config("xm430_pair"))
+    session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))
+    alive = [session.liveliness().declare_token(wire.key(rig.name, "alive", a)) for a in rig.arms]
+    coord = Coordinator(rig, session).start()
+    try:
+        pr = coord.pairs[0]
+        pr.beta[:] = 1e-3                      # the smallest beta the wire accepts
+        for seq in range(1, 40):
+            for arm in rig.arms:
+                q = 1e306 if arm == "follower" else 0.0
+                session.put(wire.key(rig.name, arm, "state"), wire.encode(wire.ArmState(
+                    seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[0.0],
+                    hardware_error=[0], operating_mode=[5], torque_on=[True], goal_position_rad=[q],
+                    goal_current_a=[0.0])))
+            time.sleep(0.005)
+        time.sleep(0.2)
+        st = coord.status()
+        assert st.pairs[0].gated_off and "not" in st.pairs[0].reason, st.pairs[0]
+        assert coord.counts["Coordinator.command_error"] > 0
+    finally:
+        coord.close()
+        for t in alive:
+            t.undeclare()
+        session.close()

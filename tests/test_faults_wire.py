@@ -4,6 +4,7 @@ key the rig listens to. They are dropped and counted, never acted on or forwarde
 
 from __future__ import annotations
 
+import threading
 import time
 
 import msgspec
@@ -41,40 +42,52 @@ def test_5_late_duplicated_and_reordered_samples_are_dropped_by_sequence_and_age
     assert wait_for(lambda: obs.status.rejected.get("ArmState.out_of_order", 0)
                     >= before.get("ArmState.out_of_order", 0) + 9, 5), (before, obs.status.rejected)
     assert not pair(run).gated_off
-    # Commands to the follower, with the coordinator replaced by this test: in order, then
-    # duplicates, reordered and late ones.
+    # Commands to the follower, with the coordinator replaced by this test: a stream of good ones
+    # (as the coordinator would send) and, in between, duplicated, reordered and late ones.
     latest(run, "coordinator").stop()
     pub = obs.session.declare_publisher(wire.key(run.rig.name, "follower", "command"), express=True)
+    q = obs.states["follower"].q_rad[0]
+    good = [5_000_000]
+    stop = threading.Event()
+
+    def stream():
+        while not stop.is_set():
+            good[0] += 1
+            pub.put(_command(good[0], q))
+            time.sleep(0.004)
+
+    t = threading.Thread(target=stream, daemon=True)
+    t.start()
     try:
-        q = obs.states["follower"].q_rad[0]
-        seq = 5_000_000
-        for _ in range(30):
-            seq += 1
-            pub.put(_command(seq, q))
-            time.sleep(0.005)
-        assert wait_for(lambda: obs.states["follower"].command_seq == seq, 5)
+        assert wait_for(lambda: obs.states["follower"].command_seq > 5_000_000, 10), "the good stream never applied"
         r0 = obs.states["follower"].rejected
-        good = seq
-        for s in (good, good - 1, good - 10):            # duplicate and reordered
-            pub.put(_command(s, q + 0.3))
-        late_seq = good + 1                                # newer, but sent 2 s ago
-        pub.put(_command(late_seq, q + 0.3, stamp_ns=time.time_ns() - 2_000_000_000))
+        n0 = len(obs.history["follower"])
+        bad = set()
+        for _ in range(5):
+            g = good[0]
+            for s_ in (g, g - 1, g - 10):                      # duplicated and reordered
+                pub.put(_command(s_, q + 0.3))
+                bad.add(s_)
+            late = g + 2                                      # newer, but sent 2 s ago
+            pub.put(_command(late, q + 0.3, stamp_ns=time.time_ns() - 2_000_000_000))
+            time.sleep(0.05)
         time.sleep(0.2)
-        f = obs.states["follower"]
-        # Holding (command_seq -1) on the late command, or still on the last good one; never the others.
-        assert f.command_seq in (good, -1) and abs(f.goal_position_rad[0] - q) < 0.05, \
-            f"a duplicate, reordered or late command was acted on: {f.command_seq}, goal {f.goal_position_rad}"
-        assert wait_for(lambda: obs.states["follower"].rejected >= r0 + 4, 5), (r0, obs.states["follower"].rejected)
-        assert "after they were sent" in obs.states["follower"].hold_reason or obs.states["follower"].holding
+        after = obs.history["follower"][n0:]
+        assert after and all(abs(h.goal_position_rad[0] - q) < 0.05 for h in after), \
+            "a duplicated, reordered or late command was acted on"
+        assert wait_for(lambda: obs.states["follower"].rejected >= r0 + 10, 5), (r0, obs.states["follower"].rejected)
         n_rejected = obs.states["follower"].rejected - r0
     finally:
+        stop.set()
+        t.join(2)
         pub.undeclare()
         run.start_coordinator()
     assert wait_for(lambda: engaged(run), 30)
     record(5, "late, duplicated and reordered samples (states and commands injected on the wire)",
            "dropped by sequence and age, counted (CoordinatorStatus.rejected, ArmState.rejected), never acted on",
-           f"10 duplicated / reordered states counted by the coordinator; {n_rejected} of 4 bad commands counted by the follower, "
-           "none applied (the late one holds the follower: no fresh command)", True, rejected_commands=n_rejected)
+           f"10 duplicated / reordered states counted by the coordinator; 20 bad commands among a good stream: "
+           f"{n_rejected} rejections counted by the follower (a late one is refused on every tick it is the newest), "
+           "none applied", True, rejected_commands=n_rejected)
 
 
 def _bad_payloads(good: dict) -> list[tuple[str, bytes]]:
