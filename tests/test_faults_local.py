@@ -139,8 +139,9 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
             assert codes == {"leader": 0, "follower": 0}, (how, codes, out)
             assert "holding its present position with torque on" in out["follower"], out["follower"][-800:]
             assert "torque off" in out["leader"], out["leader"][-800:]
-            if how == "SIGINT twice":
-                assert "already shutting down" in out["follower"] + out["leader"]
+            # A second Ctrl+C either finds the teardown running ("already shutting down") or comes
+            # after it (ignored): never a traceback or a death by signal (the exit codes above).
+            assert "Traceback" not in out["follower"] + out["leader"], out
             # The arms as the agents left them: the follower holds where it is, the leader is free.
             f, l = _registers(rig, "follower", emus["follower"][1]), _registers(rig, "leader", emus["leader"][1])
             assert f["torque_enable"] == 1 and l["torque_enable"] == 0, (f, l)
