@@ -54,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rig configs: join Zenoh here for the virtual operator and ground truth")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="rig configs: listen for Zenoh peers here")
+    parser.add_argument("--zenoh-config", metavar="FILE",
+                        help="a Zenoh JSON5 config file (e.g. configs/zenoh/client-mtls.json5)")
 
 
 def _config_path(args: argparse.Namespace) -> str | None:
@@ -89,8 +91,8 @@ def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | No
         rig = msgspec.structs.replace(rig, arms={**rig.arms, args.arm: msgspec.structs.replace(
             arm, sim=msgspec.structs.replace(sim, **overrides))})
     zenoh_cfg = None
-    if args.connect or args.listen:
-        zenoh_cfg = merged(rig.zenoh, connect=args.connect, listen=args.listen)
+    if args.connect or args.listen or args.zenoh_config:
+        zenoh_cfg = merged(rig.zenoh, connect=args.connect, listen=args.listen, config_file=args.zenoh_config)
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
 

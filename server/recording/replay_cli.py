@@ -42,6 +42,8 @@ class ReplayConfig(msgspec.Struct, frozen=True, kw_only=True):
     speed: float = 1.0
     router: tuple[str, ...] = ()
     """Zenoh endpoints to connect to (added to the rig's [zenoh] table)."""
+    zenoh_config: str | None = None
+    """A Zenoh JSON5 config file (TLS, credentials), as for every other command."""
     keep_open: bool = True
     """After a drive, keep the page up until Ctrl+C."""
 
@@ -58,12 +60,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1.0)")
     p.add_argument("--router", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file for --drive (TLS, ACL)")
 
 
 def run(args: argparse.Namespace) -> int:
     return main(ReplayConfig(dataset=args.dataset, episode=args.episode, config=args.config, host=args.host,
                              port=args.port, ui=not args.no_ui, drive=args.drive, real=args.real,
-                             speed=args.speed, router=tuple(args.router), keep_open=not args.no_ui))
+                             speed=args.speed, router=tuple(args.router), keep_open=not args.no_ui,
+                             zenoh_config=args.zenoh_config))
 
 
 def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> int:
@@ -80,7 +84,7 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> i
     session = drive = app = None
     try:
         if cfg.drive:
-            session = open_session(merged(model.rig.zenoh, connect=cfg.router))
+            session = open_session(merged(model.rig.zenoh, connect=cfg.router, config_file=cfg.zenoh_config))
             drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real), log=log)
             for note in drive.preflight():
                 log(f"[replay] {note}")
