@@ -1,18 +1,15 @@
-"""`igbt replay`: the episode model, the replay page in headless chromium, and driving the follower.
+"""`igbt replay`: the episode model and the replay page (driving the follower:
+tests/test_recording_replay_drive.py; from `igbt record` to the replay: tests/test_recording_replay_e2e.py).
 
 (1) a dataset written with DatasetWriter in the xm430_pair rig's feature layout -> the model
     returns the recorded poses, traces, actions and camera frames;
 (2) the replay page in real headless chromium: a canvas, a camera image, and the time slider
-    moves the arm (read back on the viser server side);
-(3) router + the follower's agent on its emulated bus + ``replay --drive`` of a recorded sine:
-    the emulated follower's world position follows the recorded action.
-End to end from `igbt record` to the replay: tests/test_recording_replay_e2e.py.
+    moves the arm (read back on the viser server side).
 """
 
 from __future__ import annotations
 
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -20,64 +17,16 @@ import numpy as np
 import pytest
 
 from agents.config import load_rig
-from server.recording import replay_cli
 from server.recording.dataset import DatasetError, DatasetWriter, open_dataset
 from server.recording.features import rig_layout
 from server.recording.replay_model import EpisodeModel, load_episode, rig_for
-
-ROOT = Path(__file__).resolve().parent.parent
-CONFIG = ROOT / "configs" / "xm430_pair.toml"
-FPS = 50
-CAM_HW = (240, 320)
-SINE_AMP_RAD, SINE_HZ = 0.35, 0.4
-
-
-def sine_q(t: np.ndarray | float) -> np.ndarray | float:
-    """Within the follower's limits and short of its obstacle (0.8 rad)."""
-    return SINE_AMP_RAD * np.sin(2 * np.pi * SINE_HZ * np.asarray(t))
-
-
-def camera_image(i: int) -> np.ndarray:
-    h, w = CAM_HW
-    img = np.zeros((h, w, 3), dtype=np.uint8)
-    img[..., 1] = 60
-    c = (4 * i) % (w - 40)
-    img[80:160, c:c + 40] = (250, 40, 40)
-    return img
-
-
-def frame(layout, i: int, camera: bool) -> dict[str, np.ndarray]:
-    """Frame ``i``: the follower follows the sine ``action`` 20 ms late; the leader leads by 20 ms."""
-    t = i / FPS
-    f = {k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items() if not v.is_video}
-    f["action"][0] = sine_q(t)
-    f["observation.state"][0] = sine_q(t - 0.02)
-    f["observation.leader.state"][0] = sine_q(t + 0.02)
-    f["observation.effort"][0] = 0.2 * np.cos(2 * np.pi * SINE_HZ * t)
-    f["observation.leader.effort"][0] = -0.1 * np.cos(2 * np.pi * SINE_HZ * t)
-    f["observation.gate"][0] = 0.05 + 0.01 * i
-    f["observation.feedforward"][0] = 0.01
-    f["observation.mode"][0] = 2
-    if camera:
-        f["observation.images.scene"] = camera_image(i)
-    return f
-
-
-def write_dataset(root: Path, seconds: float, camera: bool, config: Path = CONFIG) -> Path:
-    rig = load_rig(config)
-    layout = rig_layout(rig, camera_shapes={"scene": CAM_HW} if camera else {})
-    with DatasetWriter.create(root, repo_id="local/replay", fps=FPS, features=layout.features,
-                              robot_type=rig.name, metadata={"rig": rig.name, "config": str(config)}) as w:
-        w.begin_episode(task="follow the sine", metadata={"mode": "igbt"})
-        for i in range(int(seconds * FPS)):
-            w.add_frame(frame(layout, i, camera), timestamp_s=i / FPS)
-        w.end_episode(success=True, notes="synthetic")
-    return root
+from replay_data import CONFIG, FPS, ROOT, SINE_HZ, camera_image, sine_q, write_dataset
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     return write_dataset(tmp_path_factory.mktemp("replay") / "ds", seconds=4.0, camera=True)
+
 
 
 # ---------------------------------------------------------------------------------- (1) model
@@ -266,243 +215,6 @@ def test_the_page_in_headless_chromium_has_a_canvas_an_image_and_its_slider_move
             browser.close()
 
 
-# ---------------------------------------------------------------------------------- (3) drive
-DRIVE_S = 6.0
-
-
-def cosine_q(t):
-    """Starts 0.3 rad from the follower's rest (beyond its 0.15 rad start tolerance): the agent ramps."""
-    return 0.3 * np.cos(2 * np.pi * SINE_HZ * np.asarray(t))
-
-
-def write_drive_dataset(root: Path, config: Path) -> Path:
-    rig = load_rig(config)
-    layout = rig_layout(rig, camera_shapes={})
-    with DatasetWriter.create(root, repo_id="local/drive", fps=FPS, features=layout.features, robot_type=rig.name,
-                              metadata={"rig": rig.name, "config": str(config)}) as w:
-        w.begin_episode(task="drive the cosine", metadata={"mode": "igbt"})
-        for i in range(int(DRIVE_S * FPS)):
-            f = frame(layout, i, camera=False)
-            f["action"][0] = cosine_q(i / FPS)
-            w.add_frame(f, timestamp_s=i / FPS)
-        w.end_episode(success=True)
-    return root
-
-
-@pytest.fixture(scope="module")
-def follower_rig(tmp_path_factory):
-    """Router + the follower's emulated bus (a thread) + the follower's agent (a process); no coordinator."""
-    from rig_runner import RigRun, free_tcp_port
-    from ui_rig import lenient_config
-
-    from agents.sim.serve_arm import ServeArmConfig, serve
-    from agents.zenoh_session import ZenohConfig
-
-    folder = tmp_path_factory.mktemp("rig")
-    config = lenient_config(CONFIG, folder, rate_hz=250.0)
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    run = RigRun(config, endpoint)
-    try:
-        run.start_router()
-        link = str(folder / "follower.pty")
-        up = threading.Event()
-        cfg = ServeArmConfig(rig=run.rig, arm="follower", link=link,
-                             zenoh=ZenohConfig(mode="client", connect=(endpoint,)))
-        t = threading.Thread(target=serve, args=(cfg, run._stop, lambda *_: up.set()), daemon=True)
-        t.start()
-        assert up.wait(15), "the follower's emulated bus did not come up"
-        run._threads.append(t)
-        run.links["follower"] = link
-        run.start_agent("follower")
-        yield {"run": run, "config": config, "endpoint": endpoint,
-               "dataset": write_drive_dataset(folder / "ds", config)}
-    finally:
-        run.__exit__()
-
-
-def _session(endpoint: str):
-    from agents.zenoh_session import ZenohConfig, open_session
-
-    return open_session(ZenohConfig(mode="client", connect=(endpoint,)))
-
-
-@pytest.mark.slow
-def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_rig) -> None:
-    from agents import messages as wire
-    from server.recording.replay_drive import DriveOptions, FollowerDrive
-
-    model = EpisodeModel(open_dataset(follower_rig["dataset"]), 0, load_rig(follower_rig["config"]))
-    session = _session(follower_rig["endpoint"])
-    worlds: list[tuple[int, float]] = []
-    dec = wire.WireDecoder(wire.SimWorldState)
-
-    def on_world(s):
-        m = dec.try_decode(s.payload.to_bytes())
-        if m is not None:
-            worlds.append((m.stamp_ns, m.q_rad[0]))  # the emulator's clock at its physics snapshot
-
-    sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "sim", "world"), on_world)
-    drive = FollowerDrive(model, session, DriveOptions(), log=print)
-    try:
-        notes = drive.preflight()
-        assert any("emulated" in n for n in notes), notes
-        assert any("ramps" in n for n in notes), notes  # 0.3 rad from the first frame
-        res = drive.run()
-    finally:
-        sub.undeclare()
-        drive.close()
-        session.close()
-    assert res.stopped_early == "" and res.frames >= model.n - 5, res
-    assert res.ramp_s > 0.3, "the agent should have ramped to the first frame (0.3 rad away)"
-    sent_ns = np.array([s for s, _ in res.sent], dtype=float)
-    sent_t = np.array([i for _, i in res.sent], dtype=float) / FPS
-    w = np.array(worlds)
-    inside = (w[:, 0] > sent_ns[0] + 0.5e9) & (w[:, 0] < sent_ns[-1])
-    assert inside.sum() > 100, f"only {inside.sum()} world samples during the episode"
-    t_ep = np.interp(w[inside, 0], sent_ns, sent_t)
-    err = w[inside, 1] - cosine_q(t_ep)
-    rms = float(np.sqrt(np.mean(err ** 2)))
-    print(f"drive tracking: RMS {rms:.4f} rad, max {np.abs(err).max():.4f} rad over {inside.sum()} samples, "
-          f"ramp {res.ramp_s:.2f} s, holds {res.holds}")
-    assert rms < 0.05, f"the follower did not follow the recorded action: RMS {rms:.3f} rad"
-    # After the drive the agent's deadman holds the follower at the last frame.
-    time.sleep(0.3)
-    assert abs(w[-1, 1] - cosine_q(model.duration_s)) < 0.08
-
-    session = _session(follower_rig["endpoint"])
-    try:
-        got = []
-        dec_s = wire.WireDecoder(wire.ArmState)
-        sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "state"),
-                                         lambda s: got.append(dec_s.try_decode(s.payload.to_bytes())))
-        time.sleep(0.5)
-        sub.undeclare()
-    finally:
-        session.close()
-    assert got and got[-1].holding and "deadman" in got[-1].hold_reason, got[-1] if got else None
-
-
-def _fake_rig_model(follower_rig, name: str) -> EpisodeModel:
-    import msgspec
-
-    rig = msgspec.structs.replace(load_rig(follower_rig["config"]), name=name)
-    return EpisodeModel(open_dataset(follower_rig["dataset"]), 0, rig)
-
-
-def _state(seq: int, q: float) -> bytes:
-    from agents import messages as wire
-
-    return wire.encode(wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm="follower", q_rad=[q], dq_rad_s=[0.0],
-                                     current_a=[0.0], hardware_error=[0], operating_mode=[5], torque_on=[True],
-                                     goal_position_rad=[q], goal_current_a=[2.0], holding=True,
-                                     hold_reason="no command received yet"))
-
-
-@pytest.mark.slow
-def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(follower_rig) -> None:
-    """A fake follower (an ArmState publisher, no emulator behind it) on a rig of its own name."""
-    from agents import messages as wire
-    from server.recording.replay_drive import DriveOptions, DriveRefused, FollowerDrive
-
-    model = _fake_rig_model(follower_rig, "fakerig")
-    session = _session(follower_rig["endpoint"])
-    stop = threading.Event()
-    pub = session.declare_publisher(wire.key("fakerig", "follower", "state"))
-
-    def publish_states():
-        k = 0
-        while not stop.wait(0.01):
-            k += 1
-            pub.put(_state(k, 0.3))
-
-    t = threading.Thread(target=publish_states, daemon=True)
-    t.start()
-    drives = []
-
-    def drive(**kw):
-        d = FollowerDrive(model, session, DriveOptions(**kw), log=print)
-        drives.append(d)
-        return d
-
-    try:
-        with pytest.raises(DriveRefused, match="real arm.*--real"):
-            drive().preflight()
-        notes = drive(real=True).preflight()
-        assert any("REAL" in n for n in notes), notes
-        token = session.liveliness().declare_token(wire.key("fakerig", "alive", "coordinator"))
-        try:
-            with pytest.raises(DriveRefused, match="coordinator is running.*stop it first"):
-                drive(real=True).preflight()
-        finally:
-            token.undeclare()
-        time.sleep(0.2)
-        cmd_pub = session.declare_publisher(wire.key("fakerig", "follower", "command"))
-        other = threading.Thread(target=lambda: [cmd_pub.put(wire.encode(wire.ArmCommand(
-            seq=k + 1, stamp_ns=time.time_ns(), arm="follower", operating_mode=5, goal_position_rad=[0.0],
-            goal_current_a=[1.0]))) or time.sleep(0.02) for k in range(60)], daemon=True)
-        other.start()
-        with pytest.raises(DriveRefused, match="someone else publishes commands"):
-            drive(real=True).preflight()
-        other.join()
-        cmd_pub.undeclare()
-        with pytest.raises(DriveRefused, match="speed"):
-            drive(speed=10.0)
-    finally:
-        stop.set()
-        t.join()
-        for d in drives:
-            d.close()
-        pub.undeclare()
-        session.close()
-
-
-@pytest.mark.slow
-def test_drive_without_an_agent_says_to_start_it(follower_rig) -> None:
-    from server.recording.replay_drive import DriveOptions, DriveRefused, FollowerDrive
-
-    session = _session(follower_rig["endpoint"])
-    d = FollowerDrive(_fake_rig_model(follower_rig, "nobody"), session, DriveOptions(state_timeout_s=1.0))
-    try:
-        with pytest.raises(DriveRefused, match="no state from follower 'follower'.*igbt agent"):
-            d.preflight()
-    finally:
-        d.close()
-        session.close()
-
-
-@pytest.mark.slow
-def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(follower_rig) -> None:
-    """The drive's sequence numbers start at the wall clock (above any coordinator's counter); the
-    agent takes a lower ``seq`` again once the previous sender has been silent for a second."""
-    from agents import messages as wire
-    from server.recording.replay_drive import DriveOptions, FollowerDrive
-
-    model = EpisodeModel(open_dataset(follower_rig["dataset"]), 0, load_rig(follower_rig["config"]))
-    session = _session(follower_rig["endpoint"])
-    got: list[wire.ArmState] = []
-    dec = wire.WireDecoder(wire.ArmState)
-    sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "state"),
-                                     lambda s: got.append(dec.try_decode(s.payload.to_bytes())))
-    d = FollowerDrive(model, session, DriveOptions(speed=4.0))
-    try:
-        d.preflight()
-        assert d.run().stopped_early == ""
-        time.sleep(1.3)
-        pub = session.declare_publisher(wire.key(model.rig.name, "follower", "command"))
-        q = got[-1].q_rad[0]
-        for k in range(1, 60):
-            pub.put(wire.encode(wire.ArmCommand(seq=k, stamp_ns=time.time_ns(), arm="follower", operating_mode=5,
-                                                goal_position_rad=[q], goal_current_a=[2.0])))
-            time.sleep(0.01)
-        pub.undeclare()
-        applied = [s.command_seq for s in got[-30:] if s is not None]
-    finally:
-        sub.undeclare()
-        d.close()
-        session.close()
-    assert max(applied) > 0 and max(applied) < 60, f"the agent ignored the new sender's commands: {applied}"
-
-
 def test_a_bimanual_rig_poses_each_arm_from_its_own_slice(tmp_path: Path) -> None:
     aloha = ROOT / "configs" / "aloha.toml"
     rig = load_rig(aloha)
@@ -528,18 +240,6 @@ def test_a_bimanual_rig_poses_each_arm_from_its_own_slice(tmp_path: Path) -> Non
     label = next(iter(model.joint_choices()))
     assert label.startswith("left_") and model.joint_choices()[label] == ("left", 0)
 
-
-@pytest.mark.slow
-def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, capsys) -> None:
-    from rig_runner import free_tcp_port
-
-    lines: list[str] = []
-    cfg = replay_cli.ReplayConfig(dataset=str(follower_rig["dataset"]), episode=0, port=free_tcp_port(), drive=True,
-                                  speed=4.0, router=(follower_rig["endpoint"],), keep_open=False)
-    assert replay_cli.main(cfg, log=lines.append) == 0
-    text = "\n".join(lines)
-    assert "drive the cosine" in text and "page at http://127.0.0.1:" in text, text
-    assert "follower: emulated" in text and "drive episode done" in text, text
 
 
 def test_igbt_replay_refuses_a_missing_episode_with_the_info_command(dataset: Path, capsys) -> None:

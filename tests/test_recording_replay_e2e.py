@@ -1,7 +1,7 @@
 """End to end: `igbt record` of a teleoperated episode on the emulated XM430 pair, then the
 coordinator stopped and `igbt replay --drive`: the follower retraces the recorded path.
 
-Its own module so that no other rig of tests/test_recording_replay.py runs beside it on the
+Its own module so that no other rig of tests/test_recording_replay_drive.py runs beside it on the
 2-core machine (the emulated buses then keep real time)."""
 
 from __future__ import annotations
