@@ -23,9 +23,9 @@ import viser
 import viser.uplot as vu
 
 from server.recording.replay_model import CameraFrames, EpisodeModel
-from server.ui.app import BRAND_RGB, logo_data_uri
+from server.ui.app import themed_server
 from server.ui.scene import RigScene
-from server.ui.traces import BLUE, GREEN, ORANGE
+from server.ui.traces import data_series
 
 SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 CURSOR_RGB = "#222222"
@@ -72,16 +72,8 @@ class Timeline:
 
 
 def _trace_chart(gui, model: EpisodeModel, pair: str, joint: int, half: float) -> viser.GuiUplotHandle:
-    series = (
-        vu.Series(label="t - now (s)"),
-        vu.Series(label="gate +", stroke=GREEN, width=1, scale="A"),
-        vu.Series(label="gate -", stroke=GREEN, width=1, scale="A"),
-        vu.Series(label="leader i_l", stroke=BLUE, width=2, scale="A"),
-        vu.Series(label="follower i_f - i_ff", stroke=ORANGE, width=2, scale="A"),
-        vu.Series(label="leader q", stroke=BLUE, width=1.5, dash=(6, 4), scale="rad"),
-        vu.Series(label="follower q", stroke=ORANGE, width=1.5, dash=(6, 4), scale="rad"),
-        vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True),
-    )
+    series = (vu.Series(label="t - now (s)"), *data_series(),
+              vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True))
     soft = lambda h: {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}
     return gui.add_uplot(
         data=model.trace_window(pair, joint, 0.0, half),
@@ -111,15 +103,8 @@ class ReplayApp:
         self.timeline.playing = opts.autoplay
         self.clock = clock
         rig = model.rig
-        self.server = server = viser.ViserServer(host=opts.host, port=opts.port, verbose=False,
-                                                 label=f"igbt replay · {rig.name} · episode {model.episode}")
-        logo = logo_data_uri()
-        server.gui.configure_theme(
-            titlebar_content={"buttons": None, "image": {"image_url_light": logo, "image_url_dark": None,
-                                                         "image_alt": "igbt-teleop", "href": None}}
-            if logo else None,
-            control_width="medium", dark_mode=False, show_logo=False, show_share_button=False,
-            brand_color=BRAND_RGB)
+        self.server = server = themed_server(opts.host, opts.port,
+                                             f"igbt replay · {rig.name} · episode {model.episode}")
         self.scene = RigScene(server, rig)
         gui = server.gui
         gui.main_panel.dock_right()

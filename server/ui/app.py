@@ -54,6 +54,19 @@ def logo_data_uri() -> str | None:
     return "data:image/svg+xml;base64," + base64.b64encode(path.read_bytes()).decode()
 
 
+def themed_server(host: str, port: int, label: str) -> viser.ViserServer:
+    """A viser server with the project's theme (logo, colours, panel width): the live UI and replay."""
+    server = viser.ViserServer(host=host, port=port, verbose=False, label=label)
+    logo = logo_data_uri()
+    server.gui.configure_theme(
+        titlebar_content={"buttons": None, "image": {"image_url_light": logo, "image_url_dark": None,
+                                                     "image_alt": "igbt-teleop", "href": None}}
+        if logo else None,
+        control_width="medium", dark_mode=False, show_logo=False, show_share_button=False,
+        brand_color=BRAND_RGB)
+    return server
+
+
 def title_text(rig: RigConfig, mode: str) -> str:
     return f"igbt · {rig.name} · {mode.upper()}"
 
@@ -65,15 +78,7 @@ class UiApp:
         self.rig, self.session = rig, session
         self.options = opts = options or UiOptions()
         self.telemetry = Telemetry(rig, session)
-        self.server = server = viser.ViserServer(host=opts.host, port=opts.port, verbose=False,
-                                                 label=title_text(rig, rig.coordinator.mode))
-        logo = logo_data_uri()
-        server.gui.configure_theme(
-            titlebar_content={"buttons": None, "image": {"image_url_light": logo, "image_url_dark": None,
-                                                         "image_alt": "igbt-teleop", "href": None}}
-            if logo else None,
-            control_width="medium", dark_mode=False, show_logo=False, show_share_button=False,
-            brand_color=BRAND_RGB)
+        self.server = server = themed_server(opts.host, opts.port, title_text(rig, rig.coordinator.mode))
         self.mode_shown = rig.coordinator.mode
         self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)

@@ -20,6 +20,18 @@ from server.ui.telemetry import Telemetry
 
 BLUE, ORANGE, GREEN = "#3b78e6", "#f58c28", "#2e9e5b"
 
+
+def data_series() -> tuple[vu.Series, ...]:
+    """The gate band, both currents and both positions (after the x series), for every trace chart."""
+    return (
+        vu.Series(label="gate +", stroke=GREEN, width=1, scale="A"),
+        vu.Series(label="gate -", stroke=GREEN, width=1, scale="A"),
+        vu.Series(label="leader i_l", stroke=BLUE, width=2, scale="A"),
+        vu.Series(label="follower i_f - i_ff", stroke=ORANGE, width=2, scale="A"),
+        vu.Series(label="leader q", stroke=BLUE, width=1.5, dash=(6, 4), scale="rad"),
+        vu.Series(label="follower q", stroke=ORANGE, width=1.5, dash=(6, 4), scale="rad"),
+    )
+
 SERIES_LABELS = ("time (s)", "gate + (A)", "gate - (A)", "leader current (A)",
                  "follower current - ff (A)", "leader position (rad)", "follower position (rad)")
 
@@ -61,15 +73,7 @@ class TracePanel:
         labels = tuple(self.choices)
         self.joint = server.gui.add_dropdown("Joint", labels, initial_value=labels[0],
                                              hint="which joint the traces show")
-        series = (
-            vu.Series(label=SERIES_LABELS[0]),
-            vu.Series(label="gate +", stroke=GREEN, width=1, scale="A"),
-            vu.Series(label="gate -", stroke=GREEN, width=1, scale="A"),
-            vu.Series(label="leader i_l", stroke=BLUE, width=2, scale="A"),
-            vu.Series(label="follower i_f - i_ff", stroke=ORANGE, width=2, scale="A"),
-            vu.Series(label="leader q", stroke=BLUE, width=1.5, dash=(6, 4), scale="rad"),
-            vu.Series(label="follower q", stroke=ORANGE, width=1.5, dash=(6, 4), scale="rad"),
-        )
+        series = (vu.Series(label=SERIES_LABELS[0]), *data_series())
         axes = (
             vu.Axis(label="time (s)", side=2),
             vu.Axis(label="current (A)", scale="A", side=3),
