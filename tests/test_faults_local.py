@@ -14,6 +14,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+from fake_agents import FakeAgents
 from reliability import Stopwatch, record
 from rig_runner import free_tcp_port
 
@@ -188,31 +189,6 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
            + "; exception: shutdown held the follower", True, **{k.replace(" ", "_"): v for k, v in results.items()})
 
 
-class _StatePublisher:
-    """Stands in for both agents: ArmStates at 200 Hz on a real Zenoh session."""
-
-    def __init__(self, session, rig) -> None:
-        self.session, self.rig, self._stop = session, rig, threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        seq = 0
-        while not self._stop.is_set():
-            seq += 1
-            for arm in self.rig.arms:
-                n = self.rig.arm(arm).n_joints
-                self.session.put(wire.key(self.rig.name, arm, "state"), wire.encode(wire.ArmState(
-                    seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.3] * n, dq_rad_s=[0.0] * n,
-                    current_a=[0.05] * n, hardware_error=[0] * n, operating_mode=[5] * n, torque_on=[True] * n,
-                    goal_position_rad=[0.3] * n, goal_current_a=[0.5] * n)))
-            time.sleep(0.005)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-
-
 @pytest.mark.parametrize("misbehaviour", ["raises", "NaN", "absurd"])
 def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_safe(misbehaviour):
     rig = load_rig(shipped_config("openmanipulator_x"))
@@ -228,7 +204,7 @@ def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_sa
 
     sub = session.declare_subscriber(wire.key(rig.name, "*", "command"), on_command)
     coord = Coordinator(rig, session).start()
-    pub = _StatePublisher(session, rig)
+    pub = FakeAgents(session, rig)
     try:
         pr = coord.pairs[0]
         assert pr.gravity is not None, "openmanipulator_x runs gravity feedforward"

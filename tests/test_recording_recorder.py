@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import errno
 import threading
-import time
 
 import pytest
 
-from agents import messages as wire
+from fake_agents import FakeAgents
+
 from agents.config import load_rig, shipped_config
 from agents.zenoh_session import ZenohConfig, open_session
 from server.launcher import wait_for
@@ -21,47 +21,11 @@ from server.recording.recorder import Recorder, SessionPlan
 FPS = 50
 
 
-class FakeRig:
-    """Publishes ArmStates of both arms at 200 Hz and a CoordinatorStatus at 50 Hz."""
-
-    def __init__(self, session, rig) -> None:
-        self.session, self.rig = session, rig
-        self.silent: set[str] = set()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        seq, t0 = 0, time.monotonic()
-        while not self._stop.is_set():
-            seq += 1
-            t = time.monotonic() - t0
-            for arm in self.rig.arms:
-                if arm in self.silent:
-                    continue
-                st = wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.1 * t], dq_rad_s=[0.1],
-                                   current_a=[0.01], hardware_error=[0], operating_mode=[5], torque_on=[True],
-                                   goal_position_rad=[0.1 * t], goal_current_a=[0.5], tick_rate_hz=200.0)
-                self.session.put(wire.key(self.rig.name, arm, "state"), wire.encode(st))
-            if seq % 4 == 0:
-                ps = wire.PairStatus(name="pair", gate_a=[0.02], feedforward_a=[0.0], follower_current_a=[0.01],
-                                     leader_current_a=[0.01], gated_off=False)
-                cs = wire.CoordinatorStatus(seq=seq, stamp_ns=time.time_ns(), rig=self.rig.name, mode="igbt",
-                                            feedforward=True, stopped=False, pairs=[ps], rate_hz=200.0,
-                                            state_age_ms={}, latency_ms={}, rejected={}, alive={}, faults=[])
-                self.session.put(wire.key(self.rig.name, "coordinator", "status"), wire.encode(cs))
-            time.sleep(0.005)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-
-
 @pytest.fixture
 def setup(tmp_path):
     rig = load_rig(shipped_config("xm430_pair"))
     session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))
-    fake = FakeRig(session, rig)
+    fake = FakeAgents(session, rig, q=lambda t: 0.1 * t, status=True)
     layout = rig_layout(rig, camera_shapes={})
     writer = DatasetWriter.create(tmp_path / "ds", repo_id="local/t", fps=FPS, features=layout.features)
     yield rig, session, fake, layout, writer, tmp_path / "ds"
