@@ -233,7 +233,10 @@ class CoordinatorStatus(_Message):
 class SimOperatorInput(_Message):
     """``igbt/<rig>/<arm>/sim/operator``: a virtual operator's push on an emulated arm.
 
-    Only emulated buses listen to it; it replaces the previous input.
+    Only emulated buses listen to it; it replaces the previous input (an input without a
+    grip lets go). The grip is a hand's impedance that the emulator evaluates in every
+    physics step (agents/sim/hand.py): ``clip(K (hold - q), +-max) - D dq`` per joint, so a
+    script can hold and damp a joint without sampling it over the network.
     """
 
     arm: str
@@ -242,6 +245,14 @@ class SimOperatorInput(_Message):
     frame: str = ""
     """Optional frame of the arm's URDF where ``force_n`` acts (through the Jacobian transpose)."""
     force_n: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    hold_q_rad: list[float] = msgspec.field(default_factory=list)
+    """The grip: pose the hand holds, per joint (empty: no grip)."""
+    stiffness_n_m_per_rad: list[float] = msgspec.field(default_factory=list)
+    """The grip's stiffness per joint (>= 0; empty: 0)."""
+    damping_n_m_s_per_rad: list[float] = msgspec.field(default_factory=list)
+    """The grip's damping per joint (>= 0; empty: 0); also applies without ``hold_q_rad``."""
+    max_torque_n_m: list[float] = msgspec.field(default_factory=list)
+    """Limit of the grip's spring torque per joint (>= 0; empty: unlimited)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -249,9 +260,23 @@ class SimOperatorInput(_Message):
         _check_finite("force_n", self.force_n)
         if len(self.force_n) != 3:
             raise ValueError(f"force_n needs 3 components, got {len(self.force_n)}")
+        for name in ("hold_q_rad", "stiffness_n_m_per_rad", "damping_n_m_s_per_rad", "max_torque_n_m"):
+            _check_finite(name, getattr(self, name))
+        for name in ("stiffness_n_m_per_rad", "damping_n_m_s_per_rad", "max_torque_n_m"):
+            if any(v < 0.0 for v in getattr(self, name)):
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.stiffness_n_m_per_rad and any(self.stiffness_n_m_per_rad) and not self.hold_q_rad:
+            raise ValueError("stiffness_n_m_per_rad needs hold_q_rad (the pose the hand holds)")
 
     def joint_fields(self) -> dict[str, list]:
-        return {"torque_n_m": self.torque_n_m}
+        grip = {n: getattr(self, n) for n in ("hold_q_rad", "stiffness_n_m_per_rad", "damping_n_m_s_per_rad",
+                                              "max_torque_n_m") if getattr(self, n)}
+        return {"torque_n_m": self.torque_n_m, **grip}
+
+    @property
+    def grips(self) -> bool:
+        """True when the input holds or damps any joint."""
+        return any(self.stiffness_n_m_per_rad) or any(self.damping_n_m_s_per_rad)
 
 
 SimFaultName = Literal["drop", "corrupt", "unplug", "replug", "power_cycle", "overload", "overheat",

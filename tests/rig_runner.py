@@ -76,11 +76,13 @@ class Observer:
             return msgspec.msgpack.decode(reply.ok.payload.to_bytes(), type=wire.ControlSettings)
         raise AssertionError("no reply to the control query")
 
-    def push(self, arm: str, torques: list[float]) -> None:
+    def push(self, arm: str, torques: list[float], **grip: list[float]) -> None:
+        """The virtual operator's input: constant torques plus an optional grip (hold_q_rad,
+        stiffness_n_m_per_rad, damping_n_m_s_per_rad, max_torque_n_m; see wire.SimOperatorInput)."""
         self._seq += 1
         self.session.put(wire.key(self.rig.name, arm, "sim", "operator"),
                          wire.encode(wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=arm,
-                                                           torque_n_m=torques)))
+                                                           torque_n_m=list(torques), **grip)))
 
     def close(self) -> None:
         for s in self._subs:

@@ -45,9 +45,11 @@ class RigCase:
     contact_rad: float
     """Where the follower's pushed joint meets the obstacle (from the emulated world), about."""
     free_tol_rad: float
-    hand_kp: float
-    """Virtual operator hand: N*m/rad, N*m*s/rad, N*m limit (the leader is gravity-free)."""
-    hand_kd: float
+    grip_n_m_per_rad: float
+    """The virtual operator's hand (an impedance the emulator evaluates in its physics, see
+    agents/sim/hand.py): stiffness and damping per joint, and the spring torque's limit (the
+    leaders are gravity-free). While pushing, the pushed joint keeps half the damping."""
+    grip_n_m_s_per_rad: float
     hand_max_n_m: float
     poses: tuple[tuple[float, ...], ...]
     """Hands-off poses, clear of the obstacle; the first is the start pose, the last a loaded one."""
@@ -60,19 +62,19 @@ class RigCase:
 CASES = {
     "openmanipulator_x": RigCase(
         "openmanipulator_x", "pair", "leader", "follower", push_joint=1, push_n_m=0.3, contact_rad=0.62,
-        free_tol_rad=0.08, hand_kp=1.5, hand_kd=0.15, hand_max_n_m=0.4,
+        free_tol_rad=0.08, grip_n_m_per_rad=6.0, grip_n_m_s_per_rad=0.6, hand_max_n_m=0.4,
         poses=((0.0, -0.05, -1.40, 0.05, 0.0), (0.6, -0.30, -0.90, 0.50, 0.0), (-0.9, 0.20, -1.20, 0.30, 0.0)),
         gate_small_a=0.15),
     "koch": RigCase(
         "koch", "pair", "leader", "follower", push_joint=1, push_n_m=-0.05, contact_rad=-0.60,
-        free_tol_rad=0.10, hand_kp=0.15, hand_kd=0.015, hand_max_n_m=0.06,
+        free_tol_rad=0.10, grip_n_m_per_rad=0.6, grip_n_m_s_per_rad=0.06, hand_max_n_m=0.06,
         poses=((0.0, 0.0, 1.57, 0.0, 0.0, 0.0), (0.9, -0.30, 1.00, 0.30, 0.0, 0.0), (-0.5, -0.50, 0.90, 0.40, 0.0, 0.0)),
         gate_small_a=0.15),
     "aloha": RigCase(
         "aloha", "left", "left_leader", "left_follower", push_joint=1, push_n_m=0.8, contact_rad=0.75,
         # The emulated ViperX's doubled shoulder and elbow (servos = 2) run raised gains; the arm is
         # heavy and still sags a little when it leans out.
-        free_tol_rad=0.20, hand_kp=6.0, hand_kd=1.5, hand_max_n_m=3.0,
+        free_tol_rad=0.20, grip_n_m_per_rad=24.0, grip_n_m_s_per_rad=6.0, hand_max_n_m=3.0,
         # Poses clear of the box (leaning forward over it, the arm would rest on it).
         poses=((0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0), (-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0),
                (0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0)),
@@ -156,29 +158,23 @@ def pair_status(run: RigRun, case: RigCase):
     return next(p for p in run.observer.status.pairs if p.name == case.pair)
 
 
+def hand_limit(run: RigRun, case: RigCase) -> np.ndarray:
+    """A hand never pushes a joint harder than half its servo's stall torque (the XL430s on
+    ALOHA's leader wrist would otherwise fight it into an overload)."""
+    stall = np.array([get_model(j.model).stall_torque_n_m for j in run.rig.arm(case.leader).bus.joints])
+    return np.minimum(case.hand_max_n_m, 0.5 * stall)
+
+
 def hand(run: RigRun, case: RigCase, target, timeout_s: float = 6.0, tol_rad: float = 0.05) -> bool:
-    """The operator's hand drives the leader to ``target`` (PID through the side channel), then lets go."""
+    """The operator's hand grips the leader at ``target`` until it is there and still, then lets go."""
     obs, arm = run.observer, case.leader
     target = np.asarray(target, dtype=float)
-    integral = np.zeros_like(target)
-    # A hand never pushes a joint harder than half its servo's stall torque (the XL430s on
-    # ALOHA's leader wrist would otherwise fight it into an overload).
-    stall = np.array([get_model(j.model).stall_torque_n_m for j in run.rig.arm(arm).bus.joints])
-    limit = np.minimum(case.hand_max_n_m, 0.5 * stall)
-    t_end = time.monotonic() + timeout_s
-    ok = False
-    while time.monotonic() < t_end:
-        w = obs.worlds[arm]
-        q, dq = np.asarray(w.q_rad), np.asarray(w.dq_rad_s)
-        err = target - q
-        if np.max(np.abs(err)) < tol_rad and np.max(np.abs(dq)) < 0.1:
-            ok = True
-            break
-        integral = np.clip(integral + err * 0.02, -0.5, 0.5)
-        tau = case.hand_kp * (err + 2.0 * integral) - case.hand_kd * dq
-        obs.push(arm, np.clip(tau, -limit, limit).tolist())
-        time.sleep(0.02)
-    obs.push(arm, [0.0] * len(target))
+    n = len(target)
+    obs.push(arm, [0.0] * n, hold_q_rad=target.tolist(), stiffness_n_m_per_rad=[case.grip_n_m_per_rad] * n,
+             damping_n_m_s_per_rad=[case.grip_n_m_s_per_rad] * n, max_torque_n_m=hand_limit(run, case).tolist())
+    ok = wait_for(lambda: (np.max(np.abs(target - world_q(run, arm))) < tol_rad
+                           and np.max(np.abs(obs.worlds[arm].dq_rad_s)) < 0.1), timeout_s, poll_s=0.02)
+    obs.push(arm, [0.0] * n)
     if not ok:
         st, fs = pair_status(run, case), obs.states.get(case.follower)
         print(f"hand: leader at {np.round(world_q(run, arm), 3)}, follower at "
@@ -207,24 +203,16 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
     direction = np.sign(case.push_n_m)
     free_err, offs = [], []
     pose = np.asarray(case.poses[0], dtype=float)
-    others = np.arange(n) != j
-    stall = np.array([get_model(jc.model).stall_torque_n_m for jc in run.rig.arm(case.leader).bus.joints])
-    limit = np.minimum(case.hand_max_n_m, 0.5 * stall)
-
-    def push() -> None:
-        """A hand that grips the other joints firmly at the start pose and pushes joint j with up to
-        ``push_n_m``, with a hand's damping on it (a human arm damps the contact it feels)."""
-        w = obs.worlds[case.leader]
-        q, dq = np.asarray(w.q_rad), np.asarray(w.dq_rad_s)
-        tau = 4.0 * (case.hand_kp * (pose - q) - case.hand_kd * dq)
-        tau = np.where(others, np.clip(tau, -limit, limit), 0.0)
-        tau[j] = float(np.clip(torque[j] - 4.0 * case.hand_kd * dq[j], -abs(torque[j]), abs(torque[j])))
-        obs.push(case.leader, tau.tolist())
-
-    push()
+    stiffness = [case.grip_n_m_per_rad] * n
+    stiffness[j] = 0.0
+    damping = [case.grip_n_m_s_per_rad] * n
+    damping[j] = 0.5 * case.grip_n_m_s_per_rad
+    # A hand that grips the other joints at the start pose and pushes joint j with push_n_m,
+    # with a hand's damping on it (a human arm damps the contact it feels).
+    obs.push(case.leader, torque, hold_q_rad=pose.tolist(), stiffness_n_m_per_rad=stiffness,
+             damping_n_m_s_per_rad=damping, max_torque_n_m=hand_limit(run, case).tolist())
     t_end = time.monotonic() + 10.0
     while time.monotonic() < t_end:
-        push()
         ql, qf = world_q(run, case.leader)[j], world_q(run, case.follower)[j]
         if direction * (qf - case.contact_rad) > -0.15:  # free motion ends short of the obstacle
             break
@@ -237,7 +225,6 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
     t_end = time.monotonic() + 1.5  # pushing on against the obstacle
     gates = []
     while time.monotonic() < t_end:
-        push()
         st = pair_status(run, case)
         if st.gated_off:
             offs.append(st.reason)

@@ -234,6 +234,31 @@ class Emulator:
         with self._lock:
             self.world.external_torque_n_m[self.physics.joint[self._index(dxl_id)]] = torque_n_m
 
+    def grip(self, dxl_ids: list[int], hold_q_rad, stiffness_n_m_per_rad, damping_n_m_s_per_rad,
+             max_torque_n_m=None) -> None:
+        """A virtual operator's hand holds the joints of ``dxl_ids`` (see agents.sim.hand); values
+        in the order of ``dxl_ids``; joints not listed are not held. All-zero gains let go."""
+        hand = getattr(self.world, "hand", None)
+        if hand is None:
+            raise IgbtError(f"the world of this emulated bus ({type(self.world).__name__}) has no operator hand; "
+                            "use a urdf_arm or single_link world")
+        n = hand.n_joints
+
+        def joint_order(values, default: float) -> np.ndarray:
+            out = np.full(n, default)
+            if values is None:
+                return out
+            values = list(values)
+            if len(values) != len(dxl_ids):
+                raise IgbtError(f"hand values {values!r} need one entry per ID {dxl_ids}")
+            for dxl_id, v in zip(dxl_ids, values):
+                out[self.physics.joint[self._index(dxl_id)]] = v
+            return out
+
+        with self._lock:
+            hand.grip(joint_order(hold_q_rad, 0.0), joint_order(stiffness_n_m_per_rad, 0.0),
+                      joint_order(damping_n_m_s_per_rad, 0.0), joint_order(max_torque_n_m, np.inf))
+
     def set_supply_voltage(self, dxl_id: int, volts: float) -> None:
         """That servo's input voltage (Present Input Voltage; outside the limits -> Input Voltage error)."""
         with self._lock:

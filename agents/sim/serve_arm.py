@@ -59,6 +59,12 @@ class ArmSideChannel:
             return
         for dxl_id, tau in zip(self.ids, msg.torque_n_m):
             self.emu.set_external_torque(dxl_id, tau)
+        try:
+            self.emu.grip(self.ids, msg.hold_q_rad or None, msg.stiffness_n_m_per_rad or None,
+                          msg.damping_n_m_s_per_rad or None, msg.max_torque_n_m or None)
+        except IgbtError:  # a world without a hand (a bare bus): count it, keep serving
+            if msg.grips:
+                self._decoder.counts["SimOperatorInput.no_hand"] += 1
         with self.emu.locked() as world:
             if not hasattr(world, "set_operator_force"):
                 return
@@ -111,7 +117,11 @@ class ArmSideChannel:
             q = np.asarray(world.q_rad, dtype=float).tolist()
             dq = np.asarray(world.dq_rad_s, dtype=float).tolist()
             contact = np.asarray(world.contact_torque_n_m(), dtype=float).tolist()
-            ext = np.asarray(world.external_torque_n_m, dtype=float).tolist()
+            ext = np.asarray(world.external_torque_n_m, dtype=float)
+            hand = getattr(world, "hand", None)
+            if hand is not None:
+                ext = ext + hand.torque_n_m(world.dq_rad_s)
+            ext = ext.tolist()
             t = float(self.emu.time_s)
         self._pub.put(wire.encode(wire.SimWorldState(seq=self.seq, stamp_ns=time.time_ns(), arm=self.arm,
                                                      q_rad=q, dq_rad_s=dq, contact_torque_n_m=contact,

@@ -28,6 +28,7 @@ import msgspec
 import numpy as np
 
 from agents.errors import ConfigError
+from agents.sim.hand import Hand
 from agents.sim.world import (
     DEFAULT_STOP_DAMPING_N_M_S_PER_RAD,
     DEFAULT_STOP_STIFFNESS_N_M_PER_RAD,
@@ -118,6 +119,8 @@ class SingleLinkWorld:
         self.q_rad = np.full(n, cfg.q0_rad)
         self.dq_rad_s = np.zeros(n)
         self.external_torque_n_m = np.zeros(n)
+        self.hand = Hand(n)
+        """A virtual operator's grip (agents.sim.hand), evaluated in every step."""
         self._contact = np.zeros(n)
         self._ddq_last = np.zeros(n)
 
@@ -150,7 +153,12 @@ class SingleLinkWorld:
         q_arr = self.q_rad
         v_arr = self.dq_rad_s
         motor = np.broadcast_to(motor_torque_n_m, q_arr.shape).tolist()
-        ext = self.external_torque_n_m.tolist()
+        ext = self.external_torque_n_m
+        hand_d = None
+        if self.hand.active:
+            ext = ext + self.hand.spring(q_arr)
+            hand_d = self.hand.damping_n_m_s_per_rad.tolist()
+        ext = ext.tolist()
         j_arr = self._inertia_list
         visc = self._viscous_list
         coulomb = self._coulomb_list
@@ -164,7 +172,7 @@ class SingleLinkWorld:
             tau = motor[i] + ext[i]
             if self._has_gravity:
                 tau -= self._gravity_amplitude_n_m * math.cos(q)
-            b = visc[i]
+            b = visc[i] if hand_d is None else visc[i] + hand_d[i]
             if coulomb[i] > 0.0:
                 # Coefficient from the predicted end-of-step speed (see agents.sim.world).
                 predicted = v + dt_s * float(ddq_last[i])

@@ -30,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from agents.errors import ConfigError, IgbtError
+from agents.sim.hand import Hand
 from agents.sim.world import (
     DEFAULT_STOP_DAMPING_N_M_S_PER_RAD,
     DEFAULT_STOP_STIFFNESS_N_M_PER_RAD,
@@ -136,6 +137,8 @@ class UrdfArmWorld:
         self.q_rad = np.zeros(n)
         self.dq_rad_s = np.zeros(n)
         self.external_torque_n_m = np.zeros(n)
+        self.hand = Hand(n)
+        """A virtual operator's grip (agents.sim.hand), evaluated in every step."""
         self._ddq_last = np.zeros(n)
         if cfg.q0_rad is not None:
             self.reset(np.asarray(cfg.q0_rad, dtype=np.float64))
@@ -383,6 +386,9 @@ class UrdfArmWorld:
         v = self.dq_rad_s
         tau = np.add(motor_torque_n_m, self.external_torque_n_m)
         b = self._viscous
+        if self.hand.active:
+            tau += self.hand.spring(q)
+            b = b + self.hand.damping_n_m_s_per_rad
         if self._has_coulomb:
             # Coefficient from the predicted end-of-step speed, so that it renders Fc while sliding.
             b = b + coulomb_damping(self._coulomb, v, self._ddq_last, dt_s, self._v_s)
