@@ -8,10 +8,13 @@ process per arm). A virtual operator pushes the leader through the emulator's si
 - with IGBT, gravity feedforward on and hands off, the follower holds still at several poses
   and the gate stays small (and is larger with the feedforward off).
 
+The virtual operator's hand is an impedance evaluated in the leader emulator's physics
+(agents/sim/hand.py): the test sets its grip (pose, stiffness, damping) over the side channel
+and reads the ground truth; it never closes a loop over the network itself.
+
 Joints without current sensing (ALOHA's leaders: XL430-W250 on forearm_roll, wrist_rotate
 and gripper; Koch's follower: XL430-W250 on shoulder_pan and shoulder_lift) run the agent's
-Goal-PWM gate; an agent without it refuses to start, and the rig's tests are then xfailed with
-that reason.
+Goal-PWM gate.
 """
 
 from __future__ import annotations
@@ -55,8 +58,6 @@ class RigCase:
     """Hands-off poses, clear of the obstacle; the first is the start pose, the last a loaded one."""
     gate_small_a: float
     contact_margin_rad: float = 0.1
-    known_gap: str = ""
-    """Non-empty: the rig's tests are expected to fail for this reason (xfail, not strict)."""
 
 
 CASES = {
@@ -68,7 +69,7 @@ CASES = {
     "koch": RigCase(
         "koch", "pair", "leader", "follower", push_joint=1, push_n_m=-0.05, contact_rad=-0.60,
         free_tol_rad=0.10, grip_n_m_per_rad=0.6, grip_n_m_s_per_rad=0.06, hand_max_n_m=0.06,
-        poses=((0.0, 0.0, 1.57, 0.0, 0.0, 0.0), (0.9, -0.30, 1.00, 0.30, 0.0, 0.0), (-0.5, -0.50, 0.90, 0.40, 0.0, 0.0)),
+        poses=((0.0, 0.0, 1.57, 0.0, 0.0, 0.0), (-0.7, -0.30, 1.20, 0.40, 0.0, 0.0), (0.9, -0.30, 1.00, 0.30, 0.0, 0.0)),
         gate_small_a=0.15),
     "aloha": RigCase(
         "aloha", "left", "left_leader", "left_follower", push_joint=1, push_n_m=0.8, contact_rad=0.75,
@@ -78,14 +79,7 @@ CASES = {
         # Poses clear of the box (leaning forward over it, the arm would rest on it).
         poses=((0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0), (-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0),
                (0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0)),
-        gate_small_a=0.25, contact_margin_rad=0.15,
-        known_gap="emulated ALOHA is not reliable yet: with the ViperX's doubled shoulder and elbow "
-                  "(servos = 2) and raised follower gains the push-into-contact test passes, but the contact "
-                  "rings (the gate swings 0.1-2 A at about 12 Hz) and the hands-off hold at loaded poses can "
-                  "run away (the heavy follower falls to a joint limit) when the rig's states arrive with "
-                  "the processes' latency; the same poses hold in the lockstep check "
-                  "(server/tools/ff_check.py); with the leaders' D gain 300 both tests passed once and "
-                  "failed the next run"),
+        gate_small_a=0.25, contact_margin_rad=0.15),
 }
 
 
@@ -117,14 +111,7 @@ def _derived_config(name: str, tmp: Path) -> Path:
 def _start(name: str, tmp: Path) -> RigRun:
     run = RigRun(_derived_config(name, tmp), f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True,
                  emulator_priority=-5, engage_timeout_s=40)
-    try:
-        run.__enter__()
-    except Exception as exc:  # noqa: BLE001 - turned into an xfail when it is the known gap
-        out = "\n".join(line for _, c in run.launcher.children for line in c.lines) + str(exc)
-        if "has no current control" in out:
-            pytest.xfail(f"rig {name!r} has joints without current sensing (XL430-W250); the agent's "
-                         "Goal-PWM gate for them is not in yet, so its agents refuse to start")
-        raise
+    run.__enter__()
     return run
 
 
@@ -140,14 +127,6 @@ def tails(run: RigRun) -> str:
     """The last lines of every child that exited (for assertion messages)."""
     return "\n".join(f"[{c.name} exited {c.proc.poll()}] " + " | ".join(c.lines[-3:])
                      for _, c in run.launcher.children if c.proc.poll() is not None)
-
-
-@pytest.fixture(autouse=True)
-def _known_gap(request, rig):
-    """Mark this test of a rig with a documented gap as an expected failure (not strict)."""
-    case, _ = rig
-    if case.known_gap:
-        request.applymarker(pytest.mark.xfail(reason=case.known_gap, strict=False))
 
 
 def world_q(run: RigRun, arm: str) -> np.ndarray:

@@ -17,6 +17,7 @@ from sim_port import SimPort
 from agents.dynamixel.table import StatusError, get_model
 from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.physics import LinkWorld, si_gains
+from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
 
 BAUD = 1_000_000
 XM = get_model("XM430-W350")
@@ -247,9 +248,9 @@ class ThreeJointWorld(LinkWorld):
         super().__init__(3, inertia_kg_m2=2e-3, damping_n_m_s_per_rad=0.1)
         self.steps = 0
 
-    def step(self, motor_torque_n_m: np.ndarray, dt_s: float) -> None:
+    def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad=None) -> None:
         self.steps += 1
-        super().step(motor_torque_n_m, dt_s)
+        super().step(motor_torque_n_m, dt_s, damping_n_m_s_per_rad)
 
 
 def test_world_object_and_joint_index_mapping() -> None:
@@ -368,4 +369,27 @@ def test_a_shadow_servo_doubles_the_joints_torque() -> None:
         emu.advance(0.3)
         assert abs(b.r("present_velocity", 2)) <= 1   # doubled: balanced
         assert b.r("present_velocity", 1) < -10       # single: pushed back
+        b.port.closePort()
+
+
+def test_a_light_link_at_factory_gains_holds_still_at_500_hz() -> None:
+    """Koch's shoulder_pan: an XL430-W250 at its factory D gain on 0.3 g*m^2, edge step 2 ms.
+    Its back-EMF and D term act on the end-of-step speed (implicit): with them explicit
+    (D dt / J > 2) the link chattered at full PWM while it seemed to stand still."""
+    world = SingleLinkWorld(SingleLinkConfig(link_inertia_kg_m2=1.0e-4, rotor_inertia_kg_m2=2.0e-4))
+    with Emulator([ServoSpec(dxl_id=1, model="XL430-W250")], world=world, baud_rate_bps=BAUD,
+                  clock="manual", edge_rate_hz=500.0) as emu:
+        b = Bus(emu)
+        assert b.r("position_d_gain") == 4000   # the factory value (same address as the XM430's)
+        start = b.torque_on_at_present()
+        assert b.w("goal_position", start + 50) == 0
+        emu.advance(1.0)
+        assert abs(b.r("present_position") - (start + 50)) <= 3
+        speeds, loads = [], []
+        for _ in range(20):
+            emu.advance(0.01)
+            speeds.append(abs(world.dq_rad_s[0]))
+            loads.append(abs(b.r("present_current")))   # address 126: Present Load on an XL430
+        assert max(speeds) < 0.01, f"the link chatters: up to {max(speeds):.2f} rad/s"
+        assert max(loads) < 20, f"present load up to {max(loads) / 10:.1f} % while holding still"
         b.port.closePort()

@@ -75,3 +75,22 @@ def test_key_expressions():
         wire.key("rig", "a*b")
     with pytest.raises(ValueError):
         wire.key("*", "state")
+
+
+def test_operator_grip_is_checked_and_optional():
+    dec = wire.WireDecoder(wire.SimOperatorInput, n_joints=2)
+    push = dict(seq=1, stamp_ns=1, arm="leader", torque_n_m=[0.1, 0.0])
+    assert not dec.decode(raw(push)).grips                     # a plain push, as before
+    grip = {**push, "hold_q_rad": [0.0, 0.5], "stiffness_n_m_per_rad": [2.0, 2.0],
+            "damping_n_m_s_per_rad": [0.1, 0.1], "max_torque_n_m": [0.3, 0.3]}
+    assert dec.decode(raw(grip)).grips
+    assert dec.decode(raw({**push, "damping_n_m_s_per_rad": [0.2, 0.0]})).grips   # damping alone
+    bad = [
+        {**grip, "stiffness_n_m_per_rad": [-1.0, 2.0]},           # negative
+        {**grip, "damping_n_m_s_per_rad": [math.nan, 0.1]},       # not finite
+        {**grip, "hold_q_rad": [0.0]},                            # wrong joint count
+        {**push, "stiffness_n_m_per_rad": [2.0, 2.0]},            # a spring without a pose
+    ]
+    for payload in bad:
+        assert dec.try_decode(raw(payload)) is None, payload
+    assert dec.counts == {"SimOperatorInput.invalid": 3, "SimOperatorInput.joint_count": 1}

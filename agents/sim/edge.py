@@ -93,6 +93,7 @@ class EdgeController:
         kp_a_per_rad: float | np.ndarray | None = None,
         kd_a_s_per_rad: float | np.ndarray | None = None,
         ki_a_per_rad_s: float | np.ndarray | None = None,
+        implicit_derivative: bool = False,
     ) -> None:
         if n_joints < 1:
             raise ValueError(f"n_joints must be >= 1, got {n_joints}")
@@ -101,6 +102,13 @@ class EdgeController:
         self.kp = _per_joint(gains.kp_a_per_rad if kp_a_per_rad is None else kp_a_per_rad, n_joints, "kp")
         self.kd = _per_joint(gains.kd_a_s_per_rad if kd_a_s_per_rad is None else kd_a_s_per_rad, n_joints, "kd")
         self.ki = _per_joint(gains.ki_a_per_rad_s if ki_a_per_rad_s is None else ki_a_per_rad_s, n_joints, "ki")
+        if implicit_derivative and (gains.derivative_on != "measurement" or gains.derivative_filter_hz > 0.0):
+            raise ValueError("implicit_derivative needs derivative_on='measurement' without a filter")
+        self.implicit_derivative = implicit_derivative
+        self.damping_a_s_per_rad = np.zeros(n_joints)
+        """With ``implicit_derivative``: the D gain of every joint whose output was not
+        saturated in the last step; its ``-Kd dq`` is then left out of :attr:`u_a` for the
+        physics to apply on the end-of-step velocity (a servo loop faster than our step)."""
         self.current_limit_a = _per_joint(current_limit_a, n_joints, "current_limit_a")
         if np.any(self.current_limit_a < 0):
             raise ValueError(f"current_limit_a must be >= 0, got {self.current_limit_a}")
@@ -185,6 +193,10 @@ class EdgeController:
         self._integral = np.where(
             in_position, self._integral + np.where(unsaturated, self.ki * error * dt_s, 0.0), 0.0
         )
+        if self.implicit_derivative:
+            linear = in_position & unsaturated
+            self.damping_a_s_per_rad = np.where(linear, self.kd, 0.0)
+            u_position = np.where(linear, pid - self.kd * self._derivative, u_position)
         u_current = np.clip(self.goal_current_a, -self.current_limit_a, self.current_limit_a)
         self.u_a = np.where(in_position, u_position, np.where(mode == _CURRENT, u_current, 0.0))
         return self.u_a

@@ -20,7 +20,13 @@ Per edge period (``1 / edge_rate_hz``) and vectorised over the servos of the bus
    the current itself, clipped to Current Limit (Goal Current in mode 5) and to what
    the supply can drive against the back-EMF. ``I_stall`` and ``w_0`` (no-load speed)
    come from the motor table, so the no-load speed and stall torque are the datasheet's.
-4. Torque on the joint = direction * torque constant * current; the world steps.
+4. Torque on the joint = direction * torque constant * current; the world steps. The parts
+   of the current that are linear in the speed (the back-EMF in the voltage-driven modes and
+   the D term while the output is not saturated) are handed to the world as damping and act
+   on the end-of-step speed, like friction (agents/sim/world.py): the real servo's loop and
+   its motor are continuous compared with our edge step, and taken explicitly these terms
+   chatter on a light link (D dt / J > 2: an XL430-W250 at its factory D gain on Koch's
+   shoulder_pan at 500 Hz). Present Current is computed with the end-of-step speed.
 5. Protection: an overload integrator (|i| > 80 % of stall current for more than
    3 s in total, decaying when below) and a first-order thermal model latch Hardware
    Error Status bits enabled in Shutdown and turn the torque off until reboot; the
@@ -91,8 +97,8 @@ class LinkWorld:
     def dq_rad_s(self) -> np.ndarray:
         return self.plant.dq_rad_s
 
-    def step(self, motor_torque_n_m: np.ndarray, dt_s: float) -> None:
-        self.plant.step(motor_torque_n_m + self.external_torque_n_m, dt_s)
+    def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
+        self.plant.step(motor_torque_n_m + self.external_torque_n_m, dt_s, damping_n_m_s_per_rad)
 
     def contact_torque_n_m(self) -> np.ndarray:
         return np.zeros(self.n_joints)
@@ -141,7 +147,7 @@ class BusPhysics:
         self.unit_a = np.array([command_unit_a(m) for m in models])
         self.vel_unit = np.array([m.velocity_unit_rad_s for m in models])
         self.edge = EdgeController(n, EdgeGains(kp_a_per_rad=0.0, kd_a_s_per_rad=0.0, derivative_on="measurement"),
-                                   current_limit_a=self.i_stall)
+                                   current_limit_a=self.i_stall, implicit_derivative=True)
         z = np.zeros
         self.torque_on = z(n, dtype=bool)
         self.mode = np.full(n, _POSITION, dtype=np.int64)
@@ -319,19 +325,27 @@ class BusPhysics:
         v_cmd = u / i_stall
         if self._any_pwm:
             v_cmd = np.where(self._is_pwm, self.goal_pwm, v_cmd)
-        i_volt = i_stall * (np.clip(v_cmd, -lim, lim) - emf)
+        # The parts of the current that are linear in the speed (the back-EMF of the voltage-driven
+        # modes, the unsaturated D term) act on the end-of-step speed: as damping in the world's
+        # implicit step. Explicit, they chatter on a light link (Kd dt / J > 2 at our edge rate).
+        i_volt = i_stall * np.clip(v_cmd, -lim, lim)
         i_cur = np.clip(u, i_stall * (-lim - emf), i_stall * (lim - emf))
-        i = np.where(self._voltage_mode, i_volt, i_cur) * self.torque_on
-        self.current_a = i
-        self.voltage = (i / i_stall + emf) * self.torque_on
-        tau = self.direction * self.kt * i
+        on = self.torque_on
+        i_drive = np.where(self._voltage_mode, i_volt, i_cur) * on
+        b_servo = (edge.damping_a_s_per_rad + np.where(self._voltage_mode, i_stall / self.w0, 0.0)) * on
+        torque = np.zeros(world.n_joints)
+        damping = np.zeros(world.n_joints)
         if self._unique_joints:
-            torque = np.zeros(world.n_joints)
-            torque[joint] = tau
+            torque[joint] = self.direction * self.kt * i_drive
+            damping[joint] = self.kt * b_servo
         else:
-            torque = np.zeros(world.n_joints)
-            np.add.at(torque, joint, tau)
-        world.step(torque, dt)
+            np.add.at(torque, joint, self.direction * self.kt * i_drive)
+            np.add.at(damping, joint, self.kt * b_servo)
+        world.step(torque, dt, damping)
+        w_new = self.direction * world.dq_rad_s[joint]
+        i = i_drive - b_servo * w_new
+        self.current_a = i
+        self.voltage = (i / i_stall + w_new / self.w0) * on
         self.t_s += dt
         self.steps += 1
         self._protect(dt)

@@ -31,8 +31,10 @@ class LinkPlant:
         self.q_rad = np.broadcast_to(np.asarray(q0_rad, dtype=np.float64), (n_joints,)).copy()
         self.dq_rad_s = np.zeros(n_joints)
 
-    def step(self, torque_n_m: np.ndarray, dt_s: float) -> None:
-        """Advance by ``dt_s`` under the total applied torque (motor plus external)."""
+    def step(self, torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
+        """Advance by ``dt_s`` under the total applied torque (motor plus external); the optional
+        extra damping (a motor's back-EMF, ...) is implicit like ``D``."""
         j = self.inertia
-        self.dq_rad_s = (self.dq_rad_s + dt_s * torque_n_m / j) / (1.0 + dt_s * self.damping / j)
+        d = self.damping if damping_n_m_s_per_rad is None else self.damping + damping_n_m_s_per_rad
+        self.dq_rad_s = (self.dq_rad_s + dt_s * torque_n_m / j) / (1.0 + dt_s * d / j)
         self.q_rad = self.q_rad + dt_s * self.dq_rad_s

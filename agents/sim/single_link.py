@@ -144,7 +144,7 @@ class SingleLinkWorld:
         """Torque the obstacle exerted on each link during the last step."""
         return self._contact.copy()
 
-    def step(self, motor_torque_n_m: np.ndarray, dt_s: float) -> None:
+    def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
         """Advance by ``dt_s`` (semi-implicit Euler, dissipation and contact implicit).
 
         A plain float loop over the links: for the handful of links an emulator has it
@@ -159,6 +159,7 @@ class SingleLinkWorld:
             ext = ext + self.hand.spring(q_arr)
             hand_d = self.hand.damping_n_m_s_per_rad.tolist()
         ext = ext.tolist()
+        extra = None if damping_n_m_s_per_rad is None else np.broadcast_to(damping_n_m_s_per_rad, q_arr.shape).tolist()
         j_arr = self._inertia_list
         visc = self._viscous_list
         coulomb = self._coulomb_list
@@ -173,6 +174,8 @@ class SingleLinkWorld:
             if self._has_gravity:
                 tau -= self._gravity_amplitude_n_m * math.cos(q)
             b = visc[i] if hand_d is None else visc[i] + hand_d[i]
+            if extra is not None:
+                b += extra[i]
             if coulomb[i] > 0.0:
                 # Coefficient from the predicted end-of-step speed (see agents.sim.world).
                 predicted = v + dt_s * float(ddq_last[i])

@@ -380,12 +380,13 @@ class UrdfArmWorld:
             self._armature_dt_s = dt_s if b is self._viscous else math.nan
         return pin.aba(self._dyn_model, self._data, self.q_rad, self.dq_rad_s, tau - b * self.dq_rad_s)
 
-    def step(self, motor_torque_n_m: np.ndarray, dt_s: float) -> None:
-        """Advance by ``dt_s`` seconds under the motor torques (one per joint, N*m)."""
+    def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
+        """Advance by ``dt_s`` seconds under the motor torques (one per joint, N*m); the
+        optional extra damping per joint (the motors' speed-linear part) is implicit."""
         q = self.q_rad
         v = self.dq_rad_s
         tau = np.add(motor_torque_n_m, self.external_torque_n_m)
-        b = self._viscous
+        b = self._viscous if damping_n_m_s_per_rad is None else self._viscous + damping_n_m_s_per_rad
         if self.hand.active:
             tau += self.hand.spring(q)
             b = b + self.hand.damping_n_m_s_per_rad

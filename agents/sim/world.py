@@ -75,8 +75,9 @@ class World(Protocol):
     dq_rad_s: np.ndarray
     external_torque_n_m: np.ndarray
 
-    def step(self, motor_torque_n_m: np.ndarray, dt_s: float) -> None:
-        """Advance by ``dt_s`` seconds under the given motor torques (one per joint)."""
+    def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
+        """Advance by ``dt_s`` seconds under the given motor torques (one per joint) and the
+        motors' speed-linear torque ``-damping * dq``, taken implicitly (on the new speed)."""
         ...
 
     def contact_torque_n_m(self) -> np.ndarray:
