@@ -60,6 +60,11 @@ class EdgeGains(msgspec.Struct, frozen=True, kw_only=True):
             )
 
 
+def clip_small(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``np.clip`` for the emulator's small arrays without its dispatch overhead (~3 us a call)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _per_joint(value: float | np.ndarray, n: int, name: str) -> np.ndarray:
     arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy()
     if np.any(np.isnan(arr)):
@@ -186,7 +191,7 @@ class EdgeController:
             mode == _CBP, np.minimum(np.abs(self.goal_current_a), self.current_limit_a), self.current_limit_a
         )
         pid = self.kp * error + self.kd * self._derivative + self._integral
-        u_position = np.clip(pid, -limit, limit)
+        u_position = clip_small(pid, -limit, limit)
         # Integrate only while the output is not saturated (conditional anti-windup).
         in_position = _IS_POSITION_MODE[mode]
         unsaturated = np.abs(pid) < limit
@@ -197,6 +202,6 @@ class EdgeController:
             linear = in_position & unsaturated
             self.damping_a_s_per_rad = np.where(linear, self.kd, 0.0)
             u_position = np.where(linear, pid - self.kd * self._derivative, u_position)
-        u_current = np.clip(self.goal_current_a, -self.current_limit_a, self.current_limit_a)
+        u_current = clip_small(self.goal_current_a, -self.current_limit_a, self.current_limit_a)
         self.u_a = np.where(in_position, u_position, np.where(mode == _CURRENT, u_current, 0.0))
         return self.u_a

@@ -60,7 +60,7 @@ import numpy as np
 from agents.dynamixel.modes import OperatingMode
 from agents.dynamixel.table import HardwareError, MotorModel
 from agents.errors import ConfigError
-from agents.sim.edge import EdgeController, EdgeGains
+from agents.sim.edge import EdgeController, EdgeGains, clip_small
 from agents.sim.plant import LinkPlant
 from agents.sim.servo import Servo
 from agents.sim.world import World
@@ -179,6 +179,7 @@ class BusPhysics:
         self.steps = 0
         self._turn_rad = z(n)
         self._unique_joints = len(set(joint_index)) == len(joint_index)
+        self._identity_joints = list(joint_index) == list(range(n))
         self._masks_dirty = True
         self._present_at = -1
         self._measures = np.array([m.measures_current for m in models])
@@ -276,6 +277,7 @@ class BusPhysics:
         self._any_profile = bool((self.profile_ticks_s > 0).any())
         self._pos_like = np.isin(mode, _POSITION_MODES)
         self._full = self.i_stall * self.pwm_limit
+        self._emf_a_s_per_rad = np.where(self._voltage_mode, self.i_stall / self.w0, 0.0)
         self.edge.mode[:] = mode
         self.edge.current_limit_a[:] = np.where(self._voltage_mode, self._full, self.current_limit_a)
         self._masks_dirty = False
@@ -328,17 +330,22 @@ class BusPhysics:
         # The parts of the current that are linear in the speed (the back-EMF of the voltage-driven
         # modes, the unsaturated D term) act on the end-of-step speed: as damping in the world's
         # implicit step. Explicit, they chatter on a light link (Kd dt / J > 2 at our edge rate).
-        i_volt = i_stall * np.clip(v_cmd, -lim, lim)
-        i_cur = np.clip(u, i_stall * (-lim - emf), i_stall * (lim - emf))
+        i_volt = i_stall * clip_small(v_cmd, -lim, lim)
+        i_cur = clip_small(u, i_stall * (-lim - emf), i_stall * (lim - emf))
         on = self.torque_on
         i_drive = np.where(self._voltage_mode, i_volt, i_cur) * on
-        b_servo = (edge.damping_a_s_per_rad + np.where(self._voltage_mode, i_stall / self.w0, 0.0)) * on
-        torque = np.zeros(world.n_joints)
-        damping = np.zeros(world.n_joints)
-        if self._unique_joints:
+        b_servo = (edge.damping_a_s_per_rad + self._emf_a_s_per_rad) * on
+        if self._identity_joints and world.n_joints == self.n:   # servo k drives joint k
+            torque = self.direction * self.kt * i_drive
+            damping = self.kt * b_servo
+        elif self._unique_joints:
+            torque = np.zeros(world.n_joints)
+            damping = np.zeros(world.n_joints)
             torque[joint] = self.direction * self.kt * i_drive
             damping[joint] = self.kt * b_servo
         else:
+            torque = np.zeros(world.n_joints)
+            damping = np.zeros(world.n_joints)
             np.add.at(torque, joint, self.direction * self.kt * i_drive)
             np.add.at(damping, joint, self.kt * b_servo)
         world.step(torque, dt, damping)
