@@ -80,13 +80,13 @@ def test_coordinator_death_trips_the_agents_deadman(run):
 BIMANUAL = Path(__file__).resolve().parent / "data" / "bimanual_xm430.toml"
 
 
-@pytest.mark.xfail(strict=False, reason="known gap: with four agents and four emulated buses on this 2-core machine, "
-                   "an emulated bus process at times stops answering for more than 0.4 s (six reads in a row "
-                   "without a status packet) and an agent refuses to start or faults; not root-caused yet")
 def test_bimanual_rig_couples_each_pair_on_its_own():
+    """Four agents and four emulated buses on two cores: the emulators get a scheduler priority
+    above the rest (as in the rig end-to-end tests) so that a bus answers in time."""
     from rig_runner import RigRun, free_tcp_port
 
-    with RigRun(BIMANUAL, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as r:
+    with RigRun(BIMANUAL, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True,
+                emulator_priority=-5) as r:
         obs = r.observer
         assert {p.name for p in obs.status.pairs} == {"left", "right"}
         obs.push("left_leader", [0.2])
