@@ -8,6 +8,7 @@ status every second, and stops everything in the safe order on Ctrl+C.
 Examples:
   igbt demo                          # the XM430 pair, IGBT
   igbt demo --rig xm430_pair --mode frbt --push 0.2 --duration 10
+  igbt demo --rig aloha --push 0.8 --push-joint shoulder   # the left leader leans into the box
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import msgspec
 from agents.signals import install_stop_handlers, restore_handlers
 
 from agents import messages as wire
-from agents.config import load_rig, shipped_config
+from agents.config import RigConfig, load_rig, shipped_config
+from agents.errors import ConfigError
 from agents.zenoh_session import ZenohConfig, open_session
 from server.launcher import Launcher
 
@@ -35,7 +37,9 @@ class DemoConfig(msgspec.Struct, frozen=True, kw_only=True):
     listen: str = "tcp/127.0.0.1:7447"
     mode: str | None = None
     push_n_m: float | None = None
-    """Push the emulated leader's first joint with this torque once running."""
+    """Push a joint of the first pair's emulated leader with this torque once running."""
+    push_joint: str | None = None
+    """That joint, by name (None: the first). The status line shows it too."""
     duration_s: float | None = None
     """Stop by itself after this long (None: until Ctrl+C)."""
     status_every_s: float = 1.0
@@ -87,7 +91,9 @@ def start_rig(launcher: Launcher, config_path: str, listen: str, mode: str | Non
 class StatusPrinter:
     """Subscribes to the coordinator's status and the states; prints one line on demand."""
 
-    def __init__(self, rig_name: str, listen: str) -> None:
+    def __init__(self, rig_name: str, listen: str, joint: int = 0) -> None:
+        self.joint = joint
+        """The joint the status line shows (its index in every arm of the pairs)."""
         self.session = open_session(ZenohConfig(mode="client", connect=(listen,)))
         self.status: wire.CoordinatorStatus | None = None
         self.states: dict[str, wire.ArmState] = {}
@@ -110,16 +116,20 @@ class StatusPrinter:
         st = self.status
         if st is None:
             return "waiting for the coordinator's status..."
+        j = self.joint
         parts = [f"{st.mode.upper()}", f"{st.rate_hz:.0f} cmd/s"]
         for arm, s in sorted(self.states.items()):
-            parts.append(f"{arm} q={s.q_rad[0]:+.3f} i={s.current_a[0]:+.3f} A {s.tick_rate_hz:.0f} Hz"
-                         + (" HOLD" if s.holding else ""))
+            if j < len(s.q_rad):
+                parts.append(f"{arm} q={s.q_rad[j]:+.3f} i={s.current_a[j]:+.3f} A {s.tick_rate_hz:.0f} Hz"
+                             + (" HOLD" if s.holding else ""))
         for p in st.pairs:
-            parts.append(f"gate={p.gate_a[0]:.3f} A" + (f" (off: {p.reason})" if p.gated_off else ""))
+            if j < len(p.gate_a):
+                parts.append(f"gate={p.gate_a[j]:.3f} A" + (f" (off: {p.reason})" if p.gated_off else ""))
         return " | ".join(parts)
 
     def push(self, arm: str, n_joints: int, torque_n_m: float) -> None:
-        torques = [torque_n_m] + [0.0] * (n_joints - 1)
+        torques = [0.0] * n_joints
+        torques[self.joint] = torque_n_m
         self.session.put(wire.key(self.rig_name, arm, "sim", "operator"),
                          wire.encode(wire.SimOperatorInput(seq=1, stamp_ns=time.time_ns(), arm=arm,
                                                            torque_n_m=torques)))
@@ -130,9 +140,21 @@ class StatusPrinter:
         self.session.close()
 
 
+def watched_joint(rig: RigConfig, name: str | None) -> int:
+    """Index of the joint ``name`` of the first pair's leader (0 for None); a clear error otherwise."""
+    leader = rig.arm(rig.pairs[0].leader)
+    if name is None:
+        return 0
+    if name not in leader.joint_names:
+        raise ConfigError(f"--push-joint {name!r}: the leader {rig.pairs[0].leader!r} of rig {rig.name!r} has no "
+                          f"such joint; valid: {', '.join(leader.joint_names)}")
+    return leader.joint_names.index(name)
+
+
 def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
     config_path = str(config.config or shipped_config(config.rig))
     rig = load_rig(config_path)
+    joint = watched_joint(rig, config.push_joint)
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
     launcher = Launcher(echo=config.echo)
@@ -145,7 +167,7 @@ def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
             for name, what in where.items():
                 print(f"  {name:>12}: {what}")
             print("  Ctrl+C stops everything (agents first, so the arms are left safe)\n", flush=True)
-            printer = StatusPrinter(rig.name, config.listen)
+            printer = StatusPrinter(rig.name, config.listen, joint)
             if config.push_n_m:
                 leader = next(p.leader for p in rig.pairs)
                 printer.push(leader, rig.arm(leader).n_joints, config.push_n_m)
@@ -175,7 +197,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", default=d.listen, help=f"Zenoh endpoint of the coordinator (default {d.listen})")
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial control mode")
     p.add_argument("--push", type=float, dest="push_n_m", metavar="NM",
-                   help="push the emulated leader's first joint with this torque")
+                   help="push a joint of the first pair's emulated leader with this torque (N*m)")
+    p.add_argument("--push-joint", metavar="NAME",
+                   help="the joint to push and to show in the status line (default: the first)")
     p.add_argument("--duration", type=float, dest="duration_s", metavar="S", help="stop after S seconds")
     p.add_argument("--no-ui", action="store_false", dest="ui", help="do not start the browser UI")
     p.add_argument("--ui-port", type=int, default=d.ui_port, help=f"port of the browser UI (default {d.ui_port})")
@@ -185,5 +209,5 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     return main(DemoConfig(rig=args.rig, config=args.config, listen=args.listen, mode=args.mode,
-                           push_n_m=args.push_n_m, duration_s=args.duration_s, ui=args.ui,
+                           push_n_m=args.push_n_m, push_joint=args.push_joint, duration_s=args.duration_s, ui=args.ui,
                            ui_port=args.ui_port, record=args.record, task=args.task))

@@ -24,7 +24,8 @@ def endpoint() -> str:
 WHOLE_SYSTEM_MODULES = ("test_runtime_pair", "test_rigs_end_to_end", "test_ui_browser", "test_ui_operator",
                         "test_netns_teleop", "test_experiment_pair", "test_faults_bus", "test_faults_process",
                         "test_faults_wire", "test_faults_local", "test_recording_record",
-                        "test_recording_replay", "test_recording_replay_drive", "test_recording_replay_e2e")
+                        "test_recording_replay", "test_recording_replay_drive", "test_recording_replay_e2e",
+                        "test_demo")
 
 
 def pytest_collection_modifyitems(config, items):
