@@ -49,6 +49,20 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     operator: OperatorConfig = OperatorConfig()
 
 
+class BasePose(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Where an arm's base stands in the rig's world frame (z up): for the 3D view and the
+    synthetic cameras only; the control laws work in each arm's joint space."""
+
+    xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    """Rotation of the base about z (0: the arm's x axis along the world's)."""
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in (*self.xyz_m, self.yaw_deg)):
+            raise ConfigError(f"base: xyz_m={list(self.xyz_m)}, yaw_deg={self.yaw_deg} must be finite numbers "
+                              "(metres and degrees), e.g. base = { xyz_m = [0.0, 0.5, 0.0], yaw_deg = 0.0 }")
+
+
 class ArmConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One arm: its bus, its loop and its safety settings."""
 
@@ -70,6 +84,8 @@ class ArmConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     park_time_s: float = 2.0
     urdf: str | None = None
     """The arm's URDF (relative to the config file)."""
+    base: BasePose | None = None
+    """Where the arm stands (UI, synthetic cameras); None: the UI lays the arms out in a row."""
     sim: SimConfig = SimConfig()
 
     @property

@@ -92,7 +92,7 @@ POSES = {
     "koch": ("follower", [0.0, 0.0, 1.57, 0.0, 0.0, 0.0], [0.7, -0.6, 0.9, 0.4, 0.5, -1.0]),
     "aloha": ("left_follower", [0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0], [0.5, 0.4, -0.6, 0.0, 0.6, 0.0, 1.0]),
 }
-ALOHA_CAM = dict(width_px=320, height_px=240, eye_m=[0.2, 0.5, 0.6], target_m=[0.15, -0.645, 0.3], fov_deg=55.0)
+ALOHA_CAM = dict(width_px=320, height_px=240, eye_m=[0.2, 1.645, 0.6], target_m=[0.15, 0.5, 0.3], fov_deg=55.0)
 
 
 @pytest.mark.parametrize("rig_name, camera", [("koch", KOCH_CAM), ("aloha", ALOHA_CAM)])

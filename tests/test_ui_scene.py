@@ -87,3 +87,20 @@ def test_placement_parse():
     for bad in ("1,2", "a,b,c", "1,2,3,4,5", "nan,0,0"):
         with pytest.raises(ValueError):
             Placement.parse(bad)
+
+
+def test_arms_stand_where_the_config_puts_them_and_the_rest_in_a_row():
+    """ALOHA's config places all four arms; without a base an arm joins the default row."""
+    from agents.config import shipped_config
+    from server.ui.scene import default_placements
+
+    rig = load_rig(shipped_config("aloha"))
+    urdfs = {a: load_urdf(rig.resolve(c.urdf)) for a, c in rig.arms.items()}
+    place = default_placements(rig, urdfs)
+    assert place["left_follower"].xyz_m == (0.0, 0.5, 0.0) and place["right_leader"].xyz_m == (-0.75, -0.5, 0.0)
+    import msgspec
+    arms = dict(rig.arms)
+    arms["left_leader"] = msgspec.structs.replace(arms["left_leader"], base=None)
+    place = default_placements(msgspec.structs.replace(rig, arms=arms), urdfs)
+    assert place["left_leader"].xyz_m == (0.0, 0.0, 0.0)   # a row of one, at the origin
+    assert place["left_follower"].xyz_m == (0.0, 0.5, 0.0)

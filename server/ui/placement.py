@@ -1,4 +1,5 @@
-"""Where an arm's base stands in the UI's 3D view (UI only; the rig config has no base pose yet)."""
+"""Where an arm's base stands in the UI's 3D view: from the arm's ``base`` in the rig config
+(agents.config.BasePose), ``igbt ui --place``, or the default row (server.ui.scene)."""
 
 from __future__ import annotations
 

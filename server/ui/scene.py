@@ -8,8 +8,8 @@ is visible in contact. The emulated world's obstacles are drawn from each arm's
 ``sim`` config: the single-link world's obstacle angle as a red wall, a
 ``urdf_arm`` world's planes, spheres and boxes as red translucent shapes.
 
-The rig config has no per-arm base pose (yet); the UI places arms by
-:func:`default_placements` (a row, leader beside its follower) unless given one.
+Arms stand where their config's ``base`` says; the others :func:`default_placements` puts in
+a row (leader beside its follower); ``igbt ui --place`` overrides both.
 """
 
 from __future__ import annotations
@@ -50,7 +50,8 @@ def _reach_m(urdf: yourdfpy.URDF) -> float:
 
 
 def default_placements(rig: RigConfig, urdfs: dict[str, yourdfpy.URDF]) -> dict[str, Placement]:
-    """Arms in a row along +y in pair order (leader, then its follower), spaced by their size.
+    """Each arm where its config's ``base`` puts it; the others in a row along +y in pair order
+    (leader, then its follower), spaced by their size.
 
     Seen from the default camera (in front, +x) the leader is on the left of its follower.
     """
@@ -58,8 +59,14 @@ def default_placements(rig: RigConfig, urdfs: dict[str, yourdfpy.URDF]) -> dict[
     order += [a for a in rig.arms if a not in order]
     order = [a for a in order if a in urdfs]
     spacing = 2.4 * max((_reach_m(u) for u in urdfs.values()), default=0.1)
-    mid = (len(order) - 1) / 2
-    return {a: Placement(xyz_m=(0.0, (i - mid) * spacing, 0.0)) for i, a in enumerate(order)}
+    row = [a for a in order if rig.arm(a).base is None]
+    mid = (len(row) - 1) / 2
+    out = {a: Placement(xyz_m=(0.0, (i - mid) * spacing, 0.0)) for i, a in enumerate(row)}
+    for a in order:
+        base = rig.arm(a).base
+        if base is not None:   # the config says where this arm stands
+            out[a] = Placement(xyz_m=base.xyz_m, yaw_deg=base.yaw_deg)
+    return out
 
 
 class ArmView:
