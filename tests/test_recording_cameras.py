@@ -371,3 +371,32 @@ def test_opencv_camera_restarts_after_stop(tmp_path):
         cam.stop()
         assert not cam.running and not cam.stale
     assert cam.frames >= 2
+
+
+def test_a_lost_live_source_is_reopened_when_it_comes_back():
+    """A stream (as a camera unplugged and plugged back in): stale while gone, frames again after."""
+    from mjpeg_server import MjpegStream
+
+    stream = MjpegStream().start()
+    cfg = CameraConfig(kind="opencv", device=stream.url, width_px=64, height_px=48, fps=20.0)
+    cam = OpenCVCamera("wrist", cfg, stale_after_s=0.3)
+    try:
+        cam.start()
+        first = cam.wait_frame(timeout_s=10.0)
+        assert first is not None
+        stream.stop()                                   # unplugged
+        deadline = time.monotonic() + 10.0
+        while not cam.stale and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert cam.stale and "wrist" in cam.error
+        gone = cam.latest()
+        time.sleep(2.5)                                 # it keeps trying while the source is gone
+        assert cam.reopens == 0 and cam.stale and "reopening it every" in cam.error
+        stream.start()                                  # plugged back in, same URL
+        again = cam.wait_frame(timeout_s=15.0, after_ns=gone.stamp_ns)
+        assert again is not None and again.stamp_ns > gone.stamp_ns, "no frame after the source came back"
+        assert cam.reopens == 1 and not cam.stale and cam.error is None
+    finally:
+        cam.stop()
+        stream.stop()
+    assert not cam.running

@@ -18,6 +18,9 @@ dataset rate. A frame is ``CameraFrame(stamp_ns, image)`` with ``stamp_ns`` from
 
 A camera that delivers no frame for more than ``stale_after_s`` (1 s) is *stale*:
 :meth:`latest` still returns the last frame, ``stale`` is True and ``error`` says why.
+A live OpenCV source that stops delivering (unplugged, a stream that dropped) is released
+and reopened every second until it answers again (``reopens`` counts it); a file that
+ended stays stale.
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ from agents.errors import IgbtError
 from server.ui.placement import Placement
 
 STALE_AFTER_S = 1.0
+REOPEN_AFTER_FAILURES = 10
+"""A live source (device or stream, not a file) whose read() failed this often in a row (about
+a second) is released and reopened: a camera unplugged and plugged back in comes back."""
+REOPEN_EVERY_S = 1.0
 
 
 class CameraError(IgbtError):
@@ -183,6 +190,8 @@ class OpenCVCamera(Camera):
         super().__init__(name, config, stale_after_s)
         self.device = parse_device(config.device)
         self._cap: cv2.VideoCapture | None = None
+        self.reopens = 0
+        """Times the source was lost and opened again."""
         self.source_size: tuple[int, int] | None = None
         """(width, height) the device delivers (frames are resized from it when it differs)."""
 
@@ -236,21 +245,19 @@ class OpenCVCamera(Camera):
         self._cap = cap
 
     def _run(self) -> None:
-        cap = self._cap
         try:
-            self._capture(cap)
+            self._capture()
         finally:  # the thread owns the capture once started
-            if self._cap is cap:
-                self._cap = None
+            cap, self._cap = self._cap, None
             if cap is not None:
                 cap.release()
 
-    def _capture(self, cap: cv2.VideoCapture | None) -> None:
+    def _capture(self) -> None:
         period = 1.0 / self.fps
         next_t = time.monotonic()
         failures = 0
-        while not self._stop.is_set() and cap is not None:
-            ok, bgr = cap.read()
+        while not self._stop.is_set() and self._cap is not None:
+            ok, bgr = self._cap.read()
             stamp_ns = time.time_ns()
             if ok and bgr is not None and bgr.size:
                 failures = 0
@@ -258,6 +265,10 @@ class OpenCVCamera(Camera):
             else:
                 failures += 1
                 self._problem = f"read() failed {failures} times in a row"
+                if not self._is_file and failures >= REOPEN_AFTER_FAILURES:
+                    self._reopen()
+                    failures = 0
+                    continue
                 if self._stop.wait(min(0.1, period)):
                     break
             if self._is_file:  # a file plays as fast as it decodes: pace it at the camera's fps
@@ -267,6 +278,20 @@ class OpenCVCamera(Camera):
                     self._stop.wait(delay)
                 else:
                     next_t = time.monotonic()
+
+    def _reopen(self) -> None:
+        """Release the lost source and open it again every REOPEN_EVERY_S until it answers (or stop)."""
+        cap, self._cap = self._cap, None
+        if cap is not None:
+            cap.release()
+        while not self._stop.wait(REOPEN_EVERY_S):
+            try:
+                self._open()
+            except CameraError as exc:
+                self._problem = f"lost; reopening it every {REOPEN_EVERY_S:g} s: {exc}"
+                continue
+            self.reopens += 1
+            return
 
     def _convert(self, bgr: np.ndarray) -> np.ndarray:
         if bgr.ndim == 2 or bgr.shape[2] == 1:
