@@ -1,7 +1,9 @@
 """Load a dataset with LeRobot itself and print what it saw as JSON (run by test_recording_lerobot.py).
 
 Runs in the separate .venv-lerobot (lerobot 0.4.4), never the product's .venv:
-    HF_HUB_OFFLINE=1 .venv-lerobot/bin/python tests/lerobot_load_check.py ROOT
+    HF_HUB_OFFLINE=1 .venv-lerobot/bin/python tests/lerobot_load_check.py ROOT [INDEX ...]
+
+Items are read at 0, the middle, the end and at every INDEX given.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import sys
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
-def main(root: str) -> int:
+def main(root: str, extra: list[int]) -> int:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset("local/test", root=root, video_backend="torchcodec")
@@ -31,7 +33,7 @@ def main(root: str) -> int:
         "stats_keys": sorted(ds.meta.stats.keys()) if ds.meta.stats else [],
     }
     items = {}
-    for idx in (0, len(ds) // 2, len(ds) - 1):
+    for idx in (0, len(ds) // 2, len(ds) - 1, *extra):
         item = ds[idx]
         items[str(idx)] = {
             "shapes": {k: list(v.shape) for k, v in item.items() if hasattr(v, "shape")},
@@ -53,4 +55,4 @@ def main(root: str) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1]))
+    sys.exit(main(sys.argv[1], [int(a) for a in sys.argv[2:]]))

@@ -72,12 +72,15 @@ def record(w: DatasetWriter, episode: int, n: int, video: bool = True, task: str
     return w.end_episode(success=success, notes=f"episode {episode}")
 
 
-def kill_mid_episode(root: Path, video: bool) -> None:
-    """Run tests/recording_synth.py until it stages a third episode, then SIGKILL it."""
+def kill_mid_episode(root: Path, video: bool, after_s: float = 0.0) -> None:
+    """Run tests/recording_synth.py until it stages a third episode (30 frames, then about 100
+    frames/s), wait ``after_s``, then SIGKILL it. The video encoders lag a few frames behind
+    (their lookahead and the fragment being written): give them ``after_s`` to have some."""
     cmd = [sys.executable, str(Path(__file__).resolve()), str(root), "--finished", "2"]
     proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
     try:
         assert proc.stdout.readline().strip() == "STAGING"
+        time.sleep(after_s)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)

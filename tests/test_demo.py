@@ -9,11 +9,11 @@ import re
 import threading
 
 import pytest
+from rig_runner import free_tcp_port
 
 from agents.config import load_rig, shipped_config
 from agents.dynamixel.table import get_model
 from agents.errors import ConfigError
-from rig_runner import free_tcp_port
 from server.demo import DemoConfig, main, watched_joint
 
 pytestmark = pytest.mark.slow

@@ -159,19 +159,37 @@ def test_second_writer_refused(two: Path) -> None:
         DatasetWriter.open(two, fps=50, features=synth.features())
 
 
-def test_sigkill_with_video_discards_partial(tmp_path: Path) -> None:
+def test_sigkill_with_video_recovers_the_frames_data_and_video_share(tmp_path: Path) -> None:
     root = tmp_path / "k"
-    synth.kill_mid_episode(root, video=True)
+    synth.kill_mid_episode(root, video=True, after_s=0.6)
     assert (root / lm.PARTIAL_DIR).exists()
     assert open_dataset(root).num_episodes == 2  # loadable before any repair
     with DatasetWriter.open(root, fps=50, features=synth.features()) as w:
-        assert w.recovered.startswith("discarded an interrupted episode (")
-        frames = int(w.recovered.split("(")[1].split()[0])
-        assert frames >= 30
-        assert synth.record(w, 2, 10) == 2
+        assert w.recovered.startswith("recovered the interrupted episode 2 ("), w.recovered
+        assert synth.record(w, 3, 10) == 3
     ds = open_dataset(root)
-    assert ds.num_episodes == 3 and not (root / lm.PARTIAL_DIR).exists()
-    assert len(list(ds.video_frames(2, synth.CAM))) == 10
+    assert ds.num_episodes == 4 and not (root / lm.PARTIAL_DIR).exists()
+    ep = ds.episodes[2]
+    assert ep["recovered"] is True and ep["success"] is False and ep["length"] >= 20
+    video = list(ds.video_frames(2, synth.CAM))
+    assert len(video) == ep["length"] == len(ds.frames(2)["timestamp"])
+    for i in (0, ep["length"] - 1):   # the right frames, in order (h264 is lossy: compare levels)
+        t, img = video[i]
+        assert t == pytest.approx(i / 50, abs=1e-6)
+        assert abs(float(img[..., 1].mean()) - float(synth.image(2, i)[..., 1].mean())) < 4.0
+    expect = np.stack([synth.numeric(2, i)["observation.state"] for i in range(ep["length"])])
+    np.testing.assert_array_equal(ds.frames(2)["observation.state"], expect)
+    assert len(list(ds.video_frames(3, synth.CAM))) == 10
+
+
+def test_a_staged_video_without_a_readable_frame_is_discarded(tmp_path: Path) -> None:
+    root = tmp_path / "v"
+    synth.kill_mid_episode(root, video=True)
+    (root / lm.PARTIAL_DIR / f"{synth.CAM}.mp4").write_bytes(b"\x00" * 64)   # a torn first fragment
+    with DatasetWriter.open(root, fps=50, features=synth.features()) as w:
+        assert w.recovered.startswith("discarded an interrupted episode ("), w.recovered
+        assert "its video has no readable frame" in w.recovered
+    assert open_dataset(root).num_episodes == 2 and not (root / lm.PARTIAL_DIR).exists()
 
 
 def test_sigkill_numeric_only_recovers_partial(tmp_path: Path) -> None:

@@ -22,12 +22,13 @@ REPO = Path(__file__).resolve().parents[1]
 LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
 
 
-def lerobot_load(root: Path) -> dict:
+def lerobot_load(root: Path, *indices: int) -> dict:
     if not LEROBOT_PY.exists():
         pytest.fail(f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or run "
                     "`make lerobot-venv`, about 2 minutes)")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf-home")}
-    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "lerobot_load_check.py"), str(root)],
+    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "lerobot_load_check.py"), str(root),
+                           *map(str, indices)],
                           capture_output=True, text=True, env=env, timeout=300, cwd=REPO, check=False)
     assert proc.returncode == 0, f"LeRobot failed to load {root}:\n{proc.stderr[-4000:]}"
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -68,15 +69,19 @@ def test_lerobot_items_equal_written(written: tuple[Path, dict]) -> None:
 
 def test_lerobot_loads_after_sigkill(tmp_path: Path) -> None:
     root = tmp_path / "killed"
-    synth.kill_mid_episode(root, video=True)
+    synth.kill_mid_episode(root, video=True, after_s=0.6)
     out = lerobot_load(root)  # before any repair: the partial episode is invisible
     assert (out["num_episodes"], out["num_frames"]) == (2, 200)
     with DatasetWriter.open(root, fps=synth.FPS, features=synth.features(True)) as w:
-        assert w.recovered.startswith("discarded")
-        synth.record(w, 2, 20)
-    out = lerobot_load(root)
-    assert (out["num_episodes"], out["num_frames"]) == (3, 220)
-    assert open_dataset(root).num_frames == 220
+        assert w.recovered.startswith("recovered"), w.recovered
+        synth.record(w, 3, 20)
+    ours = open_dataset(root)
+    recovered = ours.episodes[2]["length"]
+    out = lerobot_load(root, 200 + recovered - 1)
+    assert (out["num_episodes"], out["num_frames"]) == (4, 200 + recovered + 20) == (4, ours.num_frames)
+    last_of_recovered = out["items"][str(200 + recovered - 1)]
+    assert (last_of_recovered["episode_index"], last_of_recovered["task"]) == (2, "interrupted")
+    assert last_of_recovered["shapes"][synth.CAM] == [3, 48, 64]
 
 
 def test_lerobot_loads_recovered_numeric_only(tmp_path: Path) -> None:

@@ -157,9 +157,16 @@ def test_a_sigkill_mid_episode_leaves_every_finished_episode_loadable(rig, tmp_p
     saved = open_dataset(root).num_episodes
     assert saved >= 1
     with DatasetWriter.open(root, fps=FPS, features=rig_layout(rig.rig).features) as w:
-        assert w.num_episodes == saved
-        assert "discard" in w.recovered or "recover" in w.recovered, w.recovered
-    assert lerobot_load(root)["num_episodes"] == saved
+        # The interrupted episode comes back as a failed one (or is dropped if it had no frame).
+        recovered = w.recovered.startswith("recovered")
+        assert recovered or w.recovered.startswith("discarded"), w.recovered
+        assert w.num_episodes == saved + recovered
+    ds = open_dataset(root)
+    if recovered:
+        last = ds.episodes[saved]
+        assert last["recovered"] is True and last["success"] is False
+        assert len(list(ds.video_frames(saved, "observation.images.scene"))) == last["length"]
+    assert lerobot_load(root)["num_episodes"] == saved + recovered
 
 
 def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):

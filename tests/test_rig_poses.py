@@ -5,13 +5,15 @@ not the feedforward (Koch's old last pose touched the block; the way to it brush
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
+from test_rigs_end_to_end import CASES
 
 from agents.config import load_rig, shipped_config
 from agents.sim.from_config import build_emulator
 from server.tools.ff_check import POSES
-from test_rigs_end_to_end import CASES
 
 
 def _world(rig_name: str):
@@ -37,7 +39,7 @@ def test_end_to_end_poses_and_the_paths_between_them_are_clear(rig_name: str) ->
     case = CASES[rig_name]
     world = _world(rig_name)
     path = [np.asarray(p, dtype=float) for p in (*case.poses, case.poses[0])]
-    for a, b in zip(path, path[1:]):
+    for a, b in itertools.pairwise(path):
         hits = [round(t, 2) for t in np.linspace(0.0, 1.0, 41) if _contacts(world, a + t * (b - a)) > 0.0]
         assert not hits, f"{rig_name}: the way from {a} to {b} touches an obstacle at t = {hits}"
 

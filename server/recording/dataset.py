@@ -34,6 +34,7 @@ from server.recording import lerobot_meta as lm
 from server.recording import stats as st
 from server.recording.lerobot_meta import DatasetError, Feature
 from server.recording.reader import Dataset, open_dataset
+from server.recording.recover import recover_videos
 from server.recording.video import VideoEncoder, pick_codec, video_info
 
 __all__ = ["Dataset", "DatasetError", "DatasetWriter", "Feature", "open_dataset"]
@@ -64,7 +65,9 @@ class DatasetWriter:
         if codec is None and self.video_keys:  # on append, keep the codec the dataset already uses
             used = info["features"][self.video_keys[0]].get("info", {}).get("video.codec")
             codec = CODEC_OF.get(used or "")
-        self.codec = pick_codec(codec) if self.video_keys else ""
+        # The config's names ("h264", "av1") are codecs, not encoders: pick the encoder whose
+        # options (server.recording.video.codec_options) we set.
+        self.codec = pick_codec(CODEC_OF.get(codec, codec) if codec else None) if self.video_keys else ""
         self.expected_episode_s = float(expected_episode_s)
         self.recovered = ""
         self._rows: list[dict[str, Any]] = []
@@ -170,21 +173,31 @@ class DatasetWriter:
         n = len(self._rows)
         notes: list[str] = []
         header, ts, arrays = staging.load(self.root)
-        if (self.root / lm.PARTIAL_DIR).exists():
+        partial = self.root / lm.PARTIAL_DIR
+        if partial.exists():
             frames = len(ts)
-            if header is not None and not self.video_keys and frames > 0 and header.get("episode_index") == n \
-                    and [tuple(x) for x in header["layout"]] == staging.layout(self.features):
-                shutil.rmtree(self.root / lm.PARTIAL_DIR)
+            fits = (header is not None and frames > 0 and header.get("episode_index") == n
+                    and [tuple(x) for x in header["layout"]] == staging.layout(self.features))
+            length, videos, image_stats = frames, {}, {}
+            if fits and self.video_keys:
+                sizes = {k: (self.features[k].shape[1], self.features[k].shape[0]) for k in self.video_keys}
+                length, videos, image_stats = recover_videos(partial, self.video_keys, frames, self.fps,
+                                                             self.codec, sizes)
+            if fits and length > 0:
                 self._cleanup_orphans(n)
-                idx = self._commit(task=header["task"], metadata=header.get("metadata", {}), arrays=arrays,
-                                   length=frames, image_stats={}, success=False,
-                                   notes="recovered after an interrupted recording", recovered=True)
-                notes.append(f"recovered the interrupted episode {idx} ({frames} frames, {frames / self.fps:.2f} s) "
-                             "as success=False, recovered=True")
+                cut = f"; cut to the {length} frames every video has" if length < frames else ""
+                idx = self._commit(task=header["task"], metadata=header.get("metadata", {}),
+                                   arrays={k: v[:length] for k, v in arrays.items()}, length=length,
+                                   image_stats=image_stats, success=False,
+                                   notes="recovered after an interrupted recording", recovered=True, videos=videos)
+                notes.append(f"recovered the interrupted episode {idx} ({length} frames, {length / self.fps:.2f} s"
+                             f"{cut}) as success=False, recovered=True")
             else:
-                why = "its video cannot be recovered" if self.video_keys else "it had no readable frames"
+                why = ("its video has no readable frame" if fits and self.video_keys
+                       else "it had no readable frames" if header is not None and frames == 0
+                       else "it does not fit this dataset")
                 notes.append(f"discarded an interrupted episode ({frames} frames staged; {why})")
-                shutil.rmtree(self.root / lm.PARTIAL_DIR)
+            shutil.rmtree(partial)
         removed = self._cleanup_orphans(len(self._rows))
         if removed:
             notes.append(f"removed {removed} file(s) beyond the committed episodes")

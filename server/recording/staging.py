@@ -5,8 +5,8 @@
 survives a SIGKILL of the writer; nothing is fsynced per frame): a header (magic, frame index,
 CRC32 of the payload) then the timestamp and every numeric feature in its dtype. A crash leaves
 a prefix of whole, CRC-checked records, which is what recovery trusts. Video goes to
-``<key>.mp4`` beside them and is unreadable until finished, so a crashed episode with video is
-discarded.
+``<key>.mp4`` beside them as a fragmented MP4 that stays readable up to its last fragment;
+recovery keeps the frames the records and every video have (server/recording/recover.py).
 """
 
 from __future__ import annotations

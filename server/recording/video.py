@@ -4,6 +4,11 @@ Frames get ``pts = frame_index`` in a ``1/fps`` time base, so each frame's prese
 exactly ``frame_index / fps``, the timestamp LeRobot asks its decoder for. The encoder runs in
 its own thread behind a bounded queue so ``add_frame`` costs a copy, not an encode (PyAV
 releases the GIL while encoding); a full queue blocks the caller rather than dropping frames.
+
+The encoder writes a *fragmented* MP4 (a fragment per keyframe, flushed per packet), so the
+file of an episode in progress stays readable up to its last fragment when the recorder is
+killed: that is what lets a crashed episode with video be recovered. The committed file is
+that same fragmented MP4 (FFmpeg, and so PyAV, torchcodec and LeRobot, read it like any MP4).
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ PIX_FMT = "yuv420p"
 GOP = 2
 CRF = 30
 QUEUE_FRAMES = 64
+FRAGMENTED = {"movflags": "frag_keyframe+empty_moov+default_base_moof", "flush_packets": "1"}
+"""Muxer options of the staged file: readable after a crash up to its last fragment."""
 
 
 def pick_codec(preferred: str | None = None) -> str:
@@ -47,7 +54,9 @@ def codec_options(codec: str) -> dict[str, str]:
     if codec == "libsvtav1":
         opts.update(crf=str(CRF), preset="12")
     elif codec == "libx264":
-        opts.update(crf=str(CRF), preset="veryfast")
+        # No B-frames: with them the first frame's presentation time is delayed by a frame, and
+        # a fragmented MP4 has no edit list to take it back (LeRobot asks for frame i at i / fps).
+        opts.update(crf=str(CRF), preset="veryfast", bf="0")
     return opts
 
 
@@ -63,7 +72,7 @@ class VideoEncoder:
         self.frames = 0
         self.error: BaseException | None = None
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
-        self._container = av.open(str(path), mode="w", format="mp4")
+        self._container = av.open(str(path), mode="w", format="mp4", options=FRAGMENTED)
         stream = self._container.add_stream(codec, rate=fps, options=codec_options(codec))
         stream.width, stream.height, stream.pix_fmt = width, height, PIX_FMT
         stream.time_base = Fraction(1, fps)
