@@ -2,7 +2,8 @@
 
 Runs `igbt demo --no-ui` on the emulated xm430_pair (as bench_ui_impact.py does), then
 ``--rounds`` rounds of two phases of ``--seconds`` each: no recorder, then `igbt record`
-writing 50 fps frames and the rig's synthetic 320x240 camera (AV1) into a fresh dataset.
+writing 50 fps frames and the rig's synthetic 320x240 camera (the rig's `[recording] codec`,
+h264 by default) into a fresh dataset.
 Prints, per phase, the median / p99 / p1 of each agent's achieved loop rate
 (ArmState.tick_rate_hz), the leader's end-to-end latency and the coordinator's command
 rate, and the recorder's CPU share. Goal: the same within noise.
