@@ -29,3 +29,15 @@ def test_feedforward_holds_every_pose_with_a_small_gate(rig_name: str) -> None:
     without = [r for r in results if not r.feedforward]
     assert any(r.drift_rad > 0.03 or max(r.gate_a) > 0.1 for r in without), (
         f"{rig_name}: without feedforward every pose holds with a small gate; the check shows nothing")
+
+
+def test_the_lockstep_check_is_deterministic() -> None:
+    """Manual clocks: the same run gives the same figures. A Sync Write has no answer, so the
+    emulator's advance() first waits until it has handled every packet already on the bus;
+    before that, a sinking pose drifted 0.28-0.47 rad from one run to the next."""
+    rig = load_rig(shipped_config("openmanipulator_x"))
+    pose = [POSES["openmanipulator_x"][2]]      # sinks without feedforward: the most sensitive
+    first = check_rig(rig, pose, settle_s=0.5, measure_s=1.0)
+    again = check_rig(rig, pose, settle_s=0.5, measure_s=1.0)
+    assert first == again
+    assert next(r for r in first if not r.feedforward).drift_rad > 0.03

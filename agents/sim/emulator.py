@@ -149,6 +149,8 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wake_r = self._wake_w = -1
+        self._handling = False
+        """The serving thread is reading or handling input (manual clock: advance() waits)."""
         self._wall0 = 0.0
         self._parser = PacketParser()
         self._bus_free_at = 0.0
@@ -269,12 +271,27 @@ class Emulator:
             return float(self.world.q_rad[self.physics.joint[self._index(dxl_id)]])
 
     def advance(self, seconds: float) -> None:
-        """Manual clock: run the physics for ``seconds`` (whole edge steps)."""
+        """Manual clock: run the physics for ``seconds`` (whole edge steps), after every packet
+        already written to the bus has been handled (a Sync Write has no answer to wait for, so
+        without this its goals would land before or after these steps at the scheduler's whim)."""
         if self.clock != "manual":
             raise IgbtError("advance() needs Emulator(..., clock='manual'); the realtime clock follows the wall clock")
+        self._settle()
         with self._lock:
             for _ in range(int(round(seconds / self.physics.dt_s))):
                 self.physics.step()
+
+    def _settle(self, timeout_s: float = 1.0) -> None:
+        """Wait until the serving thread has read and handled all input the client has written."""
+        port = self._port
+        if port is None or self._thread is None:
+            return
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            pending, _, _ = select.select([port.master_fd], [], [], 0)
+            if not pending and not self._handling:
+                return
+            time.sleep(0.0002)
 
     @property
     def time_s(self) -> float:
@@ -327,6 +344,7 @@ class Emulator:
             # wake at least once per edge period so the physics keeps up between packets
             # and a packet rarely finds more than one step due (off the answer's critical path)
             ready, _, _ = select.select([master, wake], [], [], idle_s)
+            self._handling = master in ready   # before the read: advance() waits for what follows
             data = port.read() if master in ready else b""
             now = time.monotonic()
             if data:
@@ -334,12 +352,14 @@ class Emulator:
             else:
                 packets = []
             if not packets:
+                self._handling = False
                 with self._lock:
                     self._catch_up()
                 continue
             baud = port.client_baud_bps()
             for pkt in packets:
                 self._serve_packet(port, pkt, baud, now)
+            self._handling = False
 
     def _serve_packet(self, port: PtyPort, pkt, baud: int | None, t_rx: float) -> None:
         if self.wire_timing and baud:
