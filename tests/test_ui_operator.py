@@ -47,6 +47,23 @@ def test_end_effector_matches_the_emulators_kinematics():
     assert np.allclose(swapped.position([-0.3, 0.4, 0.5, 0.2, 0.1]), world.frame_position("ee_link", q))
 
 
+def test_the_hands_damping_damps_the_drag_spring_at_each_joint():
+    """D_j = 2 zeta sqrt(k |J_j|^2 M_jj), from the emulator's own kinematics and pinocchio's inertia."""
+    import pinocchio as pin
+
+    from server.ui.operator import HAND_DAMPING_RATIO
+
+    ee = EndEffector(str(URDF), JOINTS)
+    world = UrdfArmWorld(str(URDF))
+    q = np.array([0.3, -0.2, -0.9, 0.4, 0.0])
+    jac = world.frame_jacobian("ee_link", q)[:3]
+    model = pin.buildModelFromUrdf(str(URDF))
+    inertia = np.diag(pin.crba(model, model.createData(), q))
+    expect = 2 * HAND_DAMPING_RATIO * np.sqrt(SPRING_N_PER_M * (jac * jac).sum(axis=0) * inertia)
+    assert np.allclose(ee.hand_damping(q), expect)
+    assert ee.hand_damping(q)[1] > 0.05 and ee.hand_damping(q)[4] == 0.0   # the gripper does not move ee_link
+
+
 @pytest.mark.slow
 def test_dragging_the_handle_moves_the_emulated_leader():
     viser = pytest.importorskip("viser")  # noqa: F841
@@ -72,6 +89,7 @@ def test_dragging_the_handle_moves_the_emulated_leader():
             target = ee0 + np.array([0.0, 0.06, 0.0])
             op.drag_to(target)
             assert np.linalg.norm(op.force_n) > 1.0
+            assert op.damping_n_m_s_per_rad[1] > 0.0   # the hand damps while it drags
             assert wait_for(lambda: obs.worlds["leader"].q_rad[0] > q0[0] + 0.1, 10), \
                 f"the leader did not turn: {obs.worlds['leader'].q_rad} (force {op.force_n})"
             assert abs(obs.worlds["leader"].external_torque_n_m[0]) > 0.0 or \

@@ -12,6 +12,11 @@ towards it with a spring::
 
 published as ``SimOperatorInput(frame=<ee frame>, force_n=F)``; the emulator
 applies it through the Jacobian transpose (``UrdfArmWorld.set_operator_force``).
+While dragging, the hand also damps each joint (the grip's ``damping_n_m_s_per_rad``,
+evaluated in the emulator's physics): ``D_j = 2 zeta sqrt(k |J_j|^2 M_jj)``, the damping
+that makes the spring, seen at joint j alone, damped with ratio ``zeta`` = HAND_DAMPING_RATIO
+(``J_j`` the end effector's point Jacobian column, ``M_jj`` the URDF's inertia at that pose).
+A spring sampled at the UI's rate has no damping of its own, and a hand does.
 ``p_ee`` is the forward kinematics (pinocchio, the leader's URDF) of the
 emulator's true joint angles. On release the handle snaps back onto the end
 effector and the force goes to zero, unless "keep pulling after release" is on.
@@ -42,6 +47,8 @@ MAX_FORCE_N = 15.0
 """Cap of the virtual operator's force (an XM430 arm cannot resist much more)."""
 MAX_TORQUE_N_M = 0.5
 """Range of the torque sliders."""
+HAND_DAMPING_RATIO = 0.7
+"""Damping ratio of the drag spring per joint while dragging."""
 
 
 class EndEffector:
@@ -62,6 +69,17 @@ class EndEffector:
         q[self.index] = q_rad
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.fid].translation.copy()
+
+    def hand_damping(self, q_rad, k_n_per_m: float = SPRING_N_PER_M,
+                     zeta: float = HAND_DAMPING_RATIO) -> np.ndarray:
+        """Per joint (in the order of ``joint_names``): ``2 zeta sqrt(k |J_j|^2 M_jj)`` in N*m*s/rad."""
+        q = np.zeros(self.model.nq)
+        q[self.index] = q_rad
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.fid,
+                                       pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, self.index]
+        inertia = np.diag(pin.crba(self.model, self.data, q))[self.index]
+        stiffness = k_n_per_m * np.sum(jac * jac, axis=0)   # N*m/rad seen at each joint
+        return 2.0 * zeta * np.sqrt(stiffness * inertia)
 
 
 def spring_force(handle_m: np.ndarray, ee_m: np.ndarray, k: float = SPRING_N_PER_M,
@@ -86,6 +104,8 @@ class LeaderOperator:
         self.dragging = False
         self.handle_m: np.ndarray | None = None
         self.force_n = np.zeros(3)
+        self.damping_n_m_s_per_rad = np.zeros(self.n)
+        """The hand's damping per joint while dragging (recomputed at every update)."""
         self._last_sent: tuple | None = None
         gui = server.gui
         self.folder = gui.add_folder(f"Virtual operator: {arm}", visible=False)
@@ -151,6 +171,7 @@ class LeaderOperator:
         if self.ee is None:
             return
         ee = self.ee.position(world.q_rad)
+        self.damping_n_m_s_per_rad = self.ee.hand_damping(world.q_rad)
         with self._lock:
             target = self.handle_m if self.dragging else None
         if target is None:
@@ -176,11 +197,12 @@ class LeaderOperator:
         if now == self._last_sent and not any(force):
             return
         self._last_sent = now
+        damping = self.damping_n_m_s_per_rad.tolist() if any(force) else []
         with self._lock:
             self._seq += 1
             msg = wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=self.arm,
                                         torque_n_m=torques, frame=self.ee.frame if self.ee else "",
-                                        force_n=force)
+                                        force_n=force, damping_n_m_s_per_rad=damping)
         self._pub.put(wire.encode(msg))
 
     def close(self) -> None:
