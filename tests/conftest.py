@@ -5,7 +5,8 @@ a browser, network namespaces) depend on the scheduler of a 2-core machine: when
 other work loads it heavily, an agent can miss its deadman and a pair gates off,
 which is the safe and intended behaviour but fails a test that expects teleop.
 Those modules get one rerun on failure; a second failure fails the suite. The
-reruns are reported in pytest's summary ("R"), so they stay visible.
+reruns are reported in pytest's summary ("R"), and the end of the run prints why each
+test was rerun (the first failure's traceback, which the rerun plugin does not show).
 """
 
 from __future__ import annotations
@@ -34,3 +35,22 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.module.__name__.rsplit(".", 1)[-1] in WHOLE_SYSTEM_MODULES:
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
+
+
+_RERUN_REASONS: list[tuple[str, str]] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.outcome == "rerun":
+        _RERUN_REASONS.append((report.nodeid, report.longreprtext))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _RERUN_REASONS:
+        return
+    terminalreporter.section("why tests were rerun (first failure of each)")
+    for nodeid, text in _RERUN_REASONS:
+        lines = text.splitlines()
+        terminalreporter.write_line(f"{nodeid}:")
+        for line in lines[-40:]:   # the end of the traceback: the assertion and its message
+            terminalreporter.write_line("    " + line)
