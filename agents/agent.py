@@ -327,8 +327,11 @@ class Agent:
             goal_position_rad=(goals.goal_position_rad if goals else js.q_rad).tolist(),
             goal_current_a=(goals.goal_current_a if goals else np.zeros(self.n)).tolist(),
             command_seq=goals.command_seq if goals else -1,
-            holding=goals.holding if goals else True,
-            hold_reason=goals.reason if goals and goals.holding else ("starting" if not goals else ""),
+            # A fault found in this read holds the arm from this tick on (tick() holds whenever
+            # self.fault is set): say so now, not one tick late with the last tick's goals.
+            holding=True if self.fault else (goals.holding if goals else True),
+            hold_reason=(self.fault if self.fault and not (goals and goals.holding)
+                         else goals.reason if goals and goals.holding else ("starting" if not goals else "")),
             fault=self.fault,
             bus_errors=self._bus_errors(),
             tick_rate_hz=self.rate.achieved_hz if self.rate else 0.0,

@@ -90,19 +90,26 @@ def test_6_a_hardware_error_latches_the_arm_safe_until_a_reboot_on_request(run, 
     dxl_id = run.rig.arm("follower").bus.joints[0].dxl_id
     sw = Stopwatch().start()
     inject(run, "follower", fault, dxl_id=dxl_id)
-    t = sw.first({"latched": lambda: bool(obs.states["follower"].hardware_error[0] & bit),
-                  "gate": lambda: pair(run).gated_off}, 10)
-    assert None not in t.values(), (t, obs.states["follower"].hardware_error, pair(run).reason)
-    safe_ms = max(t.values())
-    f = obs.states["follower"]
-    assert "joint1" in f.fault and f"ID {dxl_id}" in f.fault and f.holding, f.fault
-    assert wait_for(lambda: obs.states["leader"].goal_current_a == [0.0], 5)
-    time.sleep(1.0)
-    assert obs.states["follower"].hardware_error[0] & bit, "the error must stay latched until a reboot"
-    sw_r = Stopwatch().start()
-    recover(run, "follower")
-    rec_ms = sw_r.until(lambda: engaged(run) and obs.states["follower"].hardware_error == [0], 20)
-    assert rec_ms is not None, obs.states["follower"].fault
+    recovered = False
+    try:
+        t = sw.first({"latched": lambda: bool(obs.states["follower"].hardware_error[0] & bit),
+                      "gate": lambda: pair(run).gated_off}, 10)
+        assert None not in t.values(), (t, obs.states["follower"].hardware_error, pair(run).reason)
+        safe_ms = max(t.values())
+        f = obs.states["follower"]
+        assert "joint1" in f.fault and f"ID {dxl_id}" in f.fault and f.holding, (f.fault, f.holding, f.hold_reason)
+        assert wait_for(lambda: obs.states["leader"].goal_current_a == [0.0], 5)
+        time.sleep(1.0)
+        assert obs.states["follower"].hardware_error[0] & bit, "the error must stay latched until a reboot"
+        sw_r = Stopwatch().start()
+        recover(run, "follower")
+        rec_ms = sw_r.until(lambda: engaged(run) and obs.states["follower"].hardware_error == [0], 20)
+        assert rec_ms is not None, obs.states["follower"].fault
+        recovered = True
+    finally:
+        if not recovered:   # leave the shared rig usable for the next case (and this one's rerun)
+            recover(run, "follower")
+            wait_for(lambda: engaged(run), 20)
     record(6, f"hardware error on a joint: {fault}",
            "that arm latches safe, the error decoded per joint, reboot only on request",
            f"latched and gated off in {safe_ms:.0f} ms; rebooted and re-armed {rec_ms:.0f} ms after recover",
