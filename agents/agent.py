@@ -316,6 +316,14 @@ class Agent:
 
     def publish(self, js: JointState, read_ns: int) -> None:
         goals = self.last_goals
+        # A fault found in this read holds the arm from this tick on (tick() holds whenever
+        # self.fault is set): say so now, not one tick late with the last tick's goals.
+        if goals is not None and goals.holding:
+            holding, reason = True, goals.reason
+        elif self.fault:
+            holding, reason = True, self.fault
+        else:
+            holding, reason = goals is None, "starting" if goals is None else ""
         estimate = np.nan_to_num(js.load_percent) / 100.0 * self.stall_a  # Present Load -> current
         current = np.where(self.measures_current, np.nan_to_num(js.current_a), estimate)
         msg = wire.ArmState(
@@ -327,11 +335,8 @@ class Agent:
             goal_position_rad=(goals.goal_position_rad if goals else js.q_rad).tolist(),
             goal_current_a=(goals.goal_current_a if goals else np.zeros(self.n)).tolist(),
             command_seq=goals.command_seq if goals else -1,
-            # A fault found in this read holds the arm from this tick on (tick() holds whenever
-            # self.fault is set): say so now, not one tick late with the last tick's goals.
-            holding=True if self.fault else (goals.holding if goals else True),
-            hold_reason=(self.fault if self.fault and not (goals and goals.holding)
-                         else goals.reason if goals and goals.holding else ("starting" if not goals else "")),
+            holding=holding,
+            hold_reason=reason,
             fault=self.fault,
             bus_errors=self._bus_errors(),
             tick_rate_hz=self.rate.achieved_hz if self.rate else 0.0,

@@ -265,7 +265,7 @@ class SimOperatorInput(_Message):
         for name in ("stiffness_n_m_per_rad", "damping_n_m_s_per_rad", "max_torque_n_m"):
             if any(v < 0.0 for v in getattr(self, name)):
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.stiffness_n_m_per_rad and any(self.stiffness_n_m_per_rad) and not self.hold_q_rad:
+        if any(self.stiffness_n_m_per_rad) and not self.hold_q_rad:
             raise ValueError("stiffness_n_m_per_rad needs hold_q_rad (the pose the hand holds)")
 
     def joint_fields(self) -> dict[str, list]:

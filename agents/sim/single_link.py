@@ -154,12 +154,13 @@ class SingleLinkWorld:
         v_arr = self.dq_rad_s
         motor = np.broadcast_to(motor_torque_n_m, q_arr.shape).tolist()
         ext = self.external_torque_n_m
-        hand_d = None
+        extra = damping_n_m_s_per_rad   # implicit damping beyond friction: the motors', the hand's
         if self.hand.active:
             ext = ext + self.hand.spring(q_arr)
-            hand_d = self.hand.damping_n_m_s_per_rad.tolist()
+            hand_d = self.hand.damping_n_m_s_per_rad
+            extra = hand_d if extra is None else extra + hand_d
         ext = ext.tolist()
-        extra = None if damping_n_m_s_per_rad is None else np.broadcast_to(damping_n_m_s_per_rad, q_arr.shape).tolist()
+        extra = None if extra is None else np.broadcast_to(extra, q_arr.shape).tolist()
         j_arr = self._inertia_list
         visc = self._viscous_list
         coulomb = self._coulomb_list
@@ -173,9 +174,7 @@ class SingleLinkWorld:
             tau = motor[i] + ext[i]
             if self._has_gravity:
                 tau -= self._gravity_amplitude_n_m * math.cos(q)
-            b = visc[i] if hand_d is None else visc[i] + hand_d[i]
-            if extra is not None:
-                b += extra[i]
+            b = visc[i] if extra is None else visc[i] + extra[i]
             if coulomb[i] > 0.0:
                 # Coefficient from the predicted end-of-step speed (see agents.sim.world).
                 predicted = v + dt_s * float(ddq_last[i])
