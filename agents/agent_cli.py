@@ -54,7 +54,8 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="rig config, e.g. configs/xm430_pair.toml")
+    p.add_argument("--config", required=True, type=cli_types.rig_config,
+                   help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
     p.add_argument("--arm", required=True, help="which arm of the rig this agent owns")
     p.add_argument("--sim", action="store_true", help="start and use the arm's emulated bus")
     p.add_argument("--port", help="serial device to use instead of the config's")

@@ -42,6 +42,7 @@ from typing import Literal
 import msgspec
 import numpy as np
 
+from agents import resources
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel.config import BusConfig, JointConfig
 from agents.dynamixel.table import get_model
@@ -87,9 +88,12 @@ class ArmCalibration(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
 
 # -- where and what -------------------------------------------------------------------------
 def calibration_path(rig: RigConfig, arm_name: str) -> Path:
-    """``<config dir>/<config stem>.calibration/<arm>.toml``."""
+    """``<config dir>/<config stem>.calibration/<arm>.toml``; for a shipped rig of an installed
+    wheel (whose config sits in site-packages) ``<user data dir>/<stem>.calibration/<arm>.toml``
+    (agents/resources.py: ``~/.config/igbt-teleop`` unless ``$IGBT_TELEOP_HOME`` is set)."""
     cfg = Path(rig.path) if rig.path else Path.cwd() / f"{rig.name}.toml"
-    return cfg.parent / f"{cfg.stem}.calibration" / f"{arm_name}.toml"
+    folder = resources.user_data_dir() if resources.is_installed_data(cfg) else cfg.parent
+    return folder / f"{cfg.stem}.calibration" / f"{arm_name}.toml"
 
 
 def bus_hash(arm: ArmConfig) -> str:

@@ -58,7 +58,7 @@ class CalibrateOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.existing_file, help="rig config, e.g. configs/koch.toml")
+    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. koch)")
     p.add_argument("--arm", required=True, help="which arm to calibrate")
     p.add_argument("--pose", choices=("zero", "rest"), default="zero",
                    help="the known pose: zero (URDF zero) or rest (the arm's park_q_rad)")

@@ -4,7 +4,7 @@ Each function is an argparse ``type=``: it takes the text given on the command l
 returns the parsed value, or raises ``argparse.ArgumentTypeError`` with what is wrong and
 what to give instead (argparse puts the flag's name in front). ``server/cli.py`` prints
 such errors on one line. Used from ``agents/`` and ``server/`` alike, so it imports
-nothing of either.
+nothing of either but the leaf module :mod:`agents.resources` (the shipped rigs).
 """
 
 from __future__ import annotations
@@ -111,6 +111,23 @@ def existing_file(text: str) -> str:
     if not path.is_file():
         raise _fail(text, "no such file")
     return text
+
+
+def rig_config(text: str) -> str:
+    """A rig config: a file, or the name of a shipped rig (``koch`` for the shipped
+    ``configs/koch.toml``, found in a checkout and an installed wheel alike). Returns a path."""
+    path = Path(text).expanduser()
+    if path.is_file():
+        return text
+    if path.is_dir():
+        raise _fail(text, "is a folder; give a rig config file or a shipped rig's name")
+    from agents import resources
+
+    if "/" not in text and not text.endswith(".toml"):
+        if text in resources.shipped_rigs():
+            return str(resources.shipped_config(text))
+    raise _fail(text, "no such file and no shipped rig of that name; shipped rigs: "
+                      + (", ".join(resources.shipped_rigs()) or "none"))
 
 
 def existing_folder(text: str) -> str:

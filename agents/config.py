@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta
 
+from agents import resources
 from agents.config_checks import check_joint_limits_given, check_rig, describe_decode_error
 from agents.dynamixel.config import BusConfig
 from agents.errors import ConfigError
@@ -310,8 +311,8 @@ def load_rig(path: str | Path) -> RigConfig:
     try:
         text = path.read_bytes()
     except FileNotFoundError:
-        shipped = sorted(p.name for p in (Path(__file__).resolve().parent.parent / "configs").glob("*.toml"))
-        raise ConfigError(f"config {path} does not exist; shipped rigs: {', '.join(shipped) or 'none'}") from None
+        raise ConfigError(f"config {path} does not exist; shipped rigs: "
+                          f"{', '.join(resources.shipped_rigs()) or 'none'} (a command's --config also takes a name)") from None
     try:
         raw = msgspec.toml.decode(text)
     except msgspec.DecodeError as exc:
@@ -340,9 +341,5 @@ def load_rig(path: str | Path) -> RigConfig:
 
 
 def shipped_config(rig_name: str) -> Path:
-    """``configs/<rig>.toml`` of the checkout or installed package."""
-    path = Path(__file__).resolve().parent.parent / "configs" / f"{rig_name}.toml"
-    if not path.is_file():
-        shipped = sorted(p.stem for p in path.parent.glob("*.toml"))
-        raise ConfigError(f"no shipped rig {rig_name!r}; shipped rigs: {', '.join(shipped) or 'none'}")
-    return path
+    """``configs/<rig>.toml`` of the checkout or installed package (agents/resources.py)."""
+    return resources.shipped_config(rig_name)

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import msgspec
 
+from agents import cli_types
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import IgbtError
@@ -716,7 +717,7 @@ def main(config: AttackConfig, stop: threading.Event | None = None) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = AttackConfig()
     p.add_argument("--rig", default=d.rig, help=f"shipped rig (default {d.rig}); with --connect: the running rig's config")
-    p.add_argument("--config", help="a rig config file instead of a shipped rig")
+    p.add_argument("--config", type=cli_types.rig_config, help="a rig config file instead of a shipped rig")
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="attack the running rig behind this router (loopback only, e.g. tcp/127.0.0.1:7447) "
                         "instead of starting one")

@@ -33,7 +33,7 @@ class CoordinatorOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.existing_file, help="rig config, e.g. configs/xm430_pair.toml")
+    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial mode (default: the config's)")
     add_zenoh_arguments(p)
 

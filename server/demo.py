@@ -28,6 +28,7 @@ import msgspec
 
 from agents.signals import install_stop_handlers, restore_handlers
 
+from agents import cli_types
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
@@ -256,7 +257,7 @@ def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = DemoConfig()
     p.add_argument("--rig", default=d.rig, help=f"shipped rig to run (default {d.rig})")
-    p.add_argument("--config", help="a rig config file instead of a shipped rig")
+    p.add_argument("--config", type=cli_types.rig_config, help="a rig config file instead of a shipped rig")
     p.add_argument("--listen", default=d.listen, help=f"Zenoh endpoint of the coordinator (default {d.listen})")
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial control mode")
     p.add_argument("--push", type=float, dest="push_n_m", metavar="NM",

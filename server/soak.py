@@ -324,7 +324,7 @@ def main(config: SoakConfig, stop: threading.Event | None = None) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = SoakConfig()
     p.add_argument("--rig", default=d.rig, help=f"shipped rig (default {d.rig})")
-    p.add_argument("--config", type=cli_types.existing_file, help="a rig config file instead of a shipped rig")
+    p.add_argument("--config", type=cli_types.rig_config, help="a rig config file (or a shipped rig's name) instead of --rig")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--minutes", type=cli_types.positive_float, help="length of the run (default 30)")
     length.add_argument("--seconds", type=cli_types.positive_float, help="length of the run in seconds (short checks)")

@@ -26,7 +26,7 @@ WHOLE_SYSTEM_MODULES = ("test_runtime_pair", "test_rigs_end_to_end", "test_ui_br
                         "test_netns_teleop", "test_experiment_pair", "test_faults_bus", "test_faults_process",
                         "test_faults_wire", "test_faults_local", "test_recording_record",
                         "test_recording_replay", "test_recording_replay_drive", "test_recording_replay_e2e",
-                        "test_demo", "test_faults_hostile", "test_launcher_hardening")
+                        "test_demo", "test_faults_hostile", "test_launcher_hardening", "test_packaging")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -53,7 +53,7 @@ class RecordOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.existing_file, help="rig config, e.g. configs/koch.toml")
+    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. koch)")
     p.add_argument("--dataset", required=True, type=cli_types.folder_path,
                    help="dataset folder (created, or appended to)")
     p.add_argument("--task", required=True, help='what the operator does, e.g. "push the block"')

@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", required=True, metavar="PATH", type=dataset_root, help="the dataset's folder")
     p.add_argument("--episode", type=cli_types.non_negative_int, default=0, metavar="N",
                    help="episode index (default 0)")
-    p.add_argument("--config", metavar="RIG.toml", type=cli_types.existing_file,
+    p.add_argument("--config", metavar="RIG.toml", type=cli_types.rig_config,
                    help="rig config (default: the one the dataset was recorded with)")
     p.add_argument("--host", default="127.0.0.1", help="address the page listens on (default 127.0.0.1)")
     p.add_argument("--port", type=cli_types.port, default=8081, help="port of the page (default 8081)")

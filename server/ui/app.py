@@ -16,13 +16,13 @@ from __future__ import annotations
 import base64
 import threading
 import time
-from pathlib import Path
 
 import msgspec
 import viser
 import zenoh
 
 from agents import messages as wire
+from agents import resources
 from agents.config import RigConfig
 from server.ui.controls import ControlPublisher, Controls
 from server.ui.inputs import PageInputs
@@ -35,7 +35,6 @@ from server.ui.status import StatusPanel
 from server.ui.telemetry import Telemetry
 from server.ui.traces import TracePanel
 
-WEB_ASSETS = Path(__file__).resolve().parent.parent.parent / "web_assets"
 BRAND_RGB = tuple(int(c * 255) for c in LEADER_RGB)
 
 
@@ -52,7 +51,7 @@ class UiOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def logo_data_uri() -> str | None:
-    path = WEB_ASSETS / "logo.svg"
+    path = resources.web_assets_dir() / "logo.svg"
     if not path.is_file():
         return None
     return "data:image/svg+xml;base64," + base64.b64encode(path.read_bytes()).decode()

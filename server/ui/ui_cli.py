@@ -51,8 +51,8 @@ class UiConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.existing_file,
-                   help="rig config, e.g. configs/xm430_pair.toml")
+    p.add_argument("--config", required=True, type=cli_types.rig_config,
+                   help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; anything else exposes a page without authentication)")
     p.add_argument("--port", type=cli_types.port, default=8080, help="HTTP port, 1..65535 (default 8080)")

@@ -1,0 +1,2 @@
+"""Shipped rig configs, URDFs and Zenoh config templates: data, installed as the package
+``igbt_configs`` so that :mod:`agents.resources` finds them through importlib.resources."""
