@@ -28,7 +28,7 @@ from pathlib import Path
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, resources
 from agents.errors import ConfigError
 
 DEFAULT_CLIENTS = ("leader", "follower", "coordinator", "ui", "recorder", "sim", "viewer", "replay")
@@ -49,6 +49,8 @@ class CertsConfig(msgspec.Struct, frozen=True, kw_only=True):
     force: bool = False
     rigs: tuple[str, ...] = ()
     """Rig configs: write router-acl-<rigs>.json5 for them and a certificate per arm."""
+    templates: bool = False
+    """Also copy the shipped Zenoh configs into ``out``, reading the certificates beside them."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,6 +66,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", action="append", dest="rigs", metavar="CONFIG",
                    help="a rig config (repeatable): also write DIR/router-acl-RIG.json5, a router config whose "
                         "ACL ties each of the rig's arms to its own keys, and a certificate per arm")
+    p.add_argument("--templates", action="store_true",
+                   help="also copy the shipped Zenoh configs (client-*.json5, router-*.json5) into DIR, reading "
+                        "the certificates beside them: the way in for a wheel install, whose configs/zenoh/ "
+                        "sits inside the installed package")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = CertsConfig(out=args.out, ca_name=args.ca_name,
                       router_hosts=tuple(args.router_hosts or DEFAULT_ROUTER_HOSTS),
                       clients=tuple(args.clients or (ROLE_CLIENTS if rigs else DEFAULT_CLIENTS)), days=args.days,
-                      force=args.force, rigs=rigs)
+                      force=args.force, rigs=rigs, templates=args.templates)
     for line in main(cfg):
         print(line)
     return 0
@@ -135,6 +141,7 @@ def main(cfg: CertsConfig) -> list[str]:
     out = Path(cfg.out)
     files = ["ca.pem", "ca.key", "router.pem", "router.key"] + [f"{n}{s}" for n in names for s in (".pem", ".key")]
     files += [acl_file] if acl_file else []
+    files += _template_names() if cfg.templates else []
     existing = [f for f in files if (out / f).exists()]
     if existing and not cfg.force:
         raise ConfigError(f"{out} already holds {', '.join(existing)}: refusing to overwrite them "
@@ -210,6 +217,29 @@ def main(cfg: CertsConfig) -> list[str]:
     if acl_file:
         lines.append(f"  {acl_file}  the router config for {', '.join(arms)}: mutual TLS + an ACL that lets each arm's "
                      f"certificate publish only its own state (igbt router --zenoh-config {out / acl_file})")
-    lines.append("  configs/zenoh/*.json5 read certs/ next to themselves, i.e. configs/zenoh/certs/; elsewhere, "
-                 "copy the configs beside DIR or give absolute paths with -o (docs/security.md)")
+    if cfg.templates:
+        copied = _copy_templates(out)
+        lines.append(f"  {', '.join(copied)}: the shipped Zenoh configs, reading the files above beside them "
+                     f"(e.g. igbt router --zenoh-config {out / 'router-mtls.json5'})")
+    else:
+        lines.append("  configs/zenoh/*.json5 read certs/ next to themselves, i.e. configs/zenoh/certs/; elsewhere "
+                     "(a wheel install), add --templates to copy them beside DIR, or give absolute paths with -o "
+                     "(docs/security.md)")
     return lines
+
+
+def _template_names() -> list[str]:
+    return sorted(p.name for p in (resources.configs_dir() / "zenoh").glob("*.json5"))
+
+
+def _copy_templates(out: Path) -> list[str]:
+    """The shipped configs/zenoh/*.json5 into ``out`` (checked for overwrites before anything is
+    written), their ``certs/`` paths made ``./``."""
+    copied = []
+    for name in _template_names():
+        template = resources.zenoh_template(name)
+        target = out / name
+        text = template.read_text().replace('"certs/', '"./')
+        _write(target, text.encode(), secret=False)
+        copied.append(template.name)
+    return copied

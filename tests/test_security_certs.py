@@ -178,3 +178,21 @@ def test_an_arm_named_like_a_role_is_refused():
 
     with pytest.raises(ConfigError, match="arm 'coordinator' has the name of the 'coordinator' role"):
         access_control({"r": ["leader", "coordinator"]})
+
+
+def test_certs_with_templates_writes_zenoh_configs_that_read_the_files_beside_them(tmp_path, capsys):
+    """A wheel install's configs/zenoh/ sits inside site-packages: --templates copies the shipped
+    configs next to the certificates, and every file path in them then names a file that exists."""
+    out = tmp_path / "lab"
+    assert cli.main(["certs", "--out", str(out), "--templates"]) == 0
+    assert "router-mtls.json5" in capsys.readouterr().out
+    assert sorted(p.name for p in out.glob("*.json5")) == sorted(p.name for p in CONFIGS.glob("*.json5"))
+    router = build_config(ZenohConfig(mode="router", config_file=str(out / "router-mtls.json5")))
+    tls = json.loads(router.get_json("transport/link/tls"))
+    for key in ("root_ca_certificate", "listen_certificate", "listen_private_key"):
+        assert Path(tls[key]).parent == out and Path(tls[key]).is_file(), (key, tls[key])
+    client = build_config(ZenohConfig(config_file=str(out / "client-mtls.json5")))
+    assert Path(json.loads(client.get_json("transport/link/tls/root_ca_certificate"))) == out / "ca.pem"
+    # the copies count as files a second run would overwrite
+    assert cli.main(["certs", "--out", str(out), "--templates"]) == 1
+    assert "refusing to overwrite" in capsys.readouterr().err
