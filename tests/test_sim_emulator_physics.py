@@ -84,11 +84,13 @@ def test_position_mode_reaches_its_goal(bus: Bus) -> None:
     assert bus.emu.joint_position_rad(1) == pytest.approx(500 * XM.radians_per_tick, abs=3e-3)
 
 
-def test_torque_on_drives_to_the_stored_goal_not_the_present_position(bus: Bus) -> None:
-    assert bus.r("goal_position") == 0          # factory Goal Position; the client must set it
-    assert bus.w("torque_enable", 1) == 0
+def test_torque_on_holds_the_present_position_whatever_goal_was_stored(bus: Bus) -> None:
+    assert bus.r("goal_position") == bus.r("present_position") == 2048   # power-on: Goal = Present
+    assert bus.w("goal_position", 100) == 0      # a stale goal, written while the torque is off
+    assert bus.w("torque_enable", 1) == 0        # torque on: Goal Position := Present Position
+    assert bus.r("goal_position") == 2048
     bus.emu.advance(1.5)
-    assert bus.r("present_position") < 100
+    assert abs(bus.r("present_position") - 2048) <= 1
 
 
 def test_current_based_position_with_zero_goal_current_produces_no_torque(bus: Bus) -> None:
@@ -334,9 +336,12 @@ def test_single_link_world_obstacle_raises_present_current() -> None:
 
 
 def test_position_mode_clamps_a_stale_goal_to_new_limits(bus: Bus) -> None:
-    assert bus.w("goal_position", 3000) == 0
-    assert bus.w("max_position_limit", 2500) == 0          # the stored goal is now out of range
     assert bus.w("torque_enable", 1) == 0
+    assert bus.w("goal_position", 3000) == 0
+    bus.emu.advance(1.5)
+    assert bus.w("torque_enable", 0) == 0
+    assert bus.w("max_position_limit", 2500) == 0          # the servo now stands out of range
+    assert bus.w("torque_enable", 1) == 0                  # Goal := Present (3000), clamped to 2500
     bus.emu.advance(1.5)
     assert abs(bus.r("present_position") - 2500) <= 2
     assert bus.w("goal_position", 2600) == StatusError.DATA_LIMIT

@@ -176,6 +176,7 @@ class BusLogic:
 
     def _factory_reset(self, k: int, option: int) -> None:
         self.servos[k].factory_reset(option)
+        self.physics.hold_position(k)
         self.physics.refresh(k, 0, len(self.servos[k].mem))
 
     def reboot(self, k: int) -> None:
@@ -184,6 +185,7 @@ class BusLogic:
         self.physics.reset_turns(k)
         self.physics.watchdog_tripped[k] = False
         self.physics.overload_s[k] = 0.0
+        self.physics.hold_position(k)
         self.physics.refresh(k, 0, len(self.servos[k].mem))
 
     def _fast_filler(self, k: int, length: int) -> bytes:

@@ -185,6 +185,7 @@ class BusPhysics:
         self._measures = np.array([m.measures_current for m in models])
         self._cur_unit = np.array([m.current_unit_a or 1.0 for m in models])
         for k in range(n):
+            self.hold_position(k)   # power-on: Goal Position reads Present Position
             self.refresh(k, 0, len(servos[k].mem))
 
     # ---- control table -> arrays -----------------------------------------------
@@ -213,12 +214,16 @@ class BusPhysics:
             if new_mode != self.mode[k]:
                 self.mode[k] = new_mode
                 self.vel_integral[k] = 0.0
+        goals_touched = (hi > 100 and lo < 120) or lo < 64
         if hi > 64 and lo <= 64:   # torque enable
             on = s.torque_on
             if on and s.hardware_error:
                 s.set("torque_enable", 0)
                 on = False
             if on and not self.torque_on[k]:
+                if not lo <= 116 < hi:   # torque on holds where it is (unless this write set a goal)
+                    self.hold_position(k)
+                    goals_touched = True
                 self.traj_ticks[k] = self.actual_ticks(k)
                 self.traj_vel[k] = 0.0
                 self.vel_integral[k] = 0.0
@@ -234,7 +239,7 @@ class BusPhysics:
             if wd >= 0:
                 self.watchdog_tripped[k] = False
             self.last_comm_s[k] = self.t_s
-        if (hi > 100 and lo < 120) or lo < 64:   # goals (EEPROM: Homing Offset, units)
+        if goals_touched:   # goals (EEPROM: Homing Offset, units)
             pwm, cur, vel, pacc, pvel, goal = _GOALS.unpack_from(s.mem, 100)
             self.goal_pwm[k] = pwm / m.pwm_max_raw
             if m.measures_current:
@@ -245,6 +250,17 @@ class BusPhysics:
             if self.mode[k] == _POSITION:   # the firmware refuses goals outside the limits; clamp stale ones
                 goal = min(max(goal, s.get("min_position_limit")), s.get("max_position_limit"))
             self.goal_ticks[k] = goal - self.homing_ticks[k]
+
+    def hold_position(self, k: int) -> None:
+        """Goal Position := Present Position (power-on, reboot, factory reset, torque on), so the
+        servo holds where it is; in Position mode (3) within one turn, as Present Position reads."""
+        s = self.servos[k]
+        actual = self.actual_ticks(k)
+        if s.get("operating_mode") == _POSITION:
+            actual %= 4096.0
+        r = s.model.registers["goal_position"]
+        pos = round(actual + s.get("homing_offset"))
+        s.set("goal_position", min(max(pos, r.minimum), r.maximum))
 
     def _edge_y(self) -> np.ndarray:
         return self.direction * self.world.q_rad[self.joint] - self._turn_rad
