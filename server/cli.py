@@ -49,11 +49,27 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml's), or the checkout's pyproject.toml."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("igbt-teleop")
+    except metadata.PackageNotFoundError:   # run from a checkout that is not installed
+        import re
+        from pathlib import Path
+
+        pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
+        found = re.search(r'^version = "([^"]+)"', pyproject.read_text(), re.M) if pyproject.is_file() else None
+        return found.group(1) if found else "unknown"
+
+
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="igbt",
         description="Input-Gated Bilateral Teleoperation for Dynamixel arms.",
     )
+    parser.add_argument("--version", action="version", version=f"igbt-teleop {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = argv[0] if argv and not argv[0].startswith("-") else None
     for name, (module_name, help_line) in COMMANDS.items():

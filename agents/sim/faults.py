@@ -1,4 +1,4 @@
-"""Fault injection for the emulated bus (interfaces.md B: ``emu.faults``).
+"""Fault injection for the emulated bus (``Emulator.faults``).
 
 Counted faults (drop, corrupt) apply to outgoing status packets, one count per
 servo answer (a Fast Sync Read slot counts as that servo's answer). Unplug makes

@@ -62,7 +62,7 @@ DEFAULT_STOP_DAMPING_N_M_S_PER_RAD = 0.5
 
 @runtime_checkable
 class World(Protocol):
-    """What the emulator needs from a physics model (interfaces.md, section C).
+    """What the emulator needs from a physics model (docs/emulator.md).
 
     ``q_rad`` and ``dq_rad_s`` are updated in place by :meth:`step`, so a
     reference taken once stays valid. ``external_torque_n_m`` is the operator's
