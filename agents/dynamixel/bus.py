@@ -539,6 +539,7 @@ class DynamixelBus:
             self.torque_enabled[k] = False
             self._write_reg(k, "operating_mode", int(md))
             self._set_mode(k, md)
+            self._write_gains(k)   # a change of mode resets the gains (e-Manual, Operating Mode (11))
         if torque_on:
             self.enable_torque([self.ids[k] for k in idx])
         else:

@@ -30,6 +30,10 @@ _VALID_MODES = frozenset(int(m) for m in OperatingMode)
 _NO_CURRENT_MODES = frozenset({int(OperatingMode.CURRENT), int(OperatingMode.CURRENT_BASED_POSITION)})
 _POSITION_MODE = int(OperatingMode.POSITION)
 _GOALS = ("goal_pwm", "goal_current", "goal_velocity", "goal_position")
+_MODE_RESET_TO_DEFAULT = ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
+                          "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain",
+                          "profile_acceleration", "profile_velocity")
+_MODE_RESET_HI = 120   # the mode-change resets reach up to Profile Velocity (112..115)
 _FMT = {(1, False): "<B", (1, True): "<b", (2, False): "<H", (2, True): "<h", (4, False): "<I", (4, True): "<i"}
 
 
@@ -102,6 +106,7 @@ class Servo:
             self.mem[7] = keep_id
         if option == 0x02:
             self.mem[8] = keep_baud
+        self._power_on_goals()
         self.registered = None
 
     def reboot(self) -> None:
@@ -109,7 +114,29 @@ class Servo:
         for r in self.model.registers.values():
             if r.area == "RAM":
                 struct.pack_into(_FMT[(r.size, r.signed)], self.mem, r.address, r.default)
+        self._power_on_goals()
         self.registered = None
+
+    def _power_on_goals(self) -> None:
+        """Goal PWM / Goal Current start at PWM / Current Limit (the values the mode-change rule
+        resets them to). Goal Position starts at Present Position: the bus physics sets it, it knows
+        the position (:meth:`agents.sim.physics.BusPhysics.hold_position`)."""
+        self.set("goal_pwm", self.get("pwm_limit"))
+        if "goal_current" in self.model.registers:
+            self.set("goal_current", self.get("current_limit"))
+
+    def _mode_changed(self, lo: int, hi: int) -> None:
+        """Operating Mode changed (e-Manual, Operating Mode (11) note): gains back to their defaults,
+        Profile Velocity / Acceleration to 0, Goal PWM / Goal Current to PWM / Current Limit.
+        A register the same write sets keeps the written value."""
+        for name in _MODE_RESET_TO_DEFAULT:
+            r = self.model.registers[name]
+            if not lo <= r.address < hi:
+                self.set(name, r.default)
+        for goal, limit in (("goal_pwm", "pwm_limit"), ("goal_current", "current_limit")):
+            r = self.model.registers.get(goal)
+            if r is not None and not lo <= r.address < hi:
+                self.set(goal, self.get(limit))
 
     # ---- protocol-level access -------------------------------------------------
     def read(self, address: int, length: int) -> tuple[int, bytes]:
@@ -209,9 +236,11 @@ class Servo:
         return 0
 
     def apply_write(self, address: int, data: bytes) -> tuple[int, int]:
-        """Store a validated write; return the touched address range [lo, hi)."""
+        """Store a validated write; return the touched address range [lo, hi) (with the registers
+        a change of Operating Mode resets)."""
         end = address + len(data)
         lo, hi = address, end
+        mode_before = self.mem[11]
         if end > self._indirect_lo and self._indirect:
             for i, b in enumerate(data):
                 a = address + i
@@ -224,6 +253,9 @@ class Servo:
                     lo, hi = min(lo, target), max(hi, target + 1)
         else:
             self.mem[address:end] = data
+        if address <= 11 < end and self.mem[11] != mode_before:
+            self._mode_changed(address, end)
+            hi = max(hi, _MODE_RESET_HI)
         return lo, hi
 
     def write(self, address: int, data: bytes) -> tuple[int, tuple[int, int] | None]:
