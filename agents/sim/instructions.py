@@ -70,6 +70,12 @@ class BusLogic:
             return level >= 1
         return level >= 2
 
+    def _moving(self, k: int) -> bool:
+        """Moving (122) is 1 or a profile is under way (Moving Status bit 1), as the servo reads now."""
+        self.physics.publish(k)
+        mem = self.servos[k].mem
+        return bool(mem[122] or mem[123] & 0x02)
+
     def _has_fast(self, k: int) -> bool:
         """Fast Sync/Bulk Read exist from a firmware version on; older servos ignore them."""
         s = self.servos[k]
@@ -170,6 +176,8 @@ class BusLogic:
         if inst == Inst.CLEAR:
             if p != _CLEAR_MULTI_TURN:
                 return StatusError.DATA_RANGE, b""
+            if self._moving(k):   # only applied while the servo is stopped
+                return StatusError.RESULT_FAIL, b""
             self.physics.reset_turns(k)
             return 0, b""
         return StatusError.INSTRUCTION, b""
