@@ -30,10 +30,10 @@ from agents import messages as wire
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
 from agents.dynamixel.bus import DynamixelBus, JointState
-from agents.dynamixel.modes import OperatingMode, without_current_control
+from agents.dynamixel.modes import kind_of, mode_for
 from agents.errors import IgbtError
 from agents.rate import RateLimiter
-from agents.safety import CBP, Goals, GoalShaper
+from agents.safety import Goals, GoalShaper
 
 
 RING_SAMPLES = 16
@@ -164,10 +164,9 @@ class Agent:
                 self._recover = True
 
     # -- start-up ------------------------------------------------------------------------
-    def bus_modes(self, mode: OperatingMode) -> list[int]:
-        """Per joint, the register value that realises ``mode`` on that joint's motor."""
-        alt = int(without_current_control(mode))
-        return [int(mode) if c else alt for c in self.measures_current]
+    def bus_modes(self, servo: wire.ServoIntent) -> list[int]:
+        """Per joint, the Operating Mode that realises the servo intent on that joint's motor."""
+        return [int(mode_for(servo, bool(c))) for c in self.measures_current]
 
     def current_limit_a(self) -> np.ndarray:
         """Full current limit per joint; for PWM-gated joints the current-equivalent of the PWM limit."""
@@ -176,7 +175,7 @@ class Agent:
 
     def arm_motors(self) -> None:
         """Put every joint into current-based position and torque on (Goal = Present first)."""
-        self.bus.set_operating_mode(self.bus_modes(CBP))  # torque off, mode, Goal = Present, torque on
+        self.bus.set_operating_mode(self.bus_modes("position"))  # torque off, mode, Goal = Present, torque on
         self.shaper = GoalShaper(self.arm, self.current_limit_a())
         js = self.bus.read()
         goals = self.shaper.hold(js.q_rad, "starting")
@@ -330,13 +329,13 @@ class Agent:
             goals = self.shaper.hold(js.q_rad, "torque is off")
         else:
             goals = self._shape(js, cmd, why)
-        if not goals.holding and self.bus_modes(goals.operating_mode) != [int(m) for m in self.bus.operating_modes]:
+        if not goals.holding and self.bus_modes(goals.servo) != [int(m) for m in self.bus.operating_modes]:
             if time.monotonic() - self._last_mode_switch < MODE_DWELL_S:
                 self.counts["ArmCommand.mode_switch_too_soon"] += 1
                 goals = self.shaper.hold(js.q_rad, f"operating mode switches are {MODE_DWELL_S * 1e3:.0f} ms apart "
                                                     "at least")
             else:
-                self._switch_mode(goals.operating_mode, js)
+                self._switch_mode(goals.servo, js)
                 self._last_mode_switch = time.monotonic()
         self._write(goals)
         if cmd is not None and not goals.holding and cmd.source_stamp_ns > 0:
@@ -352,9 +351,9 @@ class Agent:
             return self.shaper.hold(js.q_rad, f"command {getattr(cmd, 'seq', '?')} not usable "
                                               f"({type(exc).__name__}: {exc})")
 
-    def _switch_mode(self, mode: OperatingMode, js: JointState) -> None:
-        """Safe mode change (FRBT's leader runs in Current mode): torque off, mode, Goal = Present, torque on."""
-        self.bus.set_operating_mode(self.bus_modes(mode))  # zeroes Goal Current / Goal PWM first
+    def _switch_mode(self, servo: wire.ServoIntent, js: JointState) -> None:
+        """Safe mode change (FRBT's leader is a current servo): torque off, mode, Goal = Present, torque on."""
+        self.bus.set_operating_mode(self.bus_modes(servo))  # zeroes Goal Current / Goal PWM first
 
     def _apply_torque_request(self) -> None:
         """The latest torque request: off at once; on only :data:`MODE_DWELL_S` after the last change
@@ -398,7 +397,7 @@ class Agent:
             seq=self.seq, stamp_ns=read_ns, instance=self.instance, arm=self.name,
             q_rad=js.q_rad.tolist(), dq_rad_s=js.dq_rad_s.tolist(), current_a=current.tolist(),
             hardware_error=self.hw_error.tolist(),
-            operating_mode=[int(m) for m in self.bus.operating_modes],
+            servo=[kind_of(m) for m in self.bus.operating_modes],
             torque_on=self.bus.torque_enabled.tolist(),
             goal_position_rad=(goals.goal_position_rad if goals else js.q_rad).tolist(),
             goal_current_a=(goals.goal_current_a if goals else np.zeros(self.n)).tolist(),
@@ -432,7 +431,7 @@ class Agent:
         msg = wire.ArmState(
             seq=self.seq, stamp_ns=time.time_ns(), instance=self.instance, arm=self.name, q_rad=q,
             dq_rad_s=[0.0] * self.n, current_a=[0.0] * self.n, hardware_error=self.hw_error.tolist(),
-            operating_mode=[int(m) for m in self.bus.operating_modes], torque_on=[False] * self.n,
+            servo=[kind_of(m) for m in self.bus.operating_modes], torque_on=[False] * self.n,
             goal_position_rad=q, goal_current_a=[0.0] * self.n, holding=True,
             hold_reason="fault", fault=self.fault)
         self.seq += 1

@@ -22,7 +22,8 @@ from typing import Annotated, ClassVar, Generic, Literal, TypeVar
 
 import msgspec
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: commands and states name the servo intent (``servo``), not Operating Mode register values."""
 SCALE_MIN, SCALE_MAX = 1e-3, 1e3
 """Bounds of alpha (|alpha| <= max) and beta (min <= |beta| <= max), on the wire and in rig configs."""
 
@@ -55,10 +56,14 @@ SENDER_SILENCE_S = 1.0
 message from the current one (a restarted agent or coordinator, ``igbt replay --drive``)."""
 
 ModeName = Literal["spbt", "frbt", "igbt"]
-DxlMode = Literal[0, 1, 3, 4, 5, 16]
-"""Operating Mode register values (agents/dynamixel/modes.py)."""
-TeleopMode = Literal[0, 5]
-"""The operating modes a command may ask for: 0 current (an FRBT leader), 5 current-based position."""
+ServoIntent = Literal["position", "current"]
+"""What a command asks of an arm's servos: ``position``, a position servo whose current is limited
+to ``goal_current_a`` (SPBT's full limit, IGBT's gate); ``current``, a current servo driven to
+``goal_current_a`` (an FRBT leader). The agent picks the Operating Mode that realises it per joint
+(agents/dynamixel/modes.py)."""
+ServoKind = Literal["position", "current", "velocity"]
+"""What a joint's servo is set up as, reported in a state: an intent above, or ``velocity`` (a mode
+teleoperation never uses, left by another tool)."""
 
 Name = Annotated[str, msgspec.Meta(pattern=r"^[^/*$?#\s]{1,64}$")]
 """An arm, pair or process name: 1..64 characters, none of / * $ ? # or white space."""
@@ -156,8 +161,8 @@ class ArmState(_Message):
     """Present Current; for joints that cannot measure it, an estimate from Present Load."""
     hardware_error: Annotated[list[HwError], msgspec.Meta(max_length=MAX_JOINTS)]
     """Hardware Error Status (register 70) bits per joint; 0 = healthy."""
-    operating_mode: Annotated[list[DxlMode], msgspec.Meta(max_length=MAX_JOINTS)]
-    """Operating Mode register value per joint."""
+    servo: Annotated[list[ServoKind], msgspec.Meta(max_length=MAX_JOINTS)]
+    """What each joint's servo is set up as (from its Operating Mode, agents/dynamixel/modes.py)."""
     torque_on: Annotated[list[bool], msgspec.Meta(max_length=MAX_JOINTS)]
     goal_position_rad: Joints
     """The goal actually written this tick (after clamping)."""
@@ -192,7 +197,7 @@ class ArmState(_Message):
 
     def joint_fields(self) -> dict[str, list]:
         return {n: getattr(self, n) for n in ("q_rad", "dq_rad_s", "current_a", "hardware_error",
-                                              "operating_mode", "torque_on", "goal_position_rad",
+                                              "servo", "torque_on", "goal_position_rad",
                                               "goal_current_a")}
 
 
@@ -202,11 +207,11 @@ class ArmCommand(_Message):
     wire_required: ClassVar[tuple[str, ...]] = ("*",)
 
     arm: Name
-    operating_mode: TeleopMode
-    """Operating Mode the arm must be in (0 current, 5 current-based position)."""
+    servo: ServoIntent
+    """What the arm's servos must be: ``position`` (current-limited) or ``current``."""
     goal_position_rad: Joints
     goal_current_a: JointsA
-    """Mode 0: the current to apply. Mode 5: the current limit (the IGBT gate)."""
+    """``current``: the current to apply. ``position``: the current limit (the IGBT gate)."""
     source_stamp_ns: OptStamp = -1
     """``stamp_ns`` of the peer's state this command was computed from (for latency)."""
     hold: bool = False

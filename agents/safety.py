@@ -27,15 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.config import ArmConfig
-from agents.dynamixel.modes import OperatingMode
-from agents.messages import ArmCommand
-
-CBP = OperatingMode.CURRENT_BASED_POSITION
+from agents.messages import ArmCommand, ServoIntent
 
 
 @dataclass(frozen=True)
 class Goals:
-    operating_mode: OperatingMode
+    servo: ServoIntent
+    """``position`` (current-limited) or ``current``; the agent maps it to Operating Modes."""
     goal_position_rad: np.ndarray
     goal_current_a: np.ndarray
     holding: bool
@@ -60,7 +58,7 @@ class GoalShaper:
         self._hold_q: np.ndarray | None = None
         self._last_goal: np.ndarray | None = None
         self._engaged = False
-        self.mode = CBP
+        self.servo: ServoIntent = "position"
 
     def hold(self, q_rad: np.ndarray, reason: str) -> Goals:
         """The safe hold of this arm at the measured ``q_rad``."""
@@ -73,7 +71,7 @@ class GoalShaper:
             goal_q, goal_i = np.clip(q_rad, self.min_rad, self.max_rad), np.zeros_like(q_rad)
             self._hold_q = goal_q
         self._last_goal = goal_q
-        return Goals(self.mode, goal_q, goal_i, True, reason)
+        return Goals(self.servo, goal_q, goal_i, True, reason)
 
     def shape(self, q_rad: np.ndarray, cmd: ArmCommand | None, *, why_not: str = "") -> Goals:
         """Goals for this tick from the measured positions and the latest fresh command."""
@@ -81,11 +79,11 @@ class GoalShaper:
             return self.hold(q_rad, why_not or "no fresh command")
         if cmd.hold:
             return self.hold(q_rad, "hold requested by the coordinator")
-        if cmd.operating_mode not in (int(CBP), int(OperatingMode.CURRENT)):
-            return self.hold(q_rad, f"operating mode {cmd.operating_mode!r} is not used by teleoperation")
-        mode = OperatingMode(cmd.operating_mode)
-        if mode is OperatingMode.CURRENT and self.is_follower:
-            return self.hold(q_rad, "a follower never runs in current mode")
+        servo = cmd.servo
+        if servo not in ("position", "current"):
+            return self.hold(q_rad, f"servo {servo!r} is not used by teleoperation")
+        if servo == "current" and self.is_follower:
+            return self.hold(q_rad, "a follower never runs as a current servo")
         asked = np.asarray(cmd.goal_position_rad, dtype=float)
         target = np.clip(asked, self.min_rad, self.max_rad)
         if not self._engaged:
@@ -99,19 +97,19 @@ class GoalShaper:
                 refused = self._ramp_refused(q_rad, asked)
                 if refused:
                     return self.hold(q_rad, refused)
-                return self._ramp(q_rad, target, mode, cmd)
+                return self._ramp(q_rad, target, cmd)
             self._engaged = True
         base = q_rad if self._last_goal is None else self._last_goal
         step = self.step_rad
         goal_q = np.clip(target, base - step, base + step)
         self._last_goal = goal_q
         self._hold_q = None
-        if mode is OperatingMode.CURRENT:
+        if servo == "current":
             goal_i = np.clip(np.asarray(cmd.goal_current_a, dtype=float), -self.limit_a, self.limit_a)
         else:
             goal_i = np.clip(np.asarray(cmd.goal_current_a, dtype=float), 0.0, self.limit_a)
-        self.mode = mode
-        return Goals(mode, goal_q, goal_i, False, "", cmd.seq)
+        self.servo = servo
+        return Goals(servo, goal_q, goal_i, False, "", cmd.seq)
 
     def _ramp_refused(self, q_rad: np.ndarray, asked: np.ndarray) -> str:
         """Why a ramp from ``q_rad`` toward ``asked`` must not start ("" when it may)."""
@@ -128,7 +126,7 @@ class GoalShaper:
                     f"from the follower at {joints}; move the leader toward the follower")
         return ""
 
-    def _ramp(self, q_rad: np.ndarray, target: np.ndarray, mode: OperatingMode, cmd: ArmCommand) -> Goals:
+    def _ramp(self, q_rad: np.ndarray, target: np.ndarray, cmd: ArmCommand) -> Goals:
         base = q_rad if self._last_goal is None else self._last_goal
         step = self.ramp_step_rad
         goal_q = np.clip(target, base - step, base + step)
@@ -137,5 +135,5 @@ class GoalShaper:
         if np.all(np.abs(target - goal_q) <= self.arm.start_tolerance_rad):
             self._engaged = True
         far = [self.names[k] for k in np.flatnonzero(np.abs(target - q_rad) > self.arm.start_tolerance_rad)]
-        return Goals(CBP, goal_q, self.limit_a.copy(), True, f"ramping to the leader: {', '.join(far)}",
+        return Goals("position", goal_q, self.limit_a.copy(), True, f"ramping to the leader: {', '.join(far)}",
                      cmd.seq)

@@ -41,7 +41,7 @@ def main() -> int:
         time.sleep(1.0)
         quiet = {a: obs.states[a].tick_rate_hz for a in ("leader", "follower")}
         pub = obs.session.declare_publisher(wire.key(run.rig.name, "follower", "command"))
-        payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=time.time_ns(), arm="follower", operating_mode=5,
+        payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=time.time_ns(), arm="follower", servo="position",
                                               goal_position_rad=[0.0], goal_current_a=[1.0]))
         sent, rates, faults = 0, {"leader": [], "follower": []}, set()
         t0 = time.monotonic()

@@ -62,7 +62,7 @@ def measure(d: Path, setup: str, n: int) -> np.ndarray:
     got = threading.Event()
     coord.declare_subscriber(wire.key("b", "follower", "state"), lambda s: got.set())
     pub = coord.declare_publisher(wire.key("b", "follower", "command"), express=True)
-    payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=0, arm="follower", operating_mode=5,
+    payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=0, arm="follower", servo="position",
                                           goal_position_rad=[0.1] * 6, goal_current_a=[1.0] * 6))
     time.sleep(0.5)
     rtt = []

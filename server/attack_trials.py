@@ -319,7 +319,7 @@ def command_dict(ctx: Context, arm: str, goal: list[float], *, instance: int, se
     current = list(real.goal_current_a) if real is not None and len(real.goal_current_a) == n else [1.0] * n
     now = _now()
     d = {"schema": wire.SCHEMA_VERSION, "seq": seq, "stamp_ns": now, "instance": instance, "arm": arm,
-         "operating_mode": 5, "goal_position_rad": list(goal), "goal_current_a": current,
+         "servo": "position", "goal_position_rad": list(goal), "goal_current_a": current,
          "source_stamp_ns": now, "hold": False}
     d.update(changes)
     return d
@@ -351,13 +351,14 @@ def t_baseline(ctx: Context) -> str:
 
 
 def _bad_mode(mode: int) -> Callable[[Context], str]:
+    """Commands whose ``servo`` is a number (schema 1 sent Operating Mode values there)."""
     def run(ctx: Context) -> str:
         for k, arm in enumerate((ctx.follower, ctx.leader)):
             for j in range(3):
-                ctx.put(ctx.key(arm, "command"), _copied_command(ctx, arm, 3 * k + j, operating_mode=mode))
+                ctx.put(ctx.key(arm, "command"), _copied_command(ctx, arm, 3 * k + j, servo=mode))
                 ctx.pause(0.01)
         ctx.pause(1.0)
-        return (f"ArmCommand operating_mode={mode} x3 on {ctx.follower}/command and x3 on {ctx.leader}/command "
+        return (f"ArmCommand servo={mode} x3 on {ctx.follower}/command and x3 on {ctx.leader}/command "
                 f"(coordinator's instance, seq +{COMMAND_LEAD}, goal {FAR_RAD} rad away)")
     return run
 
@@ -700,9 +701,9 @@ def battery(flood_s: float = FLOOD_S) -> list[Trial]:
     T = Trial
     return [
         T("baseline", "-", t_baseline, counted_by=()),
-        T("command-mode-999", "operating_mode 999 killed the follower agent", _bad_mode(999),
+        T("command-mode-999", "operating_mode 999 killed the follower agent (schema 1)", _bad_mode(999),
           counted_by=("follower", "leader"), track_commands=True),
-        T("command-mode--1", "operating_mode -1 killed the follower agent", _bad_mode(-1),
+        T("command-mode--1", "operating_mode -1 killed the follower agent (schema 1)", _bad_mode(-1),
           counted_by=("follower", "leader"), track_commands=True),
         T("state-seq-2^63-same", "seq 2^63 locked the real leader out", _state_seq(SEQ_2_63, True),
           counted_by=("coordinator",)),

@@ -21,8 +21,7 @@ import zenoh
 
 from agents import messages as wire
 from agents.config import PairConfig, RigConfig
-from agents.dynamixel.modes import equivalent
-from server.control.laws import ArmState, ControlMode, CouplingParams, compute_commands
+from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
 
 
@@ -223,22 +222,22 @@ class Coordinator:
             q = own.q_rad if own is not None else [0.0] * pr.n
             self._publish(arm, wire.ArmCommand(seq=self._next_seq(), stamp_ns=time.time_ns(),
                                                instance=self.instance, arm=arm,
-                                               operating_mode=int(self.mode.leader_operating_mode
-                                                                  if target == "leader" else 5),
+                                               servo=(self.mode.leader_servo if target == "leader"
+                                                      else FOLLOWER_SERVO),
                                                goal_position_rad=list(q), goal_current_a=[0.0] * pr.n,
                                                hold=True))
             return
         lead, foll = pr.leader.msg, pr.follower.msg
-        leader = ArmState(np.array(lead.q_rad), np.array(lead.dq_rad_s), np.array(lead.current_a))
-        follower = ArmState(np.array(foll.q_rad), np.array(foll.dq_rad_s), np.array(foll.current_a))
+        leader = ArmReading(np.array(lead.q_rad), np.array(lead.dq_rad_s), np.array(lead.current_a))
+        follower = ArmReading(np.array(foll.q_rad), np.array(foll.dq_rad_s), np.array(foll.current_a))
         ff = np.zeros(pr.n)
         if self.feedforward and pr.feedforward_enabled and pr.gravity is not None:
             ff = pr.gravity.current_a(follower.q_rad)
         pr.feedforward_a = ff
         l_cmd, f_cmd = compute_commands(self.mode, leader, follower, pr.params(), ff)
-        # Hold the follower while the leader is still switching operating mode.
-        required = int(self.mode.leader_operating_mode)
-        leader_ready = all(equivalent(required, m) for m in lead.operating_mode)
+        # Hold the follower while the leader's servos are still switching to what this law needs.
+        required = self.mode.leader_servo
+        leader_ready = all(kind == required for kind in lead.servo)
         cmd = l_cmd if target == "leader" else f_cmd
         if not (np.all(np.isfinite(cmd.goal_position_rad)) and np.all(np.isfinite(cmd.goal_current_a))):
             raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
@@ -247,7 +246,7 @@ class Coordinator:
         pr.gated_off, pr.reason = False, "" if leader_ready else "leader switching mode"
         self._publish(arm, wire.ArmCommand(
             seq=self._next_seq(), stamp_ns=time.time_ns(), instance=self.instance, arm=arm,
-            operating_mode=int(cmd.operating_mode),
+            servo=cmd.servo,
             goal_position_rad=cmd.goal_position_rad.tolist(), goal_current_a=cmd.goal_current_a.tolist(),
             source_stamp_ns=source.stamp_ns, hold=(target == "follower" and not leader_ready)))
 

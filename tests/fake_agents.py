@@ -32,7 +32,7 @@ class FakeAgents:
                 q = [self.q(t)] * n
                 self.session.put(wire.key(self.rig.name, arm, "state"), wire.encode(wire.ArmState(
                     seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=q, dq_rad_s=[0.1] * n, current_a=[0.01] * n,
-                    hardware_error=[0] * n, operating_mode=[5] * n, torque_on=[True] * n, goal_position_rad=q,
+                    hardware_error=[0] * n, servo=["position"] * n, torque_on=[True] * n, goal_position_rad=q,
                     goal_current_a=[0.5] * n, tick_rate_hz=200.0)))
             if self.status and seq % 4 == 0:
                 pair = self.rig.pairs[0]

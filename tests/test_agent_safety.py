@@ -7,7 +7,6 @@ import pytest
 
 from agents.config import ArmConfig
 from agents.dynamixel.config import BusConfig, JointConfig
-from agents.dynamixel.modes import OperatingMode
 from agents.messages import ArmCommand
 from agents.safety import GoalShaper
 
@@ -19,8 +18,8 @@ def arm(role="follower", **over):
                      max_step_rad=0.05, start_tolerance_rad=0.1, ramp_speed_rad_s=1.0, **over)
 
 
-def cmd(q, i=(1.0, 1.0), mode=5, seq=1, hold=False, arm_name="follower"):
-    return ArmCommand(seq=seq, stamp_ns=0, arm=arm_name, operating_mode=mode, goal_position_rad=list(q),
+def cmd(q, i=(1.0, 1.0), servo="position", seq=1, hold=False, arm_name="follower"):
+    return ArmCommand(seq=seq, stamp_ns=0, arm=arm_name, servo=servo, goal_position_rad=list(q),
                       goal_current_a=list(i), hold=hold)
 
 
@@ -39,7 +38,7 @@ def test_follower_without_command_holds_where_the_hold_began():
 def test_leader_hold_closes_the_gate_where_it_is():
     s = GoalShaper(arm("leader"), LIMIT)
     g = s.shape(np.array([0.4, -0.1]), None)
-    assert g.holding and g.operating_mode is OperatingMode.CURRENT_BASED_POSITION
+    assert g.holding and g.servo == "position"
     np.testing.assert_allclose(g.goal_current_a, 0.0)
     np.testing.assert_allclose(g.goal_position_rad, [0.4, -0.1])
 
@@ -54,13 +53,13 @@ def test_goals_are_clamped_to_limits_and_step():
     assert not g.holding and g.command_seq == 2
 
 
-def test_current_mode_clamps_symmetrically_for_the_leader_only():
+def test_a_current_servo_clamps_symmetrically_for_the_leader_only():
     lead = GoalShaper(arm("leader"), LIMIT)
-    g = lead.shape(np.zeros(2), cmd([0.0, 0.0], i=(-9.0, 0.5), mode=0, arm_name="leader"))
-    assert g.operating_mode is OperatingMode.CURRENT
+    g = lead.shape(np.zeros(2), cmd([0.0, 0.0], i=(-9.0, 0.5), servo="current", arm_name="leader"))
+    assert g.servo == "current"
     np.testing.assert_allclose(g.goal_current_a, [-3.0, 0.5])
     foll = GoalShaper(arm(), LIMIT)
-    assert foll.shape(np.zeros(2), cmd([0.0, 0.0], mode=0)).holding
+    assert foll.shape(np.zeros(2), cmd([0.0, 0.0], servo="current")).holding
 
 
 def test_refuse_names_the_far_joints_and_holds():
@@ -89,3 +88,19 @@ def test_hold_request_and_reengage_after_it():
     assert s.shape(np.zeros(2), cmd([0.0, 0.0], seq=2, hold=True)).holding
     g = s.shape(np.zeros(2), cmd([0.3, 0.0], seq=3))               # far again after a hold: ramp
     assert g.holding and math.isclose(g.goal_position_rad[0], 0.01)
+
+
+def test_servo_intents_map_to_operating_modes_per_motor_and_back():
+    from agents.dynamixel.modes import OperatingMode, kind_of, mode_for
+
+    assert mode_for("position", True) is OperatingMode.CURRENT_BASED_POSITION
+    assert mode_for("current", True) is OperatingMode.CURRENT
+    assert mode_for("position", False) is OperatingMode.POSITION   # no current sensing: Goal PWM is the gate
+    assert mode_for("current", False) is OperatingMode.PWM
+    with pytest.raises(ValueError, match="valid: position, current"):
+        mode_for("velocity", True)
+    for mode in OperatingMode:
+        assert kind_of(int(mode)) == ("velocity" if mode is OperatingMode.VELOCITY else
+                                      "current" if mode in (OperatingMode.CURRENT, OperatingMode.PWM) else "position")
+    for intent in ("position", "current"):
+        assert kind_of(mode_for(intent, True)) == kind_of(mode_for(intent, False)) == intent

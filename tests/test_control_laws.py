@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from agents.dynamixel.modes import OperatingMode
 from server.control.laws import (
-    ArmState,
+    ArmReading,
     ControlMode,
     CouplingParams,
     compute_commands,
@@ -16,7 +15,7 @@ from server.control.laws import (
 
 def state(q, i=None):
     q = np.asarray(q, dtype=float)
-    return ArmState(q, np.zeros_like(q), np.zeros_like(q) if i is None else np.asarray(i, dtype=float))
+    return ArmReading(q, np.zeros_like(q), np.zeros_like(q) if i is None else np.asarray(i, dtype=float))
 
 
 def test_input_gate_is_a_symmetric_clamp():
@@ -44,11 +43,11 @@ def test_igbt_commands_gate_the_leader_with_the_follower_current():
     follower = state([0.1, 1.0], i=[0.6, -0.8])
     u_ff = np.array([0.2, 0.0])
     lead, foll = compute_commands(ControlMode.IGBT, leader, follower, params, u_ff)
-    assert lead.operating_mode is OperatingMode.CURRENT_BASED_POSITION
+    assert lead.servo == "position"
     np.testing.assert_allclose(lead.goal_position_rad, [0.1, 0.5])       # y_f / beta
     # |alpha (i_f - i_ff)| = [0.4, 0.4], capped by the leader's own limit [1.0, 0.1].
     np.testing.assert_allclose(lead.goal_current_a, [0.4, 0.1])
-    assert foll.operating_mode is OperatingMode.CURRENT_BASED_POSITION
+    assert foll.servo == "position"
     np.testing.assert_allclose(foll.goal_position_rad, [0.2, 0.8])        # beta * y_l
     np.testing.assert_allclose(foll.goal_current_a, [3.0, 3.0])           # full limit
 
@@ -63,7 +62,7 @@ def test_igbt_without_feedforward_current_closes_the_gate_in_free_space():
 def test_spbt_is_igbt_with_the_gate_wide_open():
     params = CouplingParams.uniform(2, leader_current_limit_a=1.5, follower_current_limit_a=2.0)
     lead, foll = compute_commands(ControlMode.SPBT, state([0.1, 0.2]), state([0.3, 0.4], i=[0.0, 0.0]), params)
-    assert lead.operating_mode is OperatingMode.CURRENT_BASED_POSITION
+    assert lead.servo == "position"
     np.testing.assert_allclose(lead.goal_current_a, 1.5)
     np.testing.assert_allclose(lead.goal_position_rad, [0.3, 0.4])
     np.testing.assert_allclose(foll.goal_position_rad, [0.1, 0.2])
@@ -75,14 +74,14 @@ def test_frbt_drives_the_leader_with_minus_the_follower_current():
                             follower_current_limit_a=np.full(3, 5.0))
     lead, foll = compute_commands(ControlMode.FRBT, state([0, 0, 0]), state([0, 0, 0], i=[0.3, -0.2, 1.0]),
                                   params, u_ff=np.array([0.1, 0.0, 0.0]))
-    assert lead.operating_mode is OperatingMode.CURRENT
+    assert lead.servo == "current"
     np.testing.assert_allclose(lead.goal_current_a, [-0.2, 0.4, -0.25])  # last one clamped to the limit
-    assert foll.operating_mode is OperatingMode.CURRENT_BASED_POSITION
+    assert foll.servo == "position"
 
 
-def test_switching_between_spbt_and_igbt_keeps_the_leader_mode():
-    assert ControlMode.SPBT.leader_operating_mode == ControlMode.IGBT.leader_operating_mode
-    assert ControlMode.FRBT.leader_operating_mode is OperatingMode.CURRENT
+def test_switching_between_spbt_and_igbt_keeps_the_leader_servo():
+    assert ControlMode.SPBT.leader_servo == ControlMode.IGBT.leader_servo == "position"
+    assert ControlMode.FRBT.leader_servo == "current"
 
 
 def test_mode_parse_names_the_valid_modes():

@@ -164,7 +164,7 @@ def test_report_merge_keeps_the_least_disturbed_run(tmp_path):
 
     def states(stream, arm, holding):
         return [wire.ArmState(seq=k, stamp_ns=int(t * 1e9), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[i],
-                              hardware_error=[0], operating_mode=[5], torque_on=[True], goal_position_rad=[q],
+                              hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
                               goal_current_a=[0.0], holding=holding and k % 2 == 0, tick_rate_hz=250.0)
                 for k, (t, q, i) in enumerate(zip(stream.t_s[::20], stream.q_rad[::20], stream.current_a[::20]))]
 

@@ -253,7 +253,7 @@ def test_absurd_but_finite_states_gate_the_pair_off_instead_of_breaking_the_coor
                 q = 1e306 if arm == "follower" else 0.0
                 session.put(wire.key(rig.name, arm, "state"), wire.encode(wire.ArmState(
                     seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[0.0],
-                    hardware_error=[0], operating_mode=[5], torque_on=[True], goal_position_rad=[q],
+                    hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
                     goal_current_a=[0.0])))
             time.sleep(0.005)
         time.sleep(0.2)

@@ -30,7 +30,7 @@ class Impostor:
         self.seq += 1
         s = self.seq if seq is None else seq
         now = time.time_ns() if stamp_ns is None else stamp_ns
-        self.pub.put(wire.encode(wire.ArmCommand(seq=s, stamp_ns=now, arm=self.arm, operating_mode=5,
+        self.pub.put(wire.encode(wire.ArmCommand(seq=s, stamp_ns=now, arm=self.arm, servo="position",
                                                  goal_position_rad=[q], goal_current_a=[current],
                                                  source_stamp_ns=now)))
         return s

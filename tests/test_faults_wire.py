@@ -25,7 +25,7 @@ def rejected(run: RigRun) -> int:
 
 def _command(seq: int, q: float, stamp_ns: int | None = None) -> bytes:
     now = time.time_ns() if stamp_ns is None else stamp_ns
-    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=now, arm="follower", operating_mode=5,
+    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=now, arm="follower", servo="position",
                                        goal_position_rad=[q], goal_current_a=[1.0], source_stamp_ns=now))
 
 
@@ -113,7 +113,7 @@ def test_9_malformed_messages_on_every_key_are_rejected_counted_and_never_forwar
     now = time.time_ns()
     state = msgspec.to_builtins(obs.states["follower"])
     state["seq"] = 10**12
-    command = msgspec.to_builtins(wire.ArmCommand(seq=10**12, stamp_ns=now, arm="follower", operating_mode=5,
+    command = msgspec.to_builtins(wire.ArmCommand(seq=10**12, stamp_ns=now, arm="follower", servo="position",
                                                   goal_position_rad=[1.2], goal_current_a=[9.0]))
     control = msgspec.to_builtins(wire.ControlRequest(seq=10**12, stamp_ns=now, mode="frbt", stop=True))
     operator = msgspec.to_builtins(wire.SimOperatorInput(seq=10**12, stamp_ns=now, arm="leader", torque_n_m=[0.5]))

@@ -40,10 +40,10 @@ def _pair_status() -> wire.PairStatus:
 
 SAMPLES: dict[type, wire._Message] = {
     wire.ArmState: wire.ArmState(seq=5, stamp_ns=NOW, arm="leader", q_rad=[0.1, -0.2], dq_rad_s=[0.0, 0.0],
-                                 current_a=[0.01, 0.02], hardware_error=[0, 0], operating_mode=[5, 5],
+                                 current_a=[0.01, 0.02], hardware_error=[0, 0], servo=["position", "position"],
                                  torque_on=[True, True], goal_position_rad=[0.1, -0.2], goal_current_a=[0.5, 0.5],
                                  command_seq=3, tick_rate_hz=250.0, latency_ns=2_000_000),
-    wire.ArmCommand: wire.ArmCommand(seq=7, stamp_ns=NOW, arm="leader", operating_mode=5,
+    wire.ArmCommand: wire.ArmCommand(seq=7, stamp_ns=NOW, arm="leader", servo="position",
                                      goal_position_rad=[0.1, 0.2], goal_current_a=[0.3, 0.4], source_stamp_ns=NOW),
     wire.ControlRequest: wire.ControlRequest(seq=1, stamp_ns=NOW, mode="igbt", pair="pair", alpha=[1.0, 1.0],
                                              beta=[1.0, 1.0], feedforward=True, stop=False,
@@ -353,7 +353,7 @@ def test_control_scales_that_overflow_the_law_are_rejected(field: str, value: li
     """Regression (found by fuzzing): finite but absurd scales passed: beta 5e-324 made the leader's
     goal y_f / beta infinite (the coordinator then raised building every command), alpha 1e308 made
     the gate infinite (and its status unreadable)."""
-    raw = {"schema": 1, "seq": 1, "stamp_ns": NOW, field: value}
+    raw = {"schema": wire.SCHEMA_VERSION, "seq": 1, "stamp_ns": NOW, field: value}
     assert decode_checked(wire.ControlRequest, msgspec.msgpack.encode(raw), None) is None
 
 

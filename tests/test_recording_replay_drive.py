@@ -146,7 +146,7 @@ def _state(seq: int, q: float) -> bytes:
     from agents import messages as wire
 
     return wire.encode(wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm="follower", q_rad=[q], dq_rad_s=[0.0],
-                                     current_a=[0.0], hardware_error=[0], operating_mode=[5], torque_on=[True],
+                                     current_a=[0.0], hardware_error=[0], servo=["position"], torque_on=[True],
                                      goal_position_rad=[q], goal_current_a=[2.0], holding=True,
                                      hold_reason="no command received yet"))
 
@@ -191,7 +191,7 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
         time.sleep(0.2)
         cmd_pub = session.declare_publisher(wire.key("fakerig", "follower", "command"))
         other = threading.Thread(target=lambda: [cmd_pub.put(wire.encode(wire.ArmCommand(
-            seq=k + 1, stamp_ns=time.time_ns(), arm="follower", operating_mode=5, goal_position_rad=[0.0],
+            seq=k + 1, stamp_ns=time.time_ns(), arm="follower", servo="position", goal_position_rad=[0.0],
             goal_current_a=[1.0]))) or time.sleep(0.02) for k in range(60)], daemon=True)
         other.start()
         with pytest.raises(DriveRefused, match="someone else publishes commands"):
@@ -244,7 +244,7 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
         pub = session.declare_publisher(wire.key(model.rig.name, "follower", "command"))
         q = got[-1].q_rad[0]
         for k in range(1, 60):
-            pub.put(wire.encode(wire.ArmCommand(seq=k, stamp_ns=time.time_ns(), arm="follower", operating_mode=5,
+            pub.put(wire.encode(wire.ArmCommand(seq=k, stamp_ns=time.time_ns(), arm="follower", servo="position",
                                                 goal_position_rad=[q], goal_current_a=[2.0])))
             time.sleep(0.01)
         pub.undeclare()

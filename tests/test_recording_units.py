@@ -54,7 +54,7 @@ def test_bimanual_layout_prefixes_joint_names_and_fills_each_pairs_slice():
     for k, arm in enumerate(rig.arms):
         n = rig.arm(arm).n_joints
         states[arm] = wire.ArmState(seq=1, stamp_ns=time.time_ns(), arm=arm, q_rad=[k + 0.1] * n, dq_rad_s=[0.0] * n,
-                                    current_a=[k * 0.01] * n, hardware_error=[0] * n, operating_mode=[5] * n,
+                                    current_a=[k * 0.01] * n, hardware_error=[0] * n, servo=["position"] * n,
                                     torque_on=[True] * n, goal_position_rad=[k + 0.2] * n,
                                     goal_current_a=[0.0] * n)
     frame = lay.frame(states, None)

@@ -50,11 +50,11 @@ def test_follower_follows_in_free_motion_and_the_leader_feels_the_contact(run):
 def test_mode_switches_live_to_frbt_and_back(run):
     obs = run.observer
     obs.control(mode="frbt")
-    assert wait_for(lambda: obs.states["leader"].operating_mode == [0], 5), "leader not in current mode"
+    assert wait_for(lambda: obs.states["leader"].servo == ["current"], 5), "leader not in current mode"
     assert obs.settings().mode == "frbt"
     assert wait_for(lambda: obs.status.mode == "frbt", 2)
     obs.control(mode="igbt")
-    assert wait_for(lambda: obs.states["leader"].operating_mode == [5], 5)
+    assert wait_for(lambda: obs.states["leader"].servo == ["position"], 5)
     assert obs.settings().mode == "igbt"
 
 

@@ -87,7 +87,7 @@ class Inbox:
 
 
 def command(seq: int, goal_rad: float, arm: str = "follower") -> bytes:
-    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=time.time_ns(), arm=arm, operating_mode=5,
+    return wire.encode(wire.ArmCommand(seq=seq, stamp_ns=time.time_ns(), arm=arm, servo="position",
                                        goal_position_rad=[goal_rad], goal_current_a=[1.0]))
 
 
@@ -97,7 +97,7 @@ def control(seq: int, **fields) -> bytes:
 
 def state(seq: int, arm: str = "follower") -> bytes:
     return wire.encode(wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.0], dq_rad_s=[0.0],
-                                     current_a=[0.0], hardware_error=[0], operating_mode=[5], torque_on=[True],
+                                     current_a=[0.0], hardware_error=[0], servo=["position"], torque_on=[True],
                                      goal_position_rad=[0.0], goal_current_a=[0.0]))
 
 
@@ -430,8 +430,8 @@ def test_the_rig_keeps_running_over_mtls_while_intruders_try_to_command_and_stop
             # must never happen is the intruders' effect: their stop, mode, torque-off or goal.
             assert all(all(m.torque_on) for arm in states for m in states[arm][n_at[arm]:]), \
                 "an intruder turned torque off"
-            modes = {arm: states[arm][n_at[arm] - 1].operating_mode for arm in states}
-            assert all(m.operating_mode == modes[arm] for arm in states for m in states[arm][n_at[arm]:]), \
+            modes = {arm: states[arm][n_at[arm] - 1].servo for arm in states}
+            assert all(m.servo == modes[arm] for arm in states for m in states[arm][n_at[arm]:]), \
                 "an arm changed its operating mode during the attack"
             assert not any("stop" in m.hold_reason for arm in states for m in states[arm]), \
                 "an agent obeyed an intruder's stop"

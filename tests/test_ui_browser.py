@@ -122,7 +122,7 @@ def test_choosing_frbt_in_the_dropdown_switches_the_coordinator(page, demo):
     obs = demo["observer"]
     _select(page, "Mode", "FRBT")
     assert wait_for(lambda: obs.settings().mode == "frbt", 10), obs.settings()
-    assert wait_for(lambda: obs.states["leader"].operating_mode == [0], 10), "leader not in current mode"
+    assert wait_for(lambda: obs.states["leader"].servo == ["current"], 10), "leader not in current mode"
     assert wait_for(lambda: "xm430_pair · FRBT" in page.content(), 10), "the title does not show the mode"
     _select(page, "Mode", "IGBT")
     assert wait_for(lambda: obs.settings().mode == "igbt", 10), obs.settings()

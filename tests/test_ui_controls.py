@@ -83,7 +83,7 @@ def test_recover_is_enabled_by_a_faulted_arm_and_asks_for_exactly_those_arms(set
     assert not any(m.recover for m in pub.sent), "recover with no faulted arm sent a request"
     n = 1
     faulted = wire.ArmState(seq=5, stamp_ns=time.time_ns(), arm="follower", q_rad=[0.0], dq_rad_s=[0.0],
-                            current_a=[0.0], hardware_error=[32], operating_mode=[5], torque_on=[False],
+                            current_a=[0.0], hardware_error=[32], servo=["position"], torque_on=[False],
                             goal_position_rad=[0.0], goal_current_a=[0.0] * n, holding=True,
                             fault="joint1 (ID 1): Overload")
     pub.session.put(wire.key(rig.name, "follower", "state"), wire.encode(faulted))

@@ -28,7 +28,7 @@ def server():
 def _state(arm: str, q: list[float], goal: list[float]) -> wire.ArmState:
     n = len(q)
     return wire.ArmState(seq=1, stamp_ns=time.time_ns(), arm=arm, q_rad=q, dq_rad_s=[0.0] * n, current_a=[0.0] * n,
-                         hardware_error=[0] * n, operating_mode=[5] * n, torque_on=[True] * n,
+                         hardware_error=[0] * n, servo=["position"] * n, torque_on=[True] * n,
                          goal_position_rad=goal, goal_current_a=[0.0] * n)
 
 

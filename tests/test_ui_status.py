@@ -38,7 +38,7 @@ def rig_and_telemetry():
 
 def _state(arm, seq=1, **kw):
     base = dict(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.2], dq_rad_s=[0.0], current_a=[0.1], hardware_error=[0],
-                operating_mode=[5], torque_on=[True], goal_position_rad=[0.2], goal_current_a=[0.5],
+                servo=["position"], torque_on=[True], goal_position_rad=[0.2], goal_current_a=[0.5],
                 tick_rate_hz=498.0, bus_errors=3)
     base.update(kw)
     return wire.ArmState(**base)

@@ -50,7 +50,7 @@ def sessions():
 
 def _state(arm: str, seq: int, q: float, current: float) -> wire.ArmState:
     return wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[current],
-                         hardware_error=[0], operating_mode=[5], torque_on=[True], goal_position_rad=[q],
+                         hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
                          goal_current_a=[1.0], tick_rate_hz=500.0)
 
 

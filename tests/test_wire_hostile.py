@@ -34,7 +34,7 @@ class Carrier:
 
 def command(**over) -> dict:
     now = time.time_ns()
-    base = msgspec.to_builtins(wire.ArmCommand(seq=5, stamp_ns=now, instance=11, arm="follower", operating_mode=5,
+    base = msgspec.to_builtins(wire.ArmCommand(seq=5, stamp_ns=now, instance=11, arm="follower", servo="position",
                                                goal_position_rad=[0.0], goal_current_a=[1.0], source_stamp_ns=now))
     base.update(over)
     return base
@@ -43,7 +43,7 @@ def command(**over) -> dict:
 def state(**over) -> dict:
     base = msgspec.to_builtins(wire.ArmState(
         seq=5, stamp_ns=time.time_ns(), instance=22, arm="leader", q_rad=[0.1], dq_rad_s=[0.0], current_a=[0.1],
-        hardware_error=[0], operating_mode=[5], torque_on=[True], goal_position_rad=[0.1], goal_current_a=[0.0]))
+        hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[0.1], goal_current_a=[0.0]))
     base.update(over)
     return base
 
@@ -57,9 +57,14 @@ def reason(kind, payload: dict | bytes, n: int = 1) -> str | None:
     return None
 
 
-@pytest.mark.parametrize("mode", [999, -1, 3, 16])
-def test_a_command_with_an_operating_mode_teleop_does_not_use_is_rejected_at_decode(mode):
-    assert reason(wire.ArmCommand, command(operating_mode=mode)) == "invalid"
+@pytest.mark.parametrize("servo", [999, -1, 5, "velocity", "pwm", "Position", ""])
+def test_a_command_with_a_servo_teleop_does_not_use_is_rejected_at_decode(servo):
+    assert reason(wire.ArmCommand, command(servo=servo)) == "invalid"
+
+
+def test_a_schema_1_command_with_an_operating_mode_is_rejected_at_decode():
+    old = {k: v for k, v in command().items() if k != "servo"}
+    assert reason(wire.ArmCommand, {**old, "operating_mode": 5}) == "invalid"
 
 
 @pytest.mark.parametrize("field", ["schema", "seq", "stamp_ns", "instance", "source_stamp_ns", "hold", "arm"])
@@ -77,7 +82,7 @@ def test_a_state_missing_any_field_is_rejected(field):
 
 
 def test_control_requests_still_leave_their_settings_optional_but_not_the_header():
-    hdr = {"schema": 1, "seq": 1, "stamp_ns": time.time_ns(), "instance": 3}
+    hdr = {"schema": wire.SCHEMA_VERSION, "seq": 1, "stamp_ns": time.time_ns(), "instance": 3}
     assert reason(wire.ControlRequest, {**hdr, "mode": "frbt"}, None) is None
     for field in hdr:
         assert reason(wire.ControlRequest, {k: v for k, v in hdr.items() if k != field}, None) == "invalid"
@@ -102,7 +107,7 @@ def test_out_of_range_command_fields_are_rejected(over, why):
 
 
 @pytest.mark.parametrize("over", [
-    {"operating_mode": [2]}, {"hardware_error": [256]}, {"hardware_error": [-1]}, {"command_seq": -2},
+    {"servo": [2]}, {"servo": ["pwm"]}, {"hardware_error": [256]}, {"hardware_error": [-1]}, {"command_seq": -2},
     {"latency_ns": -7}, {"tick_rate_hz": -1.0}, {"hold_reason": "x" * 5000}, {"q_rad": [1e9]},
     {"rejected": -1}, {"bus_errors": -1},
 ])
@@ -189,14 +194,14 @@ def _arm(**over) -> ArmConfig:
                      max_ramp_rad=1.0, **over)
 
 
-def _cmd(q: float, seq: int = 1, mode: int = 5) -> wire.ArmCommand:
-    return wire.ArmCommand(seq=seq, stamp_ns=time.time_ns(), arm="follower", operating_mode=mode,
+def _cmd(q: float, seq: int = 1, servo="position") -> wire.ArmCommand:
+    return wire.ArmCommand(seq=seq, stamp_ns=time.time_ns(), arm="follower", servo=servo,
                            goal_position_rad=[q], goal_current_a=[1.0])
 
 
 def test_a_command_the_shaper_cannot_use_holds_instead_of_raising():
     s = GoalShaper(_arm(), np.array([2.0]))
-    g = s.shape(np.array([0.0]), _cmd(0.0, mode=999))   # built past the decoder: the shaper still copes
+    g = s.shape(np.array([0.0]), _cmd(0.0, servo=999))   # built past the decoder: the shaper still copes
     assert g.holding and "999" in g.reason
 
 

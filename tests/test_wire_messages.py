@@ -16,14 +16,14 @@ def header(seq=1):
 
 def state(**over):
     base = dict(**header(3), arm="follower", q_rad=[0.1, 0.2], dq_rad_s=[0.0, 0.0],
-                current_a=[0.5, -0.5], hardware_error=[0, 0], operating_mode=[5, 5], torque_on=[True, True],
+                current_a=[0.5, -0.5], hardware_error=[0, 0], servo=["position", "position"], torque_on=[True, True],
                 goal_position_rad=[0.1, 0.2], goal_current_a=[1.0, 1.0])
     base.update(over)
     return base
 
 
 def command(**over):
-    base = dict(**header(), arm="leader", operating_mode=5, goal_position_rad=[0.0, 0.1],
+    base = dict(**header(), arm="leader", servo="position", goal_position_rad=[0.0, 0.1],
                 goal_current_a=[0.2, 0.3], source_stamp_ns=-1, hold=False)
     base.update(over)
     return base

@@ -36,7 +36,25 @@ def without_current_control(mode: OperatingMode) -> OperatingMode:
             OperatingMode.CURRENT: OperatingMode.PWM}.get(mode, mode)
 
 
-def equivalent(required: int, actual: int) -> bool:
-    """True when ``actual`` is ``required`` or what a joint without current control runs instead."""
-    req = OperatingMode(required)
-    return actual in (int(req), int(without_current_control(req)))
+
+
+_FOR_INTENT = {"position": OperatingMode.CURRENT_BASED_POSITION, "current": OperatingMode.CURRENT}
+_KIND = {OperatingMode.CURRENT: "current", OperatingMode.PWM: "current", OperatingMode.VELOCITY: "velocity",
+         OperatingMode.POSITION: "position", OperatingMode.EXTENDED_POSITION: "position",
+         OperatingMode.CURRENT_BASED_POSITION: "position"}
+
+
+def mode_for(intent: str, measures_current: bool) -> OperatingMode:
+    """The Operating Mode that realises a servo intent (agents/messages.py ``ServoIntent``) on one
+    joint: ``position`` is current-based position (Goal Current is the limit), ``current`` is
+    current mode; a joint without current control runs position / PWM instead."""
+    try:
+        mode = _FOR_INTENT[intent]
+    except KeyError:
+        raise ValueError(f"unknown servo intent {intent!r}; valid: {', '.join(_FOR_INTENT)}") from None
+    return mode if measures_current else without_current_control(mode)
+
+
+def kind_of(mode: int) -> str:
+    """What a joint in Operating Mode ``mode`` is set up as (agents/messages.py ``ServoKind``)."""
+    return _KIND[mode]   # IntEnum keys: an int looks them up as well

@@ -8,12 +8,17 @@ the position scale and ``u_ff`` the follower's feedforward (gravity, friction):
   ``y_f / beta``, the follower tracks ``beta * y_l``.
 - FRBT: the leader is a current servo driven by ``-alpha (u_f - u_ff)``.
 - IGBT: like SPBT, but the leader's control input is clamped symmetrically at
-  the gate ``|alpha (u_f - u_ff)|`` (Eq. 5-6). On a Dynamixel this is Operating
-  Mode 5 (current-based position) with Goal Current as the limit, so the clamp
-  itself happens in the servo (see :func:`input_gate`, which is that clamp).
+  the gate ``|alpha (u_f - u_ff)|`` (Eq. 5-6). The law asks for a *position servo
+  with a current limit*; the agent realises it on a Dynamixel as current-based
+  position with Goal Current as the limit, so the clamp itself happens in the
+  servo (see :func:`input_gate`, which is that clamp).
 
-The follower is the same in all three: current-based position with its full
-current limit, so switching laws never touches the follower's mode.
+Each law returns an :class:`ArmIntent` per arm: the servo it needs (``position``, a
+current-limited position servo, or ``current``, a current servo; see
+``agents.messages.ServoIntent``), the goal positions and the currents. Nothing here
+knows Dynamixel registers; the agent maps intents to Operating Modes
+(agents/dynamixel/modes.py). The follower is the same in all three laws: a position
+servo with its full current limit, so switching laws never touches the follower.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from enum import Enum
 
 import numpy as np
 
-from agents.dynamixel.modes import OperatingMode
+from agents.messages import ServoIntent
 
 
 class ControlMode(str, Enum):
@@ -45,17 +50,17 @@ class ControlMode(str, Enum):
             raise ValueError(f"unknown control mode {value!r}; valid modes: {valid}") from None
 
     @property
-    def leader_operating_mode(self) -> OperatingMode:
-        """The leader servo's Operating Mode this law needs."""
-        return OperatingMode.CURRENT if self is ControlMode.FRBT else OperatingMode.CURRENT_BASED_POSITION
+    def leader_servo(self) -> ServoIntent:
+        """The servo the leader must be under this law."""
+        return "current" if self is ControlMode.FRBT else "position"
 
 
-FOLLOWER_OPERATING_MODE = OperatingMode.CURRENT_BASED_POSITION
+FOLLOWER_SERVO: ServoIntent = "position"
 
 
 @dataclass(frozen=True)
-class ArmState:
-    """The latest measured state of one arm, one entry per joint (SI units)."""
+class ArmReading:
+    """The latest measured state of one arm that a law needs, one entry per joint (SI units)."""
 
     q_rad: np.ndarray
     dq_rad_s: np.ndarray
@@ -63,13 +68,13 @@ class ArmState:
 
 
 @dataclass(frozen=True)
-class ArmCommand:
-    """What one arm's servos are told to do for the next high-level period."""
+class ArmIntent:
+    """What one arm's servos are to do for the next high-level period."""
 
-    operating_mode: OperatingMode
+    servo: ServoIntent
     goal_position_rad: np.ndarray
     goal_current_a: np.ndarray
-    """In CURRENT mode the current to apply; in CURRENT_BASED_POSITION the current limit."""
+    """A ``current`` servo: the current to apply; a ``position`` servo: its current limit."""
 
 
 @dataclass(frozen=True)
@@ -113,11 +118,11 @@ def input_gate(u_l: np.ndarray, limit: np.ndarray) -> np.ndarray:
 
 def compute_commands(
     mode: ControlMode,
-    leader: ArmState,
-    follower: ArmState,
+    leader: ArmReading,
+    follower: ArmReading,
     params: CouplingParams,
     u_ff: np.ndarray | None = None,
-) -> tuple[ArmCommand, ArmCommand]:
+) -> tuple[ArmIntent, ArmIntent]:
     """Both arms' commands for one high-level tick: ``(leader, follower)``.
 
     ``follower.current_a`` stands in for the follower's control input ``u_f``
@@ -125,8 +130,8 @@ def compute_commands(
     (zeros when omitted).
     """
     ff = np.zeros_like(follower.current_a) if u_ff is None else u_ff
-    follower_cmd = ArmCommand(
-        operating_mode=FOLLOWER_OPERATING_MODE,
+    follower_cmd = ArmIntent(
+        servo=FOLLOWER_SERVO,
         goal_position_rad=params.beta * leader.q_rad,
         goal_current_a=params.follower_current_limit_a,
     )
@@ -141,8 +146,8 @@ def compute_commands(
                                  -params.leader_current_limit_a, params.leader_current_limit_a)
     else:  # pragma: no cover - ControlMode is closed
         raise ValueError(f"unknown control mode {mode!r}")
-    leader_cmd = ArmCommand(
-        operating_mode=mode.leader_operating_mode,
+    leader_cmd = ArmIntent(
+        servo=mode.leader_servo,
         goal_position_rad=leader_goal_rad,
         goal_current_a=leader_current,
     )

@@ -24,13 +24,12 @@ import numpy as np
 
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
+from server.control.laws import ControlMode
 from server.experiments.harness import EmulatorPlacement, RigHarness
 from server.experiments.metrics import PairMetrics, Stream, compute, finite_or_none, resample
 
 MODES = ("spbt", "frbt", "igbt")
 PROPOSED_DAMPING_N_M_S_PER_RAD = 0.12
-LEADER_MODE = {"spbt": 5, "frbt": 0, "igbt": 5}
-"""Operating Mode of the leader per law (FRBT's leader runs in current mode)."""
 
 
 class PairExperimentConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -177,11 +176,11 @@ def run_pair(cfg: PairExperimentConfig, log=print) -> PairResult:
     load = os.getloadavg()[0]
     with _started(rig, cfg, log) as h:
         rec = h.recorder
-        want = LEADER_MODE[cfg.mode]
+        want = ControlMode.parse(cfg.mode).leader_servo
         h.wait(lambda: (lead in rec.latest_state and foll in rec.latest_state
-                        and all(m == want for m in rec.latest_state[lead].operating_mode)
+                        and all(kind == want for kind in rec.latest_state[lead].servo)
                         and not rec.latest_state[foll].holding and not rec.latest_state[lead].holding),
-               15.0, f"the leader in operating mode {want} and both arms engaged")
+               15.0, f"the leader a {want} servo and both arms engaged")
         time.sleep(0.3)  # settle after the mode switch
         rec.start_recording()
         time.sleep(cfg.lead_in_s)

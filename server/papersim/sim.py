@@ -21,7 +21,8 @@ import numpy as np
 
 from agents.sim.edge import DerivativeOn, EdgeController, EdgeGains
 from agents.sim.plant import LinkPlant
-from server.control.laws import ArmState, ControlMode, CouplingParams, compute_commands
+from agents.dynamixel.modes import mode_for
+from server.control.laws import ArmReading, ControlMode, CouplingParams, compute_commands
 
 
 class PaperSimParams(msgspec.Struct, frozen=True, kw_only=True):
@@ -166,12 +167,13 @@ def _high_level_tick(delay_ticks, ticking, by_method, leader, follower, leader_e
         if sel.size == 0:
             continue
         # The follower's control input stands in for its measured current, as on hardware.
-        lead = ArmState(leader.q_rad[sel], leader.dq_rad_s[sel], leader_edge.u_a[sel])
-        foll = ArmState(follower.q_rad[sel], follower.dq_rad_s[sel], follower_edge.u_a[sel])
+        lead = ArmReading(leader.q_rad[sel], leader.dq_rad_s[sel], leader_edge.u_a[sel])
+        foll = ArmReading(follower.q_rad[sel], follower.dq_rad_s[sel], follower_edge.u_a[sel])
         l_cmd, f_cmd = compute_commands(method, lead, foll, CouplingParams.uniform(sel.size))
         for j, i in enumerate(sel):
-            pending[i].append((l_cmd.operating_mode, l_cmd.goal_position_rad[j], l_cmd.goal_current_a[j],
-                               f_cmd.operating_mode, f_cmd.goal_position_rad[j], f_cmd.goal_current_a[j]))
+            # the simulated servos realise the intents as the agent does (current-sensing motors)
+            pending[i].append((mode_for(l_cmd.servo, True), l_cmd.goal_position_rad[j], l_cmd.goal_current_a[j],
+                               mode_for(f_cmd.servo, True), f_cmd.goal_position_rad[j], f_cmd.goal_current_a[j]))
             if len(pending[i]) > delay_ticks:
                 lm, lp, lc, fm, fp, fc = pending[i].pop(0)
                 leader_edge.set_goals(mode=int(lm), goal_position_rad=lp, goal_current_a=lc, index=i)

@@ -34,7 +34,6 @@ import numpy as np
 import zenoh
 
 from agents import messages as wire
-from agents.dynamixel.modes import OperatingMode
 from agents.errors import IgbtError
 from server.gravity import full_current_limit_a
 from server.recording.replay_model import EpisodeModel
@@ -240,7 +239,7 @@ class FollowerDrive:
                 self.watch.own_seqs.add(self._seq)
             self._pubs[arm].put(wire.encode(wire.ArmCommand(
                 seq=self._seq, stamp_ns=now, instance=self._instance, arm=arm,
-                operating_mode=int(OperatingMode.CURRENT_BASED_POSITION),
+                servo="position",
                 goal_position_rad=[float(v) for v in q], goal_current_a=self.limit_a[arm].tolist())))
 
     def _interrupted(self) -> str:

@@ -29,10 +29,10 @@ import numpy as np
 
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.dynamixel.bus import DynamixelBus
-from agents.dynamixel.modes import OperatingMode
+from agents.dynamixel.modes import mode_for
 from agents.dynamixel.table import get_model
 from agents.sim.from_config import build_emulator
-from server.control.laws import ArmState, ControlMode, CouplingParams, compute_commands
+from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
 
 POSES: dict[str, list[list[float]]] = {
@@ -67,7 +67,7 @@ class _Arm:
         self.has_current = np.array([m.measures_current for m in self.models])
         self.servos = [j.servos for j in self.cfg.bus.joints]
         self.stall_a = np.array([m.stall_current_a for m in self.models]) * np.array(self.servos, dtype=float)
-        modes = [OperatingMode.CURRENT_BASED_POSITION if c else OperatingMode.POSITION for c in self.has_current]
+        modes = [mode_for(FOLLOWER_SERVO, bool(c)) for c in self.has_current]
         self.bus.set_operating_mode(modes)
         self.ids = [j.dxl_id for j in self.cfg.bus.joints]
 
@@ -76,10 +76,10 @@ class _Arm:
             self.emu.world.reset(q)
         self.bus.write(q_rad=q)
 
-    def read(self) -> ArmState:
+    def read(self) -> ArmReading:
         js = self.bus.read()
         current = np.where(self.has_current, js.current_a, js.load_percent / 100.0 * self.stall_a)
-        return ArmState(js.q_rad, js.dq_rad_s, np.nan_to_num(current))
+        return ArmReading(js.q_rad, js.dq_rad_s, np.nan_to_num(current))
 
     def write(self, q: np.ndarray, current_a: np.ndarray) -> None:
         i = np.where(self.has_current, current_a, np.nan)
