@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_ui_impact import Recorder as StateLog, cpu_s, free_port, report  # noqa: E402
+from bench_ui_impact import StateLog, cpu_s, free_port, report  # noqa: E402
 from ui_rig import lenient_config, start_demo  # noqa: E402
 
 from agents.config import load_rig  # noqa: E402

@@ -65,7 +65,7 @@ def cpu_s(pids: list[int]) -> float:
     return total
 
 
-class Recorder:
+class StateLog:
     def __init__(self, rig, endpoint: str) -> None:
         self.session = open_session(ZenohConfig(mode="client", connect=(endpoint,)))
         self.rows: list[tuple[str, float, float]] = []  # (arm, tick_rate_hz, latency_ms)
@@ -131,7 +131,7 @@ def main() -> int:
     phases: dict[str, list[dict]] = {"no UI": [], "UI, no browser": [], "UI + browser": []}
     cpu: dict[str, list[float]] = {"UI, no browser": [], "UI + browser": [], "chromium": []}
     try:
-        rec = Recorder(rig, endpoint)
+        rec = StateLog(rig, endpoint)
         time.sleep(3.0)  # settle
         for _ in range(args.rounds):
             phases["no UI"].append(rec.phase(args.seconds))

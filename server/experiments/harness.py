@@ -12,7 +12,7 @@ What runs where (the same layout as a real rig, with the buses emulated):
   the ``sim/operator`` and ``sim/world`` side channel) in threads of this
   process, or as ``igbt emulate --config`` subprocesses (``emulators="processes"``,
   off this process's GIL; their ground truth then comes at that command's 50 Hz);
-- a :class:`Recorder` session that keeps every state, ground-truth world
+- a :class:`RunRecorder` session that keeps every state, ground-truth world
   sample and coordinator status, and can push the virtual operator.
 
 Experiments and benchmarks build a :class:`RigConfig` (usually a shipped one
@@ -108,7 +108,7 @@ def write_rig(rig: RigConfig, path: str | Path) -> RigConfig:
 
 
 # -- the observer ----------------------------------------------------------------------------------
-class Recorder:
+class RunRecorder:
     """Every state, world sample and status of a rig, as received (with the receive time)."""
 
     def __init__(self, rig: RigConfig, endpoint: str) -> None:
@@ -223,7 +223,7 @@ class RigHarness:
         self.config_path = Path(self._tmp.name) / f"{rig.name}.toml"
         self.rig = write_rig(rig, self.config_path)
         self.links: dict[str, str] = {}
-        self.recorder: Recorder | None = None
+        self.recorder: RunRecorder | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._closed = False
@@ -319,7 +319,7 @@ class RigHarness:
                 self.start_emulator(arm)
             for arm in self.rig.arms:
                 self.start_agent(arm)
-            self.recorder = Recorder(self.rig, self.endpoint)
+            self.recorder = RunRecorder(self.rig, self.endpoint)
             deadline = time.monotonic() + self.start_timeout_s
             while not self.engaged():
                 self.check_alive()  # an agent that died at start-up fails fast, with its output

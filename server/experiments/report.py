@@ -38,7 +38,7 @@ CASES_FILE = "experiment-pair-cases.json"
 """Every run of a report (metrics and series), kept in ``--json-dir`` for ``--from-json``."""
 
 
-class ReportConfig(msgspec.Struct, frozen=True, kw_only=True):
+class ExperimentReportConfig(msgspec.Struct, frozen=True, kw_only=True):
     out_path: str = "docs/experiment-pair.md"
     image_dir: str = "docs/img"
     json_dir: str | None = None
@@ -73,7 +73,7 @@ def _key(mode: str, rate_hz: float, damping: str) -> str:
     return f"{mode}-{rate}" + ("-shipped" if damping == "shipped" else "")
 
 
-def run_case(cfg: ReportConfig, mode: str, rate: float, damping: str) -> CaseRun:
+def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) -> CaseRun:
     """One case; a run in which the agents held (the machine's load tripped a deadman) in more than
     ``max_held`` of its samples is repeated, up to ``attempts`` runs, keeping the least disturbed."""
     t0 = time.monotonic()
@@ -101,7 +101,7 @@ def run_case(cfg: ReportConfig, mode: str, rate: float, damping: str) -> CaseRun
     return CaseRun(mode, rate, damping, best, "" if best is not None else error, time.monotonic() - t0, made)
 
 
-def run_cases(cfg: ReportConfig) -> list[CaseRun]:
+def run_cases(cfg: ExperimentReportConfig) -> list[CaseRun]:
     """Every case, or the runs kept in ``from_json`` by an earlier report."""
     if cfg.from_json:
         return merge([msgspec.json.decode((Path(d) / CASES_FILE).read_bytes(), type=list[CaseRun])
@@ -146,7 +146,7 @@ def _grid(runs: list[CaseRun], damping: str, cases, path: Path) -> Path | None:
     return plot_grid(results, path) if results else None
 
 
-def main(cfg: ReportConfig) -> Path:
+def main(cfg: ExperimentReportConfig) -> Path:
     out, img = Path(cfg.out_path), Path(cfg.image_dir)
     runs = run_cases(cfg)
     figures = []
@@ -197,7 +197,7 @@ def main(cfg: ReportConfig) -> Path:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = ReportConfig()
+    d = ExperimentReportConfig()
     p.add_argument("--out", default=d.out_path, help="markdown file to write")
     p.add_argument("--image-dir", default=d.image_dir, help="folder for the PNG figures")
     p.add_argument("--json-dir", help="also keep each run's JSON (and all runs together) in this folder")
@@ -214,8 +214,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="emulated buses in threads of this process or as `igbt emulate` processes")
 
 
-def config_from_args(args: argparse.Namespace) -> ReportConfig:
-    return ReportConfig(out_path=args.out, image_dir=args.image_dir, json_dir=args.json_dir,
+def config_from_args(args: argparse.Namespace) -> ExperimentReportConfig:
+    return ExperimentReportConfig(out_path=args.out, image_dir=args.image_dir, json_dir=args.json_dir,
                         torque_n_m=args.torque, duration_s=args.duration, damping_n_m_s_per_rad=args.damping,
                         shipped_physics=not args.no_shipped, emulators=args.emulators,
                         from_json=tuple(args.from_json))

@@ -36,7 +36,7 @@ VARIANTS: tuple[Variant, ...] = (
 )
 
 
-class ReportConfig(msgspec.Struct, frozen=True):
+class PaperReportConfig(msgspec.Struct, frozen=True):
     out_path: str = "docs/paper-reproduction.md"
     image_dir: str = "docs/img"
 
@@ -98,7 +98,7 @@ def metrics_table(runs: list[RunMetrics]) -> list[str]:
     return lines
 
 
-def main(config: ReportConfig) -> Path:
+def main(config: PaperReportConfig) -> Path:
     out = Path(config.out_path)
     img_dir = Path(config.image_dir)
     sections: list[str] = []
@@ -213,10 +213,10 @@ Regenerate with `igbt paper-report` (about 20 s on 2 cores).
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default=ReportConfig().out_path, help="markdown file to write")
-    p.add_argument("--image-dir", default=ReportConfig().image_dir, help="folder for the PNG figures")
+    p.add_argument("--out", default=PaperReportConfig().out_path, help="markdown file to write")
+    p.add_argument("--image-dir", default=PaperReportConfig().image_dir, help="folder for the PNG figures")
 
 
 def run(args: argparse.Namespace) -> int:
-    main(ReportConfig(out_path=args.out, image_dir=args.image_dir))
+    main(PaperReportConfig(out_path=args.out, image_dir=args.image_dir))
     return 0
