@@ -48,6 +48,14 @@ class Client:
         bits = 8 * r.size
         return value - (1 << bits) if r.signed and value >= 1 << (bits - 1) else value
 
+    def r_any(self, name: str, dxl_id: int = 1) -> int:
+        """Read whatever the error byte (the alert bit while a hardware error is latched)."""
+        value, res, _ = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx,
+                         4: self.ph.read4ByteTxRx}[self.model.reg(name).size](self.port, dxl_id,
+                                                                              self.model.reg(name).address)
+        assert res == COMM_SUCCESS
+        return value
+
     def close(self) -> None:
         self.port.closePort()
 
@@ -211,3 +219,22 @@ def test_control_table_backup_is_not_emulated_and_answers_instruction_error(xm: 
     _, res, err = xm.ph.txRxPacket(xm.port, tx)
     assert (res, err) == (COMM_SUCCESS, StatusError.INSTRUCTION)
     assert xm.r("backup_ready") == 0
+
+
+# ---- Shutdown ---------------------------------------------------------------------------------
+def test_shutdown_latches_only_the_errors_its_bits_select(xm: Client) -> None:
+    """Overload with its Shutdown bit cleared: no latch, the torque stays on; with it set: latched."""
+    assert xm.w("shutdown", 52 & ~0x20) == 0                 # factory bits without Overload
+    assert xm.w("torque_enable", 1) == 0
+    assert xm.w("goal_position", 2048 + 1500) == 0
+    xm.emu.set_external_torque(1, -xm.model.stall_torque_n_m)
+    xm.emu.advance(4.0)                                      # past the 3 s overload time
+    assert xm.r("hardware_error_status") == 0 and xm.r("torque_enable") == 1
+    assert xm.w("torque_enable", 0) == 0
+    assert xm.w("shutdown", 52) == 0
+    assert xm.w("torque_enable", 1) == 0
+    assert xm.w("goal_position", 2048 + 1500) == 0
+    xm.emu.advance(4.0)
+    value, res, err = xm.ph.read1ByteTxRx(xm.port, 1, xm.model.reg("hardware_error_status").address)
+    assert (value, res) == (0x20, COMM_SUCCESS) and err & 0x80
+    assert xm.r_any("torque_enable") == 0

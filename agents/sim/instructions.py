@@ -17,6 +17,9 @@ timing. Rules implemented (ROBOTIS e-Manual, Protocol 2.0):
 - Fast Sync Read / Fast Bulk Read are ignored by a servo whose Firmware Version is
   below the model's ``fast_sync_read_min_firmware`` (as an older firmware would).
 - ID and Baud Rate changes take effect after the answer (which has the old ID).
+- Clear while the servo moves answers Result Fail (1) and changes nothing.
+
+The conformance table (each rule, its e-Manual page, its test): docs/emulator.md.
 """
 
 from __future__ import annotations

@@ -1,54 +1,10 @@
 """The physics behind one emulated bus: edge controller, motor model, world, protection.
 
-Per edge period (``1 / edge_rate_hz``) and vectorised over the servos of the bus:
-
-1. Goals come from each servo's control table (decoded into arrays when the table
-   is written, see :meth:`BusPhysics.refresh`). With Profile Velocity > 0 the goal
-   position follows a velocity-based trapezoidal profile towards Goal Position
-   (Profile Acceleration limits the change of speed; 0 = unlimited); the
-   time-based profile (Drive Mode bit 2) is not modelled.
-2. One :class:`agents.sim.edge.EdgeController` (reused, not re-implemented) turns
-   position goals into a current command, with per-servo gains from the control
-   table and the derivative on the measurement (a goal step gives no kick; the
-   single-turn wrap of mode 3 moves the goal by a turn without a spike);
-   velocity mode is a PI loop here.
-3. A DC-motor model turns commands into the winding current. In the voltage-driven
-   modes of the real firmware (position 3, extended position 4, velocity 1, PWM 16)
-   the command is a voltage, expressed as the current it would drive at stall, and
-   back-EMF subtracts: ``i = I_stall * (v - w / w_0)`` with ``|v| <= PWM Limit / 885``.
-   In the current-driven modes (current 0, current-based position 5) the command is
-   the current itself, clipped to Current Limit (Goal Current in mode 5) and to what
-   the supply can drive against the back-EMF. ``I_stall`` and ``w_0`` (no-load speed)
-   come from the motor table, so the no-load speed and stall torque are the datasheet's.
-4. Torque on the joint = direction * torque constant * current; the world steps. The parts
-   of the current that are linear in the speed (the back-EMF in the voltage-driven modes and
-   the D term while the output is not saturated) are handed to the world as damping and act
-   on the end-of-step speed, like friction (agents/sim/world.py): the real servo's loop and
-   its motor are continuous compared with our edge step, and taken explicitly these terms
-   chatter on a light link (D dt / J > 2: an XL430-W250 at its factory D gain on Koch's
-   shoulder_pan at 500 Hz). Present Current is computed with the end-of-step speed.
-5. Protection: an overload integrator (|i| > 80 % of stall current for more than
-   3 s in total, decaying when below) and a first-order thermal model latch Hardware
-   Error Status bits enabled in Shutdown and turn the torque off until reboot; the
-   Bus Watchdog stops the servo when no instruction packet arrived for its period.
-
-Gain mapping (one function, :func:`si_gains`). The e-Manual gives the firmware's
-controller as ``KP = P(TBL) / 128``, ``KI = I(TBL) / 65536``, ``KD = D(TBL) / 16``
-acting on the position error in encoder ticks, with the sampling time folded into
-the constants. We read the output as a command in the model's raw current unit
-per tick of error (for a model without current sensing, one PWM step expressed as
-current: stall current / 885), take the firmware's control period as 1 ms for the
-I and D terms, and convert ticks to rad:
-
-    Kp [A/rad]     = P/128   * unit_A / rad_per_tick
-    Ki [A/(rad s)] = I/65536 * unit_A / rad_per_tick * 1000
-    Kd [A s/rad]   = D/16    * unit_A / rad_per_tick / 1000
-
-For an XM430-W350 (P = 800) that is 10.9 A/rad, i.e. about 19 N m/rad at the
-output, close to what its PWM-driven loop gives at stall (885 PWM steps reached at
-142 ticks -> 4.1 N m / 0.22 rad) and of the order of the paper's Kp = 10.
-Velocity gains map the same way with the velocity unit in place of the tick:
-``Kvp = VP/128 * unit / vel_unit``, ``Kvi = VI/65536 * unit / vel_unit * 1000``.
+Per edge period and vectorised over the servos of the bus: goals from the control table
+(with the velocity-based profile), the edge controller (agents/sim/edge.py), a DC-motor
+model (voltage- or current-driven by mode), the world step, then overload / thermal /
+watchdog protection. The design, the gain mapping (:func:`si_gains`) and its figures are in
+docs/emulator.md, section "Physics".
 """
 
 from __future__ import annotations

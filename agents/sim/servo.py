@@ -15,8 +15,11 @@ before anything is applied, with the status error a real X-series servo returns:
 - any goal register while the Bus Watchdog error is latched (address 98 reads -1)
   -> DATA_RANGE.
 
-Physics-facing values (Present Position, ...) are packed into the memory by the
-bus physics just before they are read; see agents/sim/physics.py.
+A change of Operating Mode resets the profiles, Goal PWM / Goal Current and the gains;
+power-on (and reboot, factory reset) Goal PWM / Goal Current are the limits. Physics-facing
+values (Present Position, ...) are packed into the memory by the bus physics just before they
+are read, which also sets Goal Position to Present Position at power-on and torque-on; see
+agents/sim/physics.py. What each rule follows in the e-Manual: docs/emulator.md.
 """
 
 from __future__ import annotations
