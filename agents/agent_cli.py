@@ -21,14 +21,14 @@ import threading
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, zenoh_options
 from agents.agent import Agent
 from agents.calibration import calibrated_bus_config
 from agents.config import load_rig
 from agents.dynamixel.bus import DynamixelBus
 from agents.errors import IgbtError
 from agents.signals import install_stop_handlers, restore_handlers
-from agents.zenoh_session import merged, open_session
+from agents.zenoh_session import open_session
 
 
 class AgentOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -36,21 +36,7 @@ class AgentOptions(msgspec.Struct, frozen=True, kw_only=True):
     arm: str
     sim: bool = False
     port: str | None = None
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    zenoh_config: str | None = None
-    overrides: tuple[str, ...] = ()
-
-
-def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                   help="Zenoh endpoint to connect to, e.g. tcp/192.0.2.10:7447 (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_listen_endpoint,
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-config", metavar="FILE", type=cli_types.existing_file,
-                   help="a Zenoh JSON5 config file")
-    p.add_argument("-o", "--zenoh-option", action="append", default=[], metavar="KEY:VALUE",
-                   dest="overrides", help="Zenoh config override, VALUE in JSON5 (repeatable)")
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,13 +45,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arm", required=True, help="which arm of the rig this agent owns")
     p.add_argument("--sim", action="store_true", help="start and use the arm's emulated bus")
     p.add_argument("--port", help="serial device to use instead of the config's")
-    add_zenoh_arguments(p)
+    zenoh_options.add_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     return main(AgentOptions(config=args.config, arm=args.arm, sim=args.sim, port=args.port,
-                             connect=tuple(args.connect), listen=tuple(args.listen),
-                             zenoh_config=args.zenoh_config, overrides=tuple(args.overrides)))
+                             zenoh=zenoh_options.from_args(args)))
 
 
 class EmulatorProcess:
@@ -116,8 +101,7 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
         # Checks IDs, models and firmware; names the port and the missing motors. A slow bus (a
         # loaded machine: late, garbled answers) is tried again with backoff, a silent one briefly.
         bus.connect(patience_s=FIRST_CONTACT_S, stop=stop, log=lambda m: log(f"[{opts.arm}] {m}"))
-        session = open_session(merged(rig.zenoh, connect=opts.connect, listen=opts.listen,
-                                      overrides=opts.overrides, config_file=opts.zenoh_config))
+        session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
         agent = Agent(rig, opts.arm, session, bus)
         # The arming too (mode, Goal = Present, torque on: idempotent) goes through a slow bus.
         bus.patiently("arming", agent.arm_motors, patience_s=FIRST_CONTACT_S, stop=stop,

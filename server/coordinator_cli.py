@@ -17,31 +17,26 @@ import msgspec
 from agents import cli_types
 from agents.signals import install_stop_handlers, restore_handlers
 
-from agents.agent_cli import add_zenoh_arguments
+from agents import zenoh_options
 from agents.config import load_rig
-from agents.zenoh_session import merged, open_session
+from agents.zenoh_session import open_session
 from server.coordinator import Coordinator
 
 
 class CoordinatorOptions(msgspec.Struct, frozen=True, kw_only=True):
     config: str
     mode: str | None = None
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    zenoh_config: str | None = None
-    overrides: tuple[str, ...] = ()
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial mode (default: the config's)")
-    add_zenoh_arguments(p)
+    zenoh_options.add_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(CoordinatorOptions(config=args.config, mode=args.mode, connect=tuple(args.connect),
-                                   listen=tuple(args.listen), zenoh_config=args.zenoh_config,
-                                   overrides=tuple(args.overrides)))
+    return main(CoordinatorOptions(config=args.config, mode=args.mode, zenoh=zenoh_options.from_args(args)))
 
 
 def main(opts: CoordinatorOptions, stop: threading.Event | None = None) -> int:
@@ -50,8 +45,7 @@ def main(opts: CoordinatorOptions, stop: threading.Event | None = None) -> int:
         rig = msgspec.structs.replace(rig, coordinator=msgspec.structs.replace(rig.coordinator, mode=opts.mode))
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
-    session = open_session(merged(rig.zenoh, connect=opts.connect, listen=opts.listen,
-                                  overrides=opts.overrides, config_file=opts.zenoh_config))
+    session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
     coordinator = None
     try:
         coordinator = Coordinator(rig, session).start()

@@ -14,7 +14,7 @@ import threading
 
 import msgspec
 
-from agents import cli_types
+from agents import zenoh_options
 from agents.signals import install_stop_handlers, restore_handlers
 
 from agents.zenoh_session import ZenohConfig, open_session
@@ -22,43 +22,38 @@ from agents.zenoh_session import ZenohConfig, open_session
 
 class RouterOptions(msgspec.Struct, frozen=True, kw_only=True):
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
     scout: bool = False
-    zenoh_config: str | None = None
-    overrides: tuple[str, ...] = ()
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
+    """--connect (other routers), --zenoh-config, -o; the listen endpoints are ``listen``."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", type=cli_types.zenoh_listen_endpoint,
-                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                   help="another router to connect to (repeatable)")
+    zenoh_options.add_arguments(p, connect_help="another router to connect to (repeatable)",
+                                listen_help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
     p.add_argument("--scout", action="store_true", help="enable multicast scouting on the network")
-    p.add_argument("--zenoh-config", metavar="FILE", type=cli_types.existing_file, help="a Zenoh JSON5 config file")
-    p.add_argument("-o", "--zenoh-option", action="append", default=[], dest="overrides", metavar="KEY:VALUE")
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(RouterOptions(listen=tuple(args.listen or RouterOptions().listen), connect=tuple(args.connect),
-                              scout=args.scout, zenoh_config=args.zenoh_config,
-                              overrides=tuple(args.overrides)))
+    flags = zenoh_options.from_args(args)
+    return main(RouterOptions(listen=flags.listen or RouterOptions().listen, scout=args.scout,
+                              zenoh=msgspec.structs.replace(flags, listen=())))
 
 
 def main(opts: RouterOptions, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
-    cfg = ZenohConfig(mode="router", listen=opts.listen, connect=opts.connect, multicast_scouting=opts.scout,
-                      config_file=opts.zenoh_config, overrides=opts.overrides)
+    cfg = zenoh_options.session_config(ZenohConfig(mode="router", listen=opts.listen,
+                                                   multicast_scouting=opts.scout), opts.zenoh)
     session = open_session(cfg)
     try:
         print(f"[router] Zenoh router listening on {', '.join(opts.listen)}", flush=True)
         exposed = any(e.split("/")[1].split(":")[0] not in ("127.0.0.1", "localhost", "[::1]") for e in opts.listen)
-        if exposed and not opts.zenoh_config:
+        if exposed and not opts.zenoh.config_file:
             print("[router] warning: reachable from the network without TLS or access control; anyone who "
                   "can reach it can read the states and command the arms. Use --zenoh-config "
                   "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)", flush=True)
         elif exposed:
-            print(f"[router] reachable from the network with {opts.zenoh_config}: only what that config's "
+            print(f"[router] reachable from the network with {opts.zenoh.config_file}: only what that config's "
                   "TLS and access control allow gets in (docs/security.md)", flush=True)
         stop.wait()
         return 0

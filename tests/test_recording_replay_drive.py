@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from agents.config import load_rig
+from agents.zenoh_options import ZenohFlags
 from server.recording import replay_cli
 from server.recording.dataset import DatasetWriter, open_dataset
 from server.recording.features import rig_layout
@@ -262,7 +263,7 @@ def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, caps
 
     lines: list[str] = []
     cfg = replay_cli.ReplayConfig(dataset=str(follower_rig["dataset"]), episode=0, port=free_tcp_port(), drive=True,
-                                  speed=4.0, router=(follower_rig["endpoint"],), keep_open=False)
+                                  speed=4.0, zenoh=ZenohFlags(connect=(follower_rig["endpoint"],)), keep_open=False)
     assert replay_cli.main(cfg, log=lines.append) == 0
     text = "\n".join(lines)
     assert "drive the cosine" in text and "page at http://127.0.0.1:" in text, text

@@ -19,13 +19,12 @@ from pathlib import Path
 
 import msgspec
 
-from agents import cli_types
-from agents.agent_cli import add_zenoh_arguments
+from agents import cli_types, zenoh_options
 from agents.config import load_rig
 from agents.errors import IgbtError
 from agents.messages import RecorderStatus
 from agents.signals import install_stop_handlers, restore_handlers
-from agents.zenoh_session import merged, open_session
+from agents.zenoh_session import open_session
 from server.recording.cameras import open_cameras
 from server.recording.dataset import DatasetWriter
 from server.recording.features import NUMERIC_UNITS, rig_layout
@@ -46,10 +45,7 @@ class RecordOptions(msgspec.Struct, frozen=True, kw_only=True):
     notes: str = ""
     keyboard: bool = True
     force_action: bool | None = None
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    zenoh_config: str | None = None
-    overrides: tuple[str, ...] = ()
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-keyboard", dest="keyboard", action="store_false", help="ignore the terminal's keys")
     p.add_argument("--force-action", dest="force_action", action="store_true", default=None,
                    help="also record the leader's currents as action.effort")
-    add_zenoh_arguments(p)
+    zenoh_options.add_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,8 +74,7 @@ def run(args: argparse.Namespace) -> int:
         config=args.config, dataset=args.dataset, task=args.task, episodes=args.episodes,
         episode_time_s=args.episode_time_s, reset_time_s=args.reset_time_s, fps=args.fps,
         repo_id=args.repo_id, start_idle=args.start_idle, notes=args.notes, keyboard=args.keyboard,
-        force_action=args.force_action, connect=tuple(args.connect), listen=tuple(args.listen),
-        zenoh_config=args.zenoh_config, overrides=tuple(args.overrides)))
+        force_action=args.force_action, zenoh=zenoh_options.from_args(args)))
 
 
 def progress_line(st: RecorderStatus, width: int = 24) -> str:
@@ -140,8 +135,7 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
     previous = install_stop_handlers(stop)
     session = keys = None
     try:
-        session = open_session(merged(rig.zenoh, connect=opts.connect, listen=opts.listen,
-                                      overrides=opts.overrides, config_file=opts.zenoh_config))
+        session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
         recorder = Recorder(rig, session, writer, layout, open_cameras(rig), plan, fps=fps, on_status=_Terminal())
         print(f"[record] {root}: {writer.num_episodes} episodes so far; task {opts.task!r}; {fps} fps; "
               f"features {', '.join(layout.features)}", flush=True)

@@ -21,9 +21,9 @@ import threading
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, zenoh_options
 from agents.signals import install_stop_handlers, restore_handlers
-from agents.zenoh_session import merged, open_session
+from agents.zenoh_session import open_session
 from server.recording.dataset_cli import dataset_root
 from server.recording.reader import open_dataset
 from server.recording.replay_drive import DriveOptions, FollowerDrive
@@ -42,10 +42,8 @@ class ReplayConfig(msgspec.Struct, frozen=True, kw_only=True):
     drive: bool = False
     real: bool = False
     speed: float = 1.0
-    router: tuple[str, ...] = ()
-    """Zenoh endpoints to connect to (added to the rig's [zenoh] table)."""
-    zenoh_config: str | None = None
-    """A Zenoh JSON5 config file (TLS, credentials), as for every other command."""
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
+    """For --drive: endpoints added to the rig's [zenoh] table, a config file (TLS), overrides."""
     keep_open: bool = True
     """After a drive, keep the page up until Ctrl+C."""
 
@@ -62,17 +60,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drive", action="store_true", help="drive the follower along the recorded actions")
     p.add_argument("--real", action="store_true", help="allow --drive on a real (non-emulated) follower")
     p.add_argument("--speed", type=cli_types.float_range(0.01, 100.0), default=1.0, help="playback speed (default 1.0)")
-    p.add_argument("--router", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                   help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])")
-    p.add_argument("--zenoh-config", metavar="FILE", type=cli_types.existing_file,
-                   help="a Zenoh JSON5 config file for --drive (TLS, ACL)")
+    zenoh_options.add_arguments(
+        p, listen=False, connect_help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])",
+        config_help="a Zenoh JSON5 config file for --drive (TLS, ACL)")
+    p.add_argument("--router", action="append", dest="connect", metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
+                   help="the same as --connect (the name of earlier versions)")
 
 
 def run(args: argparse.Namespace) -> int:
     return main(ReplayConfig(dataset=args.dataset, episode=args.episode, config=args.config, host=args.host,
                              port=args.port, ui=not args.no_ui, drive=args.drive, real=args.real,
-                             speed=args.speed, router=tuple(args.router), keep_open=not args.no_ui,
-                             zenoh_config=args.zenoh_config))
+                             speed=args.speed, keep_open=not args.no_ui, zenoh=zenoh_options.from_args(args)))
 
 
 def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> int:
@@ -89,7 +87,7 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> i
     session = drive = app = None
     try:
         if cfg.drive:
-            session = open_session(merged(model.rig.zenoh, connect=cfg.router, config_file=cfg.zenoh_config))
+            session = open_session(zenoh_options.session_config(model.rig.zenoh, cfg.zenoh))
             drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real), log=log)
             for note in drive.preflight():
                 log(f"[replay] {note}")

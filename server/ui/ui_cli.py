@@ -25,11 +25,10 @@ import threading
 
 import msgspec
 
-from agents import cli_types
-from agents.agent_cli import add_zenoh_arguments
+from agents import cli_types, zenoh_options
 from agents.config import load_rig
 from agents.errors import ConfigError
-from agents.zenoh_session import merged, open_session
+from agents.zenoh_session import open_session
 from server.ui.placement import Placement
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -40,10 +39,7 @@ class UiConfig(msgspec.Struct, frozen=True, kw_only=True):
     host: str = "127.0.0.1"
     port: int = 8080
     placements: dict[str, Placement] = msgspec.field(default_factory=dict)
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    zenoh_config: str | None = None
-    overrides: tuple[str, ...] = ()
+    zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
     nice: int = 10
     """Lower CPU priority (os.nice increment): on a small machine the agents' loops come first."""
     allow_hosts: tuple[str, ...] = ()
@@ -64,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="where an arm's base stands in the 3D view, metres and degrees (repeatable)")
     p.add_argument("--nice", type=cli_types.int_range(0, 19), default=10,
                    help="lower the UI's CPU priority by this much, 0..19 (default 10; the control loop comes first)")
-    add_zenoh_arguments(p)
+    zenoh_options.add_arguments(p)
 
 
 def parse_placements(items: list[str], arms) -> dict[str, Placement]:
@@ -86,8 +82,7 @@ def run(args: argparse.Namespace) -> int:
     rig = load_rig(args.config)
     return main(UiConfig(config=args.config, host=args.host, port=args.port,
                          placements=parse_placements(args.place, rig.arms),
-                         connect=tuple(args.connect), listen=tuple(args.listen),
-                         zenoh_config=args.zenoh_config, overrides=tuple(args.overrides), nice=args.nice,
+                         zenoh=zenoh_options.from_args(args), nice=args.nice,
                          allow_hosts=tuple(args.allow_hosts)))
 
 
@@ -194,8 +189,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
         warning = host_warning(config.host)
         if warning:
             print(warning, file=sys.stderr, flush=True)
-        session = open_session(merged(rig.zenoh, connect=config.connect, listen=config.listen,
-                                      overrides=config.overrides, config_file=config.zenoh_config))
+        session = open_session(zenoh_options.session_config(rig.zenoh, config.zenoh))
         try:
             app = UiApp(rig, session, UiOptions(host=config.host, port=config.port,
                                                 placements=config.placements, allow_hosts=config.allow_hosts))
