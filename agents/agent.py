@@ -33,6 +33,7 @@ from agents.dynamixel.bus import DynamixelBus, JointState
 from agents.dynamixel.modes import kind_of, mode_for
 from agents.errors import IgbtError
 from agents.rate import RateLimiter
+from agents.receiver import LatestReceiver
 from agents.safety import Goals, GoalShaper
 
 
@@ -55,42 +56,29 @@ def drain(sub, handle, limit: int = RING_SAMPLES) -> None:
 
 
 class CommandSlot:
-    """The latest acceptable command (by sender instance and ``seq``, :class:`agents.messages.SenderGuard`),
-    not older than the deadman."""
+    """The latest acceptable command (agents/receiver.py: decoded, for this arm, by sender instance
+    and ``seq``), not older than the deadman."""
 
     def __init__(self, arm: str, n_joints: int, counts: Counter) -> None:
-        self.arm = arm
-        self.decoder = wire.WireDecoder(wire.ArmCommand, n_joints, counts)
         self.counts = counts
-        self._latest: tuple[wire.ArmCommand, float] | None = None
-        self._guard = wire.SenderGuard()
+        self.receiver = LatestReceiver(wire.ArmCommand, arm, n_joints, counts)
         self._lock = threading.Lock()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        msg = self.decoder.try_decode(sample.payload.to_bytes())
-        if msg is None:
-            return
-        if msg.arm != self.arm:
-            self.counts["ArmCommand.wrong_arm"] += 1
-            return
-        with self._lock:
-            now = time.monotonic()
-            refused = self._guard.check(msg, now)
-            if refused:
-                self.counts[f"ArmCommand.{refused}"] += 1
-                return
-            self._latest = (msg, now)
+        msg = self.receiver.decode(sample.payload.to_bytes())
+        if msg is not None:
+            with self._lock:
+                self.receiver.take(msg)
 
     def fresh(self, max_age_s: float) -> tuple[wire.ArmCommand | None, str]:
         """The latest command if it arrived within ``max_age_s`` and is not older than that by its stamp."""
         with self._lock:
-            latest = self._latest
-            conflict = self._guard.conflict(time.monotonic())
-        if latest is None:
+            msg, t_rx = self.receiver.msg, self.receiver.t_rx
+            conflict = self.receiver.conflict(time.monotonic())
+        if msg is None:
             return None, "no command received yet"
         if conflict:
             return None, f"commands: {conflict}"
-        msg, t_rx = latest
         age_rx = time.monotonic() - t_rx
         if age_rx > max_age_s:
             return None, f"deadman: no command for {age_rx * 1e3:.0f} ms"

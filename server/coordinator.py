@@ -21,23 +21,15 @@ import zenoh
 
 from agents import messages as wire
 from agents.config import PairConfig, RigConfig
+from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
-
-
-class _Latest:
-    __slots__ = ("msg", "t_rx", "guard")
-
-    def __init__(self) -> None:
-        self.msg: wire.ArmState | None = None
-        self.t_rx = 0.0
-        self.guard = wire.SenderGuard()
 
 
 class PairRuntime:
     """One leader-follower pair: its settings, latest states and derived quantities."""
 
-    def __init__(self, rig: RigConfig, cfg: PairConfig) -> None:
+    def __init__(self, rig: RigConfig, cfg: PairConfig, counts: Counter) -> None:
         self.cfg = cfg
         self.name = cfg.name
         lead, foll = rig.arm(cfg.leader), rig.arm(cfg.follower)
@@ -55,8 +47,8 @@ class PairRuntime:
         self.gravity = (GravityModel(rig.resolve(foll.urdf), foll.joint_names, f_models,
                                      rig.coordinator.max_feedforward_a)
                         if cfg.feedforward and foll.urdf else None)
-        self.leader = _Latest()
-        self.follower = _Latest()
+        self.leader = LatestReceiver(wire.ArmState, cfg.leader, self.n, counts)
+        self.follower = LatestReceiver(wire.ArmState, cfg.follower, foll.n_joints, counts)
         self.gate_a = np.zeros(self.n)
         self.feedforward_a = np.zeros(self.n)
         self.gated_off = True
@@ -75,7 +67,7 @@ class Coordinator:
         self.stopped = False
         self.stale_s = rig.coordinator.stale_ms / 1e3
         self.counts: Counter = Counter()
-        self.pairs = [PairRuntime(rig, p) for p in rig.pairs]
+        self.pairs = [PairRuntime(rig, p, self.counts) for p in rig.pairs]
         self._by_arm: dict[str, tuple[PairRuntime, str]] = {}
         for pr in self.pairs:
             self._by_arm[pr.cfg.leader] = (pr, "leader")
@@ -86,7 +78,6 @@ class Coordinator:
         self.instance = wire.new_instance()
         self._lock = threading.RLock()
         self._cmd_stamps: list[float] = []
-        self._decoders = {a: wire.WireDecoder(wire.ArmState, rig.arm(a).n_joints, self.counts) for a in rig.arms}
         self._control_decoder = wire.WireDecoder(wire.ControlRequest, None, self.counts)
         self._cmd_pubs = {a: session.declare_publisher(wire.key(rig.name, a, "command"), express=True)
                           for a in rig.arms}
@@ -111,23 +102,14 @@ class Coordinator:
             self._note_error("state", exc)
 
     def _take_state(self, arm: str, sample: zenoh.Sample) -> None:
-        msg = self._decoders[arm].try_decode(sample.payload.to_bytes())
-        if msg is None:
-            return
-        if msg.arm != arm:
-            self.counts["ArmState.wrong_arm"] += 1
-            return
         pr, role = self._by_arm.get(arm, (None, ""))
         if pr is None:
-            return
+            return   # an arm in no pair: nothing to compute from it
+        slot = pr.leader if role == "leader" else pr.follower
+        msg = slot.decode(sample.payload.to_bytes())   # outside the lock; agents/receiver.py
         with self._lock:
-            slot = pr.leader if role == "leader" else pr.follower
-            now = time.monotonic()
-            refused = slot.guard.check(msg, now)   # by sender instance and seq (docs/protocol.md)
-            if refused:
-                self.counts[f"ArmState.{refused}"] += 1
+            if slot.take(msg) is None:   # wrong arm, or refused by sender instance and seq
                 return
-            slot.msg, slot.t_rx = msg, now
             if msg.latency_ns >= 0:
                 self.latency_ms[arm] = msg.latency_ns / 1e6
             if self.rig.coordinator.rate_hz is None:
@@ -179,7 +161,7 @@ class Coordinator:
             self.alive[name] = sample.kind == zenoh.SampleKind.PUT
             if sample.kind != zenoh.SampleKind.PUT and name in self._by_arm:
                 pr, role = self._by_arm[name]   # the agent is gone: its restart may take over at once
-                (pr.leader if role == "leader" else pr.follower).guard.release()
+                (pr.leader if role == "leader" else pr.follower).release()
 
     # -- the law ----------------------------------------------------------------------------
     def _why_not(self, pr: PairRuntime, now: float) -> str:
@@ -188,7 +170,7 @@ class Coordinator:
         for role, slot, arm in (("leader", pr.leader, pr.cfg.leader), ("follower", pr.follower, pr.cfg.follower)):
             if slot.msg is None:
                 return f"no state from {arm} yet"
-            conflict = slot.guard.conflict(now)
+            conflict = slot.conflict(now)
             if conflict:
                 return f"{arm} state: {conflict}"
             if not self.alive.get(arm, False):

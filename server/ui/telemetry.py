@@ -23,6 +23,7 @@ import zenoh
 
 from agents import messages as wire
 from agents.config import RigConfig
+from agents.receiver import LatestReceiver
 
 TRACE_FIELDS = ("leader_current_a", "follower_current_a", "feedforward_a", "gate_a",
                 "leader_q_rad", "follower_q_rad")
@@ -91,10 +92,9 @@ class Telemetry:
         self.trace_rate_hz = trace_rate_hz
         self.t0 = time.monotonic()
         c = self.store.rejected
-        self._state_dec = {a: wire.WireDecoder(wire.ArmState, rig.arm(a).n_joints, c) for a in rig.arms}
+        self._states = {a: LatestReceiver(wire.ArmState, a, rig.arm(a).n_joints, c) for a in rig.arms}
         self._world_dec = {a: wire.WireDecoder(wire.SimWorldState, None, c) for a in rig.arms}
         self._status_dec = wire.WireDecoder(wire.CoordinatorStatus, None, c)
-        self._guards = {a: wire.SenderGuard() for a in rig.arms}
         name = rig.name
         self._subs = [session.declare_subscriber(wire.key(name, a, "state"), lambda s, a=a: self._on_state(a, s))
                       for a in rig.arms]
@@ -109,19 +109,12 @@ class Telemetry:
 
     # -- Zenoh callbacks (keep them short: store and return) ---------------------------------
     def _on_state(self, arm: str, sample: zenoh.Sample) -> None:
-        msg = self._state_dec[arm].try_decode(sample.payload.to_bytes())
-        if msg is None:
-            return
+        receiver = self._states[arm]
+        msg = receiver.decode(sample.payload.to_bytes())
         with self.lock:
-            if msg.arm != arm:
-                self.store.rejected["ArmState.wrong_arm"] += 1
-                return
-            refused = self._guards[arm].check(msg, time.monotonic())   # by instance and seq (docs/protocol.md)
-            if refused:
-                self.store.rejected[f"ArmState.{refused}"] += 1
-                return
-            self.store.states[arm] = msg
-            self.store.state_rx_s[arm] = time.monotonic()
+            if receiver.take(msg) is not None:   # for this arm, by instance and seq (agents/receiver.py)
+                self.store.states[arm] = msg
+                self.store.state_rx_s[arm] = receiver.t_rx
 
     def _on_world(self, arm: str, sample: zenoh.Sample) -> None:
         msg = self._world_dec[arm].try_decode(sample.payload.to_bytes())
@@ -140,8 +133,8 @@ class Telemetry:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         with self.lock:
             self.store.alive[name] = sample.kind == zenoh.SampleKind.PUT
-            if sample.kind != zenoh.SampleKind.PUT and name in self._guards:
-                self._guards[name].release()   # the agent is gone: its restart is shown at once
+            if sample.kind != zenoh.SampleKind.PUT and name in self._states:
+                self._states[name].release()   # the agent is gone: its restart is shown at once
 
     # -- reading --------------------------------------------------------------------------------
     def state(self, arm: str) -> wire.ArmState | None:
