@@ -25,13 +25,15 @@ test-deps:
 	bash scripts/install_test_deps.sh
 
 # LeRobot 0.4.4 in its own venv, only for tests/test_recording_lerobot.py (LeRobot loads what we
-# write); its pins never touch .venv. About 2 minutes from scratch, then nothing (stamp file).
+# write) and tests/test_lerobot_driver.py (its Dynamixel driver and KochFollower on our emulated
+# buses); its pins never touch .venv. About 2 minutes from scratch, then nothing (stamp file;
+# an edited install script reruns on the built venv).
 LEROBOT_STAMP := .venv-lerobot/.installed
 
 lerobot-venv: $(LEROBOT_STAMP)
 
 $(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
-	@echo "building .venv-lerobot (lerobot 0.4.4 + CPU-run torch from this disk) for the LeRobot load test"
+	@echo "building .venv-lerobot (lerobot 0.4.4 + CPU-run torch from this disk) for the LeRobot tests"
 	bash scripts/install_lerobot_venv.sh .venv-lerobot
 	touch $(LEROBOT_STAMP)
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Builds .venv-lerobot: LeRobot 0.4.4 in its own venv, only to prove that LeRobot loads the datasets
-# igbt-teleop writes (tests/test_recording_lerobot.py). The product's .venv never gets these pins.
+# igbt-teleop writes (tests/test_recording_lerobot.py) and that its own Dynamixel driver runs our
+# emulated buses (tests/test_lerobot_driver.py). The product's .venv never gets these pins.
 #
 # The fast recipe (about 2 minutes here, no multi-GB CUDA download):
 #   - torch 2.14.1 + torchvision 0.29.1, the pair this machine keeps on disk for Python 3.11
@@ -9,7 +10,12 @@
 #     own bounds (datasets, huggingface-hub, accelerate, av 15, packaging);
 #   - torchcodec 1.0.0 (torchvision 0.29 has no video reader left, so LeRobot's "pyav" backend
 #     cannot work; torchcodec can), which decodes with the system's FFmpeg shared libraries:
-#     Debian's ffmpeg, installed with apt-get when missing.
+#     Debian's ffmpeg, installed with apt-get when missing;
+#   - for lerobot.motors.dynamixel (DynamixelMotorsBus) and lerobot.robots.koch_follower
+#     (KochFollower), again only what they import, within lerobot's bounds: pyserial, deepdiff,
+#     draccus (robot configs and calibration files), einops (lerobot.processor, which robots import)
+#     and lerobot's "dynamixel" extra, dynamixel-sdk <3.9 (our .venv has 4.1, with the Easy SDK).
+# Rerunning it on a built venv only checks the pins and imports (about 40 s).
 # Usage: scripts/install_lerobot_venv.sh [VENV_DIR]   (default .venv-lerobot)
 set -euo pipefail
 VENV=${1:-.venv-lerobot}
@@ -37,6 +43,10 @@ fi
 "${PIP[@]}" --no-deps lerobot==0.4.4
 "${PIP[@]}" "datasets>=4.0.0,<5.0.0" "huggingface-hub>=0.34.2,<0.36.0" "accelerate>=1.10.0,<2.0.0" \
     "av>=15.0.0,<16.0.0" "packaging>=24.2,<26.0" pandas pyarrow "$TORCHCODEC"
+"${PIP[@]}" "pyserial>=3.5,<4.0" "deepdiff>=7.0.1,<9.0.0" "draccus==0.10.0" "einops>=0.8.0,<0.9.0" \
+    "dynamixel-sdk>=3.7.31,<3.9.0"
 HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
     "from torchcodec.decoders import VideoDecoder; from lerobot.datasets.lerobot_dataset import LeRobotDataset"
-echo "$VENV ready: lerobot 0.4.4 loads datasets offline (pip's resolver complaints above, that lerobot pins other torch/torchvision/torchcodec versions and packages left out, are expected)"
+HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
+    "from lerobot.motors.dynamixel import DynamixelMotorsBus; from lerobot.robots.koch_follower import KochFollower"
+echo "$VENV ready: lerobot 0.4.4 loads datasets offline and imports its Dynamixel bus and KochFollower (pip's resolver complaints above, that lerobot pins other torch/torchvision/torchcodec versions and packages left out, are expected)"
