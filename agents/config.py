@@ -23,12 +23,12 @@ import msgspec
 from msgspec import Meta
 
 from agents import resources
-from agents.config_checks import check_joint_limits_given, check_rig, describe_decode_error
+from agents.config_checks import check_joint_limits_given, describe_decode_error, urdf_joint_names
 from agents.dynamixel.config import BusConfig
+from agents.dynamixel.table import MODELS
 from agents.errors import ConfigError
 from agents.messages import SCALE_MAX, SCALE_MIN
-from agents.sim.single_link import SingleLinkConfig
-from agents.sim.urdf_arm import UrdfArmConfig
+from agents.sim.world_config import SingleLinkConfig, UrdfArmConfig
 from agents.zenoh_session import ZenohConfig
 
 MAX_SPEED_RAD_S = 20.0
@@ -302,7 +302,84 @@ def validate(rig: RigConfig) -> RigConfig:
     dup = sorted({a for a in used if used.count(a) > 1})
     if dup:
         raise _fail(p, "pairs", f"arms {dup} are in more than one pair")
-    return check_rig(rig)  # motor models, URDF joints, emulator sizes (agents/config_checks.py)
+    return check_rig(rig)  # motor models, URDF joints, emulator sizes (below)
+
+
+# -- checks that look outside the file: the motor table and the URDFs --------------------------
+def _where(rig: RigConfig) -> str:
+    return rig.path or f"rig {rig.name!r}"
+
+
+def check_models(rig: RigConfig) -> None:
+    """Every joint's ``model`` is a key of the motor table (agents/dynamixel/table.py)."""
+    for arm_name, arm in rig.arms.items():
+        for k, j in enumerate(arm.bus.joints):
+            if j.model not in MODELS and j.model.upper() not in MODELS:
+                raise ConfigError(
+                    f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].model: {j.model!r} is not a known "
+                    f"Dynamixel model; valid models: {', '.join(MODELS)} (add a new one to "
+                    "agents/dynamixel/table.py)")
+
+
+def check_urdf_joints(rig: RigConfig) -> None:
+    """Every bus joint of an arm with a URDF (its own, or ``sim.urdf_arm``'s world) is a URDF joint."""
+    for arm_name, arm in rig.arms.items():
+        if arm.urdf is None:
+            continue
+        urdf_path = rig.resolve(arm.urdf)
+        names = urdf_joint_names(urdf_path)
+        for k, j in enumerate(arm.bus.joints):
+            if j.name not in names:
+                raise ConfigError(
+                    f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].name: {j.name!r} is not a joint of "
+                    f"{arm.urdf}; its joints are {', '.join(names)} (rename the joint, or point "
+                    f"arms.{arm_name}.urdf at the arm's URDF)")
+
+
+def check_sim_sizes(rig: RigConfig) -> None:
+    """Per-joint lists of an emulated URDF world fit its URDF (q0, armature, friction)."""
+    for arm_name, arm in rig.arms.items():
+        ua = arm.sim.urdf_arm
+        if arm.sim.world != "urdf_arm" or ua is None or arm.urdf is None:
+            continue
+        n = len(urdf_joint_names(rig.resolve(arm.urdf)))
+        key = f"arms.{arm_name}.sim.urdf_arm"
+        lists = {"q0_rad": ua.q0_rad, "armature_kg_m2": ua.armature_kg_m2,
+                 "friction.viscous_n_m_s_per_rad": ua.friction.viscous_n_m_s_per_rad,
+                 "friction.coulomb_n_m": ua.friction.coulomb_n_m}
+        for field, value in lists.items():
+            if isinstance(value, list) and len(value) != n:
+                raise ConfigError(
+                    f"{_where(rig)}: {key}.{field}: {len(value)} values {value} but {arm.urdf} has {n} "
+                    "movable joints; give one number for all joints or exactly one per URDF joint")
+
+
+def check_sim_values(rig: RigConfig) -> None:
+    """The emulated URDF world's per-joint numbers are finite, inertias and friction >= 0 (the
+    world would refuse them only when an emulator starts)."""
+    for arm_name, arm in rig.arms.items():
+        ua = arm.sim.urdf_arm
+        if ua is None:
+            continue
+        key = f"arms.{arm_name}.sim.urdf_arm"
+        lists = {"armature_kg_m2": (ua.armature_kg_m2, 0.0), "friction.viscous_n_m_s_per_rad":
+                 (ua.friction.viscous_n_m_s_per_rad, 0.0), "friction.coulomb_n_m": (ua.friction.coulomb_n_m, 0.0),
+                 "q0_rad": (ua.q0_rad or [], None)}
+        for field, (value, low) in lists.items():
+            for k, v in enumerate(value if isinstance(value, list) else [value]):
+                if not math.isfinite(v) or (low is not None and v < low):
+                    at = f"{key}.{field}" + (f"[{k}]" if isinstance(value, list) else "")
+                    allowed = "a finite number >= 0" if low is not None else "a finite angle in radians"
+                    raise ConfigError(f"{_where(rig)}: {at}: {v} is not allowed; it must be {allowed}")
+
+
+def check_rig(rig: RigConfig) -> RigConfig:
+    """The checks that look outside the file: motor table, URDF joints, emulated world sizes and values."""
+    check_models(rig)
+    check_urdf_joints(rig)
+    check_sim_sizes(rig)
+    check_sim_values(rig)
+    return rig
 
 
 def load_rig(path: str | Path) -> RigConfig:

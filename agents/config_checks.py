@@ -1,12 +1,9 @@
-"""Rig-config checks that need more than the types: motor models, URDF joints, sim sizes.
+"""Helpers of the rig-config checks: decode errors that name the key, URDF joints and limits.
 
-:func:`agents.config.validate` covers what the tables alone say (rates, pairs, joint
-counts, alpha/beta lengths); msgspec covers unknown keys and wrong types; the bus
-config covers duplicate IDs and names. The checks here look *outside* the file:
-the motor table (is the model known?) and the URDF the arm points to (does it have
-every joint the bus drives? do the emulator's per-joint lists fit it?). Every error
-names the file, the key, the bad value and what is valid, like the rest of the
-config errors::
+:func:`agents.config.validate` and the checks beside it (agents/config.py) use these: a
+msgspec decode error turned into the key, the value and the allowed range; a URDF's joint
+names and limits; the rule that every joint states its limits. Every error names the file,
+the key, the bad value and what is valid, like the rest of the config errors::
 
     configs/koch.toml: arms.follower.bus.joints[2].name: 'elbow' is not a joint of
     urdf/koch_follower.urdf; its joints are shoulder_pan, shoulder_lift, elbow_flex, ...
@@ -17,21 +14,15 @@ only), so these checks are cheap and do not need pinocchio.
 
 from __future__ import annotations
 
-import math
 import re
 import xml.etree.ElementTree as ET
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from agents.dynamixel.table import MODELS
 from agents.errors import ConfigError
 
-if TYPE_CHECKING:  # agents.config imports this module's caller; keep the import one-way
-    from agents.config import RigConfig
-
-__all__ = ["check_rig", "check_models", "check_urdf_joints", "check_sim_sizes", "check_sim_values",
-           "check_joint_limits_given", "describe_decode_error", "urdf_joint_names", "urdf_joint_limits"]
+__all__ = ["check_joint_limits_given", "describe_decode_error", "urdf_joint_limits", "urdf_joint_names"]
 
 _CONSTRAINT = re.compile(r"^Expected `(float|int)` (>=|>|<=|<) \S+ - at `\$([^`]*)`$")
 _SEGMENT = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
@@ -108,10 +99,6 @@ def describe_decode_error(exc: Exception, at: str, struct: type, raw: Any = None
     return msg
 
 
-def _where(rig: RigConfig) -> str:
-    return rig.path or f"rig {rig.name!r}"
-
-
 @lru_cache(maxsize=32)
 def _urdf_joints(path: str, mtime_ns: int) -> tuple[str, ...]:
     try:
@@ -171,75 +158,3 @@ def check_joint_limits_given(where: str, arm_name: str, arm_table: Any) -> None:
                 "every joint needs explicit position limits in radians (joint frame), e.g. "
                 f'{{ name = "{name}", ..., min_rad = -2.5, max_rad = 2.5 }}: the range it can move without '
                 "meeting a stop, inside its URDF's limits (docs/rigs.md)")
-
-
-def check_models(rig: RigConfig) -> None:
-    """Every joint's ``model`` is a key of the motor table (agents/dynamixel/table.py)."""
-    for arm_name, arm in rig.arms.items():
-        for k, j in enumerate(arm.bus.joints):
-            if j.model not in MODELS and j.model.upper() not in MODELS:
-                raise ConfigError(
-                    f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].model: {j.model!r} is not a known "
-                    f"Dynamixel model; valid models: {', '.join(MODELS)} (add a new one to "
-                    "agents/dynamixel/table.py)")
-
-
-def check_urdf_joints(rig: RigConfig) -> None:
-    """Every bus joint of an arm with a URDF (its own, or ``sim.urdf_arm``'s world) is a URDF joint."""
-    for arm_name, arm in rig.arms.items():
-        if arm.urdf is None:
-            continue
-        urdf_path = rig.resolve(arm.urdf)
-        names = urdf_joint_names(urdf_path)
-        for k, j in enumerate(arm.bus.joints):
-            if j.name not in names:
-                raise ConfigError(
-                    f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].name: {j.name!r} is not a joint of "
-                    f"{arm.urdf}; its joints are {', '.join(names)} (rename the joint, or point "
-                    f"arms.{arm_name}.urdf at the arm's URDF)")
-
-
-def check_sim_sizes(rig: RigConfig) -> None:
-    """Per-joint lists of an emulated URDF world fit its URDF (q0, armature, friction)."""
-    for arm_name, arm in rig.arms.items():
-        ua = arm.sim.urdf_arm
-        if arm.sim.world != "urdf_arm" or ua is None or arm.urdf is None:
-            continue
-        n = len(urdf_joint_names(rig.resolve(arm.urdf)))
-        key = f"arms.{arm_name}.sim.urdf_arm"
-        lists = {"q0_rad": ua.q0_rad, "armature_kg_m2": ua.armature_kg_m2,
-                 "friction.viscous_n_m_s_per_rad": ua.friction.viscous_n_m_s_per_rad,
-                 "friction.coulomb_n_m": ua.friction.coulomb_n_m}
-        for field, value in lists.items():
-            if isinstance(value, list) and len(value) != n:
-                raise ConfigError(
-                    f"{_where(rig)}: {key}.{field}: {len(value)} values {value} but {arm.urdf} has {n} "
-                    "movable joints; give one number for all joints or exactly one per URDF joint")
-
-
-def check_sim_values(rig: RigConfig) -> None:
-    """The emulated URDF world's per-joint numbers are finite, inertias and friction >= 0 (the
-    world would refuse them only when an emulator starts)."""
-    for arm_name, arm in rig.arms.items():
-        ua = arm.sim.urdf_arm
-        if ua is None:
-            continue
-        key = f"arms.{arm_name}.sim.urdf_arm"
-        lists = {"armature_kg_m2": (ua.armature_kg_m2, 0.0), "friction.viscous_n_m_s_per_rad":
-                 (ua.friction.viscous_n_m_s_per_rad, 0.0), "friction.coulomb_n_m": (ua.friction.coulomb_n_m, 0.0),
-                 "q0_rad": (ua.q0_rad or [], None)}
-        for field, (value, low) in lists.items():
-            for k, v in enumerate(value if isinstance(value, list) else [value]):
-                if not math.isfinite(v) or (low is not None and v < low):
-                    at = f"{key}.{field}" + (f"[{k}]" if isinstance(value, list) else "")
-                    allowed = "a finite number >= 0" if low is not None else "a finite angle in radians"
-                    raise ConfigError(f"{_where(rig)}: {at}: {v} is not allowed; it must be {allowed}")
-
-
-def check_rig(rig: RigConfig) -> RigConfig:
-    """All the checks above; returns ``rig`` so that it can end :func:`agents.config.validate`."""
-    check_models(rig)
-    check_urdf_joints(rig)
-    check_sim_sizes(rig)
-    check_sim_values(rig)
-    return rig

@@ -23,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
-from agents.sim.urdf_arm import UrdfArmConfig, UrdfArmWorld
-from agents.sim.world import FrictionConfig, ObstacleConfig, World
+from agents.sim.single_link import SingleLinkWorld
+from agents.sim.urdf_arm import UrdfArmWorld
+from agents.sim.world import World
+from agents.sim.world_config import FrictionConfig, ObstacleConfig, SingleLinkConfig, UrdfArmConfig
 
 SIX_DOF = Path(__file__).resolve().parent.parent / "tests" / "data" / "six_dof_arm.urdf"
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from agents.config import load_rig
-from agents.config_checks import check_rig, urdf_joint_names
+from agents.config import check_rig
+from agents.config_checks import urdf_joint_names
 from agents.errors import ConfigError
 from server.gravity import default_alpha
 

@@ -21,7 +21,8 @@ from agents.config import load_rig
 from agents.errors import IgbtError
 from server.experiments.harness import rig_toml, write_rig
 from server.experiments.metrics import Stream, compute
-from server.experiments.pair import PairExperimentConfig, derive_rig, main
+from server.experiments.cli import pair_main as main
+from server.experiments.pair import PairExperimentConfig, derive_rig
 from server.experiments.plot import plot_grid
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"

@@ -17,7 +17,8 @@ from sim_port import SimPort
 from agents.dynamixel.table import StatusError, get_model
 from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.physics import LinkWorld, si_gains
-from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
+from agents.sim.single_link import SingleLinkWorld
+from agents.sim.world_config import SingleLinkConfig
 
 BAUD = 1_000_000
 XM = get_model("XM430-W350")
@@ -317,7 +318,8 @@ def test_profile_velocity_and_acceleration_shape_the_goal(bus: Bus) -> None:
 def test_single_link_world_obstacle_raises_present_current() -> None:
     """The physics helper's SingleLinkWorld behind the bus: pushing into the obstacle
     shows up in Present Current, the signal IGBT gates on."""
-    from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
+    from agents.sim.single_link import SingleLinkWorld
+    from agents.sim.world_config import SingleLinkConfig
 
     world = SingleLinkWorld(SingleLinkConfig(obstacle_rad=0.2))
     with Emulator([ServoSpec(dxl_id=1)], world=world, baud_rate_bps=BAUD, clock="manual") as emu:

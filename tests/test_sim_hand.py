@@ -10,9 +10,9 @@ import pytest
 from agents.errors import IgbtError
 from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.hand import Hand
-from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
-from agents.sim.urdf_arm import UrdfArmConfig, UrdfArmWorld
-from agents.sim.world import FrictionConfig
+from agents.sim.single_link import SingleLinkWorld
+from agents.sim.urdf_arm import UrdfArmWorld
+from agents.sim.world_config import FrictionConfig, SingleLinkConfig, UrdfArmConfig
 
 TWO = Path(__file__).parent / "data" / "two_link_planar.urdf"
 

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from agents.errors import ConfigError, IgbtError
-from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
-from agents.sim.urdf_arm import UrdfArmConfig, UrdfArmWorld
-from agents.sim.world import (
+from agents.sim.single_link import SingleLinkWorld
+from agents.sim.urdf_arm import UrdfArmWorld
+from agents.sim.world import ObstacleGeometry, World, coulomb_damping
+from agents.sim.world_config import (
     CollisionSphereConfig,
     FrictionConfig,
     ObstacleConfig,
-    ObstacleGeometry,
-    World,
-    coulomb_damping,
+    SingleLinkConfig,
+    UrdfArmConfig,
     per_joint,
 )
 

@@ -9,8 +9,8 @@ import pytest
 
 from agents.errors import ConfigError
 from agents.sim.plant import LinkPlant
-from agents.sim.single_link import SingleLinkConfig, SingleLinkWorld
-from agents.sim.world import FrictionConfig
+from agents.sim.single_link import SingleLinkWorld
+from agents.sim.world_config import FrictionConfig, SingleLinkConfig
 
 J = 1.0e-3
 D = 1.0e-2

@@ -10,8 +10,8 @@ import pinocchio as pin
 import pytest
 
 from agents.errors import ConfigError, IgbtError
-from agents.sim.urdf_arm import UrdfArmConfig, UrdfArmWorld
-from agents.sim.world import CollisionSphereConfig, FrictionConfig, ObstacleConfig
+from agents.sim.urdf_arm import UrdfArmWorld
+from agents.sim.world_config import CollisionSphereConfig, FrictionConfig, ObstacleConfig, UrdfArmConfig
 
 DATA = Path(__file__).parent / "data"
 ONE = DATA / "one_link.urdf"

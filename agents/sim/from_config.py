@@ -15,8 +15,9 @@ from agents.config import ArmConfig, RigConfig
 from agents.errors import ConfigError
 from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.single_link import SingleLinkWorld
-from agents.sim.urdf_arm import UrdfArmConfig, UrdfArmWorld
+from agents.sim.urdf_arm import UrdfArmWorld
 from agents.sim.world import World
+from agents.sim.world_config import UrdfArmConfig
 
 
 def build_world(rig: RigConfig, arm_name: str) -> World:

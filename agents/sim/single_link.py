@@ -24,74 +24,10 @@ from __future__ import annotations
 
 import math
 
-import msgspec
 import numpy as np
 
-from agents.errors import ConfigError
 from agents.sim.hand import Hand
-from agents.sim.world import (
-    DEFAULT_STOP_DAMPING_N_M_S_PER_RAD,
-    DEFAULT_STOP_STIFFNESS_N_M_PER_RAD,
-    FrictionConfig,
-    StopSide,
-)
-
-
-def _paper_friction() -> FrictionConfig:
-    return FrictionConfig(viscous_n_m_s_per_rad=1.0e-2)
-
-
-class SingleLinkConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Parameters of :class:`SingleLinkWorld`; the defaults are the paper's Table I plant."""
-
-    n_links: int = 1
-    """Number of identical, independent links (one per servo)."""
-    link_inertia_kg_m2: float = 1.0e-3
-    """Inertia of the link (and horn) about the shaft."""
-    rotor_inertia_kg_m2: float = 0.0
-    """Motor rotor inertia reflected to the output shaft (rotor inertia times gear ratio squared)."""
-    friction: FrictionConfig = msgspec.field(default_factory=_paper_friction)
-    """Viscous 1e-2 N*m*s/rad (the paper's D) and no Coulomb friction by default."""
-    link_mass_kg: float = 0.0
-    com_distance_m: float = 0.0
-    """Distance from the shaft axis to the link's centre of mass."""
-    tilt_rad: float = 0.0
-    """Tilt of the link's plane of motion from horizontal; 0 = no gravity torque."""
-    gravity_m_s2: float = 9.81
-    obstacle_rad: float | None = None
-    """Angle of the one-sided obstacle; None = no obstacle."""
-    obstacle_side: StopSide = "upper"
-    obstacle_stiffness_n_m_per_rad: float = DEFAULT_STOP_STIFFNESS_N_M_PER_RAD
-    obstacle_damping_n_m_s_per_rad: float = DEFAULT_STOP_DAMPING_N_M_S_PER_RAD
-    q0_rad: float = 0.0
-    """Initial angle."""
-
-    def __post_init__(self) -> None:
-        if self.n_links < 1:
-            raise ConfigError(f"n_links={self.n_links} must be >= 1 (one link per servo)")
-        for field in (
-            "rotor_inertia_kg_m2",
-            "link_mass_kg",
-            "com_distance_m",
-            "gravity_m_s2",
-            "obstacle_stiffness_n_m_per_rad",
-            "obstacle_damping_n_m_s_per_rad",
-        ):
-            value = getattr(self, field)
-            if not (value >= 0.0 and math.isfinite(value)):
-                raise ConfigError(f"single link: {field}={value} must be a finite number >= 0")
-        if not (self.link_inertia_kg_m2 + self.rotor_inertia_kg_m2 > 0.0 and math.isfinite(self.link_inertia_kg_m2)):
-            raise ConfigError(
-                f"single link: link_inertia_kg_m2={self.link_inertia_kg_m2} plus rotor_inertia_kg_m2="
-                f"{self.rotor_inertia_kg_m2} must be > 0; the paper uses 1e-3"
-            )
-        if self.obstacle_side not in ("upper", "lower"):
-            raise ConfigError(f"single link: obstacle_side={self.obstacle_side!r} is not valid; use 'upper' or 'lower'")
-        for field in ("tilt_rad", "q0_rad"):
-            if not math.isfinite(getattr(self, field)):
-                raise ConfigError(f"single link: {field}={getattr(self, field)} must be finite")
-        if self.obstacle_rad is not None and not math.isfinite(self.obstacle_rad):
-            raise ConfigError(f"single link: obstacle_rad={self.obstacle_rad} must be finite or None")
+from agents.sim.world_config import SingleLinkConfig
 
 
 class SingleLinkWorld:

@@ -25,54 +25,17 @@ import math
 import os
 from pathlib import Path
 
-import msgspec
 import numpy as np
 import pinocchio as pin
 
 from agents.errors import ConfigError, IgbtError
 from agents.sim.hand import Hand
-from agents.sim.world import (
-    DEFAULT_STOP_DAMPING_N_M_S_PER_RAD,
-    DEFAULT_STOP_STIFFNESS_N_M_PER_RAD,
-    CollisionSphereConfig,
-    FrictionConfig,
-    ObstacleConfig,
-    ObstacleGeometry,
-    coulomb_damping,
-    per_joint,
-)
+from agents.sim.world import ObstacleGeometry, coulomb_damping
+from agents.sim.world_config import CollisionSphereConfig, UrdfArmConfig, per_joint
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _FAR_RAD = 1.0e30
 """Angle of a stop that does not exist (finite, so that 0 * distance stays 0)."""
-
-
-class UrdfArmConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Parameters of :class:`UrdfArmWorld` beyond what the URDF says."""
-
-    friction: FrictionConfig = msgspec.field(default_factory=FrictionConfig)
-    armature_kg_m2: float | list[float] = 0.0
-    """Reflected motor inertia per joint (rotor inertia times gear ratio squared)."""
-    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    joint_limits: bool = True
-    """Render the URDF's position limits as penalty stops."""
-    limit_stiffness_n_m_per_rad: float = DEFAULT_STOP_STIFFNESS_N_M_PER_RAD
-    limit_damping_n_m_s_per_rad: float = DEFAULT_STOP_DAMPING_N_M_S_PER_RAD
-    obstacles: list[ObstacleConfig] = msgspec.field(default_factory=list)
-    collision_spheres: list[CollisionSphereConfig] | None = None
-    """None: one sphere of ``default_sphere_radius_m`` at every moving link's frame origin."""
-    default_sphere_radius_m: float = 0.02
-    q0_rad: list[float] | None = None
-    """Initial joint positions; None = zeros."""
-
-    def __post_init__(self) -> None:
-        g = np.asarray(self.gravity_m_s2, dtype=np.float64)
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ConfigError(f"gravity_m_s2={self.gravity_m_s2!r} must be three finite numbers, e.g. (0, 0, -9.81)")
-        for field in ("limit_stiffness_n_m_per_rad", "limit_damping_n_m_s_per_rad", "default_sphere_radius_m"):
-            value = getattr(self, field)
-            if not (value >= 0.0 and math.isfinite(value)):
-                raise ConfigError(f"urdf arm: {field}={value} must be a finite number >= 0")
 
 
 def load_model(urdf: str | os.PathLike[str]) -> pin.Model:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from server.experiments.pair import MODES, PairExperimentConfig
+from server.experiments.pair import MODES, PairExperimentConfig, PairResult, run_pair, summary_line, write_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,10 +81,25 @@ def run(args: argparse.Namespace) -> int:
 
         report_main(report_config(args))
         return 0
-    from server.experiments.pair import main as pair_main
-
     pair_main(config_from_args(args))
     return 0
+
+
+def pair_main(cfg: PairExperimentConfig) -> PairResult:
+    """``igbt experiment pair``: run once, write the requested JSON and PNG, print a summary."""
+    result = run_pair(cfg)
+    if cfg.json_path:
+        write_json(result, cfg.json_path)
+    if cfg.plot_path:
+        from server.experiments.plot import plot_pair   # matplotlib only when a plot is asked for
+
+        plot_pair(result, cfg.plot_path)
+    if not cfg.quiet:
+        print(summary_line(result))
+        for label, p in (("json", cfg.json_path), ("plot", cfg.plot_path)):
+            if p:
+                print(f"{label}: {p}")
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -297,19 +297,3 @@ def summary_line(r: PairResult) -> str:
             f"action-reaction residual {g(r.action_reaction_residual, fmt='.2f')}, "
             f"held {100 * r.holding_fraction:.1f} % of samples")
 
-
-def main(cfg: PairExperimentConfig) -> PairResult:
-    """Run once, write the requested JSON and PNG, print a summary."""
-    result = run_pair(cfg)
-    if cfg.json_path:
-        write_json(result, cfg.json_path)
-    if cfg.plot_path:
-        from server.experiments.plot import plot_pair
-
-        plot_pair(result, cfg.plot_path)
-    if not cfg.quiet:
-        print(summary_line(result))
-        for label, p in (("json", cfg.json_path), ("plot", cfg.plot_path)):
-            if p:
-                print(f"{label}: {p}")
-    return result
