@@ -58,7 +58,7 @@ class EmulatorProcess:
 
     def __init__(self, config_path: str, arm: str) -> None:
         self.link = os.path.join(tempfile.mkdtemp(prefix="igbt-emu-"), f"{arm}.pty")
-        cmd = [sys.executable, "-m", "agents.sim.emulate_cli", "--config", config_path, "--arm", arm,
+        cmd = [sys.executable, "-m", "server.cli", "emulate", "--config", config_path, "--arm", arm,
                "--link", self.link]
         # Its own session: a Ctrl+C at the terminal reaches the agent, which stops the emulator
         # only after it has left the arm safe.
@@ -120,14 +120,3 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
         if emulator is not None:
             emulator.stop()
         restore_handlers(previous)
-
-
-if __name__ == "__main__":  # pragma: no cover - `igbt agent` is the entry point
-    parser = argparse.ArgumentParser(prog="igbt agent", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    try:
-        sys.exit(run(parser.parse_args()))
-    except IgbtError as exc:
-        print(f"igbt agent: error: {exc}", file=sys.stderr)
-        sys.exit(1)

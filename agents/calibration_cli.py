@@ -18,7 +18,6 @@ Example:  igbt calibrate --config configs/koch.toml --arm follower --pose zero -
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -41,7 +40,7 @@ from agents.calibration import (
 )
 from agents.config import RigConfig, load_rig
 from agents.dynamixel.bus import DynamixelBus
-from agents.errors import ConfigError, IgbtError
+from agents.errors import IgbtError
 
 MIN_MOVE_RAD = 0.05
 """A direction probe must move the joint at least this much (about 3 degrees)."""
@@ -238,14 +237,3 @@ def main(opts: CalibrateOptions, ask: Callable[[str], str] = input, say: Callabl
     say(f"[calibrate] wrote {path}" + (" (emulated arms do not need it: agents on --sim or a pty use "
                                        "offsets 0)" if opts.sim else ""))
     return 0
-
-
-if __name__ == "__main__":  # pragma: no cover - `igbt calibrate` is the entry point
-    parser = argparse.ArgumentParser(prog="igbt calibrate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    try:
-        sys.exit(run(parser.parse_args()))
-    except (IgbtError, ConfigError) as exc:
-        print(f"igbt calibrate: error: {exc}", file=sys.stderr)
-        sys.exit(1)

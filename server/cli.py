@@ -13,7 +13,7 @@ import argparse
 import importlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from agents.errors import IgbtError
 
@@ -93,10 +93,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if run is None:
         parser.print_help()
         return 2
+    return guarded(f"igbt {args.command}", run, args)
+
+
+def run_tool(prog: str, tool_main: Callable[[], int | None]) -> int:
+    """A maintainer tool's ``__main__`` (``python -m server.tools.ff_check``): the same error
+    handling as every ``igbt`` command."""
+    return guarded(prog, tool_main)
+
+
+def guarded(prog: str, fn: Callable[..., int | None], *args) -> int:
+    """Run a command; its errors become one line on stderr and an exit status (1; 130 on Ctrl+C).
+    The one place that decides how every command and tool reports a failure."""
     try:
-        return int(run(args) or 0)
+        return int(fn(*args) or 0)
     except IgbtError as exc:
-        print(f"igbt {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:
         # A file or folder the command was pointed at (missing, a folder instead of a file, not
@@ -108,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             line = f"{exc.strerror or exc}: {exc.filename}; check the path and its permissions"
         else:
             line = f"{exc}; check the device or file the command was given"
-        print(f"igbt {args.command}: error: {line} (IGBT_TRACEBACK=1 shows where it happened)", file=sys.stderr)
+        print(f"{prog}: error: {line} (IGBT_TRACEBACK=1 shows where it happened)", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

@@ -18,7 +18,6 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import sys
 
 from server.experiments.pair import MODES, PairExperimentConfig, PairResult, run_pair, summary_line, write_json
 
@@ -100,14 +99,3 @@ def pair_main(cfg: PairExperimentConfig) -> PairResult:
             if p:
                 print(f"{label}: {p}")
     return result
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``igbt experiment ...`` without the dispatcher (e.g. ``python -m server.experiments.cli pair``)."""
-    from server.cli import main as cli_main
-
-    return cli_main(["experiment", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -8,7 +8,6 @@ SPBT, FRBT and IGBT run at each high-level rate F1. Defaults are Table I.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import msgspec
@@ -105,9 +104,3 @@ def config_from_args(args: argparse.Namespace) -> PaperSimConfig:
 def run(args: argparse.Namespace) -> int:
     main(config_from_args(args))
     return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from server.cli import main as cli_main
-
-    sys.exit(cli_main(["papersim", *sys.argv[1:]]))

@@ -176,4 +176,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from server.cli import run_tool
+
+    sys.exit(run_tool("python -m server.tools.attack_report", main))
