@@ -251,7 +251,7 @@ def test_xm430_goal_position_and_present_values(xm430: Bus) -> None:
     xm430.settle()
     ex = xm430.connector.createGroupExecutor()
     ex.addCmd(m.stageGetPresentPosition())
-    pos, = ex.executeRead()
+    (pos,) = ex.executeRead()
     assert abs(pos - start) <= TRACK_TICKS
     assert abs(m.getPresentVelocity()) <= 5 and abs(m.getPresentCurrent()) <= m.getCurrentLimit()
     assert abs(m.getPresentPWM()) <= m.getPWMLimit()
