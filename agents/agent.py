@@ -18,6 +18,7 @@ recover), declares ``igbt/<rig>/alive/<arm>``.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter
@@ -36,6 +37,7 @@ from agents.rate import RateLimiter
 from agents.receiver import LatestReceiver
 from agents.safety import Goals, GoalShaper
 
+logger = logging.getLogger(__name__)
 
 RING_SAMPLES = 16
 """Samples a command or control subscriber keeps between two ticks (Zenoh drops the oldest beyond):
@@ -181,28 +183,29 @@ class Agent:
         self.bus.write(q_rad=goals.goal_position_rad, current_a=cur, pwm_frac=pwm)
 
     # -- the loop ---------------------------------------------------------------------------
-    def run(self, stop: threading.Event, log=print) -> None:
+    def run(self, stop: threading.Event) -> None:
         """Tick until ``stop``. A lost bus latches a fault and waits (see :meth:`wait_for_recovery`)."""
-        self.rate = RateLimiter(self.arm.rate_hz, warn=lambda m: log(f"[{self.name}] {m}"))
+        self.rate = RateLimiter(self.arm.rate_hz, warn=logger.warning)
         if self.shaper is None:
             self.arm_motors()
         while not stop.is_set():
             try:
                 self.tick()
             except IgbtError as exc:
-                self._enter_fault(f"{type(exc).__name__}: {exc}", log)
-                if not self.wait_for_recovery(stop, log):
+                self._enter_fault(f"{type(exc).__name__}: {exc}")
+                if not self.wait_for_recovery(stop):
                     return
                 continue
             except Exception as exc:  # noqa: BLE001 - a bug must leave the arm holding, not the process dead
                 self.counts["Agent.internal_error"] += 1
                 if not self.fault:
-                    log(f"[{self.name}] internal error, holding until an operator's recover: "
-                        f"{type(exc).__name__}: {exc}")
+                    logger.error("internal error, holding until an operator's recover: %s: %s",
+                                 type(exc).__name__, exc)
+                    logger.debug("the internal error's traceback", exc_info=True)
                     self.fault = f"internal error: {type(exc).__name__}: {exc}"
                 self._hold_after_error()
             if self.fault and self._take_recover():
-                self.recover_hardware(log)
+                self.recover_hardware()
             self.rate.sleep()
 
     def _hold_after_error(self) -> None:
@@ -220,7 +223,7 @@ class Agent:
             want, self._recover = self._recover, False
         return want
 
-    def recover_hardware(self, log=print) -> None:
+    def recover_hardware(self) -> None:
         """An operator's recover after a hardware error: reboot those motors, Goal = Present, torque on."""
         bad = [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)]
         try:
@@ -229,16 +232,16 @@ class Agent:
                 self.bus.enable_torque(bad)   # Goal Position = Present Position first
             self.hw_error = self.bus.hardware_error_status().astype(np.int64)
         except IgbtError as exc:
-            log(f"[{self.name}] recover failed: {exc}")
+            logger.error("recover failed: %s", exc)
             return
         if self.hw_error.any():
-            log(f"[{self.name}] recover: the hardware error is still there on "
-                f"{[self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)]}; fix its cause first")
+            logger.error("recover: the hardware error is still there on %s; fix its cause first",
+                         [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)])
             return
-        log(f"[{self.name}] recovered from: {self.fault} (rebooted {', '.join(bad) or 'nothing'})")
+        logger.info("recovered from: %s (rebooted %s)", self.fault, ", ".join(bad) or "nothing")
         self.fault = ""
 
-    def wait_for_recovery(self, stop: threading.Event, log=print) -> bool:
+    def wait_for_recovery(self, stop: threading.Event) -> bool:
         """The bus is lost: withdraw the liveliness token, publish the fault, reconnect when it answers
         and re-arm only on an operator's recover. True once running again; False on ``stop``."""
         reason = self.fault
@@ -261,7 +264,7 @@ class Agent:
                     self.bus.connect()
                     back_since = time.monotonic()
                     self.fault = f"{reason} (the bus answers again: send recover to re-arm)"
-                    log(f"[{self.name}] the bus on {self.bus.port} answers again; waiting for an operator's recover")
+                    logger.info("the bus on %s answers again; waiting for an operator's recover", self.bus.port)
                 except IgbtError:
                     self._publish_fault()
                     continue
@@ -289,11 +292,11 @@ class Agent:
                         self.hw_error[:] = 0
                     self.arm_motors()   # mode, Goal Position = Present Position, torque on, hold
                 except IgbtError as exc:
-                    log(f"[{self.name}] recover failed: {exc}")
+                    logger.error("recover failed: %s", exc)
                     continue
                 self.fault = ""
                 self._token = self.session.liveliness().declare_token(wire.key(self.rig.name, "alive", self.name))
-                log(f"[{self.name}] recovered after: {reason}")
+                logger.info("recovered after: %s", reason)
                 return True
         return False
 
@@ -408,9 +411,9 @@ class Agent:
             return 0
         return s.timeouts + s.corrupt + s.other_errors
 
-    def _enter_fault(self, reason: str, log) -> None:
+    def _enter_fault(self, reason: str) -> None:
         self.fault = reason
-        log(f"[{self.name}] FAULT: {reason}")
+        logger.error("FAULT: %s", reason)
         self._publish_fault()
 
     def _publish_fault(self) -> None:
@@ -426,7 +429,7 @@ class Agent:
         self._pub.put(wire.encode(msg))
 
     # -- shutdown ------------------------------------------------------------------------------
-    def shutdown(self, log=print) -> str:
+    def shutdown(self) -> str:
         """Leave the arm safe per ``on_exit``, close the bus, undeclare; idempotent. Returns what it did."""
         if self._closed:
             return "already shut down"
@@ -456,8 +459,8 @@ class Agent:
         if self._token is not None:
             self._token.undeclare()
         self._pub.undeclare()
-        summary = f"[{self.name}] shut down: " + ", ".join(what)
-        log(summary)
+        summary = "shut down: " + ", ".join(what)
+        logger.info("%s", summary)
         return summary
 
     def _park(self) -> None:

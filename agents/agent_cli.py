@@ -12,6 +12,7 @@ Example:  igbt agent --config configs/xm430_pair.toml --arm follower --sim
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import subprocess
@@ -21,7 +22,7 @@ import threading
 
 import msgspec
 
-from agents import cli_types, zenoh_options
+from agents import cli_types, logs, zenoh_options
 from agents.agent import Agent
 from agents.calibration import calibrated_bus_config
 from agents.config import load_rig
@@ -29,6 +30,8 @@ from agents.dynamixel.bus import DynamixelBus
 from agents.errors import IgbtError
 from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import open_session
+
+logger = logging.getLogger(__name__)
 
 
 class AgentOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -59,7 +62,7 @@ class EmulatorProcess:
     def __init__(self, config_path: str, arm: str) -> None:
         self.link = os.path.join(tempfile.mkdtemp(prefix="igbt-emu-"), f"{arm}.pty")
         cmd = [sys.executable, "-m", "server.cli", "emulate", "--config", config_path, "--arm", arm,
-               "--link", self.link]
+               "--link", self.link, *logs.child_args()]
         # Its own session: a Ctrl+C at the terminal reaches the agent, which stops the emulator
         # only after it has left the arm safe.
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
@@ -88,7 +91,6 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
     rig = load_rig(opts.config)
     arm = rig.arm(opts.arm)
     stop = stop or threading.Event()
-    log = lambda m: print(m, flush=True)  # noqa: E731
     emulator = EmulatorProcess(rig.path, opts.arm) if opts.sim else None
     port = emulator.link if emulator else (opts.port or arm.bus.port)
     # Real hardware needs a fresh calibration (igbt calibrate); --sim and pty ports need none.
@@ -96,23 +98,23 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
                                              emulated=opts.sim or None))
     session = agent = None
     previous = install_stop_handlers(
-        stop, on_repeat=lambda: log(f"[{opts.arm}] already shutting down; the arm is being left safe, please wait"))
+        stop, on_repeat=lambda: logger.warning("already shutting down; the arm is being left safe, please wait"))
     try:
         # Checks IDs, models and firmware; names the port and the missing motors. A slow bus (a
         # loaded machine: late, garbled answers) is tried again with backoff, a silent one briefly.
-        bus.connect(patience_s=FIRST_CONTACT_S, stop=stop, log=lambda m: log(f"[{opts.arm}] {m}"))
+        bus.connect(patience_s=FIRST_CONTACT_S, stop=stop)
         session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
         agent = Agent(rig, opts.arm, session, bus)
         # The arming too (mode, Goal = Present, torque on: idempotent) goes through a slow bus.
-        bus.patiently("arming", agent.arm_motors, patience_s=FIRST_CONTACT_S, stop=stop,
-                      log=lambda m: log(f"[{opts.arm}] {m}"))
-        log(f"[{opts.arm}] agent of rig {rig.name!r}: {arm.n_joints} joints on {port} at "
-            f"{arm.rate_hz:g} Hz; publishing {agent._pub.key_expr}")
-        agent.run(stop, log=log)
+        bus.patiently("arming", agent.arm_motors, patience_s=FIRST_CONTACT_S, stop=stop)
+        # The ready line (igbt demo, the experiment harness and the tests wait for it): on stdout.
+        print(f"[{opts.arm}] agent of rig {rig.name!r}: {arm.n_joints} joints on {port} at "
+              f"{arm.rate_hz:g} Hz; publishing {agent._pub.key_expr}", flush=True)
+        agent.run(stop)
         return 1 if agent.fault else 0
     finally:
         if agent is not None:
-            agent.shutdown(log=log)
+            agent.shutdown()
         else:
             bus.close()
         if session is not None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import logging
 import math
 import os
 import platform
@@ -48,6 +49,8 @@ from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import ZenohConfig, open_session
 from server import attack_trials as trials_mod
 from server.attack_trials import Context, Observer, Trial
+
+logger = logging.getLogger(__name__)
 
 # -- pass criteria of the battery ------------------------------------------------------------------------
 MAX_DISPLACEMENT_RAD = 0.2
@@ -232,8 +235,8 @@ class Operator:
 class Target:
     """The rig: started here (a :class:`RigHarness` of real processes) or attached to on loopback."""
 
-    def __init__(self, rig: RigConfig, config: AttackConfig, stop: threading.Event, log=print) -> None:
-        self.rig, self.config, self.stop, self.log = rig, config, stop, log
+    def __init__(self, rig: RigConfig, config: AttackConfig, stop: threading.Event) -> None:
+        self.rig, self.config, self.stop = rig, config, stop
         pair = rig.pairs[0]
         self.pair, self.leader, self.follower = pair.name, pair.leader, pair.follower
         self.harness = None
@@ -256,8 +259,8 @@ class Target:
                     break
                 except IgbtError as exc:
                     self.start_failures.append(str(exc).splitlines()[-1][:300])
-                    self.log(f"[attack] the rig did not start (attempt {attempt} of {START_ATTEMPTS}): "
-                             f"{self.start_failures[-1]}")
+                    logger.warning("the rig did not start (attempt %d of %d): %s", attempt, START_ATTEMPTS,
+                                   self.start_failures[-1])
                     if attempt == START_ATTEMPTS or self.stop.is_set():
                         raise
             self.endpoint = self.harness.endpoint
@@ -284,7 +287,7 @@ class Target:
 
     def context(self) -> Context:
         return Context(rig=self.rig, endpoint=self.endpoint, obs=self.obs, session=self.attack_session,
-                       leader=self.leader, follower=self.follower, stop=self.stop, log=self.log,
+                       leader=self.leader, follower=self.follower, stop=self.stop,
                        harness=self.harness)
 
     def dead(self) -> list[str]:
@@ -411,7 +414,7 @@ def _goal_step(states: list) -> float:
     return best
 
 
-def run_trial(target: Target, trial: Trial, log=print) -> TrialResult:
+def run_trial(target: Target, trial: Trial) -> TrialResult:
     rig, obs = target.rig, target.obs
     leader, follower = target.leader, target.follower
     farm = rig.arm(follower)
@@ -419,7 +422,7 @@ def run_trial(target: Target, trial: Trial, log=print) -> TrialResult:
     reasons: list[str] = []
     settle, why = target.wait_engaged(SETTLE_TIMEOUT_S)
     if settle is None and target.harness is not None:
-        log(f"[attack] not engaged before {trial.name} ({why}); bringing the rig up again")
+        logger.warning("not engaged before %s (%s); bringing the rig up again", trial.name, why)
         target.restart()
         obs = target.obs
         notes.append(f"the rig was brought up again before this trial (not engaged for {SETTLE_TIMEOUT_S:g} s: {why})")
@@ -549,7 +552,7 @@ def run_trial(target: Target, trial: Trial, log=print) -> TrialResult:
     recovered = None
     faulted = [a for a in rig.arms if (s := obs.latest_state(a)) is not None and s.fault]
     if faulted:
-        log(f"[attack] {', '.join(faulted)} latched a fault; sending recover")
+        logger.warning("%s latched a fault; sending recover", ", ".join(faulted))
         target.operator.control(recover=faulted)
         recovered = target.wait_engaged(RECOVER_WAIT_S)[0] is not None
     st = obs.status
@@ -561,7 +564,7 @@ def run_trial(target: Target, trial: Trial, log=print) -> TrialResult:
     if off:
         target.operator.control(torque=off)
     if dead and target.harness is not None:
-        log(f"[attack] {', '.join(dead)} died; bringing the rig up again")
+        logger.warning("%s died; bringing the rig up again", ", ".join(dead))
         target.restart()
         notes.append("the rig was brought up again after this trial")
     elif dead:
@@ -643,27 +646,29 @@ def deliverable4(result_trials: list[dict]) -> dict | None:
             "leader_displacement_rad": r["leader_displacement_rad"], "passed": r["passed"]}
 
 
-def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | None = None, log=print) -> dict:
+def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | None = None, out=print) -> dict:
+    """Run the chosen trials; the progress is logged, the verdict table goes to ``out``."""
     stop = stop or threading.Event()
     chosen = select(trials_mod.battery(config.flood_s), config.trials, bool(config.connect))
     load0 = load_avg()
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-    target = Target(rig, config, stop, log)
+    target = Target(rig, config, stop)
     results: list[TrialResult] = []
     t_start = time.monotonic()
     try:
         target.start()
-        log(f"[attack] rig {rig.name!r} at {target.endpoint} ({'attached' if config.connect else 'started here'}); "
-            f"pair {target.pair}: {target.leader} -> {target.follower}; {len(chosen)} trials")
+        logger.info(f"rig {rig.name!r} at {target.endpoint} ({'attached' if config.connect else 'started here'}); "
+                    f"pair {target.pair}: {target.leader} -> {target.follower}; {len(chosen)} trials")
         for trial in chosen:
             if stop.is_set() or time.monotonic() - t_start > MAX_BATTERY_S:
                 break
-            log(f"[attack] {trial.name} ...")
-            r = run_trial(target, trial, log)
-            log(f"[attack] {trial.name}: {'pass' if r.passed else 'FAIL'}"
-                + (f" ({'; '.join(r.reasons)})" if r.reasons else "")
-                + f"; follower {r.follower_displacement_rad:.3f} rad, leader {r.leader_displacement_rad:.3f} rad, "
-                  f"speed {r.follower_max_speed_rad_s:.2f} rad/s; rejected {r.rejected}")
+            logger.info("%s ...", trial.name)
+            r = run_trial(target, trial)
+            logger.log(logging.INFO if r.passed else logging.WARNING,
+                       f"{trial.name}: {'pass' if r.passed else 'FAIL'}"
+                       + (f" ({'; '.join(r.reasons)})" if r.reasons else "")
+                       + f"; follower {r.follower_displacement_rad:.3f} rad, leader {r.leader_displacement_rad:.3f} rad, "
+                         f"speed {r.follower_max_speed_rad_s:.2f} rad/s; rejected {r.rejected}")
             results.append(r)
     finally:
         target.close()
@@ -685,7 +690,7 @@ def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | No
         "failed": [t["name"] for t in trials if not t["passed"]],
     }
     for line in format_table(result):
-        log(line)
+        out(line)
     return result
 
 

@@ -221,7 +221,6 @@ class Context:
     leader: str
     follower: str
     stop: threading.Event
-    log: Callable[[str], None] = print
     harness: object | None = None
     """The :class:`RigHarness` when the rig was started here (None when attached)."""
 

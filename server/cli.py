@@ -15,6 +15,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
+from agents import logs
 from agents.errors import IgbtError
 
 # command name -> module. Hardware-side commands live in agents/, the rest in server/.
@@ -39,6 +40,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dataset": ("server.recording.dataset_cli", "inspect a recorded LeRobot dataset (info)"),
     "replay": ("server.recording.replay_cli", "replay a recorded episode in the browser (and on the follower)"),
 }
+
+LOGGED_COMMANDS = frozenset({"agent", "coordinator", "router", "ui", "emulate", "record", "replay", "demo", "soak",
+                             "bench", "attack", "experiment"})
+"""The long-running commands: they take --log-level and --log-json (agents/logs.py), and a child
+``igbt`` process of theirs gets the same flags (server/launcher.py's igbt_argv)."""
+
+
+def process_name(args: argparse.Namespace) -> str:
+    """The name a command's process logs under: the arm's for an agent, ``emulate-<arm>`` for an
+    emulated bus, the command's otherwise."""
+    arm = getattr(args, "arm", None)
+    if args.command == "agent" and arm:
+        return arm
+    if args.command == "emulate" and arm:
+        return f"emulate-{arm}"
+    return args.command
+
+
+def add_log_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("logging")
+    g.add_argument("--log-level", choices=logs.LEVELS, default=logs.DEFAULT_LEVEL,
+                   help=f"the least important log records shown (default {logs.DEFAULT_LEVEL})")
+    g.add_argument("--log-json", action="store_true",
+                   help="log one JSON object a line on stderr (time, level, process, logger, message) for a log "
+                        "collector")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -78,6 +104,8 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
             p = sub.add_parser(name, help=help_line, description=module.__doc__,
                                formatter_class=argparse.RawDescriptionHelpFormatter)
             module.add_arguments(p)
+            if name in LOGGED_COMMANDS:
+                add_log_arguments(p)
             p.set_defaults(_run=module.run)
         else:
             # Listed in --help without importing the module.
@@ -104,7 +132,14 @@ def run_tool(prog: str, tool_main: Callable[[], int | None]) -> int:
 
 def guarded(prog: str, fn: Callable[..., int | None], *args) -> int:
     """Run a command; its errors become one line on stderr and an exit status (1; 130 on Ctrl+C).
-    The one place that decides how every command and tool reports a failure."""
+    The one place that decides how every command and tool reports a failure, and that sets up its
+    logging (agents/logs.py: the command's --log-level and --log-json, if it has them)."""
+    parsed = args[0] if args and isinstance(args[0], argparse.Namespace) else None
+    if parsed is not None and getattr(parsed, "command", None):
+        logs.setup(process_name(parsed), getattr(parsed, "log_level", logs.DEFAULT_LEVEL),
+                   getattr(parsed, "log_json", False))
+    else:   # a maintainer tool: its module's name
+        logs.setup(prog.split()[-1].rsplit(".", 1)[-1])
     try:
         return int(fn(*args) or 0)
     except IgbtError as exc:

@@ -12,6 +12,7 @@ the follower holds, the leader's gate closes. Settings change live through
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter
@@ -24,6 +25,8 @@ from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
+
+logger = logging.getLogger(__name__)
 
 
 class PairRuntime:
@@ -120,7 +123,7 @@ class Coordinator:
         what = f"{where}: {type(exc).__name__}: {exc}"
         if what not in self._errors_seen and len(self._errors_seen) < 100:
             self._errors_seen.add(what)
-            print(f"[coordinator] refused an unusable {what}", flush=True)
+            logger.warning("refused an unusable %s", what)
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
@@ -293,7 +296,7 @@ class Coordinator:
                             self._command(pr, "follower")
             except Exception as exc:  # noqa: BLE001 - the stale-gating loop must outlive any glitch
                 self.counts["Coordinator.status_error"] += 1
-                print(f"[coordinator] status loop: {type(exc).__name__}: {exc}", flush=True)
+                logger.error("status loop: %s: %s", type(exc).__name__, exc)
 
     def _fixed_rate_loop(self) -> None:
         from agents.rate import RateLimiter

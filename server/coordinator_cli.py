@@ -10,6 +10,7 @@ Example:  igbt coordinator --config configs/xm430_pair.toml --listen tcp/127.0.0
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
 
 import msgspec
@@ -21,6 +22,8 @@ from agents import zenoh_options
 from agents.config import load_rig
 from agents.zenoh_session import open_session
 from server.coordinator import Coordinator
+
+logger = logging.getLogger(__name__)
 
 
 class CoordinatorOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -50,6 +53,7 @@ def main(opts: CoordinatorOptions, stop: threading.Event | None = None) -> int:
     try:
         coordinator = Coordinator(rig, session).start()
         pairs = ", ".join(f"{p.name}: {p.leader} -> {p.follower}" for p in rig.pairs)
+        # The ready line (igbt demo, the experiment harness and the tests wait for it): on stdout.
         print(f"[coordinator] rig {rig.name!r} in {coordinator.mode.value.upper()} ({pairs})", flush=True)
         stop.wait()
         return 0
@@ -58,5 +62,4 @@ def main(opts: CoordinatorOptions, stop: threading.Event | None = None) -> int:
             coordinator.close()
         session.close()
         restore_handlers(previous)
-        print("[coordinator] stopped; the agents' deadmen now hold the followers and free the leaders",
-              flush=True)
+        logger.info("stopped; the agents' deadmen now hold the followers and free the leaders")

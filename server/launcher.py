@@ -31,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
+from agents import logs
 from agents.errors import IgbtError
 
 
@@ -116,8 +117,12 @@ class Child:
 
 
 def igbt_argv(*args: str) -> list[str]:
-    """The command line of an ``igbt`` subcommand with this interpreter."""
-    return [sys.executable, "-m", "server.cli", *args]
+    """The command line of an ``igbt`` subcommand with this interpreter; a long-running one gets this
+    process's --log-level and --log-json (agents/logs.py) at the end."""
+    from server.cli import LOGGED_COMMANDS
+
+    passed = logs.child_args() if args and args[0] in LOGGED_COMMANDS else []
+    return [sys.executable, "-m", "server.cli", *args, *passed]
 
 
 class Launcher:

@@ -10,6 +10,7 @@ Example:  igbt router --listen tcp/0.0.0.0:7447
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
 
 import msgspec
@@ -18,6 +19,8 @@ from agents import zenoh_options
 from agents.signals import install_stop_handlers, restore_handlers
 
 from agents.zenoh_session import ZenohConfig, open_session
+
+logger = logging.getLogger(__name__)
 
 
 class RouterOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -46,15 +49,16 @@ def main(opts: RouterOptions, stop: threading.Event | None = None) -> int:
                                                    multicast_scouting=opts.scout), opts.zenoh)
     session = open_session(cfg)
     try:
+        # The ready line (igbt demo, the experiment harness and the tests wait for it): on stdout.
         print(f"[router] Zenoh router listening on {', '.join(opts.listen)}", flush=True)
         exposed = any(e.split("/")[1].split(":")[0] not in ("127.0.0.1", "localhost", "[::1]") for e in opts.listen)
         if exposed and not opts.zenoh.config_file:
-            print("[router] warning: reachable from the network without TLS or access control; anyone who "
-                  "can reach it can read the states and command the arms. Use --zenoh-config "
-                  "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)", flush=True)
+            logger.warning("warning: reachable from the network without TLS or access control; anyone who "
+                           "can reach it can read the states and command the arms. Use --zenoh-config "
+                           "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)")
         elif exposed:
-            print(f"[router] reachable from the network with {opts.zenoh.config_file}: only what that config's "
-                  "TLS and access control allow gets in (docs/security.md)", flush=True)
+            logger.info("reachable from the network with %s: only what that config's TLS and access control "
+                        "allow gets in (docs/security.md)", opts.zenoh.config_file)
         stop.wait()
         return 0
     finally:

@@ -20,6 +20,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import random
@@ -39,6 +40,8 @@ from server.launcher import set_priority
 from server.bench import _cpu_s, with_rate
 from server.experiments.harness import RigHarness
 from server.soak_stats import ArmWindow, Sample, format_verdict, minute_table, percentile, verdict
+
+logger = logging.getLogger(__name__)
 
 
 _DIGITS = re.compile(r"\d+")
@@ -167,12 +170,12 @@ class Recoverer:
         self.sent = 0
         self._last: dict[str, float] = {}
 
-    def check(self, now: float, log) -> None:
+    def check(self, now: float) -> None:
         for arm, st in list(self.h.recorder.latest_state.items()):
             if st.fault and now - self._last.get(arm, -1e9) >= self.every_s:
                 self._last[arm] = now
                 self.sent += 1
-                log(f"[soak] {arm} latched a fault ({st.fault[:160]}); sending recover")
+                logger.warning("%s latched a fault (%s); sending recover", arm, st.fault[:160])
                 self.h.recorder.control(recover=[arm])
 
 
@@ -219,8 +222,9 @@ def _arm_window(states: list[wire.ArmState], leader: bool, new_errors: int = 0) 
                      bus_errors=states[-1].bus_errors if states else 0, new_bus_errors=new_errors)
 
 
-def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=print) -> dict:
-    """Run the soak; returns the JSON-able result (samples, per-minute table, verdict)."""
+def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=print) -> dict:
+    """Run the soak; returns the JSON-able result (samples, per-minute table, verdict). The progress
+    is logged; the report (table, verdict, what was rejected, held and latched) goes to ``out``."""
     rng = random.Random(config.seed)
     leaders = [p.leader for p in rig.pairs]
     samples: list[Sample] = []
@@ -238,9 +242,9 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
         t0 = t_last = time.monotonic()
         next_sample = t0 + config.sample_every_s
         mon.take()
-        log(f"[soak] rig {rig.name!r} up ({', '.join(f'{a} {rig.arm(a).rate_hz:g} Hz' for a in rig.arms)}); "
-            f"running {config.seconds / 60:.1f} min, a fault every ~{config.fault_every_s:g} s; "
-            f"autogroup priority set for {pinned} of {len(procs)} processes")
+        logger.info(f"rig {rig.name!r} up ({', '.join(f'{a} {rig.arm(a).rate_hz:g} Hz' for a in rig.arms)}); "
+                    f"running {config.seconds / 60:.1f} min, a fault every ~{config.fault_every_s:g} s; "
+                    f"autogroup priority set for {pinned} of {len(procs)} processes")
         try:
             while not stop.wait(0.05):
                 now = time.monotonic()
@@ -249,7 +253,7 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
                     n = rig.arm(leader).n_joints
                     h.recorder.push(leader, [config.push_n_m * math.sin(phase)] + [0.0] * (n - 1))
                 inj.maybe_inject(now)
-                rec.check(now, log)
+                rec.check(now)
                 if now < next_sample and now - t0 < config.seconds:
                     continue
                 next_sample += config.sample_every_s
@@ -277,7 +281,7 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
                            rejected_by_reason=dict(st.rejected) if st else {})
                 samples.append(s)
                 cpu0, t_last = cpu1, now
-                log(f"[soak] {s.t_s / 60:5.1f} min: " + "; ".join(
+                logger.info(f"{s.t_s / 60:5.1f} min: " + "; ".join(
                     f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.new_bus_errors} bus errors)"
                     for a, w in arms.items())
                     + f"; latency p50 {percentile(latency.get(minute, []), 50):.2f} ms; rejected {s.rejected}; "
@@ -292,14 +296,14 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, log=prin
     v = verdict(samples, latency, duration)
     table = minute_table(samples, latency, rates, leaders[0])
     for line in table + format_verdict(v):
-        log(line)
+        out(line)
     if samples and samples[-1].rejected_by_reason:
-        log("[soak] rejected by the coordinator: " + ", ".join(
+        out("[soak] rejected by the coordinator: " + ", ".join(
             f"{r} x{n}" for r, n in sorted(samples[-1].rejected_by_reason.items())))
     if hold_reasons:
-        log("[soak] held ticks by reason: " + "; ".join(f"{r} x{n}" for r, n in hold_reasons.most_common(8)))
+        out("[soak] held ticks by reason: " + "; ".join(f"{r} x{n}" for r, n in hold_reasons.most_common(8)))
     if faults_seen:
-        log("[soak] latched faults seen: " + " | ".join(sorted(faults_seen))[:600])
+        out("[soak] latched faults seen: " + " | ".join(sorted(faults_seen))[:600])
     return {"rig": rig.name, "rate_hz": {a: rig.arm(a).rate_hz for a in rig.arms}, "seconds": duration,
             "seed": config.seed, "fault_every_s": config.fault_every_s, "samples": msgspec.to_builtins(samples),
             "table": table, "verdict": msgspec.to_builtins(v), "faults_seen": sorted(faults_seen),

@@ -30,11 +30,11 @@ def result() -> dict:
     tests on this shared machine: other work can starve the rig for seconds). Both runs are printed."""
     rig = load_rig(shipped_config("xm430_pair"))
     config = attack.AttackConfig(rig="xm430_pair", trials=SMOKE, flood_s=1.0, command="pytest tests/test_attack.py")
-    out = attack.run_battery(rig, config, log=lambda line: print(line, flush=True))
+    out = attack.run_battery(rig, config)
     if not out["passed"]:
         print(f"[test_attack] failed on the first run ({', '.join(out['failed'])}; load average "
               f"{out['load_before'][0]:.1f}); running the battery once more", flush=True)
-        out = attack.run_battery(rig, config, log=lambda line: print(line, flush=True))
+        out = attack.run_battery(rig, config)
     return out
 
 

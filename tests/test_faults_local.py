@@ -172,7 +172,7 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
 
         agent.tick = buggy_tick
         stop = threading.Event()
-        loop = threading.Thread(target=agent.run, args=(stop,), kwargs={"log": lambda m: None}, daemon=True)
+        loop = threading.Thread(target=agent.run, args=(stop,), daemon=True)
         loop.start()
         try:   # the bug latches a fault: the process lives on, holding, until it is stopped
             assert wait_for(lambda: agent.fault.startswith("internal error: RuntimeError: a bug in the loop"), 10)
@@ -180,10 +180,10 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
         finally:
             stop.set()
             loop.join(10)
-            summary = agent.shutdown(log=lambda m: None)
+            summary = agent.shutdown()
         assert "holding its present position" in summary
         assert emu.read_register(1, "torque_enable") == 1
-        assert agent.shutdown(log=lambda m: None) == "already shut down"   # idempotent
+        assert agent.shutdown() == "already shut down"   # idempotent
     finally:
         session.close()
         emu.stop()

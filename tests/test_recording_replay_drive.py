@@ -4,6 +4,7 @@ what it must (a real arm, a running coordinator, other commanders, no agent)."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from pathlib import Path
@@ -96,7 +97,7 @@ def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_ri
             worlds.append((m.stamp_ns, m.q_rad[0]))  # the emulator's clock at its physics snapshot
 
     sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "sim", "world"), on_world)
-    drive = FollowerDrive(model, session, DriveOptions(), log=print)
+    drive = FollowerDrive(model, session, DriveOptions())
     try:
         notes = drive.preflight()
         assert any("emulated" in n for n in notes), notes
@@ -174,7 +175,7 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
     drives = []
 
     def drive(**kw):
-        d = FollowerDrive(model, session, DriveOptions(**kw), log=print)
+        d = FollowerDrive(model, session, DriveOptions(**kw))
         drives.append(d)
         return d
 
@@ -258,14 +259,14 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
 
 
 @pytest.mark.slow
-def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, capsys) -> None:
+def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, capsys, caplog) -> None:
     from rig_runner import free_tcp_port
 
-    lines: list[str] = []
+    caplog.set_level(logging.INFO, logger="server")
     cfg = replay_cli.ReplayConfig(dataset=str(follower_rig["dataset"]), episode=0, port=free_tcp_port(), drive=True,
                                   speed=4.0, zenoh=ZenohFlags(connect=(follower_rig["endpoint"],)), keep_open=False)
-    assert replay_cli.main(cfg, log=lines.append) == 0
-    text = "\n".join(lines)
+    assert replay_cli.main(cfg) == 0
+    text = capsys.readouterr().out + "\n".join(r.getMessage() for r in caplog.records)
     assert "drive the cosine" in text and "page at http://127.0.0.1:" in text, text
     assert "follower: emulated" in text and "drive episode done" in text, text
 

@@ -296,13 +296,12 @@ def test_the_hook_point_in_viser_is_still_there():
         server.stop()
 
 
-def test_the_rule_on_headers():
+def test_the_rule_on_headers(caplog):
     from websockets.datastructures import Headers
 
     from server.ui.origin import MAX_LOGGED_ORIGINS, OriginGuard
 
-    logs: list[str] = []
-    g = OriginGuard("127.0.0.1", ("lab.example",), log=logs.append)
+    g = OriginGuard("127.0.0.1", ("lab.example",))
     ok = [{"Host": "127.0.0.1:8080", "Origin": "http://127.0.0.1:8080"}, {"Host": "[::1]:8080"},
           {"Host": "localhost", "Origin": "http://localhost:80"}, {"Host": "LAB.example.:9000"},
           {"Host": "localhost:9000", "Origin": "http://localhost:9000"}]
@@ -327,7 +326,9 @@ def test_the_rule_on_headers():
         def __init__(self, headers):
             self.headers = Headers(headers)
 
+    caplog.clear()
     for i in range(MAX_LOGGED_ORIGINS + 50):
         for _ in range(3):
             assert g.process_request(Conn(), Req({"Host": "127.0.0.1", "Origin": f"http://e{i}.evil"}))[0] == 403
+    logs = [r.getMessage() for r in caplog.records if r.name == "server.ui.origin"]
     assert len(logs) == MAX_LOGGED_ORIGINS + 1 and sum(g.refused.values()) == 3 * (MAX_LOGGED_ORIGINS + 50)

@@ -16,6 +16,7 @@ error budget by agents/dynamixel/transport.py; past it a BusCommunicationError i
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -52,6 +53,16 @@ FIRST_CONTACT_MAX_EXTRA_MS = 500.0
 """First contact: the widest extra answer window (on top of the port's own)."""
 _DEFAULT_SETTLE_S = 0.002
 T = TypeVar("T")
+logger = logging.getLogger(__name__)
+
+
+def _say(log: Callable[[str], None] | None, level: int, message: str) -> None:
+    """A first-contact message: this module's log record, and the caller's ``log`` hook too, if given."""
+    logger.log(level, "%s", message)
+    if log is not None:
+        log(message)
+
+
 _CURRENT_MODES = frozenset({int(OperatingMode.CURRENT), int(OperatingMode.CURRENT_BASED_POSITION)})
 
 
@@ -136,7 +147,8 @@ class DynamixelBus:
         ``patience_s``; a silent one (not one byte back) for ``silent_s`` only; motors that answer
         with another model or firmware, or IDs that stay silent while the others answer, fail as
         soon as two clean tries in a row (nothing late or garbled) agree. A missing or unusable
-        port fails at once. ``stop`` ends the waiting early (the last error is raised).
+        port fails at once. ``stop`` ends the waiting early (the last error is raised). Each retry is
+        logged (a warning; the success after retries: info) and also given to ``log``, if given.
         """
         if self.connected:
             return
@@ -191,9 +203,9 @@ class DynamixelBus:
                 try:
                     self._connect_once(tx, quiet, list_bus=False)
                     self.patient_extra_ms = port.extra_timeout_ms - base_extra_ms
-                    if tries > 1 and log is not None:
-                        log(f"the bus on {cfg.port} answered at try {tries}, after "
-                            f"{time.monotonic() - t0:.1f} s")
+                    if tries > 1:
+                        _say(log, logging.INFO, f"the bus on {cfg.port} answered at try {tries}, after "
+                                                f"{time.monotonic() - t0:.1f} s")
                     return
                 except MotorMismatchError as exc:
                     # Missing IDs, another model or firmware: believed when two clean tries in a row
@@ -239,11 +251,13 @@ class DynamixelBus:
                             "(`uptime`)? Retry when it is quieter, or check the cable and the USB latency "
                             f"timer with `igbt doctor --port {cfg.port}`", cfg.port, exc.ids, exc.result_text) from None
                     what = exc.result_text or str(exc)
-                if log is not None and what:
-                    log(f"the bus on {cfg.port} is slow to answer (try {tries}: {what}"
-                        f"{f'; {late} late bytes' if late else ''}); trying again in {delay_s:.2f} s")
-                elif log is not None:
-                    log(f"nothing answers on {cfg.port} yet (try {tries}); trying again in {delay_s:.2f} s")
+                if what:
+                    _say(log, logging.WARNING, f"the bus on {cfg.port} is slow to answer (try {tries}: {what}"
+                                               f"{f'; {late} late bytes' if late else ''}); trying again in "
+                                               f"{delay_s:.2f} s")
+                else:
+                    _say(log, logging.WARNING, f"nothing answers on {cfg.port} yet (try {tries}); trying again "
+                                               f"in {delay_s:.2f} s")
                 if stop is not None:
                     stop.wait(delay_s)   # once set, the next failure raises
                 else:
@@ -295,9 +309,9 @@ class DynamixelBus:
                     if not exc.ids or time.monotonic() - t0 >= patience_s or (stop is not None and stop.is_set()):
                         raise
                     late = self._late(port)
-                    if log is not None:
-                        log(f"{what} on a slow bus (try {tries}: {exc.result_text}"
-                            f"{f'; {late} late bytes' if late else ''}); trying again in {delay_s:.2f} s")
+                    _say(log, logging.WARNING, f"{what} on a slow bus (try {tries}: {exc.result_text}"
+                                               f"{f'; {late} late bytes' if late else ''}); trying again in "
+                                               f"{delay_s:.2f} s")
                 if stop is not None:
                     stop.wait(delay_s)
                 else:

@@ -12,6 +12,7 @@ the figures.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import re
@@ -27,6 +28,8 @@ from agents.errors import ConfigError, IgbtError
 from server.control.laws import ControlMode
 from server.experiments.harness import EmulatorPlacement, RigHarness
 from server.experiments.metrics import PairMetrics, Stream, compute, finite_or_none, resample
+
+logger = logging.getLogger(__name__)
 
 MODES = ("spbt", "frbt", "igbt")
 PROPOSED_DAMPING_N_M_S_PER_RAD = 0.12
@@ -156,25 +159,25 @@ def _base(cfg: PairExperimentConfig) -> RigConfig:
 
 
 # -- the run --------------------------------------------------------------------------------------------
-def _started(rig: RigConfig, cfg: PairExperimentConfig, log) -> RigHarness:
+def _started(rig: RigConfig, cfg: PairExperimentConfig) -> RigHarness:
     for attempt in range(1, cfg.start_attempts + 1):
         try:
             return RigHarness(rig, mode=cfg.mode, emulators=cfg.emulators).start()
         except IgbtError as exc:
             if attempt == cfg.start_attempts:
                 raise
-            log(f"igbt experiment: start-up {attempt} failed, retrying: {str(exc)[:300]}")
+            logger.warning("start-up %d failed, retrying: %s", attempt, str(exc)[:300])
     raise AssertionError("unreachable")
 
 
-def run_pair(cfg: PairExperimentConfig, log=print) -> PairResult:
+def run_pair(cfg: PairExperimentConfig) -> PairResult:
     """Start the rig, push, record, stop; the result with metrics and series."""
     rig = derive_rig(_base(cfg), cfg)
     pair = rig.pairs[0]
     lead, foll = pair.leader, pair.follower
     n = rig.arm(lead).n_joints
     load = os.getloadavg()[0]
-    with _started(rig, cfg, log) as h:
+    with _started(rig, cfg) as h:
         rec = h.recorder
         want = ControlMode.parse(cfg.mode).leader_servo
         h.wait(lambda: (lead in rec.latest_state and foll in rec.latest_state

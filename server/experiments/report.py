@@ -12,6 +12,7 @@ achieved rate is part of the result. The prose is in
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import platform
 import time
@@ -24,6 +25,8 @@ from server.experiments import report_text as text
 from server.experiments.pair import (PROPOSED_DAMPING_N_M_S_PER_RAD, PairExperimentConfig, PairResult, run_pair,
                                      summary_line, write_json)
 from server.experiments.plot import plot_grid, plot_pair
+
+logger = logging.getLogger(__name__)
 
 SUSTAINED_HZ = 250.0
 """A rate this 2-core machine sustains for the whole rig without the agents' deadmen tripping."""
@@ -88,7 +91,7 @@ def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) 
             result = run_pair(pcfg)
         except IgbtError as exc:
             error = str(exc).splitlines()[0][:300]
-            print(f"{mode.upper()} at {rate:g} Hz ({damping} damping) failed: {error}", flush=True)
+            logger.warning("%s at %g Hz (%s damping) failed: %s", mode.upper(), rate, damping, error)
             continue
         print(summary_line(result) + (f" [load {result.load_1min:.1f}]" if result.load_1min is not None else ""),
               flush=True)

@@ -17,6 +17,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
 
 import msgspec
@@ -29,6 +30,8 @@ from server.recording.reader import open_dataset
 from server.recording.replay_drive import DriveOptions, FollowerDrive
 from server.recording.replay_model import describe, load_episode
 from server.recording.replay_ui import ReplayApp, ReplayOptions
+
+logger = logging.getLogger(__name__)
 
 
 class ReplayConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -73,44 +76,44 @@ def run(args: argparse.Namespace) -> int:
                              speed=args.speed, keep_open=not args.no_ui, zenoh=zenoh_options.from_args(args)))
 
 
-def main(cfg: ReplayConfig, stop: threading.Event | None = None, log=print) -> int:
+def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     dataset = open_dataset(cfg.dataset)
     model, cameras = load_episode(dataset, cfg.episode, cfg.config)
     d = describe(model)
-    log(f"[replay] {cfg.dataset} episode {d['episode']}: {d['task']!r}, {d['frames']} frames at {d['fps']} fps "
-        f"({d['duration_s']} s), mode {d['mode']}, success {d['success']}, rig {d['rig']}")
+    logger.info(f"{cfg.dataset} episode {d['episode']}: {d['task']!r}, {d['frames']} frames at {d['fps']} fps "
+                f"({d['duration_s']} s), mode {d['mode']}, success {d['success']}, rig {d['rig']}")
     if not cfg.ui and not cfg.drive:
-        log("[replay] nothing to do: --no-ui without --drive")
+        logger.info("nothing to do: --no-ui without --drive")
         return 0
     previous = install_stop_handlers(stop)
     session = drive = app = None
     try:
         if cfg.drive:
             session = open_session(zenoh_options.session_config(model.rig.zenoh, cfg.zenoh))
-            drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real), log=log)
+            drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real))
             for note in drive.preflight():
-                log(f"[replay] {note}")
+                logger.info("%s", note)
         if cfg.ui:
             for cam in cameras:
                 cam.start()
             app = ReplayApp(model, cameras, ReplayOptions(host=cfg.host, port=cfg.port, speed=cfg.speed),
                             clock=(lambda: drive.t_s) if drive is not None else None)
-            log(f"[replay] page at {app.url}")
+            print(f"[replay] page at {app.url}", flush=True)   # what the user opens: on stdout
         if drive is not None:
-            log(f"[replay] driving {', '.join(drive.followers)} at {cfg.speed:g}x; Ctrl+C stops (the agents then hold)")
+            logger.info("driving %s at %gx; Ctrl+C stops (the agents then hold)", ", ".join(drive.followers), cfg.speed)
             res = drive.run(stop)
             if app is not None:
                 app.release_clock()
             for note in res.notes:
-                log(f"[replay] {note}")
+                logger.info("%s", note)
             end = f"stopped early: {res.stopped_early}" if res.stopped_early else "episode done"
-            log(f"[replay] drive {end}: {res.frames} frames in {res.duration_s:.1f} s; the followers hold "
-                "where they are (deadman)")
+            logger.info("drive %s: %d frames in %.1f s; the followers hold where they are (deadman)", end, res.frames,
+                        res.duration_s)
             if res.stopped_early and res.stopped_early != "stopped" and (app is None or not cfg.keep_open):
                 return 1
         if app is not None and cfg.keep_open and not stop.is_set():
-            log("[replay] Ctrl+C quits")
+            logger.info("Ctrl+C quits")
             stop.wait()
         return 0
     finally:

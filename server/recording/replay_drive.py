@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import msgspec
@@ -133,15 +132,13 @@ class _Watch:
 class FollowerDrive:
     """Publishes an episode's actions to its rig's followers; see the module docstring."""
 
-    def __init__(self, model: EpisodeModel, session: zenoh.Session, options: DriveOptions | None = None,
-                 log: Callable[[str], None] = print) -> None:
+    def __init__(self, model: EpisodeModel, session: zenoh.Session, options: DriveOptions | None = None) -> None:
         self.model = model
         self.rig = model.rig
         self.options = options or DriveOptions()
         if not 0.05 <= self.options.speed <= 4.0:
             raise DriveRefused(f"--speed {self.options.speed} is outside 0.05..4: choose a speed in that range")
         self.session = session
-        self.log = log
         self.watch = _Watch(model, session)
         self.followers = self.watch.followers
         self.limit_a = {}

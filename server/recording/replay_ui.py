@@ -13,6 +13,7 @@ until the drive ends: the follower's path is not scrubbed.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -26,6 +27,8 @@ from server.recording.replay_model import CameraFrames, EpisodeModel
 from server.ui.app import themed_server
 from server.ui.scene import RigScene
 from server.ui.traces import data_series
+
+logger = logging.getLogger(__name__)
 
 SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 CURSOR_RGB = "#222222"
@@ -201,7 +204,7 @@ class ReplayApp:
             try:
                 self._render(traces=k % trace_every == 0)
             except Exception as exc:  # noqa: BLE001 - a glitch must not end the page
-                print(f"[replay] render: {type(exc).__name__}: {exc}", flush=True)
+                logger.error("render: %s: %s", type(exc).__name__, exc)
             k += 1
 
     def _time(self) -> float:

@@ -14,6 +14,7 @@ for its settings (a Zenoh query) so the widgets show what is in force.
 from __future__ import annotations
 
 import base64
+import logging
 import threading
 import time
 
@@ -34,6 +35,8 @@ from server.ui.scene import LEADER_RGB, RigScene
 from server.ui.status import StatusPanel
 from server.ui.telemetry import Telemetry
 from server.ui.traces import TracePanel
+
+logger = logging.getLogger(__name__)
 
 BRAND_RGB = tuple(int(c * 255) for c in LEADER_RGB)
 
@@ -154,7 +157,7 @@ class UiApp:
             try:
                 fn()
             except Exception as exc:  # noqa: BLE001 - a UI glitch must not end the page
-                print(f"[ui] {name} loop: {type(exc).__name__}: {exc}", flush=True)
+                logger.error("%s loop: %s: %s", name, type(exc).__name__, exc)
             self.rates[name] += 1
             next_t = max(next_t + period_s, time.monotonic() - period_s)
             self._stop.wait(max(next_t - time.monotonic(), 0.0))

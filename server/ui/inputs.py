@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 import viser
 
+logger = logging.getLogger(__name__)
 LOG_FIRST = 10
 LOG_EVERY = 1000
 MAX_TEXT_CHARS = 2000
@@ -57,8 +58,7 @@ def _finite(v) -> bool:
 class PageInputs:
     """Counts and logs the page's refused messages (one per UI)."""
 
-    def __init__(self, log: Callable[[str], None] | None = None) -> None:
-        self.log = log or (lambda line: print(line, flush=True))
+    def __init__(self) -> None:
         self.refused: Counter[str] = Counter()
         """Refused page messages per kind (the widget, or ``viser`` / ``websocket``)."""
         self._lock = threading.Lock()
@@ -70,7 +70,7 @@ class PageInputs:
         if n <= LOG_FIRST or n % LOG_EVERY == 0:
             more = f" ({n} from {kind} so far; only every {LOG_EVERY}th is logged)" if n == LOG_FIRST else (
                 f" ({n} from {kind} so far)" if n > LOG_FIRST else "")
-            self.log(f"[ui] refused a page message ({kind}): {reason}{more}")
+            logger.warning("refused a page message (%s): %s%s", kind, reason, more)
 
     def callback(self, kind: str, fn: Callable, check: Callable[[], str | None] | None = None) -> Callable:
         """``fn`` as a viser callback: ``check()`` first (a reason refuses the message), and no exception escapes."""

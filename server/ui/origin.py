@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import http
 import ipaddress
+import logging
 import socket
 import threading
 from collections import Counter
@@ -46,6 +47,8 @@ from urllib.parse import urlsplit
 import websockets.asyncio.server
 
 from agents.errors import IgbtError
+
+logger = logging.getLogger(__name__)
 
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 WILDCARD_ADDRESSES = ("", "0.0.0.0", "::")
@@ -98,14 +101,13 @@ def machine_names() -> set[str]:
 class OriginGuard:
     """The check for one server bound to ``bind_host``; ``extra_hosts`` from ``--allow-host``."""
 
-    def __init__(self, bind_host: str, extra_hosts: Iterable[str] = (), log: Callable[[str], None] | None = None):
+    def __init__(self, bind_host: str, extra_hosts: Iterable[str] = ()):
         self.bind_host = bind_host.strip("[]").lower()
         self.any_ip = self.bind_host in WILDCARD_ADDRESSES
         names = set(LOOPBACK_NAMES) | machine_names() | {h.strip("[]").lower().rstrip(".") for h in extra_hosts}
         if not self.any_ip:
             names.add(self.bind_host)
         self.names = frozenset(n for n in names if n)
-        self.log = log or (lambda line: print(line, flush=True))
         self.refused: Counter[str] = Counter()
         """Refused requests per origin (or per Host when there was no Origin)."""
         self.accepted = 0
@@ -168,13 +170,14 @@ class OriginGuard:
         if first and origins > MAX_LOGGED_ORIGINS:
             # Many origins (an attacker's subdomains): one more line, then only the count.
             if origins == MAX_LOGGED_ORIGINS + 1:
-                self.log(f"[ui] refused requests from more than {MAX_LOGGED_ORIGINS} origins; further new "
-                         "origins are only counted")
+                logger.warning("refused requests from more than %d origins; further new origins are only counted",
+                               MAX_LOGGED_ORIGINS)
             first = False
         if first:
             kind = "websocket" if request.headers.get_all("Upgrade") else "HTTP request"
             article = "a" if kind == "websocket" else "an"
-            self.log(f"[ui] refused {article} {kind} (403): {reason}; further refusals for {who} are only counted")
+            logger.warning("refused %s %s (403): %s; further refusals for %s are only counted", article, kind, reason,
+                           who)
         return connection.respond(http.HTTPStatus.FORBIDDEN, f"igbt ui: refused: {reason}\n")
 
 

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import errno
+import logging
 import os
 import signal
 import socket
-import sys
 import threading
 
 import msgspec
@@ -30,6 +30,8 @@ from agents.config import load_rig
 from agents.errors import ConfigError
 from agents.zenoh_session import open_session
 from server.ui.placement import Placement
+
+logger = logging.getLogger(__name__)
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -90,7 +92,7 @@ def host_warning(host: str) -> str | None:
     """The warning printed when the page is served beyond this machine (None on loopback)."""
     if host in LOOPBACK:
         return None
-    return (f"[ui] WARNING: serving on {host}: the page has no authentication; anyone who can reach this "
+    return (f"WARNING: serving on {host}: the page has no authentication; anyone who can reach this "
             "address can switch modes, release the stop and turn torque off. Bind 127.0.0.1 (the default) "
             "and use an SSH tunnel for remote viewing.")
 
@@ -163,8 +165,7 @@ class _StopSignals:
 
     @staticmethod
     def _force(signum: int, grace_s: float) -> None:
-        print(f"[ui] still not stopped {grace_s:g} s after the stop signal; exiting now", file=sys.stderr,
-              flush=True)
+        logger.error("still not stopped %g s after the stop signal; exiting now", grace_s)
         os._exit(128 + signum)
 
 
@@ -188,7 +189,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
         rig = load_rig(config.config)
         warning = host_warning(config.host)
         if warning:
-            print(warning, file=sys.stderr, flush=True)
+            logger.warning("%s", warning)
         session = open_session(zenoh_options.session_config(rig.zenoh, config.zenoh))
         try:
             app = UiApp(rig, session, UiOptions(host=config.host, port=config.port,
@@ -200,6 +201,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
             raise ConfigError(f"port {config.port} on {config.host} was taken while the UI started (viser moved "
                               f"to {app.server.get_port()}): stop the other process or pick another port with --port")
         signals.serving = True
+        # The ready line (igbt demo and the tests wait for it): on stdout.
         print(f"[ui] serving {app.url} (rig {rig.name!r})", flush=True)
         stop.wait()
         return 0
@@ -211,4 +213,4 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
             session.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        print("[ui] stopped", flush=True)
+        logger.info("stopped")
