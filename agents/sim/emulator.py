@@ -15,14 +15,22 @@ does not match the baud the client set on the port ignore the traffic.
 
 Clock. The physics (agents/sim/physics.py: one EdgeController per bus at
 ``edge_rate_hz``, the motor model, the world) runs on the emulator's own clock.
-With ``clock="realtime"`` the clock follows the wall clock: before every packet
-(at most a few steps; after a stall the backlog runs once the answer is out, so a
-starved emulator answers on time with physics a few ms old instead of timing out),
-and every couple of milliseconds while the bus is idle, the physics catches up in
-whole edge steps; if it falls more than ``max_catchup_s`` behind (a stalled
-process), the excess is skipped and counted in ``stats["skipped_steps"]``. With
-``clock="manual"`` time only moves in :meth:`Emulator.advance`, for deterministic
-tests; packets are still answered at once.
+With ``clock="realtime"`` the clock follows the wall clock, in whole edge steps,
+but never ahead of an answer: a packet is answered with the physics as it is
+(at most a step or two old on a machine that keeps up), and the steps that came
+due run afterwards, one at a time, with a look at the pty (``select`` with no
+wait) before each, so an instruction that arrives meanwhile waits for at most
+the step under way. A starved emulator (a CPU hog beside it) thus answers with
+physics a few ms old instead of running a backlog first and timing the client
+out; what is left of its answer time is the OS's (scheduling, the pty's kernel
+work queue: docs/performance.md, "Emulator answer time under load").
+``stats["deferred_steps"]`` counts the steps that were due when an answer went
+out, :meth:`Emulator.answer_time_s` gives the answer time inside the emulator.
+If the physics falls more than ``max_catchup_s`` behind (a stalled process, or
+a machine too slow for ``edge_rate_hz``), the excess is skipped and counted in
+``stats["skipped_steps"]``.
+With ``clock="manual"`` time only moves in :meth:`Emulator.advance`, for
+deterministic tests; packets are still answered at once.
 
 Wire timing (``wire_timing=True``): the pty moves bytes instantly, so the emulator
 keeps a model of the half-duplex bus: every instruction occupies it for 10 bits
@@ -60,10 +68,14 @@ from agents.sim.servo import Servo
 __all__ = ["Emulator", "ServoSpec"]
 
 _IDLE_TICK_S = 0.002
-_PRE_REPLY_STEPS = 8
-"""Physics steps an answer may wait for (4 ms of a 2 kHz edge); a larger backlog runs after it."""
+_PRE_REPLY_STEPS = 0
+"""Physics steps an answer may wait for: none; the steps due run after the answer is out
+(one step of the URDF arms costs 0.2-0.4 ms of CPU, more on a loaded machine)."""
 _COALESCE_S = 0.0003
 _SPIN_S = 0.0002
+_HIST_BIN_S = 0.0001
+_HIST_BINS = 200
+"""Answer-time histogram: 0.1 ms bins up to 20 ms, and one bin for later answers."""
 
 
 def _sleep_until(t: float) -> None:
@@ -144,6 +156,9 @@ class Emulator:
         self.max_catchup_steps = max(1, int(max_catchup_s * edge_rate_hz))
         self.stats = {"packets": 0, "replies": 0, "ignored_wrong_baud": 0, "skipped_steps": 0,
                       "deferred_steps": 0, "oversized_answers": 0}
+        self.answer_time_counts = [0] * (_HIST_BINS + 1)
+        """Answered packets by the time from reading the instruction off the pty to writing the
+        last answer (``_HIST_BIN_S`` bins; the last one: later). See :meth:`answer_time_s`."""
         self._lock = threading.RLock()
         self._port: PtyPort | None = None
         self._thread: threading.Thread | None = None
@@ -308,23 +323,47 @@ class Emulator:
                 self.logic.reboot(k)
 
     # ---- serving --------------------------------------------------------------------
-    def _catch_up(self, limit: int | None = None) -> None:
-        """Run the physics up to the wall clock (at most ``limit`` steps now; the rest later)."""
-        if self.clock != "realtime" or self._thread is None:
-            return
+    def _steps_due(self) -> int:
+        """Whole edge steps the physics is behind the wall clock (the excess over
+        ``max_catchup_steps`` is skipped and counted here)."""
         ph = self.physics
-        behind = (time.monotonic() - self._wall0) - ph.t_s
-        n = int(behind / ph.dt_s)
+        n = int(((time.monotonic() - self._wall0) - ph.t_s) / ph.dt_s)
         if n > self.max_catchup_steps:
             skip = n - self.max_catchup_steps
             self.stats["skipped_steps"] += skip
             self._wall0 += skip * ph.dt_s
             n = self.max_catchup_steps
-        if limit is not None and n > limit:
-            self.stats["deferred_steps"] += n - limit
-            n = limit
+        return n
+
+    def _catch_up(self, limit: int | None = None, yield_to: list[int] | None = None) -> bool:
+        """Run the physics up to the wall clock: at most ``limit`` steps, and with ``yield_to``
+        (file descriptors) only while none of them is readable, checked before every step.
+        The steps not run stay due for a later call. True if it stopped for input. Takes the
+        lock per step, so the side channel's threads get in between steps."""
+        if self.clock != "realtime" or self._thread is None:
+            return False
+        ph = self.physics
+        with self._lock:
+            n = self._steps_due()
+            if limit is not None and n > limit:
+                self.stats["deferred_steps"] += n - limit
+                n = limit
         for _ in range(n):
-            ph.step()
+            if yield_to and select.select(yield_to, [], [], 0)[0]:
+                return True
+            with self._lock:
+                if (time.monotonic() - self._wall0) - ph.t_s < ph.dt_s:
+                    return False     # another thread caught up meanwhile (read_register)
+                ph.step()
+        return False
+
+    def _next_step_in_s(self, cap_s: float) -> float:
+        """Seconds until the next physics step is due (0 if one is due now), at most ``cap_s``."""
+        if self.clock != "realtime":
+            return cap_s
+        ph = self.physics
+        due = self._wall0 + ph.t_s + ph.dt_s
+        return min(cap_s, max(0.0, due - time.monotonic()))
 
     def _serve(self) -> None:
         try:
@@ -339,35 +378,37 @@ class Emulator:
         port = self._port
         assert port is not None
         master, wake = port.master_fd, self._wake_r
+        watch = [master, wake]
         idle_s = min(_IDLE_TICK_S, self.physics.dt_s) if self.clock == "realtime" else _IDLE_TICK_S
         while not self._stop.is_set():
-            # wake at least once per edge period so the physics keeps up between packets
-            # and a packet rarely finds more than one step due (off the answer's critical path)
-            ready, _, _ = select.select([master, wake], [], [], idle_s)
+            # Wake when the next physics step is due (at least once per edge period), so the
+            # physics keeps up between packets; a packet finds at most a step or so due.
+            ready, _, _ = select.select(watch, [], [], self._next_step_in_s(idle_s))
             self._handling = master in ready   # before the read: advance() waits for what follows
             data = port.read() if master in ready else b""
             now = time.monotonic()
-            if data:
-                packets = self._parser.feed(data)
-            else:
-                packets = []
-            if not packets:
-                self._handling = False
-                with self._lock:
-                    self._catch_up()
-                continue
-            baud = port.client_baud_bps()
-            for pkt in packets:
-                self._serve_packet(port, pkt, baud, now)
+            packets = self._parser.feed(data) if data else []
+            if packets:
+                baud = port.client_baud_bps()
+                for pkt in packets:
+                    replies = self.stats["replies"]
+                    self._serve_packet(port, pkt, baud, now)
+                    if self.stats["replies"] != replies:
+                        b = int((time.monotonic() - now) / _HIST_BIN_S)
+                        self.answer_time_counts[min(b, _HIST_BINS)] += 1
             self._handling = False
+            # Physics after the answers, step by step, yielding to the next instruction
+            # (or a stop) as soon as one is waiting: it is answered first.
+            self._catch_up(yield_to=watch)
 
     def _serve_packet(self, port: PtyPort, pkt, baud: int | None, t_rx: float) -> None:
         if self.wire_timing and baud:
             # the instruction occupies the half-duplex bus after whatever was on it before
             self._bus_free_at = max(t_rx, self._bus_free_at) + len(pkt.raw) * 10.0 / baud
         with self._lock:
-            # A few steps before answering; after a stall (this process starved of CPU) the rest
-            # runs after the answer is out, so a backlog of physics never makes the answer late.
+            # No physics before the answer (the steps due run after it, in the serving loop):
+            # a backlog of physics, e.g. after this process was starved of CPU, never makes
+            # an answer late.
             self._catch_up(limit=_PRE_REPLY_STEPS)
             self.stats["packets"] += 1
             if self.faults.unplugged:
@@ -402,8 +443,6 @@ class Emulator:
                 self._bus_free_at = self._paced_write(port, frames, self._bus_free_at, bus_bps)
             else:
                 port.write(b"".join(f for _, f in frames))
-        with self._lock:
-            self._catch_up()
 
     @staticmethod
     def _paced_write(port: PtyPort, frames: list[tuple[float, bytes]], t: float, bps: int) -> float:
@@ -453,6 +492,26 @@ class Emulator:
                 frame = frame[:-1] + bytes((frame[-1] ^ 0xFF,))
             frames.append((fast_delay, frame))
         return frames
+
+    def answer_time_s(self, q: float) -> float | None:
+        """Quantile ``q`` (0..1) of the answer time in the emulator (instruction read off the pty to
+        last answer written; with wire timing it includes the paced bus time), to ``_HIST_BIN_S``
+        (upper bin edges; ``inf`` past 20 ms); None before any answer."""
+        total = sum(self.answer_time_counts)
+        if not total:
+            return None
+        seen = 0
+        for b, n in enumerate(self.answer_time_counts):
+            seen += n
+            if seen >= q * total:
+                return math.inf if b == _HIST_BINS else (b + 1) * _HIST_BIN_S
+        return math.inf
+
+    def answers_later_than(self, seconds: float) -> float:
+        """Fraction of answers whose time in the emulator exceeded ``seconds`` (to the bin)."""
+        total = sum(self.answer_time_counts)
+        first = min(round(seconds / _HIST_BIN_S), _HIST_BINS)
+        return sum(self.answer_time_counts[first:]) / total if total else 0.0
 
     # ---- in-process serving (tests, fuzzing) ------------------------------------------
     def serve_bytes(self, data: bytes, baud_bps: int | None = None) -> bytes:
