@@ -12,6 +12,13 @@ virtual operator (igbt/<rig>/<arm>/sim/operator) and publishes its ground truth
 (igbt/<rig>/<arm>/sim/world). A --rig name without a config falls back to the
 built-in catalogue of bare buses (xm430_pair, arm6).
 
+The servos answer at the rig config's bus baud (koch: 1000000, xm430_pair:
+4000000 bps), or at 57600 bps on a built-in bus. --baud overrides it, rig configs
+included; the start-up line says the baud the servos use and, when it differs
+from the config's, that the agent must then use the same (igbt agent takes the
+baud from the config's arms.ARM.bus.baud_rate_bps). On exit the command prints
+what it served.
+
 Example:  igbt emulate --rig xm430_pair --arm follower --link /tmp/follower
 """
 
@@ -26,20 +33,37 @@ from pathlib import Path
 import msgspec
 
 from agents import cli_types
-from agents.signals import install_stop_handlers, restore_handlers
-
+from agents.dynamixel.table import BAUD_RATES
 from agents.errors import ConfigError
+from agents.signals import install_stop_handlers, restore_handlers
 from agents.sim.emulator import Emulator
 from agents.sim.rigs import RIGS, get_rig
+
+DEFAULT_BAUD = 57600
+"""Baud of a built-in bus (no rig config): the servos' factory setting."""
+DEFAULT_EDGE_HZ = 2000.0
 
 
 class EmulateConfig(msgspec.Struct, frozen=True, kw_only=True):
     rig: str
     arm: str
     link: str
-    baud_rate_bps: int = 57600
+    baud_rate_bps: int = DEFAULT_BAUD
     wire_timing: bool = False
-    edge_rate_hz: float = 2000.0
+    edge_rate_hz: float = DEFAULT_EDGE_HZ
+
+
+def served_summary(emu: Emulator) -> str:
+    """The exit line: what the emulated bus served."""
+    st = emu.stats
+    p50, p99 = emu.answer_time_s(0.5), emu.answer_time_s(0.99)
+    timing = "" if p50 is None else (
+        f" (read to written: median {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms, "
+        f"{emu.answers_later_than(0.002) * 100:.2f} % over 2 ms)")
+    return (f"igbt emulate: served {st['packets']} packets, {st['replies']} answers{timing}; "
+            f"physics {emu.time_s:.1f} s, {st['skipped_steps']} steps skipped, {st['deferred_steps']} "
+            f"due steps deferred behind answers; {st['ignored_wrong_baud']} packets at a wrong baud; "
+            f"{emu.parser_dropped_bytes} stray bytes")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,9 +72,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--config", type=cli_types.existing_file, help="a rig config file")
     parser.add_argument("--arm", required=True, help="arm of the rig, e.g. leader or follower")
     parser.add_argument("--link", required=True, help="path of the symlink to create for the pty")
-    parser.add_argument("--baud", type=cli_types.positive_int, default=57600, help="the servos' baud rate in bps (default 57600)")
+    parser.add_argument("--baud", type=cli_types.positive_int, default=None,
+                        help=f"the servos' baud rate in bps (default: the rig config's bus baud, e.g. 1000000 "
+                             f"for koch; {DEFAULT_BAUD} on a built-in bus); overrides a config's, and the "
+                             "agent must then use the same")
     parser.add_argument("--wire-timing", action="store_true", help="pace answers like a real bus")
-    parser.add_argument("--edge-hz", type=cli_types.positive_float, default=2000.0, help="physics / edge controller rate (default 2000)")
+    parser.add_argument("--edge-hz", type=cli_types.positive_float, default=None,
+                        help=f"physics / edge controller rate (default: the rig config's sim.edge_rate_hz, "
+                             f"e.g. 500 for koch; {DEFAULT_EDGE_HZ:g} on a built-in bus)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
                         help="rig configs: join Zenoh here for the virtual operator and ground truth")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
@@ -68,11 +97,16 @@ def _config_path(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.baud is not None and args.baud not in BAUD_RATES.values():
+        raise ConfigError(f"--baud {args.baud} is not a Dynamixel baud rate; use one of "
+                          f"{', '.join(str(b) for b in sorted(BAUD_RATES.values()))}")
     path = _config_path(args)
     if path is not None:
         return serve_config(path, args)
-    return main(EmulateConfig(rig=args.rig, arm=args.arm, link=args.link, baud_rate_bps=args.baud,
-                              wire_timing=args.wire_timing, edge_rate_hz=args.edge_hz))
+    return main(EmulateConfig(rig=args.rig, arm=args.arm, link=args.link,
+                              baud_rate_bps=args.baud if args.baud is not None else DEFAULT_BAUD,
+                              wire_timing=args.wire_timing,
+                              edge_rate_hz=args.edge_hz if args.edge_hz is not None else DEFAULT_EDGE_HZ))
 
 
 def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | None = None) -> int:
@@ -83,15 +117,17 @@ def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | No
 
     rig = load_rig(path)
     arm = rig.arm(args.arm)
-    sim = arm.sim
-    overrides = {}
+    config_baud = arm.bus.baud_rate_bps
+    baud = args.baud if args.baud is not None else config_baud
+    sim_overrides = {}
     if args.wire_timing:
-        overrides["wire_timing"] = True
-    if args.edge_hz != 2000.0:
-        overrides["edge_rate_hz"] = args.edge_hz
-    if overrides:
-        rig = msgspec.structs.replace(rig, arms={**rig.arms, args.arm: msgspec.structs.replace(
-            arm, sim=msgspec.structs.replace(sim, **overrides))})
+        sim_overrides["wire_timing"] = True
+    if args.edge_hz is not None:
+        sim_overrides["edge_rate_hz"] = args.edge_hz
+    if sim_overrides or baud != config_baud:
+        arm = msgspec.structs.replace(arm, sim=msgspec.structs.replace(arm.sim, **sim_overrides),
+                                      bus=msgspec.structs.replace(arm.bus, baud_rate_bps=baud))
+        rig = msgspec.structs.replace(rig, arms={**rig.arms, args.arm: arm})
     zenoh_cfg = None
     if args.connect or args.listen or args.zenoh_config:
         zenoh_cfg = merged(rig.zenoh, connect=args.connect, listen=args.listen, config_file=args.zenoh_config)
@@ -100,12 +136,18 @@ def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | No
 
     def ready(link: str, pty: str) -> None:
         ids = ", ".join(str(j.dxl_id) for j in arm.bus.joints)
+        differs = (f" (--baud; the config says {config_baud}: the agent must use {baud} too, "
+                   f"arms.{args.arm}.bus.baud_rate_bps)" if baud != config_baud else "")
         print(link, flush=True)   # the one line on stdout: the path to open
-        print(f"igbt emulate: {link} -> {pty} ({rig.name}/{args.arm}: IDs {ids}, world {arm.sim.world}"
-              f"{', Zenoh side channel' if zenoh_cfg else ''}); Ctrl-C to stop", file=sys.stderr, flush=True)
+        print(f"igbt emulate: {link} -> {pty} ({rig.name}/{args.arm}: IDs {ids} at {baud} bps{differs}; "
+              f"world {arm.sim.world} at {arm.sim.edge_rate_hz:g} Hz{', Zenoh side channel' if zenoh_cfg else ''}); "
+              "Ctrl-C to stop", file=sys.stderr, flush=True)
+
+    def done(emu: Emulator) -> None:
+        print(served_summary(emu), file=sys.stderr, flush=True)
 
     try:
-        return serve(ServeArmConfig(rig=rig, arm=args.arm, link=args.link, zenoh=zenoh_cfg), stop, ready)
+        return serve(ServeArmConfig(rig=rig, arm=args.arm, link=args.link, zenoh=zenoh_cfg), stop, ready, done)
     finally:
         restore_handlers(previous)
 
@@ -128,13 +170,11 @@ def main(config: EmulateConfig, stop: threading.Event | None = None) -> int:
             ids = ", ".join(str(s.dxl_id) for s in arm.servos)
             print(link, flush=True)   # the one line on stdout: the path to open
             print(f"igbt emulate: {link} -> {emu.port_path} ({config.rig}/{config.arm}: IDs {ids} at "
-                  f"{config.baud_rate_bps} bps); Ctrl-C to stop", file=sys.stderr, flush=True)
+                  f"{config.baud_rate_bps} bps; built-in bus, no rig config; physics at "
+                  f"{config.edge_rate_hz:g} Hz); Ctrl-C to stop", file=sys.stderr, flush=True)
             while not stop.wait(0.2):
                 pass
-            print(f"igbt emulate: served {emu.stats['packets']} packets, {emu.stats['replies']} answers; "
-                  f"physics {emu.time_s:.1f} s, {emu.stats['skipped_steps']} steps skipped; "
-                  f"{emu.stats['ignored_wrong_baud']} packets at a wrong baud; "
-                  f"{emu.parser_dropped_bytes} stray bytes", file=sys.stderr, flush=True)
+        print(served_summary(emu), file=sys.stderr, flush=True)
     finally:
         if os.path.islink(link):
             os.unlink(link)

@@ -134,8 +134,9 @@ class ArmSideChannel:
         self._pub.undeclare()
 
 
-def serve(config: ServeArmConfig, stop: threading.Event, ready=None) -> int:
-    """Serve until ``stop`` is set; ``ready(link, pty)`` is called once the pty is up."""
+def serve(config: ServeArmConfig, stop: threading.Event, ready=None, done=None) -> int:
+    """Serve until ``stop`` is set; ``ready(link, pty)`` is called once the pty is up,
+    ``done(emu)`` once the emulated bus has stopped (its ``stats`` are final)."""
     rig, arm = config.rig, config.arm
     link = os.path.abspath(config.link)
     if os.path.lexists(link) and not os.path.islink(link):
@@ -175,3 +176,5 @@ def serve(config: ServeArmConfig, stop: threading.Event, ready=None) -> int:
         emu.stop()
         if os.path.islink(link):
             os.unlink(link)
+        if done is not None:
+            done(emu)
