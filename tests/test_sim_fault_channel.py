@@ -55,3 +55,39 @@ def test_bad_fault_requests_are_rejected_and_counted(channel):
     assert wait_for(lambda: counts["SimFaultRequest.malformed"] + counts["SimFaultRequest.invalid"] >= 1, 5)
     assert ch.faults_applied == 0
     assert all(emu.read_register(j.dxl_id, "hardware_error_status") == 0 for j in rig.arm("follower").bus.joints)
+
+
+def test_faults_apply_is_the_one_dispatch_by_name() -> None:
+    """Every SimFaultName does something through Faults.apply; a bad name or a missing ID is one error."""
+    import typing
+
+    from agents import messages as wire
+    from agents.dynamixel.table import HardwareError
+    from agents.errors import IgbtError
+    from agents.sim.emulator import Emulator, ServoSpec
+
+    with Emulator([ServoSpec(dxl_id=1, model="XM430-W350")], clock="manual") as emu:
+        f = emu.faults
+        f.apply("drop", 1, count=2)
+        f.apply("corrupt", None, count=1)
+        assert f.take_drop(1) and f.take_drop(1) and not f.take_drop(1) and f.take_corrupt(7)
+        f.apply("unplug")
+        assert f.unplugged
+        f.apply("replug")
+        assert not f.unplugged
+        f.apply("freeze", 1)
+        assert 1 in f.frozen
+        f.apply("unfreeze", 1)
+        assert not f.frozen
+        f.apply("overheat", 1)
+        assert emu.read_register(1, "hardware_error_status") & HardwareError.OVERHEATING
+        f.apply("power_cycle")
+        assert emu.read_register(1, "hardware_error_status") == 0
+        for name in typing.get_args(wire.SimFaultName):
+            if name in ("freeze", "unfreeze", "overload", "overheat", "electrical_shock"):
+                with pytest.raises(IgbtError, match="needs the ID"):
+                    f.apply(name, None)
+        with pytest.raises(IgbtError, match="unknown fault 'melt'"):
+            f.apply("melt", 1)
+        with pytest.raises(IgbtError):
+            f.apply("freeze", 9)   # no such servo

@@ -1,21 +1,40 @@
-"""Fault injection for the emulated bus (``Emulator.faults``).
+"""Fault injection for the emulated bus (``Emulator.faults``), and the one place that maps a
+fault's name (``agents.messages.SimFaultName``: a test, ``igbt soak``, the fault channel) to what
+it does: :meth:`Faults.apply`.
 
 Counted faults (drop, corrupt) apply to outgoing status packets, one count per
 servo answer (a Fast Sync Read slot counts as that servo's answer). Unplug makes
-the whole bus ignore the wire; freeze makes one ID ignore it; overload latches the
-Overload bit of Hardware Error Status (torque off until reboot).
+the whole bus ignore the wire; freeze makes one ID ignore it; overload, overheat and
+electrical shock latch that bit of Hardware Error Status (torque off until reboot).
+
+The faults act on the bus through the three operations of :class:`Bus` (the emulator
+implements them), so this module needs nothing of the emulator.
 """
 
 from __future__ import annotations
 
 import threading
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from agents.dynamixel.table import HardwareError
 from agents.errors import IgbtError
 
-if TYPE_CHECKING:  # pragma: no cover
-    from agents.sim.emulator import Emulator
+LATCHED = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
+           "electrical_shock": HardwareError.ELECTRICAL_SHOCK}
+"""Faults that latch a Hardware Error Status bit."""
+
+
+class Bus(Protocol):
+    """What the faults need of an emulated bus."""
+
+    def servo(self, dxl_id: int) -> object:
+        """The servo with that ID (raises IgbtError naming the IDs there are)."""
+
+    def power_cycle(self) -> None:
+        """Every servo restarts."""
+
+    def latch_hardware_error(self, dxl_id: int, bit: HardwareError) -> None:
+        """Latch a Hardware Error Status bit (torque off)."""
 
 
 class _Counter:
@@ -44,8 +63,8 @@ class _Counter:
 class Faults:
     """Switches and counters the emulator consults for every packet."""
 
-    def __init__(self, emulator: Emulator) -> None:
-        self._emu = emulator
+    def __init__(self, bus: Bus) -> None:
+        self._emu = bus
         self._lock = threading.Lock()
         self._drop = _Counter()
         self._corrupt = _Counter()
@@ -87,6 +106,42 @@ class Faults:
         if dxl_id not in self.frozen:
             raise IgbtError(f"ID {dxl_id} is not frozen; frozen IDs: {sorted(self.frozen)}")
         self.frozen.discard(dxl_id)
+
+    def apply(self, fault: str, dxl_id: int | None = None, count: int = 1, duration_s: float = 0.0) -> None:
+        """Inject ``fault`` by its name: ``drop`` / ``corrupt`` the next ``count`` answers (of
+        ``dxl_id``, or any), ``unplug``, ``replug``, ``power_cycle``, ``freeze`` (for
+        ``duration_s``, or until ``unfreeze``), ``unfreeze``, or latch ``overload`` /
+        ``overheat`` / ``electrical_shock`` on ``dxl_id``. A bad name or ID raises IgbtError."""
+        if fault == "drop":
+            self.drop_next(count, dxl_id)
+        elif fault == "corrupt":
+            self.corrupt_next(count, dxl_id)
+        elif fault == "unplug":
+            self.unplug()
+        elif fault in ("replug", "power_cycle"):
+            self.replug(power_cycle=fault == "power_cycle")
+        elif fault in ("freeze", "unfreeze", *LATCHED):
+            if dxl_id is None:
+                raise IgbtError(f"fault {fault!r} needs the ID of a servo")
+            if fault == "freeze":
+                self.freeze(dxl_id)
+                if duration_s > 0:   # timed here, so the sender's latency does not stretch it
+                    timer = threading.Timer(duration_s, self._thaw, (dxl_id,))
+                    timer.daemon = True
+                    timer.start()
+            elif fault == "unfreeze":
+                self.unfreeze(dxl_id)
+            else:
+                self._emu.latch_hardware_error(dxl_id, LATCHED[fault])
+        else:
+            raise IgbtError(f"unknown fault {fault!r}; faults: drop, corrupt, unplug, replug, power_cycle, "
+                            f"freeze, unfreeze, {', '.join(LATCHED)}")
+
+    def _thaw(self, dxl_id: int) -> None:
+        try:
+            self.unfreeze(dxl_id)
+        except IgbtError:   # already unfrozen by an explicit unfreeze
+            pass
 
     # ---- used by the emulator ----------------------------------------------------
     def take_drop(self, dxl_id: int) -> bool:

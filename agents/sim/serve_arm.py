@@ -22,7 +22,6 @@ import zenoh
 
 from agents import messages as wire
 from agents.config import RigConfig
-from agents.dynamixel.table import HardwareError
 from agents.errors import ConfigError, IgbtError
 from agents.sim.emulator import Emulator
 from agents.sim.from_config import build_emulator
@@ -80,37 +79,12 @@ class ArmSideChannel:
         msg = self._fault_decoder.try_decode(sample.payload.to_bytes())
         if msg is None or msg.arm != self.arm:
             return
-        f, target = self.emu.faults, (None if msg.dxl_id < 0 else msg.dxl_id)
-        try:
-            if msg.fault == "drop":
-                f.drop_next(msg.count, target)
-            elif msg.fault == "corrupt":
-                f.corrupt_next(msg.count, target)
-            elif msg.fault == "unplug":
-                f.unplug()
-            elif msg.fault in ("replug", "power_cycle"):
-                f.replug(power_cycle=msg.fault == "power_cycle")
-            elif msg.fault == "freeze":
-                f.freeze(msg.dxl_id)
-                if msg.duration_ms > 0:   # timed here, so the sender's latency does not stretch it
-                    t = threading.Timer(msg.duration_ms / 1e3, self._thaw, (msg.dxl_id,))
-                    t.daemon = True
-                    t.start()
-            elif msg.fault == "unfreeze":
-                f.unfreeze(msg.dxl_id)
-            else:
-                bit = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
-                       "electrical_shock": HardwareError.ELECTRICAL_SHOCK}[msg.fault]
-                self.emu.latch_hardware_error(msg.dxl_id, bit)
+        try:   # agents/sim/faults.py maps the name to what it does
+            self.emu.faults.apply(msg.fault, None if msg.dxl_id < 0 else msg.dxl_id, msg.count,
+                                  msg.duration_ms / 1e3)
             self.faults_applied += 1
         except IgbtError:  # an unknown ID from a client must not kill the bus
             self._decoder.counts["SimFaultRequest.bad_target"] += 1
-
-    def _thaw(self, dxl_id: int) -> None:
-        try:
-            self.emu.faults.unfreeze(dxl_id)
-        except IgbtError:   # already unfrozen by an explicit unfreeze
-            pass
 
     def publish(self) -> None:
         with self.emu.locked() as world:  # a consistent snapshot of the physics
