@@ -210,4 +210,8 @@ def shipped_router_acl() -> str:
 
 
 if __name__ == "__main__":  # python -m server.zenoh_acl > configs/zenoh/router-acl.json5
-    print(shipped_router_acl(), end="")
+    import sys
+
+    from server.cli import run_tool
+
+    sys.exit(run_tool("python -m server.zenoh_acl", lambda: print(shipped_router_acl(), end="")))

@@ -28,11 +28,10 @@ import argparse
 import os
 import sys
 import threading
-from pathlib import Path
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, resources, zenoh_options
 from agents.dynamixel.table import BAUD_RATES
 from agents.errors import ConfigError
 from agents.signals import install_stop_handlers, restore_handlers
@@ -80,20 +79,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--edge-hz", type=cli_types.positive_float, default=None,
                         help=f"physics / edge controller rate (default: the rig config's sim.edge_rate_hz, "
                              f"e.g. 500 for koch; {DEFAULT_EDGE_HZ:g} on a built-in bus)")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                        help="rig configs: join Zenoh here for the virtual operator and ground truth")
-    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        type=cli_types.zenoh_listen_endpoint,
-                        help="rig configs: listen for Zenoh peers here")
-    parser.add_argument("--zenoh-config", metavar="FILE", type=cli_types.existing_file,
-                        help="a Zenoh JSON5 config file (e.g. configs/zenoh/client-mtls.json5)")
+    zenoh_options.add_arguments(
+        parser, connect_help="rig configs: join Zenoh here for the virtual operator and ground truth",
+        listen_help="rig configs: listen for Zenoh peers here",
+        config_help="a Zenoh JSON5 config file (e.g. configs/zenoh/client-mtls.json5)")
 
 
 def _config_path(args: argparse.Namespace) -> str | None:
     if args.config:
         return args.config
-    shipped = Path(__file__).resolve().parents[2] / "configs" / f"{args.rig}.toml"
-    return str(shipped) if shipped.is_file() else None
+    if args.rig in resources.shipped_rigs():   # a shipped rig config (agents/resources.py), else a built-in bus
+        return str(resources.shipped_config(args.rig))
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,7 +110,6 @@ def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | No
     """Serve an arm of a rig config (see agents/sim/serve_arm.py) until SIGINT/SIGTERM."""
     from agents.config import load_rig
     from agents.sim.serve_arm import ServeArmConfig, serve
-    from agents.zenoh_session import merged
 
     rig = load_rig(path)
     arm = rig.arm(args.arm)
@@ -128,9 +124,8 @@ def serve_config(path: str, args: argparse.Namespace, stop: threading.Event | No
         arm = msgspec.structs.replace(arm, sim=msgspec.structs.replace(arm.sim, **sim_overrides),
                                       bus=msgspec.structs.replace(arm.bus, baud_rate_bps=baud))
         rig = msgspec.structs.replace(rig, arms={**rig.arms, args.arm: arm})
-    zenoh_cfg = None
-    if args.connect or args.listen or args.zenoh_config:
-        zenoh_cfg = merged(rig.zenoh, connect=args.connect, listen=args.listen, config_file=args.zenoh_config)
+    flags = zenoh_options.from_args(args)
+    zenoh_cfg = zenoh_options.session_config(rig.zenoh, flags) if zenoh_options.given(flags) else None
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
 
@@ -180,14 +175,3 @@ def main(config: EmulateConfig, stop: threading.Event | None = None) -> int:
             os.unlink(link)
         restore_handlers(previous)
     return 0
-
-
-if __name__ == "__main__":  # pragma: no cover - `igbt emulate` is the entry point
-    _parser = argparse.ArgumentParser(prog="igbt emulate", description=__doc__,
-                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(_parser)
-    try:
-        sys.exit(run(_parser.parse_args()))
-    except ConfigError as exc:
-        print(f"igbt emulate: error: {exc}", file=sys.stderr)
-        sys.exit(1)
