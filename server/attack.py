@@ -657,14 +657,15 @@ def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | No
     t_start = time.monotonic()
     try:
         target.start()
-        logger.info(f"rig {rig.name!r} at {target.endpoint} ({'attached' if config.connect else 'started here'}); "
-                    f"pair {target.pair}: {target.leader} -> {target.follower}; {len(chosen)} trials")
+        logger.info("rig %r at %s (%s); pair %s: %s -> %s; %d trials", rig.name, target.endpoint,
+                    "attached" if config.connect else "started here", target.pair, target.leader, target.follower,
+                    len(chosen))
         for trial in chosen:
             if stop.is_set() or time.monotonic() - t_start > MAX_BATTERY_S:
                 break
             logger.info("%s ...", trial.name)
             r = run_trial(target, trial)
-            logger.log(logging.INFO if r.passed else logging.WARNING,
+            logger.log(logging.INFO if r.passed else logging.WARNING, "%s",
                        f"{trial.name}: {'pass' if r.passed else 'FAIL'}"
                        + (f" ({'; '.join(r.reasons)})" if r.reasons else "")
                        + f"; follower {r.follower_displacement_rad:.3f} rad, leader {r.leader_displacement_rad:.3f} rad, "

@@ -242,9 +242,9 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=prin
         t0 = t_last = time.monotonic()
         next_sample = t0 + config.sample_every_s
         mon.take()
-        logger.info(f"rig {rig.name!r} up ({', '.join(f'{a} {rig.arm(a).rate_hz:g} Hz' for a in rig.arms)}); "
-                    f"running {config.seconds / 60:.1f} min, a fault every ~{config.fault_every_s:g} s; "
-                    f"autogroup priority set for {pinned} of {len(procs)} processes")
+        arm_rates = ", ".join(f"{a} {rig.arm(a).rate_hz:g} Hz" for a in rig.arms)
+        logger.info("rig %r up (%s); running %.1f min, a fault every ~%g s; autogroup priority set for %d of %d "
+                    "processes", rig.name, arm_rates, config.seconds / 60, config.fault_every_s, pinned, len(procs))
         try:
             while not stop.wait(0.05):
                 now = time.monotonic()
@@ -281,7 +281,7 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=prin
                            rejected_by_reason=dict(st.rejected) if st else {})
                 samples.append(s)
                 cpu0, t_last = cpu1, now
-                logger.info(f"{s.t_s / 60:5.1f} min: " + "; ".join(
+                logger.info("%s", f"{s.t_s / 60:5.1f} min: " + "; ".join(
                     f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.new_bus_errors} bus errors)"
                     for a, w in arms.items())
                     + f"; latency p50 {percentile(latency.get(minute, []), 50):.2f} ms; rejected {s.rejected}; "

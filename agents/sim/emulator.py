@@ -43,13 +43,12 @@ when its last byte would have arrived.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import select
-import sys
 import threading
 import time
-import traceback
 from collections.abc import Iterator
 from typing import Literal
 
@@ -64,6 +63,8 @@ from agents.sim.physics import BusPhysics, World
 from agents.sim.protocol import PacketParser, build_fast_status, build_status
 from agents.sim.pty_port import PtyPort
 from agents.sim.servo import Servo
+
+logger = logging.getLogger(__name__)
 
 __all__ = ["Emulator", "ServoSpec"]
 
@@ -370,9 +371,8 @@ class Emulator:
             self._serve_loop()
         except Exception as exc:  # pragma: no cover - a bug; make it visible instead of a silent bus
             self.last_error = exc
-            traceback.print_exc()
-            print(f"dxl-emulator on {self._port.path if self._port else '?'} stopped: {exc!r}; "
-                  "the bus is silent from now on", file=sys.stderr, flush=True)
+            logger.exception("dxl-emulator on %s stopped: %r; the bus is silent from now on",
+                             self._port.path if self._port else "?", exc)
 
     def _serve_loop(self) -> None:
         port = self._port

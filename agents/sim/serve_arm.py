@@ -11,8 +11,8 @@ starts pushing at its ``start_s``.
 
 from __future__ import annotations
 
+import logging
 import os
-import sys
 import threading
 import time
 
@@ -26,6 +26,8 @@ from agents.errors import ConfigError, IgbtError
 from agents.sim.emulator import Emulator
 from agents.sim.from_config import build_emulator
 from agents.zenoh_session import ZenohConfig, open_session
+
+logger = logging.getLogger(__name__)
 
 
 class ServeArmConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -133,7 +135,7 @@ def serve(config: ServeArmConfig, stop: threading.Event, ready=None, done=None) 
         period = 1.0 / config.world_rate_hz
         while not stop.wait(period):
             if emu.last_error is not None:
-                print(f"igbt emulate: the emulated bus of {arm!r} stopped: {emu.last_error}", file=sys.stderr)
+                logger.error("the emulated bus of %r stopped: %s", arm, emu.last_error)
                 return 1
             if pending_operator and time.monotonic() - t0 >= op.start_s:
                 for j, tau in zip(rig.arm(arm).bus.joints, op.torque_n_m):

@@ -81,8 +81,8 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
     dataset = open_dataset(cfg.dataset)
     model, cameras = load_episode(dataset, cfg.episode, cfg.config)
     d = describe(model)
-    logger.info(f"{cfg.dataset} episode {d['episode']}: {d['task']!r}, {d['frames']} frames at {d['fps']} fps "
-                f"({d['duration_s']} s), mode {d['mode']}, success {d['success']}, rig {d['rig']}")
+    logger.info("%s episode %s: %r, %s frames at %s fps (%s s), mode %s, success %s, rig %s", cfg.dataset, d["episode"],
+                d["task"], d["frames"], d["fps"], d["duration_s"], d["mode"], d["success"], d["rig"])
     if not cfg.ui and not cfg.drive:
         logger.info("nothing to do: --no-ui without --drive")
         return 0
