@@ -166,9 +166,14 @@ def start_hogs(n: int, use_stress_ng: bool) -> list[subprocess.Popen]:
         if shutil.which("stress-ng") is None:
             raise SystemExit("--stress-ng: stress-ng is not installed (apt-get install stress-ng), "
                              "or leave the flag off for busy-loop Python hogs")
-        return [subprocess.Popen(["stress-ng", "--cpu", str(n), "--quiet"],
+        return [subprocess.Popen(["stress-ng", "--cpu", str(n), "--quiet"], preexec_fn=_ordinary,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    return [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+    return [subprocess.Popen([sys.executable, "-c", "while 1: pass"], preexec_fn=_ordinary) for _ in range(n)]
+
+
+def _ordinary() -> None:
+    """A hog runs at nice 0, ordinary work, whatever the client's own priority (--client-nice)."""
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
 
 
 def stop_all(procs: list[subprocess.Popen]) -> None:
@@ -276,6 +281,8 @@ def run_once(args: argparse.Namespace, hogs: int, floor: bool) -> None:
             cmd += ["--baud", str(args.baud)]
         if args.edge_hz:
             cmd += ["--edge-hz", str(args.edge_hz)]
+        if args.nice is not None:
+            cmd += ["--nice", str(args.nice)]
         served = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         procs: list[subprocess.Popen] = []
         try:
@@ -325,13 +332,26 @@ def main() -> None:
     ap.add_argument("--client", choices=("sdk", "agent"), default="sdk")
     ap.add_argument("--period-ms", type=float, default=2.0, help="client cycle (default 2 ms: 500 Hz); 0: back to back")
     ap.add_argument("--no-floor", action="store_true", help="skip the bare pty responder runs")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="the served bus's nice value (default: igbt emulate's, agents/sim/priority.py); 0: as "
+                         "the client and the hogs")
+    ap.add_argument("--client-nice", type=int, default=None,
+                    help="the client's nice value (default: as started); e.g. -10 to take the client's own "
+                         "scheduling delay out of the figures and see the emulator's")
     ap.add_argument("--serve", metavar="LINK", help=argparse.SUPPRESS)
     ap.add_argument("--trace", help=argparse.SUPPRESS)
     ap.add_argument("--floor", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve:
+        from agents.sim.priority import DEFAULT_NICE, claim_cpu
+
+        claim_cpu(DEFAULT_NICE if args.nice is None else args.nice)   # as igbt emulate does
         (serve_floor if args.floor else serve_emulator)(args)
         return
+    if args.client_nice is not None:
+        os.setpriority(os.PRIO_PROCESS, 0, args.client_nice)
+    print(f"nice: client {os.getpriority(os.PRIO_PROCESS, 0)}, served bus "
+          f"{'default (agents/sim/priority.py)' if args.nice is None else args.nice}, hogs 0", flush=True)
     print(f"{args.rig}/{args.arm}{f' at {args.baud} bps' if args.baud else ''}"
           f"{f', physics at {args.edge_hz:g} Hz' if args.edge_hz else ''}; client {args.client} at "
           f"{1e3 / args.period_ms if args.period_ms else 0:.0f} Hz (ping + sync read of 6 + sync write of 6); "

@@ -36,6 +36,7 @@ from agents.dynamixel.table import BAUD_RATES
 from agents.errors import ConfigError
 from agents.signals import install_stop_handlers, restore_handlers
 from agents.sim.emulator import Emulator
+from agents.sim.priority import DEFAULT_NICE, claim_cpu
 from agents.sim.rigs import RIGS, get_rig
 
 DEFAULT_BAUD = 57600
@@ -76,6 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"for koch; {DEFAULT_BAUD} on a built-in bus); overrides a config's, and the "
                              "agent must then use the same")
     parser.add_argument("--wire-timing", action="store_true", help="pace answers like a real bus")
+    parser.add_argument("--nice", type=cli_types.int_range(-20, 19), default=DEFAULT_NICE,
+                        help=f"the emulator's nice value (default {DEFAULT_NICE}: a servo answers whatever the "
+                             "host does, so the emulator runs before ordinary work; needs root or CAP_SYS_NICE, "
+                             "else it keeps its own and says so)")
     parser.add_argument("--edge-hz", type=cli_types.positive_float, default=None,
                         help=f"physics / edge controller rate (default: the rig config's sim.edge_rate_hz, "
                              f"e.g. 500 for koch; {DEFAULT_EDGE_HZ:g} on a built-in bus)")
@@ -94,6 +99,7 @@ def _config_path(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    claim_cpu(args.nice)
     if args.baud is not None and args.baud not in BAUD_RATES.values():
         raise ConfigError(f"--baud {args.baud} is not a Dynamixel baud rate; use one of "
                           f"{', '.join(str(b) for b in sorted(BAUD_RATES.values()))}")
