@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv test-deps bench clean lerobot-venv
+.PHONY: demo test test-fast venv test-deps bench clean lerobot-venv
 
 venv: $(STAMP)
 
@@ -39,6 +39,11 @@ $(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
 
 test: venv test-deps $(LEROBOT_STAMP)
 	$(PY) -m pytest
+
+# The unit tests only (neither `system` nor `slow`, tests/conftest.py): under a minute, no browser,
+# no network namespaces, no LeRobot venv.
+test-fast: venv
+	$(PY) -m pytest -q -m "not system and not slow"
 
 bench: venv
 	$(PY) benchmarks/run_all.py

@@ -106,8 +106,8 @@ def setup(process_name: str, level: str = DEFAULT_LEVEL, json_lines: bool = Fals
     number = level_number(level)
     _state.update(process=process_name, level=level, json=bool(json_lines))
     root = logging.getLogger()
-    if _handler is not None:
-        root.removeHandler(_handler)
+    for handler in [h for h in root.handlers if isinstance(h, StderrHandler)]:   # an earlier set-up's
+        root.removeHandler(handler)
     _handler = StderrHandler()
     _handler.addFilter(ProcessName())
     _handler.setFormatter(JsonFormatter() if json_lines else TextFormatter())

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(os.environ.get("PYTHONPATH", "").split(os.pathsep)[0] or Path(__file__).resolve().parent.parent)
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 from rig_runner import RigRun, free_tcp_port  # noqa: E402
 

@@ -1,13 +1,13 @@
 """Does the browser UI slow the control loop? Loop rate and latency without and with it.
 
 Runs `igbt demo --no-ui` on the emulated xm430_pair (at nice -10 as root, with a
-larger bus error budget per tick: tests/ui_rig.py), then ``--rounds`` rounds of three
+larger bus error budget per tick: tests/support/ui_rig.py), then ``--rounds`` rounds of three
 phases of ``--seconds`` each, reading every ArmState and CoordinatorStatus over Zenoh:
 
 1. no UI process;
 2. `igbt ui` running (subscribed, no browser);
 3. `igbt ui` with a connected headless chromium (Playwright; the 3D view, the
-   traces and the status all live; chromium at nice +10, tests/chromium.py).
+   traces and the status all live; chromium at nice +10, tests/support/chromium.py).
 
 Prints, per phase, the median and p99 of each agent's achieved loop rate
 (ArmState.tick_rate_hz; its p1 too, the low tail is the bad one), the leader's
@@ -32,7 +32,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 from agents import messages as wire  # noqa: E402
 from agents.config import load_rig  # noqa: E402

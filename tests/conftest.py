@@ -1,18 +1,31 @@
-"""Shared fixtures (a fresh loopback endpoint for Zenoh) and the rerun policy.
+"""Shared fixtures (a fresh loopback endpoint for Zenoh), the test helpers' folder and the
+rerun policy.
+
+The helpers the tests share (rig runners, emulated buses, network namespaces, the browser,
+synthetic datasets) live in tests/support/, which this file puts on ``sys.path``: a test
+imports them by module name (``from rig_runner import RigRun``), and so do the scripts in
+there that run in other interpreters (LeRobot's venv, a network namespace).
 
 Whole-system tests (real router, coordinator and agent processes, emulated buses,
-a browser, network namespaces) depend on the scheduler of a 2-core machine: when
-other work loads it heavily, an agent can miss its deadman and a pair gates off,
-which is the safe and intended behaviour but fails a test that expects teleop.
-Those modules get one rerun on failure; a second failure fails the suite. The
-reruns are reported in pytest's summary ("R"), and the end of the run prints why each
+a browser, network namespaces) carry the ``system`` marker (``pytestmark``). They depend
+on the scheduler of a 2-core machine: when other work loads it heavily, an agent can miss
+its deadman and a pair gates off, which is the safe and intended behaviour but fails a test
+that expects teleop. Those tests get one rerun on failure; a second failure fails the suite.
+The reruns are reported in pytest's summary ("R"), and the end of the run prints why each
 test was rerun (the first failure's traceback, which the rerun plugin does not show).
+``make test-fast`` runs what is neither ``system`` nor ``slow``: the unit tests.
 """
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
-from rig_runner import free_tcp_port
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
+
+from rig_runner import free_tcp_port  # noqa: E402 - tests/support/ is on sys.path only from here on
 
 
 @pytest.fixture
@@ -21,19 +34,11 @@ def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
 
-#: Test modules that run the whole system in real processes (see the module docstring).
-WHOLE_SYSTEM_MODULES = ("test_runtime_pair", "test_rigs_end_to_end", "test_ui_browser", "test_ui_operator",
-                        "test_netns_teleop", "test_experiment_pair", "test_faults_bus", "test_faults_process",
-                        "test_faults_wire", "test_faults_local", "test_recording_record",
-                        "test_recording_replay", "test_recording_replay_drive", "test_recording_replay_e2e",
-                        "test_demo", "test_faults_hostile", "test_launcher_hardening", "test_packaging")
-
-
 def pytest_collection_modifyitems(config, items):
     if not config.pluginmanager.hasplugin("rerunfailures"):
         return
     for item in items:
-        if item.module.__name__.rsplit(".", 1)[-1] in WHOLE_SYSTEM_MODULES:
+        if item.get_closest_marker("system") is not None:
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
 
 

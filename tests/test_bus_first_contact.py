@@ -20,6 +20,8 @@ from agents.dynamixel.modes import OperatingMode
 from agents.errors import IgbtError
 from agents.sim.emulator import Emulator, ServoSpec
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 XM = "XM430-W350"
 
 

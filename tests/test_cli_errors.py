@@ -19,6 +19,8 @@ import pytest
 
 from agents import cli_types
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 ROOT = Path(__file__).resolve().parent.parent
 RIG = "configs/xm430_pair.toml"
 

@@ -16,7 +16,7 @@ from agents.dynamixel.table import get_model
 from agents.errors import ConfigError
 from server.demo import DemoConfig, main, watched_joint
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 STATUS = re.compile(r"follower q=(?P<qf>[-+]\d+\.\d+).*leader q=(?P<ql>[-+]\d+\.\d+).*gate=(?P<gate>\d+\.\d+) A")
 """A status line: the arms in name order (follower, leader), then the pair's gate."""

@@ -212,6 +212,7 @@ def test_vanished_device_raises_typed_error():
     assert not bus.connected
 
 
+@pytest.mark.slow
 def test_missing_and_wrong_motors_are_listed_with_the_port(emu):
     joints = (JointConfig(name="j1", dxl_id=1, model="XL330-M288"),
               JointConfig(name="j2", dxl_id=2, model=XM),
@@ -223,6 +224,7 @@ def test_missing_and_wrong_motors_are_listed_with_the_port(emu):
     assert err.value.missing == [7] and err.value.wrong == [1]
 
 
+@pytest.mark.slow
 def test_firmware_below_the_configured_minimum_is_refused(emu):
     joints = (JointConfig(name="j1", dxl_id=1, model=XM, min_firmware=250),)
     with pytest.raises(MotorMismatchError, match="firmware"):

@@ -12,6 +12,8 @@ from agents.errors import ConfigError
 from agents.sim.emulator import Emulator, ServoSpec
 from server.cli import main as igbt
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 
 @pytest.fixture
 def emu():

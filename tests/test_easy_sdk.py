@@ -7,7 +7,7 @@ Easy SDK's control tables for them, torque on without a goal (the servos must st
 are), goal positions tracked (one motor at a time and through the group executor's Sync and
 Bulk Write / Read), present values, Current-based Position mode on the Koch gripper, torque off.
 
-The only change to the SDK: its PortHandler waits longer for each answer (tests/emulated_bus.py,
+The only change to the SDK: its PortHandler waits longer for each answer (tests/support/emulated_bus.py,
 PatientPort), so a busy 2-core machine does not drop answers.
 """
 
@@ -27,6 +27,8 @@ from dynamixel_easy_sdk import (
     OperatingMode,
 )
 from emulated_bus import KOCH, XM430, PatientPort, emulated_bus, rig_config
+
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
 
 RAD_PER_TICK = 2 * math.pi / 4096
 HOLD_TICKS = 5       # "no movement" after torque-on without a goal

@@ -25,6 +25,8 @@ from server.experiments.cli import pair_main as main
 from server.experiments.pair import PairExperimentConfig, derive_rig
 from server.experiments.plot import plot_grid
 
+pytestmark = pytest.mark.system
+
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 OBSTACLE = 0.6
 TORQUE = 0.3

@@ -1,7 +1,7 @@
 """Fault suite, bus faults (issue 8, scenarios 1, 2 and 6) on the emulated XM430 pair: real router,
 coordinator and agent processes, `igbt emulate` buses, faults injected through the emulators' Zenoh
 side channel (igbt/<rig>/<arm>/sim/fault). Each test asserts the safe outcome, measures the time to
-reach it and records it for docs/reliability.md (tests/reliability.py)."""
+reach it and records it for docs/reliability.md (tests/support/reliability.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from fault_rig import inject, pair, engaged, recover, run  # noqa: F401 (run: th
 from agents.dynamixel.table import HardwareError
 from server.launcher import wait_for
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 def test_1_sporadic_bus_errors_are_retried_then_past_the_budget_the_pair_gates_off(run):

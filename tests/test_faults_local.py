@@ -28,7 +28,7 @@ from server.coordinator import Coordinator
 from server.launcher import Child, igbt_argv, set_priority, wait_for
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 def _config(tmp: Path, **bus) -> Path:

@@ -16,7 +16,7 @@ from rig_runner import RigRun
 from agents import messages as wire
 from server.launcher import wait_for
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 def rejected(run: RigRun) -> int:

@@ -176,6 +176,7 @@ def test_random_bytes_never_raise_and_stay_bounded(chunks: list[bytes]) -> None:
     check_consistent(emu, before)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(streams())
 def test_mutated_packets_keep_the_servos_consistent(chunks: list[bytes]) -> None:
@@ -186,6 +187,7 @@ def test_mutated_packets_keep_the_servos_consistent(chunks: list[bytes]) -> None
     assert all(crc_ok for _, crc_ok in status_packets(out))   # whatever it answers is well framed
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(valid_packets(), min_size=1, max_size=10))
 def test_every_instruction_with_random_parameters(packets: list[bytes]) -> None:

@@ -27,6 +27,8 @@ from agents.errors import IgbtError
 from server.demo import start_rig
 from server.launcher import Child, Launcher, _start_time, port_taken, wait_for
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}
 

@@ -10,7 +10,7 @@ must stay where it is), observations, send_action reaching its goals on every jo
 gripper in Current-based Position mode included), disconnect with torque off.
 
 LeRobot lives in .venv-lerobot (`make test` builds it with scripts/install_lerobot_venv.sh);
-tests/lerobot_driver_check.py runs there, both emulators being real `igbt emulate` processes,
+tests/support/lerobot_driver_check.py runs there, both emulators being real `igbt emulate` processes,
 and prints what LeRobot saw as one JSON line, which the tests below check step by step.
 """
 
@@ -25,9 +25,9 @@ from emulated_bus import KOCH, ROOT, XM430, emulated_bus, rig_config
 
 LEROBOT_PY = ROOT / ".venv-lerobot" / "bin" / "python"
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     not LEROBOT_PY.exists(),
-    reason=f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or `make lerobot-venv`, about 2 minutes)")
+    reason=f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or `make lerobot-venv`, about 2 minutes)")]
 
 KOCH_MOTORS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 #: LeRobot's model numbers (lerobot.motors.dynamixel.tables), which the emulator must answer.
@@ -50,14 +50,14 @@ def lerobot(tmp_path_factory: pytest.TempPathFactory) -> dict:
     with emulated_bus(KOCH, "follower", tmp / "koch") as koch, \
             emulated_bus(XM430, "follower", tmp / "xm430") as xm430:
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(tmp / "hf-home")}
-        proc = subprocess.run([str(LEROBOT_PY), str(ROOT / "tests" / "lerobot_driver_check.py"),
+        proc = subprocess.run([str(LEROBOT_PY), str(ROOT / "tests" / "support" / "lerobot_driver_check.py"),
                                "--koch", koch, "--xm430", xm430, "--calibration-dir", str(tmp / "calibration"),
                                "--koch-q0", json.dumps(q0)],
                               capture_output=True, text=True, env=env, timeout=240, cwd=ROOT, check=False)
     if proc.returncode != 0 or not proc.stdout.strip():
         hint = ("\n.venv-lerobot lacks LeRobot's motor packages: rebuild it (`make lerobot-venv`)"
                 if "ModuleNotFoundError" in proc.stderr else "")
-        pytest.fail(f"tests/lerobot_driver_check.py exited {proc.returncode}{hint}:\n{proc.stderr[-4000:]}")
+        pytest.fail(f"tests/support/lerobot_driver_check.py exited {proc.returncode}{hint}:\n{proc.stderr[-4000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 

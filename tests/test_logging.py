@@ -134,6 +134,7 @@ def test_child_args_pass_the_set_up_on(fresh_logs):
         assert (args.log_level, args.log_json) == ("warning", True)
 
 
+@pytest.mark.slow   # imports every command module
 def test_every_long_running_command_takes_the_flags():
     for name in sorted(cli.LOGGED_COMMANDS):
         help_text = subprocess.run([sys.executable, "-m", "server.cli", name, "--help"], cwd=ROOT,

@@ -1,8 +1,8 @@
 """Teleop across machines: each agent in its own network namespace, the router and the
-coordinator in a third, over TCP through veth links (tests/netns_rig.py draws the topology).
+coordinator in a third, over TCP through veth links (tests/support/netns_rig.py draws the topology).
 
 Impairment methods (this kernel has no ``tc netem``):
-- delay: a userspace relay in each agent's namespace (tests/delay_proxy.py) holds every
+- delay: a userspace relay in each agent's namespace (tests/support/delay_proxy.py) holds every
   chunk 10 ms in each direction of the agent <-> router TCP connection;
 - loss: ``iptables -m statistic --mode random --probability 0.05 -j DROP`` on the INPUT
   of both ends of both veth links (5 % of the packets in each direction);
@@ -31,7 +31,7 @@ from netns import Topology, sweep_stale, unavailable
 from reliability import record
 from netns_rig import HERE, NetnsRig, Proc, cut_follower_link, measure, rig_variant
 
-CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parent / "configs" / "xm430_pair.toml"))
+CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parents[1] / "configs" / "xm430_pair.toml"))
 # The emulated buses share 2 cores with everything else: a wider bus error budget keeps a
 # starved emulator from faulting an agent, so that what is measured is the network.
 # (and no baud-rate probing: a late answer to a 4 Mbps ping was once taken for a 9600 bps motor)
@@ -46,7 +46,7 @@ NICE = int(os.environ.get("IGBT_NETNS_NICE", "0"))
 WINDOW_S = 5.0
 RESULTS: dict[str, dict] = {}
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from rig_runner import free_tcp_port
 
 from agents import resources
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 REPO = Path(__file__).resolve().parent.parent
 

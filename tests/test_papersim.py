@@ -9,6 +9,8 @@ from server.cli import main as cli_main
 from server.papersim.metrics import compute_metrics
 from server.papersim.sim import PaperSimParams, simulate
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 
 def metrics(params):
     return {(m.method, m.f1_hz): m for m in (compute_metrics(t, params.contact_time_s) for t in simulate(params))}

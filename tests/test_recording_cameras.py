@@ -373,6 +373,7 @@ def test_opencv_camera_restarts_after_stop(tmp_path):
     assert cam.frames >= 2
 
 
+@pytest.mark.slow
 def test_a_lost_live_source_is_reopened_when_it_comes_back():
     """A stream (as a camera unplugged and plugged back in): stale while gone, frames again after."""
     from mjpeg_server import MjpegStream

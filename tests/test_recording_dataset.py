@@ -159,6 +159,7 @@ def test_second_writer_refused(two: Path) -> None:
         DatasetWriter.open(two, fps=50, features=synth.features())
 
 
+@pytest.mark.slow
 def test_sigkill_with_video_recovers_the_frames_data_and_video_share(tmp_path: Path) -> None:
     root = tmp_path / "k"
     synth.kill_mid_episode(root, video=True, after_s=0.6)

@@ -1,7 +1,7 @@
 """LeRobot 0.4.4 itself loads the datasets our writer makes (also after a SIGKILL'd recording).
 
 LeRobot lives in the separate .venv-lerobot (`make test` builds it with
-scripts/install_lerobot_venv.sh); tests/lerobot_load_check.py runs there with HF_HUB_OFFLINE=1
+scripts/install_lerobot_venv.sh); tests/support/lerobot_load_check.py runs there with HF_HUB_OFFLINE=1
 and prints what `LeRobotDataset("local/test", root=ROOT)` saw as JSON.
 """
 
@@ -18,6 +18,8 @@ import recording_synth as synth
 
 from server.recording.dataset import DatasetWriter, open_dataset
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 REPO = Path(__file__).resolve().parents[1]
 LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
 
@@ -27,7 +29,7 @@ def lerobot_load(root: Path, *indices: int) -> dict:
         pytest.fail(f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or run "
                     "`make lerobot-venv`, about 2 minutes)")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf-home")}
-    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "lerobot_load_check.py"), str(root),
+    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "support" / "lerobot_load_check.py"), str(root),
                            *map(str, indices)],
                           capture_output=True, text=True, env=env, timeout=300, cwd=REPO, check=False)
     assert proc.returncode == 0, f"LeRobot failed to load {root}:\n{proc.stderr[-4000:]}"

@@ -28,7 +28,7 @@ from server.recording.features import rig_layout
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 FPS = 50
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 def _config(tmp: Path) -> Path:

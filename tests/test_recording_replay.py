@@ -22,6 +22,8 @@ from server.recording.features import rig_layout
 from server.recording.replay_model import EpisodeModel, load_episode, rig_for
 from replay_data import CONFIG, FPS, ROOT, SINE_HZ, camera_image, sine_q, write_dataset
 
+pytestmark = pytest.mark.system
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:

@@ -20,6 +20,8 @@ from server.recording.features import rig_layout
 from server.recording.replay_model import EpisodeModel
 from replay_data import CONFIG, FPS, SINE_HZ, frame
 
+pytestmark = pytest.mark.system
+
 
 # ---------------------------------------------------------------------------------- (3) drive
 DRIVE_S = 6.0

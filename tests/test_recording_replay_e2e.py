@@ -26,13 +26,8 @@ from server.recording.replay_model import load_episode
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 
-pytestmark = pytest.mark.slow
-try:  # one rerun, as conftest.py's WHOLE_SYSTEM_MODULES get
-    import pytest_rerunfailures  # noqa: F401
+pytestmark = [pytest.mark.slow, pytest.mark.system]   # one rerun (tests/conftest.py)
 
-    pytestmark = [pytest.mark.slow, pytest.mark.flaky(reruns=1, reruns_delay=2)]
-except ImportError:  # pragma: no cover
-    pass
 
 def _recording_config(tmp: Path) -> Path:
     """xm430_pair with a tiny synthetic camera and the generous deadmen a loaded 2-core machine needs."""

@@ -33,7 +33,7 @@ from server.launcher import wait_for
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 @dataclass(frozen=True)

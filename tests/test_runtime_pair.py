@@ -12,7 +12,7 @@ from rig_runner import RigRun, free_tcp_port
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 OBSTACLE_RAD = 0.8  # configs/xm430_pair.toml, arms.follower.sim.single_link.obstacle_rad
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 @pytest.fixture(scope="module")

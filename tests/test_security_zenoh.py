@@ -23,6 +23,8 @@ from rig_runner import free_tcp_port
 from server.certs_cli import CertsConfig, main as make_certs
 from server.launcher import Child, Launcher, igbt_argv, wait_for
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs" / "zenoh"
 RIG = "r"
@@ -375,7 +377,7 @@ class SecureRig:
 
 
 @pytest.mark.slow
-@pytest.mark.flaky(reruns=1, reruns_delay=2)   # a whole rig on 2 shared cores (see tests/conftest.py)
+@pytest.mark.system   # a whole rig on 2 shared cores: one rerun (tests/conftest.py)
 def test_the_rig_keeps_running_over_mtls_while_intruders_try_to_command_and_stop_it(pki):
     rig_name = "xm430_pair"
     with SecureRig(pki) as rig:

@@ -18,6 +18,8 @@ from agents.errors import ConfigError
 from agents.sim.emulate_cli import EmulateConfig, main
 from agents.sim.rigs import RIGS, get_rig
 
+pytestmark = pytest.mark.slow   # real igbt emulate processes: not in make test-fast
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

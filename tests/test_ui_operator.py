@@ -20,6 +20,8 @@ from server.ui.operator import MAX_FORCE_N, SPRING_N_PER_M, EndEffector, spring_
 from rig_runner import Observer, free_tcp_port
 from ui_rig import start_demo
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parent.parent
 OMX = ROOT / "tests" / "data" / "omx_pair.toml"
 URDF = ROOT / "configs" / "urdf" / "openmanipulator_x.urdf"

@@ -33,6 +33,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from rig_runner import free_tcp_port
 
+pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 SUBPROTOCOL = f"viser-v{viser.__version__}"

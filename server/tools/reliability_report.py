@@ -1,7 +1,7 @@
 """Write the fault-suite table of docs/reliability.md from the suite's own records.
 
 The scenario tests (tests/test_faults_*.py, tests/test_netns_teleop.py, ...) append one JSON line
-per run to test-artifacts/reliability.jsonl (tests/reliability.py). This tool keeps the newest
+per run to test-artifacts/reliability.jsonl (tests/support/reliability.py). This tool keeps the newest
 record of each (scenario, name), lists the issue's 14 scenarios in order, marks those with no
 record as "not run", and replaces the text between the table markers in docs/reliability.md.
 

@@ -6,7 +6,7 @@ keep it up while a headless browser renders beside it:
 
 - :func:`priority_argv`: as root, the rig runs at nice -10 (as server/experiments'
   harness does); the UI lowers itself by 10 again and chromium runs at +10
-  (tests/chromium.py).
+  (tests/support/chromium.py).
 - :func:`lenient_config`: a copy of a rig config with a larger bus error budget per
   tick, so that one late reply of an emulated bus does not end the demo (an agent
   exits on a bus fault). The rig is otherwise the same.

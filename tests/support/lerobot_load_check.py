@@ -1,7 +1,7 @@
 """Load a dataset with LeRobot itself and print what it saw as JSON (run by test_recording_lerobot.py).
 
 Runs in the separate .venv-lerobot (lerobot 0.4.4), never the product's .venv:
-    HF_HUB_OFFLINE=1 .venv-lerobot/bin/python tests/lerobot_load_check.py ROOT [INDEX ...]
+    HF_HUB_OFFLINE=1 .venv-lerobot/bin/python tests/support/lerobot_load_check.py ROOT [INDEX ...]
 
 Items are read at 0, the middle, the end and at every INDEX given.
 """

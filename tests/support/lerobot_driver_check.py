@@ -1,6 +1,6 @@
 """Drives emulated buses with LeRobot's own Dynamixel driver; run by .venv-lerobot's python.
 
-    .venv-lerobot/bin/python tests/lerobot_driver_check.py --koch PTY --xm430 PTY --calibration-dir DIR
+    .venv-lerobot/bin/python tests/support/lerobot_driver_check.py --koch PTY --xm430 PTY --calibration-dir DIR
 
 ``--koch`` is an `igbt emulate --config configs/koch.toml --arm follower` pty, driven by
 LeRobot's ``KochFollower`` (its real class and config; calibration comes from a file in DIR,
@@ -13,7 +13,7 @@ and the last stdout line is one JSON object ``{"koch": {step: ...}, "xm430": {st
 that tests/test_lerobot_driver.py checks. A step after a failed one is recorded as skipped.
 
 The one thing not LeRobot's: dynamixel-sdk's PortHandler waits longer for each answer
-(tests/emulated_bus.py, PatientPort), so a busy 2-core machine does not drop answers; packets,
+(tests/support/emulated_bus.py, PatientPort), so a busy 2-core machine does not drop answers; packets,
 parsing and every call path stay the SDK's and LeRobot's.
 """
 

@@ -20,13 +20,13 @@ from pathlib import Path
 import tomllib
 from dynamixel_sdk import PortHandler
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 KOCH = ROOT / "configs" / "koch.toml"
 XM430 = ROOT / "configs" / "xm430_pair.toml"
 
 
 #: Added to dynamixel-sdk's per-answer timeout (about 35 ms). The emulators run beside other test
-#: suites on 2 cores, where a starved emulator has answered more than tests/sim_port.py's 150 ms
+#: suites on 2 cores, where a starved emulator has answered more than tests/support/sim_port.py's 150 ms
 #: late; these tests check what the clients see, not when (answer timing is benchmarks/' job).
 ANSWER_MARGIN_MS = 1000.0
 

@@ -12,7 +12,7 @@ which deletes their veth ends and iptables rules with them.
 Impairments this kernel supports (no ``tc netem`` here): packet loss with
 ``iptables -m statistic --mode random`` on a link's INPUT (:meth:`Topology.set_loss`),
 a cut link with ``ip link set DEV down`` (:meth:`Topology.cut`), and delay with
-a userspace relay (tests/delay_proxy.py) started inside a namespace.
+a userspace relay (tests/support/delay_proxy.py) started inside a namespace.
 
 Needs root, ``ip`` (iproute2) and, for loss, ``iptables``; :func:`unavailable`
 says why a test must skip.

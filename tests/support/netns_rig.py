@@ -1,6 +1,6 @@
 """A whole rig across three network namespaces, for the multi-host tests.
 
-Topology (tests/netns.py builds it, 10.213.k.0/30 subnets inside the namespaces only):
+Topology (tests/support/netns.py builds it, 10.213.k.0/30 subnets inside the namespaces only):
 
     ns L: leader agent --tcp 127.0.0.1:7448--> delay proxy ==veth 10.213.1.2 -> 10.213.1.1==+
                                                                                            ns C: router :7447
@@ -12,7 +12,7 @@ their ptys are files, reachable from every namespace. Their
 Zenoh side channel (operator input, ground truth) and the test's observer reach
 the router over a Unix socket (also a file), so the ground truth is never
 impaired. Each agent also listens on its own namespace's loopback, where a
-probe (tests/netns_probe.py) records the arm's own states: that view survives
+probe (tests/support/netns_probe.py) records the arm's own states: that view survives
 a cut link.
 
 The coordinator is a Zenoh *client* of the router: a router does not forward
@@ -56,7 +56,7 @@ class Proc:
     def __init__(self, name: str, argv: list[str], ready: str, timeout_s: float = 30.0) -> None:
         self.name, self.argv, self.lines = name, argv, []
         env = {**os.environ, "PYTHONUNBUFFERED": "1",
-               "PYTHONPATH": os.pathsep.join([str(HERE.parent), str(HERE), os.environ.get("PYTHONPATH", "")])}
+               "PYTHONPATH": os.pathsep.join([str(HERE.parents[1]), str(HERE), os.environ.get("PYTHONPATH", "")])}
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
         up = threading.Event()

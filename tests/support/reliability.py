@@ -11,7 +11,7 @@ import json
 import time
 from pathlib import Path
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 RESULTS = ARTIFACTS / "reliability.jsonl"
 
 

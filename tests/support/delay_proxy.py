@@ -8,7 +8,7 @@ It stops by itself after ``--max-seconds`` or when its stdin closes (the test
 that started it is gone), and prints ``delay_proxy ready`` once listening.
 
 Run it inside a namespace so that it delays one machine's link:
-``ip netns exec NS python tests/delay_proxy.py --listen 127.0.0.1:7448 --target 10.213.1.1:7447``.
+``ip netns exec NS python tests/support/delay_proxy.py --listen 127.0.0.1:7448 --target 10.213.1.1:7447``.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from rig_runner import RigRun, free_tcp_port
 
 from agents import messages as wire
 
-CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "xm430_pair.toml"
 
 
 @pytest.fixture(scope="module")

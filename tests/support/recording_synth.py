@@ -1,7 +1,7 @@
 """Synthetic episodes for the recording tests: numeric features and camera frames, deterministic.
 
 Also runnable as a script that records until killed (the SIGKILL tests):
-    python tests/recording_synth.py ROOT --finished 2 [--video]
+    python tests/support/recording_synth.py ROOT --finished 2 [--video]
 writes 2 finished episodes, then starts a third, prints "STAGING" after 30 frames and keeps
 adding frames (sleeping) until it is killed (it gives up after 3000 frames).
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from server.recording.dataset import DatasetWriter, Feature
 
@@ -73,11 +73,11 @@ def record(w: DatasetWriter, episode: int, n: int, video: bool = True, task: str
 
 
 def kill_mid_episode(root: Path, video: bool, after_s: float = 0.0) -> None:
-    """Run tests/recording_synth.py until it stages a third episode (30 frames, then about 100
+    """Run tests/support/recording_synth.py until it stages a third episode (30 frames, then about 100
     frames/s), wait ``after_s``, then SIGKILL it. The video encoders lag a few frames behind
     (their lookahead and the fragment being written): give them ``after_s`` to have some."""
     cmd = [sys.executable, str(Path(__file__).resolve()), str(root), "--finished", "2"]
-    proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
+    proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
     try:
         assert proc.stdout.readline().strip() == "STAGING"
         time.sleep(after_s)

@@ -11,7 +11,7 @@ from agents.config import load_rig
 from server.recording.dataset import DatasetWriter
 from server.recording.features import rig_layout
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 FPS = 50
 CAM_HW = (240, 320)
