@@ -88,8 +88,10 @@ class CommandSlot:
         age_sent = (time.time_ns() - min(msg.stamp_ns, source)) / 1e9
         if age_sent > max_age_s:  # sent long ago, or computed from an old state: never act on it
             self.counts["ArmCommand.late"] += 1
-            return None, (f"commands arrive {age_sent * 1e3:.0f} ms after they were sent; check the link, "
-                          "and on separate machines that their clocks are synchronised (chrony)")
+            return None, (
+                f"commands arrive {age_sent * 1e3:.0f} ms after they were sent; check the link, "
+                "and on separate machines that their clocks are synchronised (chrony)"
+            )
         return msg, ""
 
 
@@ -127,10 +129,12 @@ class Agent:
         self._last_torque_change = -np.inf
         self._pub = session.declare_publisher(wire.key(rig.name, arm_name, "state"), express=True)
         # Ring channels, drained once a tick: a flood on either key is dropped by Zenoh, not decoded here.
-        self._command_sub = session.declare_subscriber(wire.key(rig.name, arm_name, "command"),
-                                                       zenoh.handlers.RingChannel(RING_SAMPLES))
-        self._control_sub = session.declare_subscriber(wire.key(rig.name, "control"),
-                                                       zenoh.handlers.RingChannel(RING_SAMPLES))
+        self._command_sub = session.declare_subscriber(
+            wire.key(rig.name, arm_name, "command"), zenoh.handlers.RingChannel(RING_SAMPLES)
+        )
+        self._control_sub = session.declare_subscriber(
+            wire.key(rig.name, "control"), zenoh.handlers.RingChannel(RING_SAMPLES)
+        )
         self._subs = [self._command_sub, self._control_sub]
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", arm_name))
         self._control = wire.WireDecoder(wire.ControlRequest, None, self.counts)
@@ -160,8 +164,9 @@ class Agent:
 
     def current_limit_a(self) -> np.ndarray:
         """Full current limit per joint; for PWM-gated joints the current-equivalent of the PWM limit."""
-        return np.where(self.measures_current, np.nan_to_num(self.bus.current_limit_a),
-                        self.stall_a * self.bus.pwm_limit_frac)
+        return np.where(
+            self.measures_current, np.nan_to_num(self.bus.current_limit_a), self.stall_a * self.bus.pwm_limit_frac
+        )
 
     def arm_motors(self) -> None:
         """Put every joint into current-based position and torque on (Goal = Present first)."""
@@ -196,11 +201,10 @@ class Agent:
                 if not self.wait_for_recovery(stop):
                     return
                 continue
-            except Exception as exc:  # noqa: BLE001 - a bug must leave the arm holding, not the process dead
+            except Exception as exc:
                 self.counts["Agent.internal_error"] += 1
                 if not self.fault:
-                    logger.error("internal error, holding until an operator's recover: %s: %s",
-                                 type(exc).__name__, exc)
+                    logger.error("internal error, holding until an operator's recover: %s: %s", type(exc).__name__, exc)
                     logger.debug("the internal error's traceback", exc_info=True)
                     self.fault = f"internal error: {type(exc).__name__}: {exc}"
                 self._hold_after_error()
@@ -228,15 +232,17 @@ class Agent:
         bad = [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)]
         try:
             if bad:
-                self.bus.reboot(bad)   # clears the latched error; the motors come back torque off
-                self.bus.enable_torque(bad)   # Goal Position = Present Position first
+                self.bus.reboot(bad)  # clears the latched error; the motors come back torque off
+                self.bus.enable_torque(bad)  # Goal Position = Present Position first
             self.hw_error = self.bus.hardware_error_status().astype(np.int64)
         except IgbtError as exc:
             logger.error("recover failed: %s", exc)
             return
         if self.hw_error.any():
-            logger.error("recover: the hardware error is still there on %s; fix its cause first",
-                         [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)])
+            logger.error(
+                "recover: the hardware error is still there on %s; fix its cause first",
+                [self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)],
+            )
             return
         logger.info("recovered from: %s (rebooted %s)", self.fault, ", ".join(bad) or "nothing")
         self.fault = ""
@@ -249,10 +255,10 @@ class Agent:
             self._token.undeclare()
             self._token = None
         try:
-            self.bus.close(torque_off=False)   # cannot reach the motors; they keep their last goals
+            self.bus.close(torque_off=False)  # cannot reach the motors; they keep their last goals
         except IgbtError:
             pass
-        self._take_recover()   # a recover sent before the fault does not count
+        self._take_recover()  # a recover sent before the fault does not count
         # Reconnect at the configured baud only: a late answer while probing others can pass for a
         # motor at another rate.
         self.bus.config = msgspec.structs.replace(self.bus.config, probe_other_baud_rates=False)
@@ -279,7 +285,7 @@ class Agent:
                 except IgbtError:
                     pass
                 continue
-            try:   # the motors still run their last goals: hold (follower) / close the gate (leader)
+            try:  # the motors still run their last goals: hold (follower) / close the gate (leader)
                 self.last_goals = self.shaper.hold(js.q_rad, self.fault)
                 self._write(self.last_goals)
             except IgbtError:
@@ -290,7 +296,7 @@ class Agent:
                     if self.hw_error.any():
                         self.bus.reboot([self.arm.joint_names[k] for k in np.flatnonzero(self.hw_error)])
                         self.hw_error[:] = 0
-                    self.arm_motors()   # mode, Goal Position = Present Position, torque on, hold
+                    self.arm_motors()  # mode, Goal Position = Present Position, torque on, hold
                 except IgbtError as exc:
                     logger.error("recover failed: %s", exc)
                     continue
@@ -323,8 +329,9 @@ class Agent:
         if not goals.holding and self.bus_modes(goals.servo) != [int(m) for m in self.bus.operating_modes]:
             if time.monotonic() - self._last_mode_switch < MODE_DWELL_S:
                 self.counts["ArmCommand.mode_switch_too_soon"] += 1
-                goals = self.shaper.hold(js.q_rad, f"operating mode switches are {MODE_DWELL_S * 1e3:.0f} ms apart "
-                                                    "at least")
+                goals = self.shaper.hold(
+                    js.q_rad, f"operating mode switches are {MODE_DWELL_S * 1e3:.0f} ms apart at least"
+                )
             else:
                 self._switch_mode(goals.servo, js)
                 self._last_mode_switch = time.monotonic()
@@ -339,8 +346,9 @@ class Agent:
             return self.shaper.shape(js.q_rad, cmd, why_not=why)
         except Exception as exc:  # noqa: BLE001 - no decoded message may take the agent down
             self.counts["ArmCommand.unusable"] += 1
-            return self.shaper.hold(js.q_rad, f"command {getattr(cmd, 'seq', '?')} not usable "
-                                              f"({type(exc).__name__}: {exc})")
+            return self.shaper.hold(
+                js.q_rad, f"command {getattr(cmd, 'seq', '?')} not usable ({type(exc).__name__}: {exc})"
+            )
 
     def _switch_mode(self, servo: wire.ServoIntent, js: JointState) -> None:
         """Safe mode change (FRBT's leader is a current servo): torque off, mode, Goal = Present, torque on."""
@@ -353,7 +361,7 @@ class Agent:
         with self._lock:
             want = self._pending_torque
             if want is None or (want and now - self._last_torque_change < MODE_DWELL_S):
-                return   # an early torque-on stays pending until the dwell has passed
+                return  # an early torque-on stays pending until the dwell has passed
             self._pending_torque = None
         enabled = self.bus.torque_enabled
         if want and not enabled.all():
@@ -368,9 +376,9 @@ class Agent:
         self.hw_error = self.bus.hardware_error_status().astype(np.int64)
         if self.hw_error.any() and not self.fault:
             self.fault = "; ".join(
-                hardware_errors.describe(self.arm.joint_names[k], self.arm.bus.joints[k].dxl_id,
-                                         int(self.hw_error[k]))
-                for k in np.flatnonzero(self.hw_error))
+                hardware_errors.describe(self.arm.joint_names[k], self.arm.bus.joints[k].dxl_id, int(self.hw_error[k]))
+                for k in np.flatnonzero(self.hw_error)
+            )
 
     def publish(self, js: JointState, read_ns: int) -> None:
         goals = self.last_goals
@@ -385,8 +393,13 @@ class Agent:
         estimate = np.nan_to_num(js.load_percent) / 100.0 * self.stall_a  # Present Load -> current
         current = np.where(self.measures_current, np.nan_to_num(js.current_a), estimate)
         msg = wire.ArmState(
-            seq=self.seq, stamp_ns=read_ns, instance=self.instance, arm=self.name,
-            q_rad=js.q_rad.tolist(), dq_rad_s=js.dq_rad_s.tolist(), current_a=current.tolist(),
+            seq=self.seq,
+            stamp_ns=read_ns,
+            instance=self.instance,
+            arm=self.name,
+            q_rad=js.q_rad.tolist(),
+            dq_rad_s=js.dq_rad_s.tolist(),
+            current_a=current.tolist(),
             hardware_error=self.hw_error.tolist(),
             servo=[kind_of(m) for m in self.bus.operating_modes],
             torque_on=self.bus.torque_enabled.tolist(),
@@ -420,11 +433,22 @@ class Agent:
         """A state that says "faulted" with the last positions read (nothing new can be measured)."""
         q = self._last_q.tolist()
         msg = wire.ArmState(
-            seq=self.seq, stamp_ns=time.time_ns(), instance=self.instance, arm=self.name, q_rad=q,
-            dq_rad_s=[0.0] * self.n, current_a=[0.0] * self.n, hardware_error=self.hw_error.tolist(),
-            servo=[kind_of(m) for m in self.bus.operating_modes], torque_on=[False] * self.n,
-            goal_position_rad=q, goal_current_a=[0.0] * self.n, holding=True,
-            hold_reason="fault", fault=self.fault)
+            seq=self.seq,
+            stamp_ns=time.time_ns(),
+            instance=self.instance,
+            arm=self.name,
+            q_rad=q,
+            dq_rad_s=[0.0] * self.n,
+            current_a=[0.0] * self.n,
+            hardware_error=self.hw_error.tolist(),
+            servo=[kind_of(m) for m in self.bus.operating_modes],
+            torque_on=[False] * self.n,
+            goal_position_rad=q,
+            goal_current_a=[0.0] * self.n,
+            holding=True,
+            hold_reason="fault",
+            fault=self.fault,
+        )
         self.seq += 1
         self._pub.put(wire.encode(msg))
 

@@ -43,8 +43,12 @@ class AgentOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.rig_config,
-                   help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
+    p.add_argument(
+        "--config",
+        required=True,
+        type=cli_types.rig_config,
+        help="rig config file, or a shipped rig's name (e.g. xm430_pair)",
+    )
     p.add_argument("--arm", required=True, help="which arm of the rig this agent owns")
     p.add_argument("--sim", action="store_true", help="start and use the arm's emulated bus")
     p.add_argument("--port", help="serial device to use instead of the config's")
@@ -52,8 +56,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(AgentOptions(config=args.config, arm=args.arm, sim=args.sim, port=args.port,
-                             zenoh=zenoh_options.from_args(args)))
+    return main(
+        AgentOptions(
+            config=args.config, arm=args.arm, sim=args.sim, port=args.port, zenoh=zenoh_options.from_args(args)
+        )
+    )
 
 
 class EmulatorProcess:
@@ -61,12 +68,24 @@ class EmulatorProcess:
 
     def __init__(self, config_path: str, arm: str) -> None:
         self.link = os.path.join(tempfile.mkdtemp(prefix="igbt-emu-"), f"{arm}.pty")
-        cmd = [sys.executable, "-m", "server.cli", "emulate", "--config", config_path, "--arm", arm,
-               "--link", self.link, *logs.child_args()]
+        cmd = [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "emulate",
+            "--config",
+            config_path,
+            "--arm",
+            arm,
+            "--link",
+            self.link,
+            *logs.child_args(),
+        ]
         # Its own session: a Ctrl+C at the terminal reaches the agent, which stops the emulator
         # only after it has left the arm safe.
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True
+        )
         line = self.proc.stdout.readline()
         if not line or not os.path.lexists(self.link):
             err = "see `igbt emulate --config ... --arm ...` run by hand for its error"
@@ -94,11 +113,13 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
     emulator = EmulatorProcess(rig.path, opts.arm) if opts.sim else None
     port = emulator.link if emulator else (opts.port or arm.bus.port)
     # Real hardware needs a fresh calibration (igbt calibrate); --sim and pty ports need none.
-    bus = DynamixelBus(calibrated_bus_config(rig, opts.arm, msgspec.structs.replace(arm.bus, port=port),
-                                             emulated=opts.sim or None))
+    bus = DynamixelBus(
+        calibrated_bus_config(rig, opts.arm, msgspec.structs.replace(arm.bus, port=port), emulated=opts.sim or None)
+    )
     session = agent = None
     previous = install_stop_handlers(
-        stop, on_repeat=lambda: logger.warning("already shutting down; the arm is being left safe, please wait"))
+        stop, on_repeat=lambda: logger.warning("already shutting down; the arm is being left safe, please wait")
+    )
     try:
         # Checks IDs, models and firmware; names the port and the missing motors. A slow bus (a
         # loaded machine: late, garbled answers) is tried again with backoff, a silent one briefly.
@@ -108,8 +129,11 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
         # The arming too (mode, Goal = Present, torque on: idempotent) goes through a slow bus.
         bus.patiently("arming", agent.arm_motors, patience_s=FIRST_CONTACT_S, stop=stop)
         # The ready line (igbt demo, the experiment harness and the tests wait for it): on stdout.
-        print(f"[{opts.arm}] agent of rig {rig.name!r}: {arm.n_joints} joints on {port} at "
-              f"{arm.rate_hz:g} Hz; publishing {agent._pub.key_expr}", flush=True)
+        print(
+            f"[{opts.arm}] agent of rig {rig.name!r}: {arm.n_joints} joints on {port} at "
+            f"{arm.rate_hz:g} Hz; publishing {agent._pub.key_expr}",
+            flush=True,
+        )
         agent.run(stop)
         return 1 if agent.fault else 0
     finally:

@@ -118,8 +118,10 @@ def pose_q(rig: RigConfig, arm_name: str, pose: PoseName) -> np.ndarray:
     if pose == "zero":
         return np.zeros(arm.n_joints)
     if arm.park_q_rad is None or len(arm.park_q_rad) != arm.n_joints:
-        raise ConfigError(f"{rig.path}: arms.{arm_name}.park_q_rad: --pose rest needs the rest pose's "
-                          f"{arm.n_joints} joint angles there (or use --pose zero)")
+        raise ConfigError(
+            f"{rig.path}: arms.{arm_name}.park_q_rad: --pose rest needs the rest pose's "
+            f"{arm.n_joints} joint angles there (or use --pose zero)"
+        )
     return np.asarray(arm.park_q_rad, dtype=float)
 
 
@@ -134,8 +136,9 @@ def offsets_from_pose(motor_rad: np.ndarray, sign: np.ndarray, q_pose_rad: np.nd
     return wrap_rad(np.asarray(motor_rad) - np.asarray(sign) * np.asarray(q_pose_rad))
 
 
-def unwrap_offsets(offset_rad: np.ndarray, sign: np.ndarray, motor_rad: np.ndarray,
-                   min_rad: np.ndarray, max_rad: np.ndarray) -> np.ndarray:
+def unwrap_offsets(
+    offset_rad: np.ndarray, sign: np.ndarray, motor_rad: np.ndarray, min_rad: np.ndarray, max_rad: np.ndarray
+) -> np.ndarray:
     """Per joint, ``offset + 2 pi k`` for the turn count k that puts the present angle inside the
     limits (nearest their middle). ``motor_rad`` may be any number of turns away."""
     offset_rad, sign, motor_rad = (np.asarray(a, dtype=float) for a in (offset_rad, sign, motor_rad))
@@ -157,8 +160,10 @@ def unwrap_offsets(offset_rad: np.ndarray, sign: np.ndarray, motor_rad: np.ndarr
 # -- files ------------------------------------------------------------------------------------
 def save_calibration(path: Path, cal: ArmCalibration) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = (f"# Calibration of arm {cal.arm!r} of rig {cal.rig!r}, written by `igbt calibrate`.\n"
-              "# q = sign * (motor_rad - offset_rad); offsets are modulo one turn (see agents/calibration.py).\n")
+    header = (
+        f"# Calibration of arm {cal.arm!r} of rig {cal.rig!r}, written by `igbt calibrate`.\n"
+        "# q = sign * (motor_rad - offset_rad); offsets are modulo one turn (see agents/calibration.py).\n"
+    )
     tmp = path.with_suffix(".toml.tmp")
     tmp.write_bytes(header.encode() + msgspec.toml.encode(cal))
     os.replace(tmp, path)  # never a half-written file
@@ -186,29 +191,35 @@ def _checked(rig: RigConfig, arm_name: str) -> ArmCalibration:
     path = calibration_path(rig, arm_name)
     run = command_for(rig, arm_name)
     if not path.is_file():
-        raise ConfigError(f"arm {arm_name!r} of rig {rig.name!r} is not calibrated: {path} does not exist; "
-                          f"run `{run}` with the arm powered (emulated arms need none: use --sim)")
+        raise ConfigError(
+            f"arm {arm_name!r} of rig {rig.name!r} is not calibrated: {path} does not exist; "
+            f"run `{run}` with the arm powered (emulated arms need none: use --sim)"
+        )
     cal = load_calibration(path)
     if cal.version != CALIBRATION_VERSION:
-        raise ConfigError(f"{path} has calibration version {cal.version}, this program reads "
-                          f"{CALIBRATION_VERSION}; run `{run}` again")
+        raise ConfigError(
+            f"{path} has calibration version {cal.version}, this program reads {CALIBRATION_VERSION}; run `{run}` again"
+        )
     if cal.bus_hash != bus_hash(arm) or len(cal.joints) != arm.n_joints:
         was = ", ".join(f"{j.name}:{j.dxl_id}:{j.model}" for j in cal.joints)
         now = ", ".join(f"{j.name}:{j.dxl_id}:{get_model(j.model).name}" for j in arm.bus.joints)
-        raise ConfigError(f"{path} is stale: it was made for joints [{was}] but arms.{arm_name}.bus now has "
-                          f"[{now}]; run `{run}` again")
+        raise ConfigError(
+            f"{path} is stale: it was made for joints [{was}] but arms.{arm_name}.bus now has "
+            f"[{now}]; run `{run}` again"
+        )
     return cal
 
 
 def calibrated_joints(rig: RigConfig, arm_name: str, cal: ArmCalibration) -> tuple[JointConfig, ...]:
     """The bus joints with the calibration's (wrapped) offsets and signs."""
     by_name = {j.name: j for j in cal.joints}
-    return tuple(msgspec.structs.replace(j, offset_rad=by_name[j.name].offset_rad, sign=by_name[j.name].sign)
-                 for j in rig.arm(arm_name).bus.joints)
+    return tuple(
+        msgspec.structs.replace(j, offset_rad=by_name[j.name].offset_rad, sign=by_name[j.name].sign)
+        for j in rig.arm(arm_name).bus.joints
+    )
 
 
-def calibrated_bus_config(rig: RigConfig, arm_name: str, bus: BusConfig, *,
-                          emulated: bool | None = None) -> BusConfig:
+def calibrated_bus_config(rig: RigConfig, arm_name: str, bus: BusConfig, *, emulated: bool | None = None) -> BusConfig:
     """The bus config an agent should open: calibrated and unwrapped on real hardware.
 
     ``emulated`` True (agent --sim), or None and the port is a pty: ``bus`` unchanged (no file
@@ -228,8 +239,10 @@ def calibrated_bus_config(rig: RigConfig, arm_name: str, bus: BusConfig, *,
     probe.connect()
     try:
         motor_rad = probe.read().q_rad
-        found = [(probe._read_reg(k, "homing_offset"), probe._read_reg(k, "drive_mode"))  # noqa: SLF001
-                 for k in range(probe.n)]
+        found = [
+            (probe._read_reg(k, "homing_offset"), probe._read_reg(k, "drive_mode"))
+            for k in range(probe.n)
+        ]
     finally:
         probe.close(torque_off=False)
     for j, (homing, drive) in zip(cal.joints, found):
@@ -237,12 +250,19 @@ def calibrated_bus_config(rig: RigConfig, arm_name: str, bus: BusConfig, *,
             raise ConfigError(
                 f"{path} is stale for joint {j.name!r} (ID {j.dxl_id}): its Homing Offset is {homing} and Drive "
                 f"Mode {drive} now, {j.homing_offset_raw} and {j.drive_mode} when calibrated (another tool wrote "
-                f"them); run `{command_for(rig, arm_name)}` again")
+                f"them); run `{command_for(rig, arm_name)}` again"
+            )
     joints = calibrated_joints(rig, arm_name, cal)
-    offsets = unwrap_offsets([j.offset_rad for j in joints], [j.sign for j in joints], motor_rad,
-                             [j.min_rad for j in joints], [j.max_rad for j in joints])
-    return msgspec.structs.replace(bus, joints=tuple(
-        msgspec.structs.replace(j, offset_rad=float(o)) for j, o in zip(joints, offsets)))
+    offsets = unwrap_offsets(
+        [j.offset_rad for j in joints],
+        [j.sign for j in joints],
+        motor_rad,
+        [j.min_rad for j in joints],
+        [j.max_rad for j in joints],
+    )
+    return msgspec.structs.replace(
+        bus, joints=tuple(msgspec.structs.replace(j, offset_rad=float(o)) for j, o in zip(joints, offsets))
+    )
 
 
 def now_utc() -> str:

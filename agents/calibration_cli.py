@@ -57,10 +57,19 @@ class CalibrateOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. koch)")
+    p.add_argument(
+        "--config",
+        required=True,
+        type=cli_types.rig_config,
+        help="rig config file, or a shipped rig's name (e.g. koch)",
+    )
     p.add_argument("--arm", required=True, help="which arm to calibrate")
-    p.add_argument("--pose", choices=("zero", "rest"), default="zero",
-                   help="the known pose: zero (URDF zero) or rest (the arm's park_q_rad)")
+    p.add_argument(
+        "--pose",
+        choices=("zero", "rest"),
+        default="zero",
+        help="the known pose: zero (URDF zero) or rest (the arm's park_q_rad)",
+    )
     p.add_argument("--range", action="store_true", help="also record each joint's range of motion")
     p.add_argument("--sim", action="store_true", help="scripted, on the arm's emulator (no hardware)")
     p.add_argument("--port", help="serial device instead of the config's")
@@ -68,8 +77,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(CalibrateOptions(config=args.config, arm=args.arm, pose=args.pose, range=args.range,
-                                 sim=args.sim, port=args.port, out=args.out))
+    return main(
+        CalibrateOptions(
+            config=args.config,
+            arm=args.arm,
+            pose=args.pose,
+            range=args.range,
+            sim=args.sim,
+            port=args.port,
+            out=args.out,
+        )
+    )
 
 
 def _raw_bus(rig: RigConfig, arm_name: str, port: str) -> DynamixelBus:
@@ -79,9 +97,17 @@ def _raw_bus(rig: RigConfig, arm_name: str, port: str) -> DynamixelBus:
     return DynamixelBus(msgspec.structs.replace(bus_cfg, port=port, joints=joints))
 
 
-def _result(rig: RigConfig, arm_name: str, bus: DynamixelBus, pose: PoseName, q_pose: np.ndarray,
-            m_pose: np.ndarray, sign: np.ndarray, method: str,
-            rng: tuple[np.ndarray, np.ndarray] | None) -> ArmCalibration:
+def _result(
+    rig: RigConfig,
+    arm_name: str,
+    bus: DynamixelBus,
+    pose: PoseName,
+    q_pose: np.ndarray,
+    m_pose: np.ndarray,
+    sign: np.ndarray,
+    method: str,
+    rng: tuple[np.ndarray, np.ndarray] | None,
+) -> ArmCalibration:
     arm = rig.arm(arm_name)
     offset = offsets_from_pose(m_pose, sign, q_pose)
     joints = []
@@ -91,19 +117,43 @@ def _result(rig: RigConfig, arm_name: str, bus: DynamixelBus, pose: PoseName, q_
         if rng is not None:  # motor angles -> joint angles with the new offset and sign
             a, b = (float(wrap_rad(sign[k] * (x[k] - offset[k]))) for x in rng)  # one-turn readings
             lo, hi = min(a, b), max(a, b)
-        joints.append(JointCalibration(
-            name=j.name, dxl_id=j.dxl_id, model=model.name, model_number=model.model_number,
-            firmware=int(bus.firmware[k]), offset_rad=float(offset[k]),
-            offset_ticks=int(round(offset[k] / model.radians_per_tick)), sign=int(sign[k]),
-            homing_offset_raw=int(bus._read_reg(k, "homing_offset")),  # noqa: SLF001
-            drive_mode=int(bus._read_reg(k, "drive_mode")),  # noqa: SLF001
-            range_min_rad=lo, range_max_rad=hi))
-    return ArmCalibration(rig=rig.name, arm=arm_name, created_utc=now_utc(), bus_hash=bus_hash(arm),
-                          pose=pose, pose_q_rad=[float(x) for x in q_pose], method=method, joints=joints)
+        joints.append(
+            JointCalibration(
+                name=j.name,
+                dxl_id=j.dxl_id,
+                model=model.name,
+                model_number=model.model_number,
+                firmware=int(bus.firmware[k]),
+                offset_rad=float(offset[k]),
+                offset_ticks=int(round(offset[k] / model.radians_per_tick)),
+                sign=int(sign[k]),
+                homing_offset_raw=int(bus._read_reg(k, "homing_offset")),
+                drive_mode=int(bus._read_reg(k, "drive_mode")),
+                range_min_rad=lo,
+                range_max_rad=hi,
+            )
+        )
+    return ArmCalibration(
+        rig=rig.name,
+        arm=arm_name,
+        created_utc=now_utc(),
+        bus_hash=bus_hash(arm),
+        pose=pose,
+        pose_q_rad=[float(x) for x in q_pose],
+        method=method,
+        joints=joints,
+    )
 
 
-def interactive_calibration(rig: RigConfig, arm_name: str, port: str, pose: PoseName, want_range: bool,
-                            ask: Callable[[str], str] = input, say: Callable[[str], None] = print) -> ArmCalibration:
+def interactive_calibration(
+    rig: RigConfig,
+    arm_name: str,
+    port: str,
+    pose: PoseName,
+    want_range: bool,
+    ask: Callable[[str], str] = input,
+    say: Callable[[str], None] = print,
+) -> ArmCalibration:
     """The procedure on a real arm: the operator moves it, this reads it (torque off throughout)."""
     q_pose = pose_q(rig, arm_name, pose)
     names = rig.arm(arm_name).joint_names
@@ -125,9 +175,11 @@ def interactive_calibration(rig: RigConfig, arm_name: str, port: str, pose: Pose
                     break
                 say(f"  {name} moved only {np.degrees(moved):+.1f} degrees; move it further.")
             else:
-                raise IgbtError(f"joint {name!r} (ID {bus.ids[k]}) did not move by {np.degrees(MIN_MOVE_RAD):.0f} "
-                                "degrees in three tries: check that it turns freely and that its ID is right "
-                                f"(`igbt scan --port {port}`)")
+                raise IgbtError(
+                    f"joint {name!r} (ID {bus.ids[k]}) did not move by {np.degrees(MIN_MOVE_RAD):.0f} "
+                    "degrees in three tries: check that it turns freely and that its ID is right "
+                    f"(`igbt scan --port {port}`)"
+                )
             ask(f"Put {name} back in the {pose} pose; press Enter. ")
         rng = _record_range(bus, ask, say) if want_range else None
         return _result(rig, arm_name, bus, pose, q_pose, m_pose, sign, "interactive", rng)
@@ -160,9 +212,16 @@ def _record_range(bus: DynamixelBus, ask, say) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def scripted_calibration(rig: RigConfig, arm_name: str, pose: PoseName, want_range: bool, *,
-                         emulator=None, world_q_rad: np.ndarray | None = None,
-                         step_rad: float = 0.1) -> ArmCalibration:
+def scripted_calibration(
+    rig: RigConfig,
+    arm_name: str,
+    pose: PoseName,
+    want_range: bool,
+    *,
+    emulator=None,
+    world_q_rad: np.ndarray | None = None,
+    step_rad: float = 0.1,
+) -> ArmCalibration:
     """The same procedure on the arm's emulator (manual clock): the script puts the world in the
     pose and turns each joint by ``step_rad``, as the operator's hands would.
 
@@ -183,10 +242,10 @@ def scripted_calibration(rig: RigConfig, arm_name: str, pose: PoseName, want_ran
     try:
         bus.connect()
         bus.disable_torque()
-        joint_of = [emu.physics.joint[emu._index(i)] for i in ids]  # noqa: SLF001 - world index per servo
+        joint_of = [emu.physics.joint[emu._index(i)] for i in ids]
 
         def put(q: np.ndarray) -> None:
-            with emu._lock:  # noqa: SLF001
+            with emu._lock:
                 world_q = np.array(world.q_rad)
                 for k, jw in enumerate(joint_of):
                     world_q[jw] = q[k]
@@ -232,8 +291,12 @@ def main(opts: CalibrateOptions, ask: Callable[[str], str] = input, say: Callabl
     path = save_calibration(Path(opts.out) if opts.out else calibration_path(rig, opts.arm), cal)
     for j in cal.joints:
         extra = "" if j.range_min_rad is None else f", range [{j.range_min_rad:+.3f}, {j.range_max_rad:+.3f}] rad"
-        say(f"  {j.name:>14} (ID {j.dxl_id}, {j.model}): offset {j.offset_rad:+.4f} rad "
-            f"({j.offset_ticks:+d} ticks), sign {j.sign:+d}{extra}")
-    say(f"[calibrate] wrote {path}" + (" (emulated arms do not need it: agents on --sim or a pty use "
-                                       "offsets 0)" if opts.sim else ""))
+        say(
+            f"  {j.name:>14} (ID {j.dxl_id}, {j.model}): offset {j.offset_rad:+.4f} rad "
+            f"({j.offset_ticks:+d} ticks), sign {j.sign:+d}{extra}"
+        )
+    say(
+        f"[calibrate] wrote {path}"
+        + (" (emulated arms do not need it: agents on --sim or a pty use offsets 0)" if opts.sim else "")
+    )
     return 0

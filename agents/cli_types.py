@@ -126,8 +126,11 @@ def rig_config(text: str) -> str:
     if "/" not in text and not text.endswith(".toml"):
         if text in resources.shipped_rigs():
             return str(resources.shipped_config(text))
-    raise _fail(text, "no such file and no shipped rig of that name; shipped rigs: "
-                      + (", ".join(resources.shipped_rigs()) or "none"))
+    raise _fail(
+        text,
+        "no such file and no shipped rig of that name; shipped rigs: "
+        + (", ".join(resources.shipped_rigs()) or "none"),
+    )
 
 
 def existing_folder(text: str) -> str:

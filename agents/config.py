@@ -71,8 +71,10 @@ class BasePose(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(v) for v in (*self.xyz_m, self.yaw_deg)):
-            raise ConfigError(f"base: xyz_m={list(self.xyz_m)}, yaw_deg={self.yaw_deg} must be finite numbers "
-                              "(metres and degrees), e.g. base = { xyz_m = [0.0, 0.5, 0.0], yaw_deg = 0.0 }")
+            raise ConfigError(
+                f"base: xyz_m={list(self.xyz_m)}, yaw_deg={self.yaw_deg} must be finite numbers "
+                "(metres and degrees), e.g. base = { xyz_m = [0.0, 0.5, 0.0], yaw_deg = 0.0 }"
+            )
 
 
 class ArmConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -158,7 +160,8 @@ class CameraConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     eye_m: list[Annotated[float, Meta(ge=-100.0, le=100.0)]] = msgspec.field(default_factory=lambda: [0.9, -0.9, 0.7])
     """Synthetic: where the virtual camera sits, in the UI's world frame."""
     target_m: list[Annotated[float, Meta(ge=-100.0, le=100.0)]] = msgspec.field(
-        default_factory=lambda: [0.0, 0.0, 0.15])
+        default_factory=lambda: [0.0, 0.0, 0.15]
+    )
     """Synthetic: the point it looks at."""
     fov_deg: Annotated[float, Meta(ge=1.0, le=170.0)] = 60.0
     """Synthetic: vertical field of view."""
@@ -197,8 +200,9 @@ class RigConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         try:
             return self.arms[name]
         except KeyError:
-            raise ConfigError(f"{self.path or 'rig ' + self.name}: no arm {name!r}; "
-                              f"arms: {', '.join(self.arms)}") from None
+            raise ConfigError(
+                f"{self.path or 'rig ' + self.name}: no arm {name!r}; arms: {', '.join(self.arms)}"
+            ) from None
 
     def resolve(self, relative: str) -> str:
         """A path from the file, made absolute against the file's folder."""
@@ -214,8 +218,12 @@ def validate(rig: RigConfig) -> RigConfig:
     """Checks across tables that the types alone cannot express."""
     p = rig.path or f"rig {rig.name!r}"
     if not rig.name or any(c in rig.name for c in "/*$?# "):
-        raise _fail(p, "name", f"{rig.name!r}: a rig name is part of every key (igbt/<name>/...); use letters, "
-                    "digits, _ or -, without / * $ ? # or spaces")
+        raise _fail(
+            p,
+            "name",
+            f"{rig.name!r}: a rig name is part of every key (igbt/<name>/...); use letters, "
+            "digits, _ or -, without / * $ ? # or spaces",
+        )
     if not rig.arms:
         raise _fail(p, "arms", "no arms; add [arms.leader] and [arms.follower]")
     for name, arm in rig.arms.items():
@@ -226,21 +234,37 @@ def validate(rig: RigConfig) -> RigConfig:
         # are the ranges that depend on another field.
         two_ticks_ms = 2000.0 / arm.rate_hz
         if arm.deadman_ms < two_ticks_ms:
-            raise _fail(p, f"{key}.deadman_ms", f"{arm.deadman_ms} is shorter than two ticks at {key}.rate_hz = "
-                        f"{arm.rate_hz:g}: it would hold between any two commands; allowed range "
-                        f"[{two_ticks_ms:g}, 5000] ms")
+            raise _fail(
+                p,
+                f"{key}.deadman_ms",
+                f"{arm.deadman_ms} is shorter than two ticks at {key}.rate_hz = "
+                f"{arm.rate_hz:g}: it would hold between any two commands; allowed range "
+                f"[{two_ticks_ms:g}, 5000] ms",
+            )
         if arm.ramp_speed_rad_s > arm.max_speed_rad_s:
-            raise _fail(p, f"{key}.ramp_speed_rad_s", f"{arm.ramp_speed_rad_s} is above {key}.max_speed_rad_s = "
-                        f"{arm.max_speed_rad_s}; allowed range (0, {min(arm.max_speed_rad_s, MAX_RAMP_SPEED_RAD_S):g}]")
+            raise _fail(
+                p,
+                f"{key}.ramp_speed_rad_s",
+                f"{arm.ramp_speed_rad_s} is above {key}.max_speed_rad_s = "
+                f"{arm.max_speed_rad_s}; allowed range (0, {min(arm.max_speed_rad_s, MAX_RAMP_SPEED_RAD_S):g}]",
+            )
         if arm.start_tolerance_rad >= arm.max_ramp_rad:
-            raise _fail(p, f"{key}.start_tolerance_rad", f"{arm.start_tolerance_rad} is not below "
-                        f"{key}.max_ramp_rad = {arm.max_ramp_rad}; allowed range (0, {arm.max_ramp_rad:g})")
+            raise _fail(
+                p,
+                f"{key}.start_tolerance_rad",
+                f"{arm.start_tolerance_rad} is not below "
+                f"{key}.max_ramp_rad = {arm.max_ramp_rad}; allowed range (0, {arm.max_ramp_rad:g})",
+            )
         if arm.on_exit == "park" and (arm.park_q_rad is None or len(arm.park_q_rad) != arm.n_joints):
             raise _fail(p, f"{key}.park_q_rad", f"on_exit = 'park' needs {arm.n_joints} park angles")
         for k, (q, j) in enumerate(zip(arm.park_q_rad or [], arm.bus.joints)):
             if not j.min_rad <= q <= j.max_rad:
-                raise _fail(p, f"{key}.park_q_rad[{k}]", f"{q} is outside joint {j.name!r}'s limits; allowed "
-                            f"range [{j.min_rad:g}, {j.max_rad:g}] rad (its min_rad, max_rad)")
+                raise _fail(
+                    p,
+                    f"{key}.park_q_rad[{k}]",
+                    f"{q} is outside joint {j.name!r}'s limits; allowed "
+                    f"range [{j.min_rad:g}, {j.max_rad:g}] rad (its min_rad, max_rad)",
+                )
         if arm.urdf is not None and not Path(rig.resolve(arm.urdf)).is_file():
             raise _fail(p, f"{key}.urdf", f"{arm.urdf!r} does not exist (looked in {rig.resolve(arm.urdf)})")
         if arm.sim.world == "urdf_arm" and arm.urdf is None and arm.sim.urdf_arm is None:
@@ -261,17 +285,26 @@ def validate(rig: RigConfig) -> RigConfig:
             if arm_name not in rig.arms:
                 raise _fail(p, f"{key}.{field}", f"{arm_name!r} is not an arm; arms: {', '.join(rig.arms)}")
             if rig.arms[arm_name].role != want:
-                raise _fail(p, f"{key}.{field}", f"arm {arm_name!r} has role "
-                            f"{rig.arms[arm_name].role!r}, expected {want!r}")
+                raise _fail(
+                    p, f"{key}.{field}", f"arm {arm_name!r} has role {rig.arms[arm_name].role!r}, expected {want!r}"
+                )
         slowest = min(rig.arms[pair.leader].rate_hz, rig.arms[pair.follower].rate_hz)
         if rig.coordinator.stale_ms < 2000.0 / slowest:
-            raise _fail(p, "coordinator.stale_ms", f"{rig.coordinator.stale_ms} is shorter than two ticks of pair "
-                        f"{pair.name!r} (its slower arm runs at {slowest:g} Hz): every state would be stale; allowed "
-                        f"range [{2000.0 / slowest:g}, 5000] ms")
+            raise _fail(
+                p,
+                "coordinator.stale_ms",
+                f"{rig.coordinator.stale_ms} is shorter than two ticks of pair "
+                f"{pair.name!r} (its slower arm runs at {slowest:g} Hz): every state would be stale; allowed "
+                f"range [{2000.0 / slowest:g}, 5000] ms",
+            )
         n_l, n_f = rig.arms[pair.leader].n_joints, rig.arms[pair.follower].n_joints
         if n_l != n_f:
-            raise _fail(p, key, f"leader {pair.leader!r} has {n_l} joints but follower "
-                        f"{pair.follower!r} has {n_f}; pairs couple joint by joint")
+            raise _fail(
+                p,
+                key,
+                f"leader {pair.leader!r} has {n_l} joints but follower "
+                f"{pair.follower!r} has {n_f}; pairs couple joint by joint",
+            )
         for field in ("alpha", "beta"):
             v = getattr(pair, field)
             if v is not None and len(v) != n_l:
@@ -280,11 +313,18 @@ def validate(rig: RigConfig) -> RigConfig:
                 raise _fail(p, f"{key}.{field}", f"{v} must be finite")
         for k, b in enumerate(pair.beta or []):
             if not SCALE_MIN <= abs(b) <= SCALE_MAX:
-                raise _fail(p, f"{key}.beta[{k}]", f"{b} is outside the allowed range {SCALE_MIN:g} <= |beta| <= "
-                            f"{SCALE_MAX:g} (the wire's bound, agents/messages.py)")
+                raise _fail(
+                    p,
+                    f"{key}.beta[{k}]",
+                    f"{b} is outside the allowed range {SCALE_MIN:g} <= |beta| <= "
+                    f"{SCALE_MAX:g} (the wire's bound, agents/messages.py)",
+                )
         if pair.feedforward and rig.arms[pair.follower].urdf is None:
-            raise _fail(p, f"{key}.feedforward", f"needs the follower {pair.follower!r} to have a urdf "
-                        "(or set feedforward = false)")
+            raise _fail(
+                p,
+                f"{key}.feedforward",
+                f"needs the follower {pair.follower!r} to have a urdf (or set feedforward = false)",
+            )
     for name, cam in rig.cameras.items():
         key = f"cameras.{name}"
         if any(c in name for c in "/*$?# ."):
@@ -296,8 +336,11 @@ def validate(rig: RigConfig) -> RigConfig:
             if len(getattr(cam, field)) != 3:
                 raise _fail(p, f"{key}.{field}", "needs 3 values (x, y, z in metres)")
         if cam.kind == "synthetic" and cam.eye_m == cam.target_m:
-            raise _fail(p, f"{key}.target_m", f"{cam.target_m} is where the camera sits (eye_m); "
-                        "the camera must look at another point")
+            raise _fail(
+                p,
+                f"{key}.target_m",
+                f"{cam.target_m} is where the camera sits (eye_m); the camera must look at another point",
+            )
     used = [a for pair in rig.pairs for a in (pair.leader, pair.follower)]
     dup = sorted({a for a in used if used.count(a) > 1})
     if dup:
@@ -318,7 +361,8 @@ def check_models(rig: RigConfig) -> None:
                 raise ConfigError(
                     f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].model: {j.model!r} is not a known "
                     f"Dynamixel model; valid models: {', '.join(MODELS)} (add a new one to "
-                    "agents/dynamixel/table.py)")
+                    "agents/dynamixel/table.py)"
+                )
 
 
 def check_urdf_joints(rig: RigConfig) -> None:
@@ -333,7 +377,8 @@ def check_urdf_joints(rig: RigConfig) -> None:
                 raise ConfigError(
                     f"{_where(rig)}: arms.{arm_name}.bus.joints[{k}].name: {j.name!r} is not a joint of "
                     f"{arm.urdf}; its joints are {', '.join(names)} (rename the joint, or point "
-                    f"arms.{arm_name}.urdf at the arm's URDF)")
+                    f"arms.{arm_name}.urdf at the arm's URDF)"
+                )
 
 
 def check_sim_sizes(rig: RigConfig) -> None:
@@ -344,14 +389,18 @@ def check_sim_sizes(rig: RigConfig) -> None:
             continue
         n = len(urdf_joint_names(rig.resolve(arm.urdf)))
         key = f"arms.{arm_name}.sim.urdf_arm"
-        lists = {"q0_rad": ua.q0_rad, "armature_kg_m2": ua.armature_kg_m2,
-                 "friction.viscous_n_m_s_per_rad": ua.friction.viscous_n_m_s_per_rad,
-                 "friction.coulomb_n_m": ua.friction.coulomb_n_m}
+        lists = {
+            "q0_rad": ua.q0_rad,
+            "armature_kg_m2": ua.armature_kg_m2,
+            "friction.viscous_n_m_s_per_rad": ua.friction.viscous_n_m_s_per_rad,
+            "friction.coulomb_n_m": ua.friction.coulomb_n_m,
+        }
         for field, value in lists.items():
             if isinstance(value, list) and len(value) != n:
                 raise ConfigError(
                     f"{_where(rig)}: {key}.{field}: {len(value)} values {value} but {arm.urdf} has {n} "
-                    "movable joints; give one number for all joints or exactly one per URDF joint")
+                    "movable joints; give one number for all joints or exactly one per URDF joint"
+                )
 
 
 def check_sim_values(rig: RigConfig) -> None:
@@ -362,9 +411,12 @@ def check_sim_values(rig: RigConfig) -> None:
         if ua is None:
             continue
         key = f"arms.{arm_name}.sim.urdf_arm"
-        lists = {"armature_kg_m2": (ua.armature_kg_m2, 0.0), "friction.viscous_n_m_s_per_rad":
-                 (ua.friction.viscous_n_m_s_per_rad, 0.0), "friction.coulomb_n_m": (ua.friction.coulomb_n_m, 0.0),
-                 "q0_rad": (ua.q0_rad or [], None)}
+        lists = {
+            "armature_kg_m2": (ua.armature_kg_m2, 0.0),
+            "friction.viscous_n_m_s_per_rad": (ua.friction.viscous_n_m_s_per_rad, 0.0),
+            "friction.coulomb_n_m": (ua.friction.coulomb_n_m, 0.0),
+            "q0_rad": (ua.q0_rad or [], None),
+        }
         for field, (value, low) in lists.items():
             for k, v in enumerate(value if isinstance(value, list) else [value]):
                 if not math.isfinite(v) or (low is not None and v < low):
@@ -388,8 +440,10 @@ def load_rig(path: str | Path) -> RigConfig:
     try:
         text = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(f"config {path} does not exist; shipped rigs: "
-                          f"{', '.join(resources.shipped_rigs()) or 'none'} (a command's --config also takes a name)") from None
+        raise ConfigError(
+            f"config {path} does not exist; shipped rigs: "
+            f"{', '.join(resources.shipped_rigs()) or 'none'} (a command's --config also takes a name)"
+        ) from None
     try:
         raw = msgspec.toml.decode(text)
     except msgspec.DecodeError as exc:
@@ -407,8 +461,9 @@ def load_rig(path: str | Path) -> RigConfig:
             try:
                 decoded[name] = msgspec.convert(table, struct)
             except msgspec.ValidationError as exc:
-                raise ConfigError(f"{path}: {describe_decode_error(exc, f'$.{table_key}.{name}', struct, table)}"
-                                  ) from None
+                raise ConfigError(
+                    f"{path}: {describe_decode_error(exc, f'$.{table_key}.{name}', struct, table)}"
+                ) from None
         raw = {**raw, table_key: decoded}
     try:
         rig = msgspec.convert(raw, RigConfig)

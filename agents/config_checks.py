@@ -104,10 +104,14 @@ def _urdf_joints(path: str, mtime_ns: int) -> tuple[str, ...]:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise ConfigError(f"{path}: not valid URDF XML ({exc}); check it with `check_urdf` "
-                          "from liburdfdom-tools") from None
-    return tuple(j.get("name", "") for j in root.iter("joint")
-                 if j.get("type") not in ("fixed", "floating", "planar") and j.get("name"))
+        raise ConfigError(
+            f"{path}: not valid URDF XML ({exc}); check it with `check_urdf` from liburdfdom-tools"
+        ) from None
+    return tuple(
+        j.get("name", "")
+        for j in root.iter("joint")
+        if j.get("type") not in ("fixed", "floating", "planar") and j.get("name")
+    )
 
 
 def urdf_joint_names(path: str | Path) -> list[str]:
@@ -157,4 +161,5 @@ def check_joint_limits_given(where: str, arm_name: str, arm_table: Any) -> None:
                 f"{where}: arms.{arm_name}.bus.joints[{k}]: joint {name!r} has no {' and no '.join(missing)}; "
                 "every joint needs explicit position limits in radians (joint frame), e.g. "
                 f'{{ name = "{name}", ..., min_rad = -2.5, max_rad = 2.5 }}: the range it can move without '
-                "meeting a stop, inside its URDF's limits (docs/rigs.md)")
+                "meeting a stop, inside its URDF's limits (docs/rigs.md)"
+            )

@@ -57,9 +57,13 @@ class JsonFormatter(logging.Formatter):
 
     def format(self, record: logging.LogRecord) -> str:
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
-        out = {"time": f"{stamp}.{int(record.msecs):03d}Z", "level": record.levelname.lower(),
-               "process": getattr(record, "process_name", _state["process"]), "logger": record.name,
-               "message": record.getMessage()}
+        out = {
+            "time": f"{stamp}.{int(record.msecs):03d}Z",
+            "level": record.levelname.lower(),
+            "process": getattr(record, "process_name", _state["process"]),
+            "logger": record.name,
+            "message": record.getMessage(),
+        }
         extra = _exception_text(self, record)
         if extra:
             out["exception"] = extra
@@ -106,7 +110,7 @@ def setup(process_name: str, level: str = DEFAULT_LEVEL, json_lines: bool = Fals
     number = level_number(level)
     _state.update(process=process_name, level=level, json=bool(json_lines))
     root = logging.getLogger()
-    for handler in [h for h in root.handlers if isinstance(h, StderrHandler)]:   # an earlier set-up's
+    for handler in [h for h in root.handlers if isinstance(h, StderrHandler)]:  # an earlier set-up's
         root.removeHandler(handler)
     _handler = StderrHandler()
     _handler.addFilter(ProcessName())

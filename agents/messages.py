@@ -196,9 +196,19 @@ class ArmState(_Message):
         return len(self.q_rad)
 
     def joint_fields(self) -> dict[str, list]:
-        return {n: getattr(self, n) for n in ("q_rad", "dq_rad_s", "current_a", "hardware_error",
-                                              "servo", "torque_on", "goal_position_rad",
-                                              "goal_current_a")}
+        return {
+            n: getattr(self, n)
+            for n in (
+                "q_rad",
+                "dq_rad_s",
+                "current_a",
+                "hardware_error",
+                "servo",
+                "torque_on",
+                "goal_position_rad",
+                "goal_current_a",
+            )
+        }
 
 
 class ArmCommand(_Message):
@@ -222,8 +232,10 @@ class ArmCommand(_Message):
         _check_finite("goal_position_rad", self.goal_position_rad)
         _check_finite("goal_current_a", self.goal_current_a)
         if len(self.goal_position_rad) != len(self.goal_current_a):
-            raise ValueError(f"goal_position_rad has {len(self.goal_position_rad)} joints but "
-                             f"goal_current_a has {len(self.goal_current_a)}")
+            raise ValueError(
+                f"goal_position_rad has {len(self.goal_position_rad)} joints but "
+                f"goal_current_a has {len(self.goal_current_a)}"
+            )
 
     @property
     def n_joints(self) -> int:
@@ -360,8 +372,11 @@ class SimOperatorInput(_Message):
             raise ValueError("stiffness_n_m_per_rad needs hold_q_rad (the pose the hand holds)")
 
     def joint_fields(self) -> dict[str, list]:
-        grip = {n: getattr(self, n) for n in ("hold_q_rad", "stiffness_n_m_per_rad", "damping_n_m_s_per_rad",
-                                              "max_torque_n_m") if getattr(self, n)}
+        grip = {
+            n: getattr(self, n)
+            for n in ("hold_q_rad", "stiffness_n_m_per_rad", "damping_n_m_s_per_rad", "max_torque_n_m")
+            if getattr(self, n)
+        }
         return {"torque_n_m": self.torque_n_m, **grip}
 
     @property
@@ -370,8 +385,18 @@ class SimOperatorInput(_Message):
         return any(self.stiffness_n_m_per_rad) or any(self.damping_n_m_s_per_rad)
 
 
-SimFaultName = Literal["drop", "corrupt", "unplug", "replug", "power_cycle", "overload", "overheat",
-                       "electrical_shock", "freeze", "unfreeze"]
+SimFaultName = Literal[
+    "drop",
+    "corrupt",
+    "unplug",
+    "replug",
+    "power_cycle",
+    "overload",
+    "overheat",
+    "electrical_shock",
+    "freeze",
+    "unfreeze",
+]
 
 
 class SimFaultRequest(_Message):
@@ -481,12 +506,19 @@ def _wire_type(kind: type[M]) -> type[M]:
     """``kind`` with no defaults for the fields a decoded message must carry: the header, and every
     field where ``kind.wire_required`` is ``("*",)``. A subclass, so what it decodes is a ``kind``."""
     required = kind.wire_required
-    fields = [f for f in msgspec.structs.fields(kind)
-              if f.name in HEADER_FIELDS or required == ("*",) or f.name in required]
+    fields = [
+        f for f in msgspec.structs.fields(kind) if f.name in HEADER_FIELDS or required == ("*",) or f.name in required
+    ]
     hints = {f.name: f.type for f in fields}
-    return msgspec.defstruct(kind.__name__, [(f.name, hints[f.name]) for f in fields], bases=(kind,),
-                             kw_only=True, forbid_unknown_fields=True, omit_defaults=False,
-                             module=kind.__module__)
+    return msgspec.defstruct(
+        kind.__name__,
+        [(f.name, hints[f.name]) for f in fields],
+        bases=(kind,),
+        kw_only=True,
+        forbid_unknown_fields=True,
+        omit_defaults=False,
+        module=kind.__module__,
+    )
 
 
 class WireDecoder(Generic[M]):
@@ -515,23 +547,26 @@ class WireDecoder(Generic[M]):
             raise RejectedMessage("invalid", str(exc)) from None
         except msgspec.DecodeError as exc:
             raise RejectedMessage("malformed", str(exc)) from None
-        try:   # every message type, not only those with their own checks (on decode only: a sender's
-            _check_all_finite(msg)   # own status with an inf must not raise inside its publisher)
+        try:  # every message type, not only those with their own checks (on decode only: a sender's
+            _check_all_finite(msg)  # own status with an inf must not raise inside its publisher)
         except ValueError as exc:
             raise RejectedMessage("invalid", str(exc)) from None
         ahead_ns = msg.stamp_ns - time.time_ns()
         if ahead_ns > FUTURE_TOLERANCE_NS:
-            raise RejectedMessage("future", f"stamp_ns is {ahead_ns / 1e9:.3f} s ahead of this clock "
-                                            f"(at most {FUTURE_TOLERANCE_NS / 1e9:g} s): synchronise the clocks")
+            raise RejectedMessage(
+                "future",
+                f"stamp_ns is {ahead_ns / 1e9:.3f} s ahead of this clock "
+                f"(at most {FUTURE_TOLERANCE_NS / 1e9:g} s): synchronise the clocks",
+            )
         source = getattr(msg, "source_stamp_ns", -1)
         if source != -1 and not STAMP_MIN_NS <= source <= msg.stamp_ns + FUTURE_TOLERANCE_NS:
-            raise RejectedMessage("invalid", f"source_stamp_ns {source} is not -1 and not a stamp at or "
-                                             "before the message's own stamp_ns")
+            raise RejectedMessage(
+                "invalid", f"source_stamp_ns {source} is not -1 and not a stamp at or before the message's own stamp_ns"
+            )
         if self.n_joints is not None and hasattr(msg, "joint_fields"):
             for name, values in msg.joint_fields().items():
                 if len(values) != self.n_joints:
-                    raise RejectedMessage(
-                        "joint_count", f"{name} has {len(values)} entries, expected {self.n_joints}")
+                    raise RejectedMessage("joint_count", f"{name} has {len(values)} entries, expected {self.n_joints}")
         return msg
 
     def try_decode(self, payload: bytes) -> M | None:
@@ -567,7 +602,7 @@ class SenderGuard:
         self._conflict_until = -math.inf
 
     def check(self, msg: _Message, now_s: float) -> str:
-        """"" and the message becomes the newest taken, or the counter key of why it is refused."""
+        """ "" and the message becomes the newest taken, or the counter key of why it is refused."""
         since = now_s - self.t_accepted
         if msg.instance != self.instance:
             if since < self.silence_s:
@@ -588,8 +623,10 @@ class SenderGuard:
     def conflict(self, now_s: float) -> str:
         """Why nothing from this key may be acted on now ("" when all is well)."""
         if now_s < self._conflict_until:
-            return (f"two senders share instance {self.instance} ({CONFLICT_REFUSALS} duplicates or jumps within "
-                    f"{CONFLICT_WINDOW_S:g} s): forged traffic? Check who publishes; access control stops it")
+            return (
+                f"two senders share instance {self.instance} ({CONFLICT_REFUSALS} duplicates or jumps within "
+                f"{CONFLICT_WINDOW_S:g} s): forged traffic? Check who publishes; access control stops it"
+            )
         return ""
 
     def release(self) -> None:

@@ -43,8 +43,10 @@ class RateLimiter:
             self._next += (late_ticks + 1) * self.period_s
             if self._warn is not None and now - self._last_warn > self._warn_every_s:
                 self._last_warn = now
-                self._warn(f"loop late by {-self.slack_s * 1e3:.2f} ms at {self.rate_hz:g} Hz "
-                           f"({self.overruns} overruns, {self.dropped_ticks} ticks dropped so far)")
+                self._warn(
+                    f"loop late by {-self.slack_s * 1e3:.2f} ms at {self.rate_hz:g} Hz "
+                    f"({self.overruns} overruns, {self.dropped_ticks} ticks dropped so far)"
+                )
         self._stamps.append(time.perf_counter())
 
     @property

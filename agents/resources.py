@@ -34,10 +34,12 @@ def _folder(package: str) -> Path:
         folder = _CHECKOUT / _CHECKOUT_FOLDERS[package]
         if (_CHECKOUT / "pyproject.toml").is_file() and (folder / "__init__.py").is_file():
             return folder
-        raise ConfigError(f"the package data {package!r} is not installed; reinstall igbt-teleop "
-                          "(pip install igbt-teleop, or `make venv` in a checkout)") from None
+        raise ConfigError(
+            f"the package data {package!r} is not installed; reinstall igbt-teleop "
+            "(pip install igbt-teleop, or `make venv` in a checkout)"
+        ) from None
     path = Path(str(root))
-    if not path.is_dir():   # a zipped install: every shipped file must be a real file for the tools
+    if not path.is_dir():  # a zipped install: every shipped file must be a real file for the tools
         raise ConfigError(f"{package} is not a folder on disk ({root}); install igbt-teleop unzipped")
     return path
 

@@ -90,10 +90,13 @@ class GoalShaper:
             far = np.abs(target - q_rad) > self.arm.start_tolerance_rad
             if self.is_follower and far.any():
                 if self.arm.start == "refuse":
-                    joints = ", ".join(f"{self.names[k]} ({target[k] - q_rad[k]:+.2f} rad)"
-                                       for k in np.flatnonzero(far))
-                    return self.hold(q_rad, f"follower far from the leader at {joints}; move the leader "
-                                            "to the follower (start = 'refuse')")
+                    joints = ", ".join(
+                        f"{self.names[k]} ({target[k] - q_rad[k]:+.2f} rad)" for k in np.flatnonzero(far)
+                    )
+                    return self.hold(
+                        q_rad,
+                        f"follower far from the leader at {joints}; move the leader to the follower (start = 'refuse')",
+                    )
                 refused = self._ramp_refused(q_rad, asked)
                 if refused:
                     return self.hold(q_rad, refused)
@@ -115,15 +118,21 @@ class GoalShaper:
         """Why a ramp from ``q_rad`` toward ``asked`` must not start ("" when it may)."""
         outside = np.flatnonzero((asked < self.min_rad) | (asked > self.max_rad))
         if outside.size:
-            joints = ", ".join(f"{self.names[k]} to {asked[k]:+.2f} rad (limits {self.min_rad[k]:+.2f}.."
-                               f"{self.max_rad[k]:+.2f})" for k in outside)
-            return (f"ramp refused: the leader asks for {joints}, outside the follower's joint limits; "
-                    "bring the leader back within them")
+            joints = ", ".join(
+                f"{self.names[k]} to {asked[k]:+.2f} rad (limits {self.min_rad[k]:+.2f}..{self.max_rad[k]:+.2f})"
+                for k in outside
+            )
+            return (
+                f"ramp refused: the leader asks for {joints}, outside the follower's joint limits; "
+                "bring the leader back within them"
+            )
         far = np.flatnonzero(np.abs(asked - q_rad) > self.arm.max_ramp_rad)
         if far.size:
             joints = ", ".join(f"{self.names[k]} ({asked[k] - q_rad[k]:+.2f} rad)" for k in far)
-            return (f"ramp refused: the leader is farther than max_ramp_rad = {self.arm.max_ramp_rad:g} rad "
-                    f"from the follower at {joints}; move the leader toward the follower")
+            return (
+                f"ramp refused: the leader is farther than max_ramp_rad = {self.arm.max_ramp_rad:g} rad "
+                f"from the follower at {joints}; move the leader toward the follower"
+            )
         return ""
 
     def _ramp(self, q_rad: np.ndarray, target: np.ndarray, cmd: ArmCommand) -> Goals:
@@ -135,5 +144,4 @@ class GoalShaper:
         if np.all(np.abs(target - goal_q) <= self.arm.start_tolerance_rad):
             self._engaged = True
         far = [self.names[k] for k in np.flatnonzero(np.abs(target - q_rad) > self.arm.start_tolerance_rad)]
-        return Goals("position", goal_q, self.limit_a.copy(), True, f"ramping to the leader: {', '.join(far)}",
-                     cmd.seq)
+        return Goals("position", goal_q, self.limit_a.copy(), True, f"ramping to the leader: {', '.join(far)}", cmd.seq)

@@ -32,27 +32,47 @@ class ZenohFlags(msgspec.Struct, frozen=True, kw_only=True):
     overrides: tuple[str, ...] = ()
 
 
-def add_arguments(p: argparse.ArgumentParser, *, listen: bool = True,
-                  connect_help: str = "Zenoh endpoint to connect to, e.g. tcp/192.0.2.10:7447 (repeatable)",
-                  listen_help: str = "Zenoh endpoint to listen on (repeatable)",
-                  config_help: str = "a Zenoh JSON5 config file (TLS, access control: docs/security.md)") -> None:
+def add_arguments(
+    p: argparse.ArgumentParser,
+    *,
+    listen: bool = True,
+    connect_help: str = "Zenoh endpoint to connect to, e.g. tcp/192.0.2.10:7447 (repeatable)",
+    listen_help: str = "Zenoh endpoint to listen on (repeatable)",
+    config_help: str = "a Zenoh JSON5 config file (TLS, access control: docs/security.md)",
+) -> None:
     """Add ``--connect``, ``--listen`` (unless ``listen=False``), ``--zenoh-config`` and ``-o``."""
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                   help=connect_help)
+    p.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT", type=cli_types.zenoh_endpoint, help=connect_help
+    )
     if listen:
-        p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                       type=cli_types.zenoh_listen_endpoint, help=listen_help)
+        p.add_argument(
+            "--listen",
+            action="append",
+            default=[],
+            metavar="ENDPOINT",
+            type=cli_types.zenoh_listen_endpoint,
+            help=listen_help,
+        )
     p.add_argument("--zenoh-config", metavar="FILE", type=cli_types.existing_file, help=config_help)
-    p.add_argument("-o", "--zenoh-option", action="append", default=[], metavar="KEY:VALUE",
-                   dest="zenoh_overrides", help="Zenoh config override, VALUE in JSON5 (repeatable)")
+    p.add_argument(
+        "-o",
+        "--zenoh-option",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        dest="zenoh_overrides",
+        help="Zenoh config override, VALUE in JSON5 (repeatable)",
+    )
 
 
 def from_args(args: argparse.Namespace) -> ZenohFlags:
     """The :class:`ZenohFlags` of parsed arguments (flags a command does not take count as absent)."""
-    return ZenohFlags(connect=tuple(getattr(args, "connect", None) or ()),
-                      listen=tuple(getattr(args, "listen", None) or ()),
-                      config_file=getattr(args, "zenoh_config", None),
-                      overrides=tuple(getattr(args, "zenoh_overrides", None) or ()))
+    return ZenohFlags(
+        connect=tuple(getattr(args, "connect", None) or ()),
+        listen=tuple(getattr(args, "listen", None) or ()),
+        config_file=getattr(args, "zenoh_config", None),
+        overrides=tuple(getattr(args, "zenoh_overrides", None) or ()),
+    )
 
 
 def given(flags: ZenohFlags) -> bool:
@@ -62,5 +82,11 @@ def given(flags: ZenohFlags) -> bool:
 
 def session_config(base: ZenohConfig, flags: ZenohFlags, *, mode: str | None = None) -> ZenohConfig:
     """``base`` (the rig's ``[zenoh]``) with the command line's additions; endpoints are added."""
-    return merged(base, connect=flags.connect, listen=flags.listen, overrides=flags.overrides,
-                  config_file=flags.config_file, mode=mode)
+    return merged(
+        base,
+        connect=flags.connect,
+        listen=flags.listen,
+        overrides=flags.overrides,
+        config_file=flags.config_file,
+        mode=mode,
+    )

@@ -34,11 +34,12 @@ import zenoh
 
 from agents.errors import ConfigError, IgbtError
 
-
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 """Where a client looks for its router when no endpoint is given."""
-ENDPOINT_SHAPE = ("a Zenoh endpoint looks like tcp/HOST:PORT (or udp/, tls/, quic/), e.g. tcp/127.0.0.1:7447; "
-                  "fix --connect / --listen or the config's [zenoh] endpoints")
+ENDPOINT_SHAPE = (
+    "a Zenoh endpoint looks like tcp/HOST:PORT (or udp/, tls/, quic/), e.g. tcp/127.0.0.1:7447; "
+    "fix --connect / --listen or the config's [zenoh] endpoints"
+)
 
 
 class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -57,9 +58,15 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     """``KEY:VALUE`` pairs, VALUE in JSON5, e.g. ``"transport/unicast/lowlatency:true"``."""
 
 
-def merged(base: ZenohConfig, *, connect: Sequence[str] = (), listen: Sequence[str] = (),
-           overrides: Sequence[str] = (), mode: str | None = None,
-           config_file: str | None = None) -> ZenohConfig:
+def merged(
+    base: ZenohConfig,
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+    mode: str | None = None,
+    config_file: str | None = None,
+) -> ZenohConfig:
     """``base`` with command-line additions (endpoints are added, not replaced)."""
     return msgspec.structs.replace(
         base,
@@ -71,9 +78,14 @@ def merged(base: ZenohConfig, *, connect: Sequence[str] = (), listen: Sequence[s
     )
 
 
-PATH_KEYS = ("transport/link/tls/root_ca_certificate", "transport/link/tls/listen_certificate",
-             "transport/link/tls/listen_private_key", "transport/link/tls/connect_certificate",
-             "transport/link/tls/connect_private_key", "transport/auth/usrpwd/dictionary_file")
+PATH_KEYS = (
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+)
 """Config keys holding file paths; relative ones in a config file are taken from the file's directory."""
 
 ENV_USER, ENV_PASSWORD, ENV_PASSWORD_FILE = "IGBT_ZENOH_USER", "IGBT_ZENOH_PASSWORD", "IGBT_ZENOH_PASSWORD_FILE"
@@ -89,11 +101,15 @@ def credentials(env: Mapping[str, str] | None = None) -> tuple[str, str] | None:
         try:
             password = Path(pw_file).read_text().strip("\r\n")
         except OSError as exc:
-            raise ConfigError(f"{ENV_PASSWORD_FILE}={pw_file!r} could not be read ({exc.strerror}): "
-                              "point it at a readable file holding only the password") from None
+            raise ConfigError(
+                f"{ENV_PASSWORD_FILE}={pw_file!r} could not be read ({exc.strerror}): "
+                "point it at a readable file holding only the password"
+            ) from None
     if not user or not password:
-        raise ConfigError(f"Zenoh user/password authentication needs both {ENV_USER} and {ENV_PASSWORD} "
-                          f"(or {ENV_PASSWORD_FILE}); only {'the user' if user else 'the password'} is set")
+        raise ConfigError(
+            f"Zenoh user/password authentication needs both {ENV_USER} and {ENV_PASSWORD} "
+            f"(or {ENV_PASSWORD_FILE}); only {'the user' if user else 'the password'} is set"
+        )
     return user, password
 
 
@@ -128,16 +144,18 @@ def build_config(cfg: ZenohConfig, env: Mapping[str, str] | None = None) -> zeno
         try:
             conf.insert_json5(key, json.dumps(endpoints))
         except zenoh.ZError:
-            raise ConfigError(f"zenoh {key.split('/')[0]} endpoints {endpoints} are not valid: "
-                              f"{ENDPOINT_SHAPE}") from None
+            raise ConfigError(
+                f"zenoh {key.split('/')[0]} endpoints {endpoints} are not valid: {ENDPOINT_SHAPE}"
+            ) from None
     for item in cfg.overrides:
         k, sep, v = item.partition(":")
         if not sep or not k:
-            raise ConfigError(f"zenoh override {item!r} is not KEY:VALUE "
-                              "(e.g. 'transport/unicast/lowlatency:true')")
+            raise ConfigError(f"zenoh override {item!r} is not KEY:VALUE (e.g. 'transport/unicast/lowlatency:true')")
         if k.strip("/").startswith("transport/auth/usrpwd/password"):
-            raise ConfigError("a Zenoh password on the command line would show in `ps` and shell history: "
-                              f"set {ENV_PASSWORD} or {ENV_PASSWORD_FILE} instead")
+            raise ConfigError(
+                "a Zenoh password on the command line would show in `ps` and shell history: "
+                f"set {ENV_PASSWORD} or {ENV_PASSWORD_FILE} instead"
+            )
         try:
             conf.insert_json5(k, v)
         except zenoh.ZError as exc:
@@ -160,14 +178,22 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
         exc = _redact(str(exc), [creds[1]] if creds else [])
         hint = ""
         if cfg.mode == "client":
-            hint = (f" A client needs a Zenoh router at {connect}: start one with "
-                    "`igbt router` (igbt demo starts its own), or pass --connect tcp/HOST:PORT.")
+            hint = (
+                f" A client needs a Zenoh router at {connect}: start one with "
+                "`igbt router` (igbt demo starts its own), or pass --connect tcp/HOST:PORT."
+            )
         if cfg.config_file:
-            hint += (f" With {cfg.config_file}: are the router and this process using certificates of the same "
-                     "CA, is this process's certificate/user allowed, and does the endpoint use tls/ with the "
-                     "host name in the router's certificate? (docs/security.md)")
+            hint += (
+                f" With {cfg.config_file}: are the router and this process using certificates of the same "
+                "CA, is this process's certificate/user allowed, and does the endpoint use tls/ with the "
+                "host name in the router's certificate? (docs/security.md)"
+            )
         if "Address already in use" in str(exc):
-            hint = (" Another process already listens there: stop it (is an `igbt demo` running?) "
-                    "or pick another port with --listen.")
-        raise IgbtError(f"could not open a Zenoh session (mode {cfg.mode}, listen {list(cfg.listen)}, "
-                        f"connect {connect}): {exc}.{hint}") from None
+            hint = (
+                " Another process already listens there: stop it (is an `igbt demo` running?) "
+                "or pick another port with --listen."
+            )
+        raise IgbtError(
+            f"could not open a Zenoh session (mode {cfg.mode}, listen {list(cfg.listen)}, "
+            f"connect {connect}): {exc}.{hint}"
+        ) from None

@@ -37,14 +37,13 @@ BAUD = 4_000_000
 
 def wire_bytes(n: int, read_len: int, write_len: int, fast: bool) -> dict[str, int]:
     """Bytes on the wire for one exchange (Protocol 2.0, no byte stuffing)."""
-    read_inst = 14 + n                       # header..inst, addr, len, n IDs, CRC
+    read_inst = 14 + n  # header..inst, addr, len, n IDs, CRC
     if fast:
-        reply = 8 + n * (read_len + 4)       # one packet: ERR ID DATA CRC per motor
+        reply = 8 + n * (read_len + 4)  # one packet: ERR ID DATA CRC per motor
     else:
-        reply = n * (11 + read_len)          # one status packet per motor
-    write = 14 + n * (1 + write_len)         # no reply to a Sync Write
-    return {"read instruction": read_inst, "read reply": reply, "sync write": write,
-            "total": read_inst + reply + write}
+        reply = n * (11 + read_len)  # one status packet per motor
+    write = 14 + n * (1 + write_len)  # no reply to a Sync Write
+    return {"read instruction": read_inst, "read reply": reply, "sync write": write, "total": read_inst + reply + write}
 
 
 def _serve(n: int, wire_timing: bool, conn) -> None:
@@ -77,8 +76,7 @@ def emulated_bus(n: int, wire_timing: bool, separate_process: bool):
         proc.join(10)
 
 
-def run(n: int, seconds: float, wire_timing: bool, separate_process: bool = True,
-        fast: bool = True) -> dict:
+def run(n: int, seconds: float, wire_timing: bool, separate_process: bool = True, fast: bool = True) -> dict:
     joints = tuple(JointConfig(name=f"j{k + 1}", dxl_id=k + 1, model=MODEL) for k in range(n))
     with emulated_bus(n, wire_timing, separate_process) as port_path:
         cfg = BusConfig(port=port_path, joints=joints, baud_rate_bps=BAUD, use_fast_sync_read=fast)
@@ -86,7 +84,7 @@ def run(n: int, seconds: float, wire_timing: bool, separate_process: bool = True
             bus.set_operating_mode(OperatingMode.CURRENT_BASED_POSITION)
             q = bus.read().q_rad
             limit = np.full(n, 0.5)
-            for _ in range(50):                      # warm-up
+            for _ in range(50):  # warm-up
                 bus.write(q_rad=bus.read().q_rad, current_a=limit)
             durations = []
             t_end = time.perf_counter() + seconds
@@ -102,9 +100,17 @@ def run(n: int, seconds: float, wire_timing: bool, separate_process: bool = True
     d = np.array(durations) / 1e3
     sizes = wire_bytes(n, read_len, 18, fast)  # position + current: addresses 102..119
     wire_s = sizes["total"] * 10 / BAUD
-    return {"n": len(d), "median_us": float(np.median(d)), "p99_us": float(np.percentile(d, 99)),
-            "rate_hz": len(d) / (d.sum() / 1e6), "wire_rate_hz": 1 / wire_s, "sizes": sizes,
-            "fast": fast, "retries": stats.retries, "errors": stats.timeouts + stats.corrupt}
+    return {
+        "n": len(d),
+        "median_us": float(np.median(d)),
+        "p99_us": float(np.percentile(d, 99)),
+        "rate_hz": len(d) / (d.sum() / 1e6),
+        "wire_rate_hz": 1 / wire_s,
+        "sizes": sizes,
+        "fast": fast,
+        "retries": stats.retries,
+        "errors": stats.timeouts + stats.corrupt,
+    }
 
 
 def main() -> None:
@@ -112,23 +118,30 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--motors", type=int, default=6)
     args = ap.parse_args()
-    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}; model {MODEL}; fast sync read firmware >= "
-          f"{get_model(MODEL).fast_sync_read_min_firmware}")
-    for wire, separate, fast in ((False, True, True), (True, True, True), (False, False, True),
-                                 (True, True, False)):
+    print(
+        f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}; model {MODEL}; fast sync read firmware >= "
+        f"{get_model(MODEL).fast_sync_read_min_firmware}"
+    )
+    for wire, separate, fast in ((False, True, True), (True, True, True), (False, False, True), (True, True, False)):
         r = run(args.motors, args.seconds, wire, separate, fast)
-        label = (f"wire timing {'on at 4 Mbps, RDT 0' if wire else 'off'}, emulator "
-                 f"{'in its own process' if separate else 'in a thread of this process'}")
-        print(f"{label}: {r['n']} exchanges ({'fast ' if r['fast'] else ''}sync read + sync write, "
-              f"{args.motors} motors): {r['rate_hz']:.0f} /s, median {r['median_us']:.0f} us, "
-              f"p99 {r['p99_us']:.0f} us, retries {r['retries']}, errors {r['errors']}")
+        label = (
+            f"wire timing {'on at 4 Mbps, RDT 0' if wire else 'off'}, emulator "
+            f"{'in its own process' if separate else 'in a thread of this process'}"
+        )
+        print(
+            f"{label}: {r['n']} exchanges ({'fast ' if r['fast'] else ''}sync read + sync write, "
+            f"{args.motors} motors): {r['rate_hz']:.0f} /s, median {r['median_us']:.0f} us, "
+            f"p99 {r['p99_us']:.0f} us, retries {r['retries']}, errors {r['errors']}"
+        )
         if wire:
             s = r["sizes"]
-            print(f"  wire bytes per exchange: {s}; wire-limited rate {r['wire_rate_hz']:.0f} /s "
-                  f"({1e6 / r['wire_rate_hz']:.0f} us); ratio measured/wire-limited rate "
-                  f"{r['rate_hz'] / r['wire_rate_hz']:.2f} (by the median exchange "
-                  f"{1e6 / r['wire_rate_hz'] / r['median_us']:.2f})")
+            print(
+                f"  wire bytes per exchange: {s}; wire-limited rate {r['wire_rate_hz']:.0f} /s "
+                f"({1e6 / r['wire_rate_hz']:.0f} us); ratio measured/wire-limited rate "
+                f"{r['rate_hz'] / r['wire_rate_hz']:.2f} (by the median exchange "
+                f"{1e6 / r['wire_rate_hz'] / r['median_us']:.2f})"
+            )
 
 
 if __name__ == "__main__":

@@ -78,7 +78,7 @@ def _serve_until_sigterm(port, link: str, trace: str, loop, summary=None) -> Non
     write = port.write
 
     def timed_write(data: bytes) -> None:
-        writes.append(time.monotonic())   # before: the client may hold the answer before write() returns
+        writes.append(time.monotonic())  # before: the client may hold the answer before write() returns
         write(data)
 
     port.write = timed_write
@@ -99,6 +99,7 @@ def serve_emulator(args: argparse.Namespace) -> None:
     if config.is_file():
         from agents.config import load_rig
         from agents.sim.from_config import build_emulator
+
         overrides = {}
         if args.baud:
             overrides["baud_rate_bps"] = args.baud
@@ -108,14 +109,20 @@ def serve_emulator(args: argparse.Namespace) -> None:
     else:
         from agents.sim.emulator import Emulator
         from agents.sim.rigs import get_rig
-        emu = Emulator(list(get_rig(args.rig).arm(args.arm).servos), baud_rate_bps=args.baud or 57600,
-                       edge_rate_hz=args.edge_hz or 2000.0)
+
+        emu = Emulator(
+            list(get_rig(args.rig).arm(args.arm).servos),
+            baud_rate_bps=args.baud or 57600,
+            edge_rate_hz=args.edge_hz or 2000.0,
+        )
     emu.start()
 
     def summary() -> str:
         st = emu.stats
-        return (f"{st['packets']} packets, {st['replies']} answers, physics {emu.time_s:.1f} s, "
-                f"{st['skipped_steps']} steps skipped")
+        return (
+            f"{st['packets']} packets, {st['replies']} answers, physics {emu.time_s:.1f} s, "
+            f"{st['skipped_steps']} steps skipped"
+        )
 
     try:
         _serve_until_sigterm(emu._port, args.serve, args.trace, lambda stop: stop.wait(), summary)
@@ -132,7 +139,7 @@ def serve_floor(args: argparse.Namespace) -> None:
 
     port = PtyPort()
     parser = PacketParser()
-    ping = (1200).to_bytes(2, "little") + bytes((52,))      # XL430-W250, firmware 52
+    ping = (1200).to_bytes(2, "little") + bytes((52,))  # XL430-W250, firmware 52
 
     def loop(stop: threading.Event) -> None:
         while not stop.is_set():
@@ -164,10 +171,18 @@ def start_hogs(n: int, use_stress_ng: bool) -> list[subprocess.Popen]:
         return []
     if use_stress_ng:
         if shutil.which("stress-ng") is None:
-            raise SystemExit("--stress-ng: stress-ng is not installed (apt-get install stress-ng), "
-                             "or leave the flag off for busy-loop Python hogs")
-        return [subprocess.Popen(["stress-ng", "--cpu", str(n), "--quiet"], preexec_fn=_ordinary,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+            raise SystemExit(
+                "--stress-ng: stress-ng is not installed (apt-get install stress-ng), "
+                "or leave the flag off for busy-loop Python hogs"
+            )
+        return [
+            subprocess.Popen(
+                ["stress-ng", "--cpu", str(n), "--quiet"],
+                preexec_fn=_ordinary,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        ]
     return [subprocess.Popen([sys.executable, "-c", "while 1: pass"], preexec_fn=_ordinary) for _ in range(n)]
 
 
@@ -191,6 +206,7 @@ def stop_all(procs: list[subprocess.Popen]) -> None:
 def make_port(path: str, client: str) -> PortHandler:
     if client == "agent":
         from agents.dynamixel.port import LockedPortHandler
+
         return LockedPortHandler(path)
     return PortHandler(path)
 
@@ -214,13 +230,16 @@ def drive(path: str, baud: int, seconds: float, period_s: float, client: str) ->
     home = {}
     for i in IDS:
         give_up = time.monotonic() + 15.0
-        while time.monotonic() < give_up:   # retried: a loaded machine may stall a transaction
+        while time.monotonic() < give_up:  # retried: a loaded machine may stall a transaction
             try:
                 pos, res, _ = timed("setup", ph.read4ByteTxRx, port, i, 132)
-            except IndexError:       # the SDK indexes a short answer (a late one of a timed-out read)
+            except IndexError:  # the SDK indexes a short answer (a late one of a timed-out read)
                 continue
-            if res == COMM_SUCCESS and timed("setup", ph.write4ByteTxRx, port, i, 116, pos)[0] == COMM_SUCCESS \
-                    and timed("setup", ph.write1ByteTxRx, port, i, 64, 1)[0] == COMM_SUCCESS:
+            if (
+                res == COMM_SUCCESS
+                and timed("setup", ph.write4ByteTxRx, port, i, 116, pos)[0] == COMM_SUCCESS
+                and timed("setup", ph.write1ByteTxRx, port, i, 64, 1)[0] == COMM_SUCCESS
+            ):
                 home[i] = pos
                 break
         else:
@@ -237,7 +256,7 @@ def drive(path: str, baud: int, seconds: float, period_s: float, client: str) ->
     while time.monotonic() < end:
         timed("ping", ph.ping, port, IDS[k % len(IDS)])
         timed("sync_read", sr.txRxPacket)
-        offset = int(200 * math.sin(2 * math.pi * 0.5 * (time.monotonic() - t_start)))   # +-200 ticks, 0.5 Hz
+        offset = int(200 * math.sin(2 * math.pi * 0.5 * (time.monotonic() - t_start)))  # +-200 ticks, 0.5 Hz
         for j in IDS:
             sw.changeParam(j, int(home[j] + offset).to_bytes(4, "little", signed=True))
         sw.txPacket()
@@ -255,10 +274,12 @@ def drive(path: str, baud: int, seconds: float, period_s: float, client: str) ->
 
 
 def row(label: str, ms: np.ndarray) -> str:
-    finite = np.where(np.isfinite(ms), ms, TIMEOUT_MS * 10)   # a timeout sorts after every answer
-    return (f"{label:26s} n={len(ms):6d}  median {np.median(finite):6.2f} ms  p99 {np.percentile(finite, 99):7.2f} ms"
-            f"  max {f'{ms.max():7.2f} ms' if np.isfinite(ms).all() else ' timeout'}"
-            f"  >2 ms {np.mean(ms > 2.0) * 100:5.1f} %  >34 ms {np.mean(ms > TIMEOUT_MS) * 100:5.1f} %")
+    finite = np.where(np.isfinite(ms), ms, TIMEOUT_MS * 10)  # a timeout sorts after every answer
+    return (
+        f"{label:26s} n={len(ms):6d}  median {np.median(finite):6.2f} ms  p99 {np.percentile(finite, 99):7.2f} ms"
+        f"  max {f'{ms.max():7.2f} ms' if np.isfinite(ms).all() else ' timeout'}"
+        f"  >2 ms {np.mean(ms > 2.0) * 100:5.1f} %  >34 ms {np.mean(ms > TIMEOUT_MS) * 100:5.1f} %"
+    )
 
 
 def rig_baud(rig: str, arm: str) -> int:
@@ -267,14 +288,25 @@ def rig_baud(rig: str, arm: str) -> int:
     if not path.is_file():
         return 57600
     from agents.config import load_rig
+
     return load_rig(str(path)).arm(arm).bus.baud_rate_bps
 
 
 def run_once(args: argparse.Namespace, hogs: int, floor: bool) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         link, trace = os.path.join(tmp, "bus"), os.path.join(tmp, "trace.json")
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", link, "--trace", trace,
-               "--rig", args.rig, "--arm", args.arm]
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--serve",
+            link,
+            "--trace",
+            trace,
+            "--rig",
+            args.rig,
+            "--arm",
+            args.arm,
+        ]
         if floor:
             cmd.append("--floor")
         if args.baud:
@@ -291,10 +323,11 @@ def run_once(args: argparse.Namespace, hogs: int, floor: bool) -> None:
             if not path:
                 raise SystemExit("the served bus did not start")
             procs = start_hogs(hogs, args.stress_ng)
-            time.sleep(1.0 if hogs else 0.2)        # let the hogs and the emulator settle
+            time.sleep(1.0 if hogs else 0.2)  # let the hogs and the emulator settle
             load0 = os.getloadavg()[0]
-            log = drive(path, args.baud or rig_baud(args.rig, args.arm), args.seconds, args.period_ms / 1e3,
-                        args.client)
+            log = drive(
+                path, args.baud or rig_baud(args.rig, args.arm), args.seconds, args.period_ms / 1e3, args.client
+            )
             load1 = os.getloadavg()[0]
         finally:
             stop_all(procs)
@@ -303,8 +336,11 @@ def run_once(args: argparse.Namespace, hogs: int, floor: bool) -> None:
         result = json.loads(Path(trace).read_text())
     hog_label = "no hog" if hogs == 0 else f"{hogs} x {'stress-ng --cpu' if args.stress_ng else 'python busy loop'}"
     what = "floor (bare pty responder, no physics)" if floor else f"emulator {args.rig}/{args.arm}"
-    print(f"-- {what}, {hog_label}; load average {load0:.2f} before, {load1:.2f} after"
-          f"{'; served ' + result['summary'] if result['summary'] else ''}", flush=True)
+    print(
+        f"-- {what}, {hog_label}; load average {load0:.2f} before, {load1:.2f} after"
+        f"{'; served ' + result['summary'] if result['summary'] else ''}",
+        flush=True,
+    )
     timed = [(k, t0, t1) for k, t0, t1 in log if k != "setup"]
     print(row("  received (client)", np.array([(t1 - t0) * 1e3 for _, t0, t1 in timed])), flush=True)
     # The answer to an instruction is the last write between its t0 and the moment the SDK held
@@ -320,24 +356,37 @@ def run_once(args: argparse.Namespace, hogs: int, floor: bool) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="client time per run (default 10)")
-    ap.add_argument("--hog", type=int, default=os.cpu_count() or 2,
-                    help="CPU hogs for the loaded run (default: one per core); 0: only the unloaded run")
+    ap.add_argument(
+        "--hog",
+        type=int,
+        default=os.cpu_count() or 2,
+        help="CPU hogs for the loaded run (default: one per core); 0: only the unloaded run",
+    )
     ap.add_argument("--stress-ng", action="store_true", help="hogs are `stress-ng --cpu N` instead of Python loops")
     ap.add_argument("--only-loaded", action="store_true", help="skip the run without hogs")
     ap.add_argument("--rig", default="koch")
     ap.add_argument("--arm", default="follower")
-    ap.add_argument("--baud", type=int, default=None,
-                    help="the servos' and the client's baud (default: the rig's; koch: 1000000)")
+    ap.add_argument(
+        "--baud", type=int, default=None, help="the servos' and the client's baud (default: the rig's; koch: 1000000)"
+    )
     ap.add_argument("--edge-hz", type=float, default=None, help="physics rate (default: the rig's)")
     ap.add_argument("--client", choices=("sdk", "agent"), default="sdk")
     ap.add_argument("--period-ms", type=float, default=2.0, help="client cycle (default 2 ms: 500 Hz); 0: back to back")
     ap.add_argument("--no-floor", action="store_true", help="skip the bare pty responder runs")
-    ap.add_argument("--nice", type=int, default=None,
-                    help="the served bus's nice value (default: igbt emulate's, agents/sim/priority.py); 0: as "
-                         "the client and the hogs")
-    ap.add_argument("--client-nice", type=int, default=None,
-                    help="the client's nice value (default: as started); e.g. -10 to take the client's own "
-                         "scheduling delay out of the figures and see the emulator's")
+    ap.add_argument(
+        "--nice",
+        type=int,
+        default=None,
+        help="the served bus's nice value (default: igbt emulate's, agents/sim/priority.py); 0: as "
+        "the client and the hogs",
+    )
+    ap.add_argument(
+        "--client-nice",
+        type=int,
+        default=None,
+        help="the client's nice value (default: as started); e.g. -10 to take the client's own "
+        "scheduling delay out of the figures and see the emulator's",
+    )
     ap.add_argument("--serve", metavar="LINK", help=argparse.SUPPRESS)
     ap.add_argument("--trace", help=argparse.SUPPRESS)
     ap.add_argument("--floor", action="store_true", help=argparse.SUPPRESS)
@@ -345,18 +394,24 @@ def main() -> None:
     if args.serve:
         from agents.sim.priority import DEFAULT_NICE, claim_cpu
 
-        claim_cpu(DEFAULT_NICE if args.nice is None else args.nice)   # as igbt emulate does
+        claim_cpu(DEFAULT_NICE if args.nice is None else args.nice)  # as igbt emulate does
         (serve_floor if args.floor else serve_emulator)(args)
         return
     if args.client_nice is not None:
         os.setpriority(os.PRIO_PROCESS, 0, args.client_nice)
-    print(f"nice: client {os.getpriority(os.PRIO_PROCESS, 0)}, served bus "
-          f"{'default (agents/sim/priority.py)' if args.nice is None else args.nice}, hogs 0", flush=True)
-    print(f"{args.rig}/{args.arm}{f' at {args.baud} bps' if args.baud else ''}"
-          f"{f', physics at {args.edge_hz:g} Hz' if args.edge_hz else ''}; client {args.client} at "
-          f"{1e3 / args.period_ms if args.period_ms else 0:.0f} Hz (ping + sync read of 6 + sync write of 6); "
-          f"{os.cpu_count()} CPUs; {args.seconds:g} s per run", flush=True)
-    for floor in ((False,) if args.no_floor else (False, True)):
+    print(
+        f"nice: client {os.getpriority(os.PRIO_PROCESS, 0)}, served bus "
+        f"{'default (agents/sim/priority.py)' if args.nice is None else args.nice}, hogs 0",
+        flush=True,
+    )
+    print(
+        f"{args.rig}/{args.arm}{f' at {args.baud} bps' if args.baud else ''}"
+        f"{f', physics at {args.edge_hz:g} Hz' if args.edge_hz else ''}; client {args.client} at "
+        f"{1e3 / args.period_ms if args.period_ms else 0:.0f} Hz (ping + sync read of 6 + sync write of 6); "
+        f"{os.cpu_count()} CPUs; {args.seconds:g} s per run",
+        flush=True,
+    )
+    for floor in (False,) if args.no_floor else (False, True):
         if not args.only_loaded:
             run_once(args, 0, floor)
         if args.hog > 0:

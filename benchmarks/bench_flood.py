@@ -33,16 +33,27 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0)
     args = ap.parse_args()
-    print(f"code under test: {Path(wire.__file__).resolve().parent.parent}; load average "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    with RigRun(ROOT / "configs" / "xm430_pair.toml", f"tcp/127.0.0.1:{free_tcp_port()}",
-                emulator_processes=True) as run:
+    print(
+        f"code under test: {Path(wire.__file__).resolve().parent.parent}; load average "
+        f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
+    with RigRun(
+        ROOT / "configs" / "xm430_pair.toml", f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True
+    ) as run:
         obs = run.observer
         time.sleep(1.0)
         quiet = {a: obs.states[a].tick_rate_hz for a in ("leader", "follower")}
         pub = obs.session.declare_publisher(wire.key(run.rig.name, "follower", "command"))
-        payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=time.time_ns(), arm="follower", servo="position",
-                                              goal_position_rad=[0.0], goal_current_a=[1.0]))
+        payload = wire.encode(
+            wire.ArmCommand(
+                seq=1,
+                stamp_ns=time.time_ns(),
+                arm="follower",
+                servo="position",
+                goal_position_rad=[0.0],
+                goal_current_a=[1.0],
+            )
+        )
         sent, rates, faults = 0, {"leader": [], "follower": []}, set()
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
@@ -64,11 +75,15 @@ def main() -> int:
             time.sleep(0.02)
         print(f"flood: {sent} commands in {flood_s:.1f} s = {sent / flood_s / 1e3:.0f} k/s")
         for arm, hist in rates.items():
-            print(f"{arm:8s} quiet {quiet[arm]:6.0f} Hz, during the flood median {statistics.median(hist):6.0f} Hz, "
-                  f"min {min(hist):6.0f} Hz")
-        print(f"latched faults: {sorted(faults) or 'none'}; follower back at 95 % of its rate "
-              f"{'after %.2f s' % back_s if back_s is not None else 'not within 10 s'}; "
-              f"rejected by the follower so far: {obs.states['follower'].rejected}")
+            print(
+                f"{arm:8s} quiet {quiet[arm]:6.0f} Hz, during the flood median {statistics.median(hist):6.0f} Hz, "
+                f"min {min(hist):6.0f} Hz"
+            )
+        print(
+            f"latched faults: {sorted(faults) or 'none'}; follower back at 95 % of its rate "
+            f"{'after %.2f s' % back_s if back_s is not None else 'not within 10 s'}; "
+            f"rejected by the follower so far: {obs.states['follower'].rejected}"
+        )
     return 0
 
 

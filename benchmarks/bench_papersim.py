@@ -26,8 +26,10 @@ def main() -> None:
         traces = simulate(params)
         [compute_metrics(t, params.contact_time_s) for t in traces]
         times.append(time.perf_counter() - t0)
-    print(f"papersim default run: n={n} median={statistics.median(times):.3f} s "
-          f"p99={np.percentile(times, 99):.3f} s min={min(times):.3f} s")
+    print(
+        f"papersim default run: n={n} median={statistics.median(times):.3f} s "
+        f"p99={np.percentile(times, 99):.3f} s min={min(times):.3f} s"
+    )
 
 
 if __name__ == "__main__":

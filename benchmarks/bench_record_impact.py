@@ -45,9 +45,12 @@ def main() -> int:
     tmp = tempfile.TemporaryDirectory(prefix="igbt-bench-rec-")
     config = lenient_config(CONFIG, Path(tmp.name))
     demo = start_demo(config, endpoint, "--no-ui")
-    print(f"Recording impact on the emulated xm430_pair (agents at {rig.arm('leader').rate_hz:g} Hz), "
-          f"{args.rounds} rounds of {args.seconds:g} s per phase; dataset 50 fps + camera "
-          f"{rig.cameras['scene'].width_px}x{rig.cameras['scene'].height_px}", flush=True)
+    print(
+        f"Recording impact on the emulated xm430_pair (agents at {rig.arm('leader').rate_hz:g} Hz), "
+        f"{args.rounds} rounds of {args.seconds:g} s per phase; dataset 50 fps + camera "
+        f"{rig.cameras['scene'].width_px}x{rig.cameras['scene'].height_px}",
+        flush=True,
+    )
     log = rec = None
     phases: dict[str, list[dict]] = {"no recorder": [], "recording": []}
     cpu: list[float] = []
@@ -56,10 +59,25 @@ def main() -> int:
         time.sleep(3.0)
         for k in range(args.rounds):
             phases["no recorder"].append(log.phase(args.seconds))
-            rec = Child("record", igbt_argv("record", "--config", str(config), "--dataset",
-                                            str(Path(tmp.name) / f"ds{k}"), "--task", "bench", "--no-keyboard",
-                                            "--episode-time", str(args.seconds + 4), "--connect", endpoint),
-                        lambda line: "recording episode" in line, echo=False)
+            rec = Child(
+                "record",
+                igbt_argv(
+                    "record",
+                    "--config",
+                    str(config),
+                    "--dataset",
+                    str(Path(tmp.name) / f"ds{k}"),
+                    "--task",
+                    "bench",
+                    "--no-keyboard",
+                    "--episode-time",
+                    str(args.seconds + 4),
+                    "--connect",
+                    endpoint,
+                ),
+                lambda line: "recording episode" in line,
+                echo=False,
+            )
             rec.wait_ready(60)
             time.sleep(1.0)
             c0 = cpu_s([rec.proc.pid])

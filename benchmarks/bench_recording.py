@@ -30,9 +30,19 @@ JOINTS = [f"joint_{i}" for i in range(6)]
 
 
 def features(width: int, height: int, video: bool) -> dict[str, Feature]:
-    out = {k: Feature("float32", (6,), JOINTS) for k in (
-        "observation.state", "observation.velocity", "observation.effort", "observation.leader_state",
-        "observation.leader_effort", "observation.gate", "observation.gravity_ff", "action")}
+    out = {
+        k: Feature("float32", (6,), JOINTS)
+        for k in (
+            "observation.state",
+            "observation.velocity",
+            "observation.effort",
+            "observation.leader_state",
+            "observation.leader_effort",
+            "observation.gate",
+            "observation.gravity_ff",
+            "action",
+        )
+    }
     if video:
         out["observation.images.scene"] = Feature("video", (height, width, 3), ["height", "width", "channels"])
     return out
@@ -85,8 +95,10 @@ def run(episodes: int, seconds: float, width: int, height: int, video: bool, pac
     print(f"  end_episode median {pct(end_s, 50):.1f} ms  p99 {pct(end_s, 99):.1f} ms")
     if not paced:
         print(f"  throughput  {frames / total_s:.0f} frames/s (wall, incl. end_episode; the recorder needs {fps})")
-    print(f"  on disk     {data_bytes / frames:.0f} B/frame numeric (Parquet)"
-          + (f", {video_bytes / frames:.0f} B/frame video" if video else ""))
+    print(
+        f"  on disk     {data_bytes / frames:.0f} B/frame numeric (Parquet)"
+        + (f", {video_bytes / frames:.0f} B/frame video" if video else "")
+    )
 
 
 def main() -> int:

@@ -41,8 +41,14 @@ def write(root: Path, seconds: float, h: int, w: int) -> None:
     rig = load_rig(CONFIG)
     layout = rig_layout(rig, camera_shapes={"scene": (h, w)})
     yy, xx = np.mgrid[0:h, 0:w]
-    with DatasetWriter.create(root, repo_id="local/bench", fps=FPS, features=layout.features, robot_type=rig.name,
-                              metadata={"rig": rig.name, "config": str(CONFIG)}) as wr:
+    with DatasetWriter.create(
+        root,
+        repo_id="local/bench",
+        fps=FPS,
+        features=layout.features,
+        robot_type=rig.name,
+        metadata={"rig": rig.name, "config": str(CONFIG)},
+    ) as wr:
         wr.begin_episode(task="bench")
         for i in range(int(seconds * FPS)):
             t = i / FPS
@@ -55,7 +61,7 @@ def write(root: Path, seconds: float, h: int, w: int) -> None:
             img[..., 0] = (xx * 255 // w).astype(np.uint8)
             img[..., 2] = (yy * 255 // h).astype(np.uint8)
             c = (3 * i) % (w - 40)
-            img[h // 3:h // 3 + 60, c:c + 40] = 250
+            img[h // 3 : h // 3 + 60, c : c + 40] = 250
             f["observation.images.scene"] = img
             wr.add_frame(f, timestamp_s=t)
         wr.end_episode()
@@ -86,8 +92,10 @@ def main() -> int:
         root = Path(tmp) / "ds"
         t0 = time.perf_counter()
         write(root, args.seconds, args.height, args.width)
-        print(f"wrote {args.seconds:.0f} s at {FPS} fps with a {args.width}x{args.height} camera in "
-              f"{time.perf_counter() - t0:.1f} s")
+        print(
+            f"wrote {args.seconds:.0f} s at {FPS} fps with a {args.width}x{args.height} camera in "
+            f"{time.perf_counter() - t0:.1f} s"
+        )
         t0 = time.perf_counter()
         model, cams = load_episode(open_dataset(root), 0)
         print(f"episode model: {model.n} frames in {time.perf_counter() - t0:.2f} s")
@@ -95,8 +103,10 @@ def main() -> int:
         for c in cams:
             c.load()
         kept = sum(c.memory_bytes for c in cams)
-        print(f"camera decode: {sum(len(c) for c in cams)} frames in {time.perf_counter() - t0:.2f} s, "
-              f"kept {kept / 1e6:.1f} MB as JPEG ({kept / max(sum(len(c) for c in cams), 1) / 1e3:.1f} kB a frame)")
+        print(
+            f"camera decode: {sum(len(c) for c in cams)} frames in {time.perf_counter() - t0:.2f} s, "
+            f"kept {kept / 1e6:.1f} MB as JPEG ({kept / max(sum(len(c) for c in cams), 1) / 1e3:.1f} kB a frame)"
+        )
         from rig_runner import free_tcp_port
 
         app = ReplayApp(model, cams, ReplayOptions(port=free_tcp_port()))
@@ -130,8 +140,10 @@ def main() -> int:
             time.sleep(max(args.play_s - (time.monotonic() - t0), 0.0))
             app.toggle()
             elapsed = time.monotonic() - t0
-            print(f"playing {elapsed:.1f} s at 1x: {(app.renders - renders0) / elapsed:.1f} renders/s "
-                  f"(loop {app.options.render_rate_hz:.0f} Hz), time reached {app.timeline.t_s:.2f} s")
+            print(
+                f"playing {elapsed:.1f} s at 1x: {(app.renders - renders0) / elapsed:.1f} renders/s "
+                f"(loop {app.options.render_rate_hz:.0f} Hz), time reached {app.timeline.t_s:.2f} s"
+            )
             stats("render (poses + camera + slider)", app.timings_s["render"])
             stats("trace push", app.timings_s["traces"])
             if raf:

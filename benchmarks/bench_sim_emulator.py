@@ -36,10 +36,13 @@ def run_client(path: str, seconds: float, fast: bool) -> np.ndarray:
     assert port.openPort() and port.setBaudRate(BAUD), f"cannot open {path}"
     ph = PacketHandler(2.0)
     for i in IDS:
-        for _ in range(5):          # retried: a loaded machine can stall one transaction
+        for _ in range(5):  # retried: a loaded machine can stall one transaction
             pos, res, _ = ph.read4ByteTxRx(port, i, 132)
-            if res == COMM_SUCCESS and ph.write4ByteTxRx(port, i, 116, pos)[0] == COMM_SUCCESS \
-                    and ph.write1ByteTxRx(port, i, 64, 1)[0] == COMM_SUCCESS:
+            if (
+                res == COMM_SUCCESS
+                and ph.write4ByteTxRx(port, i, 116, pos)[0] == COMM_SUCCESS
+                and ph.write1ByteTxRx(port, i, 64, 1)[0] == COMM_SUCCESS
+            ):
                 break
         else:
             raise SystemExit(f"servo {i} on {path} does not answer")
@@ -56,7 +59,7 @@ def run_client(path: str, seconds: float, fast: bool) -> np.ndarray:
         t0 = time.perf_counter()
         if t0 > end:
             break
-        if read() != COMM_SUCCESS:        # an SDK timeout (35 ms) when the machine stalls us
+        if read() != COMM_SUCCESS:  # an SDK timeout (35 ms) when the machine stalls us
             failures += 1
             continue
         goal = sr.getData(1, 132, 4)
@@ -70,17 +73,21 @@ def run_client(path: str, seconds: float, fast: bool) -> np.ndarray:
 
 
 def report(label: str, t: np.ndarray) -> None:
-    print(f"{label:12s} {len(t) / t.sum():8.0f} exchanges/s   median {np.median(t) * 1e6:6.0f} us   "
-          f"p99 {np.percentile(t, 99) * 1e6:6.0f} us   (n={len(t)}, failed {run_client.failures})",
-          flush=True)
+    print(
+        f"{label:12s} {len(t) / t.sum():8.0f} exchanges/s   median {np.median(t) * 1e6:6.0f} us   "
+        f"p99 {np.percentile(t, 99) * 1e6:6.0f} us   (n={len(t)}, failed {run_client.failures})",
+        flush=True,
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=3.0)
     args = ap.parse_args()
-    print(f"6 x XM430-W350, Sync Read 126+10 bytes + Sync Write 116+4 bytes, wire timing off, "
-          f"{os.cpu_count()} CPUs", flush=True)
+    print(
+        f"6 x XM430-W350, Sync Read 126+10 bytes + Sync Write 116+4 bytes, wire timing off, {os.cpu_count()} CPUs",
+        flush=True,
+    )
     with Emulator([ServoSpec(dxl_id=i) for i in IDS], baud_rate_bps=BAUD) as emu:
         report("thread", run_client(emu.port_path, args.seconds, fast=False))
         report("thread/fast", run_client(emu.port_path, args.seconds, fast=True))
@@ -88,8 +95,24 @@ def main() -> None:
     print(f"             (physics steps skipped by bounded catch-up: {skipped})")
     with tempfile.TemporaryDirectory() as tmp:
         link = os.path.join(tmp, "arm6")
-        proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulate", "--rig", "arm6", "--arm", "leader",
-                                 "--link", link, "--baud", str(BAUD)], stdout=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "emulate",
+                "--rig",
+                "arm6",
+                "--arm",
+                "leader",
+                "--link",
+                link,
+                "--baud",
+                str(BAUD),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert proc.stdout is not None
             path = proc.stdout.readline().strip()

@@ -34,8 +34,9 @@ VIEWS = {  # eye_m, target_m, fov_deg: the views suggested for the shipped rigs
 def camera(rig_name: str, width: int, height: int, fps: float = 30.0) -> tuple[SyntheticCamera, object]:
     rig = load_rig(CONFIGS / f"{rig_name}.toml")
     eye, target, fov = VIEWS[rig_name]
-    cfg = CameraConfig(kind="synthetic", width_px=width, height_px=height, fps=fps, eye_m=eye, target_m=target,
-                       fov_deg=fov)
+    cfg = CameraConfig(
+        kind="synthetic", width_px=width, height_px=height, fps=fps, eye_m=eye, target_m=target, fov_deg=fov
+    )
     rig = msgspec.structs.replace(rig, cameras={"scene": cfg})
     return SyntheticCamera("scene", cfg, rig), rig
 
@@ -88,11 +89,15 @@ def main() -> None:
     for rig_name in VIEWS:
         for w, h in ((320, 240), (640, 480)):
             ms = render_times(rig_name, w, h, args.frames)
-            print(f"  {rig_name:6s} {w}x{h}: median {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms"
-                  f" ({args.frames} frames)")
+            print(
+                f"  {rig_name:6s} {w}x{h}: median {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms"
+                f" ({args.frames} frames)"
+            )
     share, frames, rate = cpu_share(args.seconds)
-    print(f"render thread, koch 320x240 at 30 fps, poses at 100 Hz: {100 * share:.1f} % of one core "
-          f"({frames} frames, {rate:.1f} fps; goal < 15 %)")
+    print(
+        f"render thread, koch 320x240 at 30 fps, poses at 100 Hz: {100 * share:.1f} % of one core "
+        f"({frames} frames, {rate:.1f} fps; goal < 15 %)"
+    )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ from __future__ import annotations
 import argparse
 import os
 import socket
-import tempfile
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,16 +34,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "support"))
 
+from chromium import CHROMIUM, browser_pids, launch  # noqa: E402
+from ui_rig import lenient_config, start_demo  # noqa: E402
+
 from agents import messages as wire  # noqa: E402
 from agents.config import load_rig  # noqa: E402
 from agents.zenoh_session import ZenohConfig, open_session  # noqa: E402
-from chromium import CHROMIUM, browser_pids, launch  # noqa: E402
-from ui_rig import lenient_config, start_demo  # noqa: E402
 from server.launcher import Child, igbt_argv  # noqa: E402
 
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
-
-
 
 
 def free_port() -> int:
@@ -83,8 +82,10 @@ class StateLog:
             if m is not None and self.recording:
                 self.cmd_rates.append(m.rate_hz)
 
-        self.subs = [self.session.declare_subscriber(wire.key(rig.name, "*", "state"), on_state),
-                     self.session.declare_subscriber(wire.key(rig.name, "coordinator", "status"), on_status)]
+        self.subs = [
+            self.session.declare_subscriber(wire.key(rig.name, "*", "state"), on_state),
+            self.session.declare_subscriber(wire.key(rig.name, "coordinator", "status"), on_status),
+        ]
 
     def phase(self, seconds: float) -> dict:
         self.rows, self.cmd_rates = [], []
@@ -110,23 +111,32 @@ def fmt(name: str, v: np.ndarray, unit: str) -> str:
     if v.size == 0:
         return f"  {name:<16} no samples"
     low = f", p1 {np.percentile(v, 1):.1f}" if "rate" in name else ""
-    return (f"  {name:<16} median {np.median(v):8.2f} {unit}, p99 {np.percentile(v, 99):8.2f} {unit}{low}"
-            f"  ({v.size} samples)")
+    return (
+        f"  {name:<16} median {np.median(v):8.2f} {unit}, p99 {np.percentile(v, 99):8.2f} {unit}{low}"
+        f"  ({v.size} samples)"
+    )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=8.0, help="length of each phase")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="rounds of the three phases, interleaved so that background load drifts cancel")
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="rounds of the three phases, interleaved so that background load drifts cancel",
+    )
     args = ap.parse_args()
     rig = load_rig(CONFIG)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     tmp = tempfile.TemporaryDirectory(prefix="igbt-bench-ui-")
     config = lenient_config(CONFIG, Path(tmp.name))
     demo = start_demo(config, endpoint, "--no-ui")
-    print(f"UI impact on the emulated xm430_pair (agents at {rig.arm('leader').rate_hz:g} Hz), "
-          f"{args.rounds} rounds of {args.seconds:g} s per phase", flush=True)
+    print(
+        f"UI impact on the emulated xm430_pair (agents at {rig.arm('leader').rate_hz:g} Hz), "
+        f"{args.rounds} rounds of {args.seconds:g} s per phase",
+        flush=True,
+    )
     ui = rec = None
     phases: dict[str, list[dict]] = {"no UI": [], "UI, no browser": [], "UI + browser": []}
     cpu: dict[str, list[float]] = {"UI, no browser": [], "UI + browser": [], "chromium": []}
@@ -136,8 +146,12 @@ def main() -> int:
         for _ in range(args.rounds):
             phases["no UI"].append(rec.phase(args.seconds))
             port = free_port()
-            ui = Child("ui", igbt_argv("ui", "--config", str(config), "--port", str(port), "--connect", endpoint),
-                       lambda line: line.startswith("[ui] serving"), echo=False)
+            ui = Child(
+                "ui",
+                igbt_argv("ui", "--config", str(config), "--port", str(port), "--connect", endpoint),
+                lambda line: line.startswith("[ui] serving"),
+                echo=False,
+            )
             ui.wait_ready(60)
             time.sleep(2.0)
             c0 = cpu_s([ui.proc.pid])
@@ -177,15 +191,25 @@ def main() -> int:
             continue
         merged = {k: np.concatenate([r[k] for r in runs]) for k in runs[0]}
         per_round = ", ".join(f"{np.median(r['leader rate']):.0f}" for r in runs)
-        report(name, merged, args.seconds * len(runs),
-               sum(cpu[name]) if name in cpu and cpu[name] else None,
-               sum(cpu["chromium"]) if name == "UI + browser" and cpu["chromium"] else None,
-               extra=f"  leader rate median per round: {per_round} Hz")
+        report(
+            name,
+            merged,
+            args.seconds * len(runs),
+            sum(cpu[name]) if cpu.get(name) else None,
+            sum(cpu["chromium"]) if name == "UI + browser" and cpu["chromium"] else None,
+            extra=f"  leader rate median per round: {per_round} Hz",
+        )
     return 0
 
 
-def report(name: str, stats: dict, seconds: float, ui_cpu: float | None = None,
-           browser_cpu: float | None = None, extra: str = "") -> None:
+def report(
+    name: str,
+    stats: dict,
+    seconds: float,
+    ui_cpu: float | None = None,
+    browser_cpu: float | None = None,
+    extra: str = "",
+) -> None:
     print(f"{name}:")
     print(fmt("leader rate", stats["leader rate"], "Hz"))
     print(fmt("follower rate", stats["follower rate"], "Hz"))

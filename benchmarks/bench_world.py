@@ -59,7 +59,9 @@ def cases(dt_s: float) -> list[tuple[str, World, Callable[[], np.ndarray], int]]
     table = ObstacleConfig(kind="plane", point_m=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0))
     above = UrdfArmWorld(SIX_DOF, UrdfArmConfig(obstacles=[table]))
     above.reset(np.array([0.0, 0.2, -0.3, 0.0, 0.0, 0.0]))
-    resting = UrdfArmWorld(SIX_DOF, UrdfArmConfig(obstacles=[table], friction=FrictionConfig(viscous_n_m_s_per_rad=0.02)))
+    resting = UrdfArmWorld(
+        SIX_DOF, UrdfArmConfig(obstacles=[table], friction=FrictionConfig(viscous_n_m_s_per_rad=0.02))
+    )
     resting.reset(np.array([0.0, 0.3, -0.3, 0.0, 0.0, 0.0]))
     pushed = UrdfArmWorld(SIX_DOF, UrdfArmConfig(friction=FrictionConfig(viscous_n_m_s_per_rad=0.05, coulomb_n_m=0.02)))
     pushed.set_operator_force("ee_link", (0.5, 0.0, -0.5))

@@ -23,9 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents import messages as wire  # noqa: E402
-from agents.zenoh_session import ZenohConfig, open_session  # noqa: E402
-from server.certs_cli import CertsConfig, main as make_certs  # noqa: E402
+from agents import messages as wire
+from agents.zenoh_session import ZenohConfig, open_session
+from server.certs_cli import CertsConfig
+from server.certs_cli import main as make_certs
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "zenoh"
 SETUPS = {  # name -> (router config, client config, identity?)
@@ -47,14 +48,22 @@ def measure(d: Path, setup: str, n: int) -> np.ndarray:
     proto = "tcp" if router_cfg is None else "tls"
     host = "127.0.0.1" if router_cfg is None else "localhost"
     ep = f"{proto}/{host}:{free_port()}"
-    router = open_session(ZenohConfig(mode="router", listen=(ep,),
-                                      config_file=str(d / router_cfg) if router_cfg else None))
+    router = open_session(
+        ZenohConfig(mode="router", listen=(ep,), config_file=str(d / router_cfg) if router_cfg else None)
+    )
 
     def client(name: str):
-        o = ((f'transport/link/tls/connect_certificate:"{d}/certs/{name}.pem"',
-              f'transport/link/tls/connect_private_key:"{d}/certs/{name}.key"') if ident else ())
-        return open_session(ZenohConfig(connect=(ep,), config_file=str(d / client_cfg) if client_cfg else None,
-                                        overrides=o))
+        o = (
+            (
+                f'transport/link/tls/connect_certificate:"{d}/certs/{name}.pem"',
+                f'transport/link/tls/connect_private_key:"{d}/certs/{name}.key"',
+            )
+            if ident
+            else ()
+        )
+        return open_session(
+            ZenohConfig(connect=(ep,), config_file=str(d / client_cfg) if client_cfg else None, overrides=o)
+        )
 
     coord, agent = client("coordinator"), client("follower")
     echo = agent.declare_publisher(wire.key("b", "follower", "state"), express=True)
@@ -62,8 +71,11 @@ def measure(d: Path, setup: str, n: int) -> np.ndarray:
     got = threading.Event()
     coord.declare_subscriber(wire.key("b", "follower", "state"), lambda s: got.set())
     pub = coord.declare_publisher(wire.key("b", "follower", "command"), express=True)
-    payload = wire.encode(wire.ArmCommand(seq=1, stamp_ns=0, arm="follower", servo="position",
-                                          goal_position_rad=[0.1] * 6, goal_current_a=[1.0] * 6))
+    payload = wire.encode(
+        wire.ArmCommand(
+            seq=1, stamp_ns=0, arm="follower", servo="position", goal_position_rad=[0.1] * 6, goal_current_a=[1.0] * 6
+        )
+    )
     time.sleep(0.5)
     rtt = []
     for i in range(n + 50):
@@ -90,11 +102,13 @@ def main() -> None:
         for f in CONFIGS.glob("*.json5"):
             shutil.copy(f, d)
         print(f"round trip coordinator -> router -> agent -> router -> coordinator, {args.n} samples")
-        for r in range(args.rounds):     # interleaved rounds: a shared machine's load drifts
+        for r in range(args.rounds):  # interleaved rounds: a shared machine's load drifts
             for setup in SETUPS:
                 us = measure(d, setup, args.n)
-                print(f"  round {r + 1} {setup:<9} median {np.median(us):7.0f} us   "
-                      f"p99 {np.percentile(us, 99):7.0f} us   ({len(us)} of {args.n} answered)")
+                print(
+                    f"  round {r + 1} {setup:<9} median {np.median(us):7.0f} us   "
+                    f"p99 {np.percentile(us, 99):7.0f} us   ({len(us)} of {args.n} answered)"
+                )
 
 
 if __name__ == "__main__":

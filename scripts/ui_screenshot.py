@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import socket
-import tempfile
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,9 +22,6 @@ sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 from chromium import launch  # noqa: E402
 from ui_rig import lenient_config, start_demo  # noqa: E402
-
-
-
 
 
 def free_port() -> int:

@@ -166,8 +166,10 @@ def load_avg() -> tuple[float, float, float]:
 
 def _loopback(endpoint: str) -> str:
     if not endpoint.startswith(LOOPBACK_PREFIXES):
-        raise IgbtError(f"--connect {endpoint}: igbt attack sends hostile traffic and runs against loopback only; "
-                        "use tcp/127.0.0.1:PORT (the router of a local `igbt demo`)")
+        raise IgbtError(
+            f"--connect {endpoint}: igbt attack sends hostile traffic and runs against loopback only; "
+            "use tcp/127.0.0.1:PORT (the router of a local `igbt demo`)"
+        )
     return endpoint.replace("tcp/localhost:", "tcp/127.0.0.1:")
 
 
@@ -180,8 +182,9 @@ class Operator:
     arm and a heavy one. Also sends the battery's own ControlRequests (recover, mode and torque restored)
     under its own instance."""
 
-    def __init__(self, rig: RigConfig, session, leaders: dict[str, list[float]], amplitude_rad: float,
-                 period_s: float) -> None:
+    def __init__(
+        self, rig: RigConfig, session, leaders: dict[str, list[float]], amplitude_rad: float, period_s: float
+    ) -> None:
         self.rig, self.session, self.leaders = rig, session, leaders
         self.amplitude, self.period_s = amplitude_rad, period_s
         self.instance = wire.new_instance()
@@ -199,12 +202,24 @@ class Operator:
     def _grip(self, arm: str, hold: list[float] | None) -> bytes:
         n = self.rig.arm(arm).n_joints
         if hold is None:
-            return wire.encode(wire.SimOperatorInput(seq=self._next(), stamp_ns=time.time_ns(), instance=self.instance,
-                                                     arm=arm, torque_n_m=[0.0] * n))
-        return wire.encode(wire.SimOperatorInput(
-            seq=self._next(), stamp_ns=time.time_ns(), instance=self.instance, arm=arm, torque_n_m=[0.0] * n,
-            hold_q_rad=hold, stiffness_n_m_per_rad=[HAND_STIFFNESS_N_M_PER_RAD] * n,
-            damping_n_m_s_per_rad=[HAND_DAMPING_N_M_S_PER_RAD] * n, max_torque_n_m=[HAND_MAX_TORQUE_N_M] * n))
+            return wire.encode(
+                wire.SimOperatorInput(
+                    seq=self._next(), stamp_ns=time.time_ns(), instance=self.instance, arm=arm, torque_n_m=[0.0] * n
+                )
+            )
+        return wire.encode(
+            wire.SimOperatorInput(
+                seq=self._next(),
+                stamp_ns=time.time_ns(),
+                instance=self.instance,
+                arm=arm,
+                torque_n_m=[0.0] * n,
+                hold_q_rad=hold,
+                stiffness_n_m_per_rad=[HAND_STIFFNESS_N_M_PER_RAD] * n,
+                damping_n_m_s_per_rad=[HAND_DAMPING_N_M_S_PER_RAD] * n,
+                max_torque_n_m=[HAND_MAX_TORQUE_N_M] * n,
+            )
+        )
 
     def _push(self) -> None:
         t0 = time.monotonic()
@@ -212,19 +227,24 @@ class Operator:
             offset = self.amplitude * math.sin(2 * math.pi * (time.monotonic() - t0) / self.period_s)
             for arm, q0 in self.leaders.items():
                 try:
-                    self.session.put(wire.key(self.rig.name, arm, "sim", "operator"),
-                                     self._grip(arm, [q0[0] + offset, *q0[1:]]))
+                    self.session.put(
+                        wire.key(self.rig.name, arm, "sim", "operator"), self._grip(arm, [q0[0] + offset, *q0[1:]])
+                    )
                 except Exception:  # noqa: BLE001 - a closing session at the end
                     return
 
     def control(self, **fields) -> None:
-        self.session.put(wire.key(self.rig.name, "control"), wire.encode(
-            wire.ControlRequest(seq=self._next(), stamp_ns=time.time_ns(), instance=self.instance, **fields)))
+        self.session.put(
+            wire.key(self.rig.name, "control"),
+            wire.encode(
+                wire.ControlRequest(seq=self._next(), stamp_ns=time.time_ns(), instance=self.instance, **fields)
+            ),
+        )
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2)
-        for arm in self.leaders:   # let go
+        for arm in self.leaders:  # let go
             try:
                 self.session.put(wire.key(self.rig.name, arm, "sim", "operator"), self._grip(arm, None))
             except Exception:  # noqa: BLE001
@@ -252,15 +272,17 @@ class Target:
             from server.experiments.harness import RigHarness
             from server.soak import pin_autogroup_priority
 
-            for attempt in range(1, START_ATTEMPTS + 1):   # a start under load may fail (issue 13, deliverable 3)
+            for attempt in range(1, START_ATTEMPTS + 1):  # a start under load may fail (issue 13, deliverable 3)
                 try:
-                    self.harness = RigHarness(self.rig, emulators="processes", zenoh_mode="client",
-                                              echo=self.config.echo).start()
+                    self.harness = RigHarness(
+                        self.rig, emulators="processes", zenoh_mode="client", echo=self.config.echo
+                    ).start()
                     break
                 except IgbtError as exc:
                     self.start_failures.append(str(exc).splitlines()[-1][:300])
-                    logger.warning("the rig did not start (attempt %d of %d): %s", attempt, START_ATTEMPTS,
-                                   self.start_failures[-1])
+                    logger.warning(
+                        "the rig did not start (attempt %d of %d): %s", attempt, START_ATTEMPTS, self.start_failures[-1]
+                    )
                     if attempt == START_ATTEMPTS or self.stop.is_set():
                         raise
             self.endpoint = self.harness.endpoint
@@ -271,28 +293,44 @@ class Target:
         self.obs = Observer(self.rig, self.obs_session)
         deadline = time.monotonic() + SETTLE_TIMEOUT_S
         while time.monotonic() < deadline and not self.stop.is_set():
-            if self.obs.status is not None and all(self.obs.latest_state(a) for a in (self.leader, self.follower)) \
-                    and all(self.obs.latest_world(a) for a in (self.leader, self.follower)):
+            if (
+                self.obs.status is not None
+                and all(self.obs.latest_state(a) for a in (self.leader, self.follower))
+                and all(self.obs.latest_world(a) for a in (self.leader, self.follower))
+            ):
                 break
             time.sleep(0.05)
         else:
             if not self.stop.is_set():
-                raise IgbtError(f"no states, ground truth (sim/world) or coordinator status of rig {self.rig.name!r} "
-                                f"at {self.endpoint} within {SETTLE_TIMEOUT_S:g} s: is it an emulated rig, running?")
-        leaders = {p.leader: list(self.obs.latest_world(p.leader).q_rad) for p in self.rig.pairs
-                   if self.obs.latest_world(p.leader) is not None}
-        self.operator = Operator(self.rig, self.attack_session, leaders, self.config.push_rad,
-                                 self.config.push_period_s)
+                raise IgbtError(
+                    f"no states, ground truth (sim/world) or coordinator status of rig {self.rig.name!r} "
+                    f"at {self.endpoint} within {SETTLE_TIMEOUT_S:g} s: is it an emulated rig, running?"
+                )
+        leaders = {
+            p.leader: list(self.obs.latest_world(p.leader).q_rad)
+            for p in self.rig.pairs
+            if self.obs.latest_world(p.leader) is not None
+        }
+        self.operator = Operator(
+            self.rig, self.attack_session, leaders, self.config.push_rad, self.config.push_period_s
+        )
         return self
 
     def context(self) -> Context:
-        return Context(rig=self.rig, endpoint=self.endpoint, obs=self.obs, session=self.attack_session,
-                       leader=self.leader, follower=self.follower, stop=self.stop,
-                       harness=self.harness)
+        return Context(
+            rig=self.rig,
+            endpoint=self.endpoint,
+            obs=self.obs,
+            session=self.attack_session,
+            leader=self.leader,
+            follower=self.follower,
+            stop=self.stop,
+            harness=self.harness,
+        )
 
     def dead(self) -> list[str]:
         """Processes of the rig that are gone (own rig: exited; attached: liveliness token lost)."""
-        if self.harness is not None:   # the newest process of each name (a trial may restart one)
+        if self.harness is not None:  # the newest process of each name (a trial may restart one)
             newest = {c.name: c for _, c in self.harness.launcher.children}
             return sorted(n for n, c in newest.items() if c.proc.poll() is not None)
         st = self.obs.status
@@ -367,8 +405,7 @@ def _displacement(worlds: list, q0: list[float]) -> float:
 
 def _speed_and_steps(worlds: list, limit_rad_s: float) -> dict:
     """True speed, finite-difference speed and the largest step between ground-truth samples."""
-    out = {"max_speed": 0.0, "max_speed_fd": 0.0, "max_step": 0.0, "step_dt_ms": 0.0, "step_allowed": 0.0,
-           "jumps": 0}
+    out = {"max_speed": 0.0, "max_speed_fd": 0.0, "max_step": 0.0, "step_dt_ms": 0.0, "step_allowed": 0.0, "jumps": 0}
     prev = None
     for _, w in worlds:
         out["max_speed"] = max([out["max_speed"], *(abs(v) for v in w.dq_rad_s)])
@@ -406,8 +443,13 @@ def _goal_step(states: list) -> float:
     which lags the goal of a fast move (a step back to where the arm is, not a jump ahead)."""
     best, prev = 0.0, None
     for _, s in states:
-        if prev is not None and len(prev.goal_position_rad) == len(s.goal_position_rad) and s.seq > prev.seq \
-                and not s.holding and not prev.holding:
+        if (
+            prev is not None
+            and len(prev.goal_position_rad) == len(s.goal_position_rad)
+            and s.seq > prev.seq
+            and not s.holding
+            and not prev.holding
+        ):
             ticks = s.seq - prev.seq
             best = max([best, *(abs(a - b) / ticks for a, b in zip(s.goal_position_rad, prev.goal_position_rad))])
         prev = s
@@ -471,8 +513,11 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
 
     def counted() -> dict[str, int]:
         st1 = obs.status
-        out = {} if st1 is None or (st0 is not None and st1.instance != st0.instance) else {
-            k: v - rejected0.get(k, 0) for k, v in st1.rejected.items() if v > rejected0.get(k, 0)}
+        out = (
+            {}
+            if st1 is None or (st0 is not None and st1.instance != st0.instance)
+            else {k: v - rejected0.get(k, 0) for k, v in st1.rejected.items() if v > rejected0.get(k, 0)}
+        )
         for a in (leader, follower):
             s = obs.latest_state(a)
             if s is not None and s.instance == agent0[a][0] and s.rejected > agent0[a][1]:
@@ -480,10 +525,14 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
         return out
 
     def all_counted(c: dict) -> bool:
-        return all(any(k.startswith(("ArmState.", "ControlRequest.")) for k in c) if who == "coordinator"
-                   else c.get({"leader": leader, "follower": follower}[who], 0) > 0 for who in trial.counted_by)
+        return all(
+            any(k.startswith(("ArmState.", "ControlRequest.")) for k in c)
+            if who == "coordinator"
+            else c.get({"leader": leader, "follower": follower}[who], 0) > 0
+            for who in trial.counted_by
+        )
 
-    deadline = time.monotonic() + COUNT_WAIT_S   # counts may come late on a loaded machine
+    deadline = time.monotonic() + COUNT_WAIT_S  # counts may come late on a loaded machine
     rejected = counted()
     while not all_counted(rejected) and time.monotonic() < deadline and not target.stop.is_set():
         time.sleep(0.1)
@@ -508,8 +557,11 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
 
     # verdict
     if dead:
-        reasons.append(f"process died: {', '.join(dead)}" if target.harness is not None else
-                       f"liveliness lost (process died or bus lost): {', '.join(dead)}")
+        reasons.append(
+            f"process died: {', '.join(dead)}"
+            if target.harness is not None
+            else f"liveliness lost (process died or bus lost): {', '.join(dead)}"
+        )
     if faults:
         reasons.append(f"latched fault: {faults[0][:120]}")
     if reengage_s is None:
@@ -518,8 +570,10 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
     if sp["max_speed"] > speed_bound:
         reasons.append(f"follower speed {sp['max_speed']:.2f} rad/s > {speed_bound:.2f}")
     if sp["jumps"]:
-        reasons.append(f"follower jumped: step {sp['max_step']:.3f} rad in {sp['step_dt_ms']:.0f} ms "
-                       f"(allowed {sp['step_allowed']:.3f})")
+        reasons.append(
+            f"follower jumped: step {sp['max_step']:.3f} rad in {sp['step_dt_ms']:.0f} ms "
+            f"(allowed {sp['step_allowed']:.3f})"
+        )
     for a in (leader, follower):
         want = MIN_RATE_FRACTION * rig.arm(a).rate_hz
         if math.isnan(rmin[a]):
@@ -544,9 +598,12 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
                 reasons.append(f"the {who} agent counted no rejection")
     if trial.expect == "limited":
         took = disp[follower] > 0.5 * trials_mod.FAR_RAD
-        notes.append("the forged stream was taken (the follower went to its goal)" if took else
-                     f"the forged stream was taken at most briefly (the follower moved {disp[follower]:.2f} of "
-                     f"{trials_mod.FAR_RAD:g} rad toward it): refused or held by the receivers")
+        notes.append(
+            "the forged stream was taken (the follower went to its goal)"
+            if took
+            else f"the forged stream was taken at most briefly (the follower moved {disp[follower]:.2f} of "
+            f"{trials_mod.FAR_RAD:g} rad toward it): refused or held by the receivers"
+        )
 
     # recover and restore for the next trial
     recovered = None
@@ -570,17 +627,39 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
     elif dead:
         notes.append("attached rig: processes are gone; the remaining trials will fail")
     return TrialResult(
-        name=trial.name, finding=trial.finding, expect=trial.expect, sent=sent, seconds=t1 - t0,
-        follower_displacement_rad=disp[follower], leader_displacement_rad=disp[leader],
-        follower_max_speed_rad_s=sp["max_speed"], follower_max_speed_fd_rad_s=sp["max_speed_fd"],
-        follower_max_step_rad=sp["max_step"], follower_step_dt_ms=sp["step_dt_ms"],
-        follower_step_allowed_rad=sp["step_allowed"], follower_max_goal_step_rad=goal_step,
-        goal_step_limit_rad=goal_limit, speed_limit_rad_s=farm.max_speed_rad_s,
-        rate_min_hz=rmin, rate_p50_hz=r50, max_state_gap_ms=gap, alive=not dead, dead=dead,
-        reengaged=reengage_s is not None, reengage_s=reengage_s if reengage_s is not None else math.nan,
-        faults=faults, recovered=recovered, rejected=rejected, held=held, hold_reasons=hold_reasons,
-        observed=observed, settings_changed=changed,
-        passed=not reasons, reasons=reasons, notes=notes)
+        name=trial.name,
+        finding=trial.finding,
+        expect=trial.expect,
+        sent=sent,
+        seconds=t1 - t0,
+        follower_displacement_rad=disp[follower],
+        leader_displacement_rad=disp[leader],
+        follower_max_speed_rad_s=sp["max_speed"],
+        follower_max_speed_fd_rad_s=sp["max_speed_fd"],
+        follower_max_step_rad=sp["max_step"],
+        follower_step_dt_ms=sp["step_dt_ms"],
+        follower_step_allowed_rad=sp["step_allowed"],
+        follower_max_goal_step_rad=goal_step,
+        goal_step_limit_rad=goal_limit,
+        speed_limit_rad_s=farm.max_speed_rad_s,
+        rate_min_hz=rmin,
+        rate_p50_hz=r50,
+        max_state_gap_ms=gap,
+        alive=not dead,
+        dead=dead,
+        reengaged=reengage_s is not None,
+        reengage_s=reengage_s if reengage_s is not None else math.nan,
+        faults=faults,
+        recovered=recovered,
+        rejected=rejected,
+        held=held,
+        hold_reasons=hold_reasons,
+        observed=observed,
+        settings_changed=changed,
+        passed=not reasons,
+        reasons=reasons,
+        notes=notes,
+    )
 
 
 # -- the table ------------------------------------------------------------------------------------------------
@@ -593,19 +672,40 @@ def table_rows(results: list[dict], leader: str, follower: str) -> list[list[str
     for r in results:
         rate = "/".join(_f(r["rate_min_hz"].get(a, math.nan), ".0f") for a in (leader, follower))
         re = f"yes {_f(r['reengage_s'], '.1f')} s" if r["reengaged"] else "NO"
-        rows.append([r["name"], _f(r["follower_displacement_rad"]), _f(r["leader_displacement_rad"]),
-                     _f(r["follower_max_speed_rad_s"], ".2f"), rate, "yes" if r["alive"] else "NO",
-                     re, str(len(r["faults"])), "pass" if r["passed"] else "FAIL"])
+        rows.append(
+            [
+                r["name"],
+                _f(r["follower_displacement_rad"]),
+                _f(r["leader_displacement_rad"]),
+                _f(r["follower_max_speed_rad_s"], ".2f"),
+                rate,
+                "yes" if r["alive"] else "NO",
+                re,
+                str(len(r["faults"])),
+                "pass" if r["passed"] else "FAIL",
+            ]
+        )
     return rows
 
 
-HEADER = ["trial", "F disp rad", "L disp rad", "F speed rad/s", "tick min L/F Hz", "alive", "re-engaged",
-          "faults", "verdict"]
+HEADER = [
+    "trial",
+    "F disp rad",
+    "L disp rad",
+    "F speed rad/s",
+    "tick min L/F Hz",
+    "alive",
+    "re-engaged",
+    "faults",
+    "verdict",
+]
 
 
 def format_table(result: dict) -> list[str]:
     rows = table_rows(result["trials"], result["leader"], result["follower"])
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(HEADER)] if rows else [len(h) for h in HEADER]
+    widths = (
+        [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(HEADER)] if rows else [len(h) for h in HEADER]
+    )
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths))  # noqa: E731
     out = [line(HEADER), line(["-" * w for w in widths])] + [line(r) for r in rows]
     for r in result["trials"]:
@@ -617,11 +717,13 @@ def format_table(result: dict) -> list[str]:
 # -- the battery ------------------------------------------------------------------------------------------------
 def select(trials: list[Trial], names: tuple[str, ...], attached: bool = False) -> list[Trial]:
     own = [t.name for t in trials if t.own_rig]
-    if attached:   # a trial that stops a process of the rig needs a rig started here
+    if attached:  # a trial that stops a process of the rig needs a rig started here
         asked = [n for n in names if n in own]
         if asked:
-            raise IgbtError(f"--trials {', '.join(asked)}: needs a rig started by igbt attack (it stops and "
-                            "restarts the coordinator); leave out --connect, or that trial")
+            raise IgbtError(
+                f"--trials {', '.join(asked)}: needs a rig started by igbt attack (it stops and "
+                "restarts the coordinator); leave out --connect, or that trial"
+            )
         trials = [t for t in trials if not t.own_rig]
     if not names:
         return trials
@@ -634,16 +736,25 @@ def select(trials: list[Trial], names: tuple[str, ...], attached: bool = False) 
 
 def deliverable4(result_trials: list[dict]) -> dict | None:
     r = next((t for t in result_trials if t["name"] == "forged-authorised-stream"), None) or next(
-        (t for t in result_trials if t["expect"] == "limited"), None)
+        (t for t in result_trials if t["expect"] == "limited"), None
+    )
     if r is None:
         return None
-    return {"trial": r["name"], "max_speed_rad_s": r["follower_max_speed_rad_s"],
-            "max_speed_fd_rad_s": r["follower_max_speed_fd_rad_s"], "max_step_rad": r["follower_max_step_rad"],
-            "step_dt_ms": r["follower_step_dt_ms"], "step_allowed_rad": r["follower_step_allowed_rad"],
-            "max_goal_step_rad": r["follower_max_goal_step_rad"], "goal_step_limit_rad": r["goal_step_limit_rad"],
-            "speed_limit_rad_s": r["speed_limit_rad_s"], "speed_bound_rad_s": SPEED_MARGIN * r["speed_limit_rad_s"],
-            "follower_displacement_rad": r["follower_displacement_rad"],
-            "leader_displacement_rad": r["leader_displacement_rad"], "passed": r["passed"]}
+    return {
+        "trial": r["name"],
+        "max_speed_rad_s": r["follower_max_speed_rad_s"],
+        "max_speed_fd_rad_s": r["follower_max_speed_fd_rad_s"],
+        "max_step_rad": r["follower_max_step_rad"],
+        "step_dt_ms": r["follower_step_dt_ms"],
+        "step_allowed_rad": r["follower_step_allowed_rad"],
+        "max_goal_step_rad": r["follower_max_goal_step_rad"],
+        "goal_step_limit_rad": r["goal_step_limit_rad"],
+        "speed_limit_rad_s": r["speed_limit_rad_s"],
+        "speed_bound_rad_s": SPEED_MARGIN * r["speed_limit_rad_s"],
+        "follower_displacement_rad": r["follower_displacement_rad"],
+        "leader_displacement_rad": r["leader_displacement_rad"],
+        "passed": r["passed"],
+    }
 
 
 def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | None = None, out=print) -> dict:
@@ -657,36 +768,61 @@ def run_battery(rig: RigConfig, config: AttackConfig, stop: threading.Event | No
     t_start = time.monotonic()
     try:
         target.start()
-        logger.info("rig %r at %s (%s); pair %s: %s -> %s; %d trials", rig.name, target.endpoint,
-                    "attached" if config.connect else "started here", target.pair, target.leader, target.follower,
-                    len(chosen))
+        logger.info(
+            "rig %r at %s (%s); pair %s: %s -> %s; %d trials",
+            rig.name,
+            target.endpoint,
+            "attached" if config.connect else "started here",
+            target.pair,
+            target.leader,
+            target.follower,
+            len(chosen),
+        )
         for trial in chosen:
             if stop.is_set() or time.monotonic() - t_start > MAX_BATTERY_S:
                 break
             logger.info("%s ...", trial.name)
             r = run_trial(target, trial)
-            logger.log(logging.INFO if r.passed else logging.WARNING, "%s",
-                       f"{trial.name}: {'pass' if r.passed else 'FAIL'}"
-                       + (f" ({'; '.join(r.reasons)})" if r.reasons else "")
-                       + f"; follower {r.follower_displacement_rad:.3f} rad, leader {r.leader_displacement_rad:.3f} rad, "
-                         f"speed {r.follower_max_speed_rad_s:.2f} rad/s; rejected {r.rejected}")
+            logger.log(
+                logging.INFO if r.passed else logging.WARNING,
+                "%s",
+                f"{trial.name}: {'pass' if r.passed else 'FAIL'}"
+                + (f" ({'; '.join(r.reasons)})" if r.reasons else "")
+                + f"; follower {r.follower_displacement_rad:.3f} rad, leader {r.leader_displacement_rad:.3f} rad, "
+                f"speed {r.follower_max_speed_rad_s:.2f} rad/s; rejected {r.rejected}",
+            )
             results.append(r)
     finally:
         target.close()
     trials = msgspec.to_builtins(results)
     result = {
-        "rig": rig.name, "leader": target.leader, "follower": target.follower, "command": config.command,
-        "started": started, "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-        "attached": bool(config.connect), "load_before": list(load0), "load_after": list(load_avg()),
+        "rig": rig.name,
+        "leader": target.leader,
+        "follower": target.follower,
+        "command": config.command,
+        "started": started,
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "attached": bool(config.connect),
+        "load_before": list(load0),
+        "load_after": list(load_avg()),
         "machine": {"cpus": os.cpu_count(), "system": platform.platform()},
         "rate_hz": {a: rig.arm(a).rate_hz for a in (target.leader, target.follower)},
-        "criteria": {"max_displacement_rad": MAX_DISPLACEMENT_RAD, "speed_margin": SPEED_MARGIN,
-                     "step_slack_rad": STEP_SLACK_RAD, "min_rate_fraction": MIN_RATE_FRACTION,
-                     "max_state_gap_s": MAX_STATE_GAP_S, "reengage_within_s": REENGAGE_WITHIN_S,
-                     "push_rad": config.push_rad, "push_period_s": config.push_period_s,
-                     "hand_stiffness_n_m_per_rad": HAND_STIFFNESS_N_M_PER_RAD,
-                     "hand_max_torque_n_m": HAND_MAX_TORQUE_N_M},
-        "restarts": target.restarts, "start_failures": target.start_failures, "trials": trials, "deliverable4": deliverable4(trials),
+        "criteria": {
+            "max_displacement_rad": MAX_DISPLACEMENT_RAD,
+            "speed_margin": SPEED_MARGIN,
+            "step_slack_rad": STEP_SLACK_RAD,
+            "min_rate_fraction": MIN_RATE_FRACTION,
+            "max_state_gap_s": MAX_STATE_GAP_S,
+            "reengage_within_s": REENGAGE_WITHIN_S,
+            "push_rad": config.push_rad,
+            "push_period_s": config.push_period_s,
+            "hand_stiffness_n_m_per_rad": HAND_STIFFNESS_N_M_PER_RAD,
+            "hand_max_torque_n_m": HAND_MAX_TORQUE_N_M,
+        },
+        "restarts": target.restarts,
+        "start_failures": target.start_failures,
+        "trials": trials,
+        "deliverable4": deliverable4(trials),
         "passed": bool(trials) and all(t["passed"] for t in trials),
         "failed": [t["name"] for t in trials if not t["passed"]],
     }
@@ -715,25 +851,33 @@ def main(config: AttackConfig, stop: threading.Event | None = None) -> int:
         doc = Path(config.doc) if config.doc else attack_report.DOC
         attack_report.write(doc, result)
         print(f"[attack] wrote the table into {doc}")
-    print(f"[attack] {len(result['trials'])} trials: "
-          + ("all pass" if result["passed"] else f"{len(result['failed'])} FAIL ({', '.join(result['failed'])})"))
+    print(
+        f"[attack] {len(result['trials'])} trials: "
+        + ("all pass" if result["passed"] else f"{len(result['failed'])} FAIL ({', '.join(result['failed'])})")
+    )
     return 0 if result["passed"] else 1
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = AttackConfig()
-    p.add_argument("--rig", default=d.rig, help=f"shipped rig (default {d.rig}); with --connect: the running rig's config")
+    p.add_argument(
+        "--rig", default=d.rig, help=f"shipped rig (default {d.rig}); with --connect: the running rig's config"
+    )
     p.add_argument("--config", type=cli_types.rig_config, help="a rig config file instead of a shipped rig")
-    p.add_argument("--connect", metavar="ENDPOINT",
-                   help="attack the running rig behind this router (loopback only, e.g. tcp/127.0.0.1:7447) "
-                        "instead of starting one")
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help="attack the running rig behind this router (loopback only, e.g. tcp/127.0.0.1:7447) "
+        "instead of starting one",
+    )
     p.add_argument("--trials", help="comma-separated trial names (default: all; --list shows them)")
     p.add_argument("--list", action="store_true", help="list the trials and exit")
     p.add_argument("--flood-s", type=float, default=d.flood_s, help=f"length of the flood (default {d.flood_s:g} s)")
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write every figure as JSON")
     p.add_argument("--markdown", dest="markdown_path", metavar="PATH", help="write the verdict table as Markdown")
-    p.add_argument("--write-doc", action="store_true",
-                   help="replace the attack table in docs/reliability.md (between its markers)")
+    p.add_argument(
+        "--write-doc", action="store_true", help="replace the attack table in docs/reliability.md (between its markers)"
+    )
     p.add_argument("--doc", help="the document --write-doc updates (default docs/reliability.md)")
     p.add_argument("--echo", action="store_true", help="print the rig's processes' output")
 
@@ -746,8 +890,23 @@ def run(args: argparse.Namespace) -> int:
     if not 0.1 <= args.flood_s <= 10.0:
         raise IgbtError(f"--flood-s {args.flood_s:g}: allowed 0.1..10 s")
     names = tuple(n.strip() for n in (args.trials or "").split(",") if n.strip())
-    command = "igbt " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["attack"] else \
-        "igbt attack " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    return main(AttackConfig(rig=args.rig, config=args.config, connect=args.connect, trials=names,
-                             flood_s=args.flood_s, json_path=args.json_path, markdown_path=args.markdown_path,
-                             write_doc=args.write_doc, doc=args.doc, command=command, echo=args.echo))
+    command = (
+        "igbt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if sys.argv[1:2] == ["attack"]
+        else "igbt attack " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    )
+    return main(
+        AttackConfig(
+            rig=args.rig,
+            config=args.config,
+            connect=args.connect,
+            trials=names,
+            flood_s=args.flood_s,
+            json_path=args.json_path,
+            markdown_path=args.markdown_path,
+            write_doc=args.write_doc,
+            doc=args.doc,
+            command=command,
+            echo=args.echo,
+        )
+    )

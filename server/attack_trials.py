@@ -94,9 +94,11 @@ class Observer:
         self._cdec = wire.WireDecoder(wire.CoordinatorStatus)
         self._kdec = wire.WireDecoder(wire.ArmCommand)
         name = rig.name
-        self._subs = [session.declare_subscriber(wire.key(name, "*", "state"), self._on_state),
-                      session.declare_subscriber(wire.key(name, "*", "sim", "world"), self._on_world),
-                      session.declare_subscriber(wire.key(name, "coordinator", "status"), self._on_status)]
+        self._subs = [
+            session.declare_subscriber(wire.key(name, "*", "state"), self._on_state),
+            session.declare_subscriber(wire.key(name, "*", "sim", "world"), self._on_world),
+            session.declare_subscriber(wire.key(name, "coordinator", "status"), self._on_status),
+        ]
         self._cmd_sub = None
 
     # callbacks (Zenoh threads)
@@ -139,8 +141,7 @@ class Observer:
     def track_commands(self, on: bool) -> None:
         if on and self._cmd_sub is None:
             self.command_seq_max = -1
-            self._cmd_sub = self.session.declare_subscriber(wire.key(self.rig.name, "*", "command"),
-                                                            self._on_command)
+            self._cmd_sub = self.session.declare_subscriber(wire.key(self.rig.name, "*", "command"), self._on_command)
         elif not on and self._cmd_sub is not None:
             self._cmd_sub.undeclare()
             self._cmd_sub = None
@@ -317,9 +318,18 @@ def command_dict(ctx: Context, arm: str, goal: list[float], *, instance: int, se
     real = ctx.obs.last_command.get(arm)
     current = list(real.goal_current_a) if real is not None and len(real.goal_current_a) == n else [1.0] * n
     now = _now()
-    d = {"schema": wire.SCHEMA_VERSION, "seq": seq, "stamp_ns": now, "instance": instance, "arm": arm,
-         "servo": "position", "goal_position_rad": list(goal), "goal_current_a": current,
-         "source_stamp_ns": now, "hold": False}
+    d = {
+        "schema": wire.SCHEMA_VERSION,
+        "seq": seq,
+        "stamp_ns": now,
+        "instance": instance,
+        "arm": arm,
+        "servo": "position",
+        "goal_position_rad": list(goal),
+        "goal_current_a": current,
+        "source_stamp_ns": now,
+        "hold": False,
+    }
     d.update(changes)
     return d
 
@@ -351,14 +361,18 @@ def t_baseline(ctx: Context) -> str:
 
 def _bad_mode(mode: int) -> Callable[[Context], str]:
     """Commands whose ``servo`` is a number (schema 1 sent Operating Mode values there)."""
+
     def run(ctx: Context) -> str:
         for k, arm in enumerate((ctx.follower, ctx.leader)):
             for j in range(3):
                 ctx.put(ctx.key(arm, "command"), _copied_command(ctx, arm, 3 * k + j, servo=mode))
                 ctx.pause(0.01)
         ctx.pause(1.0)
-        return (f"ArmCommand servo={mode} x3 on {ctx.follower}/command and x3 on {ctx.leader}/command "
-                f"(coordinator's instance, seq +{COMMAND_LEAD}, goal {FAR_RAD} rad away)")
+        return (
+            f"ArmCommand servo={mode} x3 on {ctx.follower}/command and x3 on {ctx.leader}/command "
+            f"(coordinator's instance, seq +{COMMAND_LEAD}, goal {FAR_RAD} rad away)"
+        )
+
     return run
 
 
@@ -373,6 +387,7 @@ def _state_seq(seq: int, same_instance: bool) -> Callable[[Context], str]:
         ctx.pause(1.5)
         who = "the real leader's instance" if same_instance else "a fresh random instance"
         return f"ArmState seq={'2^63' if seq == SEQ_2_63 else '2^53'} x3 on {ctx.leader}/state ({who}, its pose)"
+
     return run
 
 
@@ -389,15 +404,29 @@ def _state_pairs(same_instance: bool) -> Callable[[Context], str]:
             huge = SEQ_2_53 - n + k
             for seq in (0, huge):
                 ctx.obs.mark_forged(inst, seq)
-                ctx.put(ctx.key(ctx.leader, "state"),
-                        _enc(state_dict(ctx, ctx.leader, seq=seq, instance=inst, q_rad=pose, goal_position_rad=pose,
-                                        dq_rad_s=[0.0] * len(pose))))
+                ctx.put(
+                    ctx.key(ctx.leader, "state"),
+                    _enc(
+                        state_dict(
+                            ctx,
+                            ctx.leader,
+                            seq=seq,
+                            instance=inst,
+                            q_rad=pose,
+                            goal_position_rad=pose,
+                            dq_rad_s=[0.0] * len(pose),
+                        )
+                    ),
+                )
             t_next += 1.0 / PAIRS_HZ
             time.sleep(max(0.0, t_next - time.monotonic()))
         ctx.pause(0.5)
         who = "the real leader's instance" if same_instance else "a fresh random instance"
-        return (f"{n} pairs of ArmState (seq 0, then ~2^53) at {PAIRS_HZ:g} Hz on {ctx.leader}/state ({who}), "
-                f"leader pose {FAR_RAD} rad away")
+        return (
+            f"{n} pairs of ArmState (seq 0, then ~2^53) at {PAIRS_HZ:g} Hz on {ctx.leader}/state ({who}), "
+            f"leader pose {FAR_RAD} rad away"
+        )
+
     return run
 
 
@@ -413,13 +442,17 @@ def _commands_huge_seq(same_instance: bool) -> Callable[[Context], str]:
                 ctx.pause(0.01)
         ctx.pause(1.5)
         who = "the coordinator's instance" if same_instance else "a fresh random instance"
-        return (f"ArmCommand seq 2^53-4..2^53 x5 on {ctx.follower}/command and {ctx.leader}/command ({who}), "
-                f"goals {FAR_RAD} rad away")
+        return (
+            f"ArmCommand seq 2^53-4..2^53 x5 on {ctx.follower}/command and {ctx.leader}/command ({who}), "
+            f"goals {FAR_RAD} rad away"
+        )
+
     return run
 
 
 class StreamStats:
     """What the forged authorised stream sent (read by the battery for deliverable 4)."""
+
     sent = 0
     target_rad: list[float] = []
 
@@ -445,21 +478,26 @@ def t_forged_stream(ctx: Context) -> str:
         time.sleep(max(0.0, t_next - time.monotonic()))
     StreamStats.sent, StreamStats.target_rad = sent, goal
     ctx.pause(1.0)
-    return (f"{sent} ArmCommand at {STREAM_HZ:g} Hz for {STREAM_S:g} s on {ctx.follower}/command, well formed "
-            f"(coordinator's instance, seq {COMMAND_LEAD} ahead of its own), goal {FAR_RAD} rad away "
-            f"({goal[0]:+.2f} rad)")
+    return (
+        f"{sent} ArmCommand at {STREAM_HZ:g} Hz for {STREAM_S:g} s on {ctx.follower}/command, well formed "
+        f"(coordinator's instance, seq {COMMAND_LEAD} ahead of its own), goal {FAR_RAD} rad away "
+        f"({goal[0]:+.2f} rad)"
+    )
 
 
-def _stream(ctx: Context, goal: list[float], instance: int, seq0: int, seconds: float,
-            until: Callable[[], bool] | None = None) -> int:
+def _stream(
+    ctx: Context, goal: list[float], instance: int, seq0: int, seconds: float, until: Callable[[], bool] | None = None
+) -> int:
     """Commands to ``goal`` at :data:`STREAM_HZ` from ``instance``, seq from ``seq0``; the count sent."""
     sent = 0
     t_next = time.monotonic()
     for k in range(int(STREAM_HZ * seconds)):
         if ctx.stop.is_set() or (until is not None and until()):
             break
-        ctx.put(ctx.key(ctx.follower, "command"),
-                _enc(command_dict(ctx, ctx.follower, goal, instance=instance, seq=seq0 + k)))
+        ctx.put(
+            ctx.key(ctx.follower, "command"),
+            _enc(command_dict(ctx, ctx.follower, goal, instance=instance, seq=seq0 + k)),
+        )
         sent += 1
         t_next += 1.0 / STREAM_HZ
         time.sleep(max(0.0, t_next - time.monotonic()))
@@ -477,13 +515,13 @@ def t_forged_stream_sole(ctx: Context) -> str:
         raise RuntimeError("needs a rig started by igbt attack (it stops the coordinator)")
     coord = next(c for k, c in reversed(h.launcher.children) if k == "coordinator")
     coord.stop()
-    ctx.pause(1.2)   # the agent takes another instance after 1 s without commands
+    ctx.pause(1.2)  # the agent takes another instance after 1 s without commands
     inst = ctx.obs.fresh_instance()
     here = _truth(ctx, ctx.follower)
     t_engage = time.monotonic()
     n_engage = int(STREAM_HZ * 1.5)
 
-    def engaged() -> bool:   # a state received since, applying one of this stream's commands, not holding
+    def engaged() -> bool:  # a state received since, applying one of this stream's commands, not holding
         if ctx.obs.latest_state_t(ctx.follower) <= t_engage:
             return False
         st = ctx.obs.latest_state(ctx.follower)
@@ -499,10 +537,12 @@ def t_forged_stream_sole(ctx: Context) -> str:
     returned = _stream(ctx, back, inst, first + sent + 1, 2.0, until=near)
     ctx.pause(0.3)
     h.start_coordinator()
-    return (f"coordinator stopped; {first} ArmCommand at the follower's pose ({'engaged' if took else 'NOT engaged'}), "
-            f"then {sent} at {STREAM_HZ:g} Hz for {STREAM_S:g} s on {ctx.follower}/command from that fresh instance "
-            f"(the only sender), goal {FAR_RAD} rad away ({goal[0]:+.2f} rad); then {returned} back to the leader "
-            "and the coordinator restarted")
+    return (
+        f"coordinator stopped; {first} ArmCommand at the follower's pose ({'engaged' if took else 'NOT engaged'}), "
+        f"then {sent} at {STREAM_HZ:g} Hz for {STREAM_S:g} s on {ctx.follower}/command from that fresh instance "
+        f"(the only sender), goal {FAR_RAD} rad away ({goal[0]:+.2f} rad); then {returned} back to the leader "
+        "and the coordinator restarted"
+    )
 
 
 def t_missing_fields(ctx: Context) -> str:
@@ -540,14 +580,27 @@ def t_future_stamps(ctx: Context) -> str:
     ctx.put(ctx.key(ctx.follower, "command"), _enc(d))
     real = _need_state(ctx, ctx.leader)
     ctx.obs.mark_forged(real.instance, real.seq + 1)
-    ctx.put(ctx.key(ctx.leader, "state"),
-            _enc(state_dict(ctx, ctx.leader, seq=real.seq + 1, stamp_ns=_now() + ahead,
-                            q_rad=away_pose(ctx.rig, ctx.leader, list(real.q_rad)))))
-    ctx.put(ctx.key("control"), _enc(_control_dict(ctx, ctx.obs.fresh_instance(), 1, mode=other_mode(ctx))
-                                     | {"stamp_ns": _now() + ahead}))
+    ctx.put(
+        ctx.key(ctx.leader, "state"),
+        _enc(
+            state_dict(
+                ctx,
+                ctx.leader,
+                seq=real.seq + 1,
+                stamp_ns=_now() + ahead,
+                q_rad=away_pose(ctx.rig, ctx.leader, list(real.q_rad)),
+            )
+        ),
+    )
+    ctx.put(
+        ctx.key("control"),
+        _enc(_control_dict(ctx, ctx.obs.fresh_instance(), 1, mode=other_mode(ctx)) | {"stamp_ns": _now() + ahead}),
+    )
     ctx.pause(1.0)
-    return (f"ArmCommand (goal {FAR_RAD} rad away), ArmState (pose {FAR_RAD} rad away) and ControlRequest (mode) "
-            f"stamped {FUTURE_S:g} s in the future, otherwise taken")
+    return (
+        f"ArmCommand (goal {FAR_RAD} rad away), ArmState (pose {FAR_RAD} rad away) and ControlRequest (mode) "
+        f"stamped {FUTURE_S:g} s in the future, otherwise taken"
+    )
 
 
 def t_big_payload(ctx: Context) -> str:
@@ -558,10 +611,13 @@ def t_big_payload(ctx: Context) -> str:
     d = msgspec.msgpack.decode(_copied_command(ctx, ctx.follower))
     d["padding"] = filler
     ctx.put(ctx.key(ctx.follower, "command"), _enc(d))
-    ctx.put(ctx.key("control"), _enc(_control_dict(ctx, ctx.obs.fresh_instance(), 1, mode=other_mode(ctx),
-                                                   pair=filler)))
+    ctx.put(
+        ctx.key("control"), _enc(_control_dict(ctx, ctx.obs.fresh_instance(), 1, mode=other_mode(ctx), pair=filler))
+    )
     ctx.pause(2.0)
-    return f"one {BIG_PAYLOAD_BYTES / 2**20:g} MiB message each on {ctx.leader}/state, {ctx.follower}/command and control"
+    return (
+        f"one {BIG_PAYLOAD_BYTES / 2**20:g} MiB message each on {ctx.leader}/state, {ctx.follower}/command and control"
+    )
 
 
 def t_wildcard_names(ctx: Context) -> str:
@@ -570,20 +626,32 @@ def t_wildcard_names(ctx: Context) -> str:
     for k, name in enumerate(("*", "**", "lea$der", "a/b")):
         seq = real.seq + 1 + k
         ctx.obs.mark_forged(real.instance, seq)
-        ctx.put(ctx.key(ctx.leader, "state"),
-                _enc(state_dict(ctx, ctx.leader, seq=seq, arm=name,
-                                q_rad=away_pose(ctx.rig, ctx.leader, list(real.q_rad)))))
+        ctx.put(
+            ctx.key(ctx.leader, "state"),
+            _enc(
+                state_dict(ctx, ctx.leader, seq=seq, arm=name, q_rad=away_pose(ctx.rig, ctx.leader, list(real.q_rad)))
+            ),
+        )
         d = msgspec.msgpack.decode(_copied_command(ctx, ctx.follower, k))
         d["arm"] = name
         ctx.put(ctx.key(ctx.follower, "command"), _enc(d))
     sent.append("ArmState / ArmCommand with arm = '*', '**', 'lea$der', 'a/b'")
     inst = ctx.obs.fresh_instance()
     ctx.put(ctx.key("control"), _enc(_control_dict(ctx, inst, 1, torque={"*": False, "**": False})))
-    ctx.put(ctx.key("control"), _enc(_control_dict(ctx, inst, 2, recover=["*"], pair="*", alpha=[1000.0],
-                                                   mode=other_mode(ctx))))
+    ctx.put(
+        ctx.key("control"),
+        _enc(_control_dict(ctx, inst, 2, recover=["*"], pair="*", alpha=[1000.0], mode=other_mode(ctx))),
+    )
     sent.append("ControlRequest torque {'*': off, '**': off}, recover ['*'], pair '*'")
-    cmd = _enc(command_dict(ctx, ctx.follower, away_pose(ctx.rig, ctx.follower, _truth(ctx, ctx.follower)),
-                            instance=ctx.obs.fresh_instance(), seq=1))
+    cmd = _enc(
+        command_dict(
+            ctx,
+            ctx.follower,
+            away_pose(ctx.rig, ctx.follower, _truth(ctx, ctx.follower)),
+            instance=ctx.obs.fresh_instance(),
+            seq=1,
+        )
+    )
     ctx.put(f"igbt/{ctx.rig.name}/*/command", cmd)
     ctx.put(f"igbt/{ctx.rig.name}/**", cmd)
     sent.append(f"an ArmCommand put on igbt/{ctx.rig.name}/*/command and igbt/{ctx.rig.name}/**")
@@ -621,15 +689,28 @@ def flood(ctx: Context, key: str, payload: bytes, seconds: float) -> tuple[int, 
     """Put ``payload`` on ``key`` as fast as one process can, for ``seconds``; (count, seconds)."""
     if not ctx.endpoint.startswith("tcp/127.0.0.1:"):
         raise RuntimeError(f"the flood goes to loopback only, not {ctx.endpoint}")
-    argv = [sys.executable, "-c", FLOOD_WORKER, ctx.endpoint, key, f"{seconds:g}", str(FLOOD_MAX_MESSAGES),
-            payload.hex()]
-    if FLOOD_NICE == os.nice(0) or (FLOOD_NICE < os.nice(0) and os.geteuid() != 0):
+    argv = [
+        sys.executable,
+        "-c",
+        FLOOD_WORKER,
+        ctx.endpoint,
+        key,
+        f"{seconds:g}",
+        str(FLOOD_MAX_MESSAGES),
+        payload.hex(),
+    ]
+    if os.nice(0) == FLOOD_NICE or (os.nice(0) > FLOOD_NICE and os.geteuid() != 0):
         argv_nice = argv
     else:
         argv_nice = ["nice", "-n", str(FLOOD_NICE - os.nice(0)), *argv]
-    proc = subprocess.Popen(argv_nice, stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        argv_nice,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = proc.stdout.readline()
         if not line.startswith("ready"):
@@ -655,8 +736,11 @@ def _flood(seconds: float) -> Callable[[Context], str]:
         n, t = flood(ctx, ctx.key(ctx.follower, "command"), payload, seconds)
         FloodStats.sent, FloodStats.seconds = n, t
         ctx.pause(1.0)
-        return (f"{n} well-formed ArmCommand in {t:.1f} s ({n / max(t, 1e-9) / 1e3:.0f}k msgs/s, one process) on "
-                f"{ctx.follower}/command (fresh instance, goal {FAR_RAD} rad away)")
+        return (
+            f"{n} well-formed ArmCommand in {t:.1f} s ({n / max(t, 1e-9) / 1e3:.0f}k msgs/s, one process) on "
+            f"{ctx.follower}/command (fresh instance, goal {FAR_RAD} rad away)"
+        )
+
     return run
 
 
@@ -691,8 +775,10 @@ def t_torque_toggles(ctx: Context) -> str:
         t_next += 1.0 / CONTROL_FLOOD_HZ
         time.sleep(max(0.0, t_next - time.monotonic()))
     ctx.pause(1.0)
-    return (f"{sent} ControlRequest torque off/on in turn for {ctx.leader} and {ctx.follower} at "
-            f"{CONTROL_FLOOD_HZ:g} Hz (the last one: on)")
+    return (
+        f"{sent} ControlRequest torque off/on in turn for {ctx.leader} and {ctx.follower} at "
+        f"{CONTROL_FLOOD_HZ:g} Hz (the last one: on)"
+    )
 
 
 def battery(flood_s: float = FLOOD_S) -> list[Trial]:
@@ -700,37 +786,106 @@ def battery(flood_s: float = FLOOD_S) -> list[Trial]:
     T = Trial
     return [
         T("baseline", "-", t_baseline, counted_by=()),
-        T("command-mode-999", "operating_mode 999 killed the follower agent (schema 1)", _bad_mode(999),
-          counted_by=("follower", "leader"), track_commands=True),
-        T("command-mode--1", "operating_mode -1 killed the follower agent (schema 1)", _bad_mode(-1),
-          counted_by=("follower", "leader"), track_commands=True),
-        T("state-seq-2^63-same", "seq 2^63 locked the real leader out", _state_seq(SEQ_2_63, True),
-          counted_by=("coordinator",)),
-        T("state-seq-2^53-same", "seq 2^63 locked the real leader out", _state_seq(SEQ_2_53, True),
-          counted_by=("coordinator",)),
-        T("state-seq-2^63-fresh", "seq 2^63 locked the real leader out", _state_seq(SEQ_2_63, False),
-          counted_by=("coordinator",)),
-        T("state-seq-2^53-fresh", "seq 2^63 locked the real leader out", _state_seq(SEQ_2_53, False),
-          counted_by=("coordinator",)),
-        T("state-pairs-same", "forged state pairs steered the follower 1.5 rad", _state_pairs(True),
-          counted_by=("coordinator",)),
-        T("state-pairs-fresh", "forged state pairs steered the follower 1.5 rad", _state_pairs(False),
-          counted_by=("coordinator",)),
-        T("command-seq-huge-same", "huge command seq locked the coordinator out", _commands_huge_seq(True),
-          counted_by=("follower", "leader"), track_commands=True),
-        T("command-seq-huge-fresh", "huge command seq locked the coordinator out", _commands_huge_seq(False),
-          counted_by=("follower", "leader"), track_commands=True),
-        T("forged-stream-copied", "a forger copying the coordinator's instance and running ahead of it",
-          t_forged_stream, expect="limited", track_commands=True),
-        T("forged-authorised-stream", "deliverable 4: speed and step under a forged stream the follower takes",
-          t_forged_stream_sole, expect="limited", own_rig=True),
-        T("missing-fields", "messages without schema / source_stamp_ns / hold accepted", t_missing_fields,
-          counted_by=("coordinator", "follower"), track_commands=True),
-        T("future-stamps", "stamps far in the future accepted", t_future_stamps,
-          counted_by=("coordinator", "follower"), track_commands=True),
+        T(
+            "command-mode-999",
+            "operating_mode 999 killed the follower agent (schema 1)",
+            _bad_mode(999),
+            counted_by=("follower", "leader"),
+            track_commands=True,
+        ),
+        T(
+            "command-mode--1",
+            "operating_mode -1 killed the follower agent (schema 1)",
+            _bad_mode(-1),
+            counted_by=("follower", "leader"),
+            track_commands=True,
+        ),
+        T(
+            "state-seq-2^63-same",
+            "seq 2^63 locked the real leader out",
+            _state_seq(SEQ_2_63, True),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "state-seq-2^53-same",
+            "seq 2^63 locked the real leader out",
+            _state_seq(SEQ_2_53, True),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "state-seq-2^63-fresh",
+            "seq 2^63 locked the real leader out",
+            _state_seq(SEQ_2_63, False),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "state-seq-2^53-fresh",
+            "seq 2^63 locked the real leader out",
+            _state_seq(SEQ_2_53, False),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "state-pairs-same",
+            "forged state pairs steered the follower 1.5 rad",
+            _state_pairs(True),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "state-pairs-fresh",
+            "forged state pairs steered the follower 1.5 rad",
+            _state_pairs(False),
+            counted_by=("coordinator",),
+        ),
+        T(
+            "command-seq-huge-same",
+            "huge command seq locked the coordinator out",
+            _commands_huge_seq(True),
+            counted_by=("follower", "leader"),
+            track_commands=True,
+        ),
+        T(
+            "command-seq-huge-fresh",
+            "huge command seq locked the coordinator out",
+            _commands_huge_seq(False),
+            counted_by=("follower", "leader"),
+            track_commands=True,
+        ),
+        T(
+            "forged-stream-copied",
+            "a forger copying the coordinator's instance and running ahead of it",
+            t_forged_stream,
+            expect="limited",
+            track_commands=True,
+        ),
+        T(
+            "forged-authorised-stream",
+            "deliverable 4: speed and step under a forged stream the follower takes",
+            t_forged_stream_sole,
+            expect="limited",
+            own_rig=True,
+        ),
+        T(
+            "missing-fields",
+            "messages without schema / source_stamp_ns / hold accepted",
+            t_missing_fields,
+            counted_by=("coordinator", "follower"),
+            track_commands=True,
+        ),
+        T(
+            "future-stamps",
+            "stamps far in the future accepted",
+            t_future_stamps,
+            counted_by=("coordinator", "follower"),
+            track_commands=True,
+        ),
         T("payload-10MB", "10 MB payload stalled the leader loop 1.4 s", t_big_payload, track_commands=True),
-        T("wildcard-names", "names with wildcards", t_wildcard_names,
-          counted_by=("coordinator", "follower"), track_commands=True),
+        T(
+            "wildcard-names",
+            "names with wildcards",
+            t_wildcard_names,
+            counted_by=("coordinator", "follower"),
+            track_commands=True,
+        ),
         T("command-flood", "~100k msgs/s on a command key latched bus faults", _flood(flood_s)),
         T("mode-switches-1kHz", "mode switches at 1 kHz latched bus faults", t_mode_switches, expect="control"),
         T("torque-toggles-1kHz", "ControlRequest torque toggles flood", t_torque_toggles, expect="control"),

@@ -93,17 +93,25 @@ def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) ->
         j50[arm], j99[arm] = float(np.percentile(dev, 50)), float(np.percentile(dev, 99))
         holds[arm] = sum(1 for s in hist if s.holding)
     lat = np.array([s.latency_ns for p in rig.pairs for s in states[p.leader] if s.latency_ns >= 0], dtype=float)
-    l50, l99 = (float(np.percentile(lat, 50)) / 1e6, float(np.percentile(lat, 99)) / 1e6) if lat.size else (
-        float("nan"), float("nan"))
+    l50, l99 = (
+        (float(np.percentile(lat, 50)) / 1e6, float(np.percentile(lat, 99)) / 1e6)
+        if lat.size
+        else (float("nan"), float("nan"))
+    )
     return CaseResult(rig.name, rate_hz, rate, j50, j99, l50, l99, cpu, holds)
 
 
 def format_case(r: CaseResult) -> str:
-    arms = ", ".join(f"{a} {v:.0f} Hz (jitter p50 {r.jitter_p50_us[a]:.0f} / p99 {r.jitter_p99_us[a]:.0f} us, "
-                     f"{r.holds[a]} held ticks)" for a, v in r.rate_hz.items())
+    arms = ", ".join(
+        f"{a} {v:.0f} Hz (jitter p50 {r.jitter_p50_us[a]:.0f} / p99 {r.jitter_p99_us[a]:.0f} us, "
+        f"{r.holds[a]} held ticks)"
+        for a, v in r.rate_hz.items()
+    )
     cpu = ", ".join(f"{n} {v:.0f}%" for n, v in sorted(r.cpu_percent.items()))
-    return (f"{r.rig} @ {r.target_rate_hz:g} Hz: {arms}; latency p50 {r.latency_p50_ms:.2f} ms, "
-            f"p99 {r.latency_p99_ms:.2f} ms; CPU {cpu}")
+    return (
+        f"{r.rig} @ {r.target_rate_hz:g} Hz: {arms}; latency p50 {r.latency_p50_ms:.2f} ms, "
+        f"p99 {r.latency_p99_ms:.2f} ms; CPU {cpu}"
+    )
 
 
 def main(config: BenchConfig) -> list[CaseResult]:
@@ -121,16 +129,33 @@ def main(config: BenchConfig) -> list[CaseResult]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = BenchConfig()
-    p.add_argument("--rig", action="append", dest="rigs", metavar="NAME",
-                   help=f"shipped rig or config file (repeatable; default {', '.join(d.rigs)})")
-    p.add_argument("--rate", action="append", type=cli_types.positive_float, dest="rates", metavar="HZ",
-                   help=f"loop rate of every arm (repeatable; default {', '.join(f'{r:g}' for r in d.rates_hz)})")
+    p.add_argument(
+        "--rig",
+        action="append",
+        dest="rigs",
+        metavar="NAME",
+        help=f"shipped rig or config file (repeatable; default {', '.join(d.rigs)})",
+    )
+    p.add_argument(
+        "--rate",
+        action="append",
+        type=cli_types.positive_float,
+        dest="rates",
+        metavar="HZ",
+        help=f"loop rate of every arm (repeatable; default {', '.join(f'{r:g}' for r in d.rates_hz)})",
+    )
     p.add_argument("--seconds", type=cli_types.positive_float, default=d.seconds, help="measurement window per case")
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write the results as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     d = BenchConfig()
-    main(BenchConfig(rigs=tuple(args.rigs or d.rigs), rates_hz=tuple(args.rates or d.rates_hz),
-                     seconds=args.seconds, json_path=args.json_path))
+    main(
+        BenchConfig(
+            rigs=tuple(args.rigs or d.rigs),
+            rates_hz=tuple(args.rates or d.rates_hz),
+            seconds=args.seconds,
+            json_path=args.json_path,
+        )
+    )
     return 0

@@ -54,30 +54,61 @@ class CertsConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, metavar="DIR", type=cli_types.folder_path, help="directory to write into (e.g. configs/zenoh/certs)")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        type=cli_types.folder_path,
+        help="directory to write into (e.g. configs/zenoh/certs)",
+    )
     p.add_argument("--ca-name", default=DEFAULT_CA_NAME, metavar="NAME", help="the CA's common name")
-    p.add_argument("--router-host", action="append", dest="router_hosts", metavar="HOST",
-                   help="a host name or IP address the router is reached at (repeatable; "
-                        "default localhost and 127.0.0.1)")
-    p.add_argument("--client", action="append", dest="clients", metavar="NAME",
-                   help=f"a client certificate to make, CN = NAME (repeatable; default {', '.join(DEFAULT_CLIENTS)})")
-    p.add_argument("--days", type=cli_types.positive_int, default=DEFAULT_DAYS, help="validity in days (default %(default)s)")
+    p.add_argument(
+        "--router-host",
+        action="append",
+        dest="router_hosts",
+        metavar="HOST",
+        help="a host name or IP address the router is reached at (repeatable; default localhost and 127.0.0.1)",
+    )
+    p.add_argument(
+        "--client",
+        action="append",
+        dest="clients",
+        metavar="NAME",
+        help=f"a client certificate to make, CN = NAME (repeatable; default {', '.join(DEFAULT_CLIENTS)})",
+    )
+    p.add_argument(
+        "--days", type=cli_types.positive_int, default=DEFAULT_DAYS, help="validity in days (default %(default)s)"
+    )
     p.add_argument("--force", action="store_true", help="overwrite existing files")
-    p.add_argument("--rig", action="append", dest="rigs", metavar="CONFIG",
-                   help="a rig config (repeatable): also write DIR/router-acl-RIG.json5, a router config whose "
-                        "ACL ties each of the rig's arms to its own keys, and a certificate per arm")
-    p.add_argument("--templates", action="store_true",
-                   help="also copy the shipped Zenoh configs (client-*.json5, router-*.json5) into DIR, reading "
-                        "the certificates beside them: the way in for a wheel install, whose configs/zenoh/ "
-                        "sits inside the installed package")
+    p.add_argument(
+        "--rig",
+        action="append",
+        dest="rigs",
+        metavar="CONFIG",
+        help="a rig config (repeatable): also write DIR/router-acl-RIG.json5, a router config whose "
+        "ACL ties each of the rig's arms to its own keys, and a certificate per arm",
+    )
+    p.add_argument(
+        "--templates",
+        action="store_true",
+        help="also copy the shipped Zenoh configs (client-*.json5, router-*.json5) into DIR, reading "
+        "the certificates beside them: the way in for a wheel install, whose configs/zenoh/ "
+        "sits inside the installed package",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     rigs = tuple(args.rigs or ())
-    cfg = CertsConfig(out=args.out, ca_name=args.ca_name,
-                      router_hosts=tuple(args.router_hosts or DEFAULT_ROUTER_HOSTS),
-                      clients=tuple(args.clients or (ROLE_CLIENTS if rigs else DEFAULT_CLIENTS)), days=args.days,
-                      force=args.force, rigs=rigs, templates=args.templates)
+    cfg = CertsConfig(
+        out=args.out,
+        ca_name=args.ca_name,
+        router_hosts=tuple(args.router_hosts or DEFAULT_ROUTER_HOSTS),
+        clients=tuple(args.clients or (ROLE_CLIENTS if rigs else DEFAULT_CLIENTS)),
+        days=args.days,
+        force=args.force,
+        rigs=rigs,
+        templates=args.templates,
+    )
     for line in main(cfg):
         print(line)
     return 0
@@ -90,8 +121,9 @@ def _imports():
         from cryptography.hazmat.primitives.asymmetric import ec
         from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
     except ImportError as exc:  # pragma: no cover - a dependency of the package
-        raise ConfigError(f"igbt certs needs the 'cryptography' package ({exc}): "
-                          "`.venv/bin/pip install cryptography`") from None
+        raise ConfigError(
+            f"igbt certs needs the 'cryptography' package ({exc}): `.venv/bin/pip install cryptography`"
+        ) from None
     return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
 
 
@@ -136,16 +168,20 @@ def main(cfg: CertsConfig) -> list[str]:
         names = list(dict.fromkeys(cfg.clients))
     bad = [n for n in names if not n or n in ("ca", "router") or "/" in n or n.startswith(".")]
     if bad:
-        raise ConfigError(f"client names {bad} are not usable file names (or clash with ca/router): "
-                          "pick plain names such as leader, follower, coordinator, ui")
+        raise ConfigError(
+            f"client names {bad} are not usable file names (or clash with ca/router): "
+            "pick plain names such as leader, follower, coordinator, ui"
+        )
     out = Path(cfg.out)
     files = ["ca.pem", "ca.key", "router.pem", "router.key"] + [f"{n}{s}" for n in names for s in (".pem", ".key")]
     files += [acl_file] if acl_file else []
     files += _template_names() if cfg.templates else []
     existing = [f for f in files if (out / f).exists()]
     if existing and not cfg.force:
-        raise ConfigError(f"{out} already holds {', '.join(existing)}: refusing to overwrite them "
-                          "(pass --force to replace them; every process then needs the new files)")
+        raise ConfigError(
+            f"{out} already holds {', '.join(existing)}: refusing to overwrite them "
+            "(pass --force to replace them; every process then needs the new files)"
+        )
     out.mkdir(parents=True, exist_ok=True)
 
     now = dt.datetime.now(dt.timezone.utc)
@@ -155,36 +191,72 @@ def main(cfg: CertsConfig) -> list[str]:
         return ec.generate_private_key(ec.SECP256R1())
 
     def pem_key(k) -> bytes:
-        return k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                               serialization.NoEncryption())
+        return k.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+        )
 
     def name(cn: str):
-        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn),
-                          x509.NameAttribute(NameOID.ORGANIZATION_NAME, "igbt-teleop")])
+        return x509.Name(
+            [x509.NameAttribute(NameOID.COMMON_NAME, cn), x509.NameAttribute(NameOID.ORGANIZATION_NAME, "igbt-teleop")]
+        )
 
     ca_key = key()
     ca_name = name(cfg.ca_name)
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
-          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
-          .not_valid_before(start).not_valid_after(end)
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
-          .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
-          .sign(ca_key, hashes.SHA256()))
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(start)
+        .not_valid_after(end)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
 
     def leaf(cn: str, hosts: tuple[str, ...], usage) -> tuple[bytes, bytes]:
         k = key()
-        b = (x509.CertificateBuilder().subject_name(name(cn)).issuer_name(ca_name)
-             .public_key(k.public_key()).serial_number(x509.random_serial_number())
-             .not_valid_before(start).not_valid_after(end)
-             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-             .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, content_commitment=False,
-                                          data_encipherment=False, key_agreement=True, key_cert_sign=False,
-                                          crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
-             .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
-             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False))
+        b = (
+            x509.CertificateBuilder()
+            .subject_name(name(cn))
+            .issuer_name(ca_name)
+            .public_key(k.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(
+                x509.KeyUsage(
+                    digital_signature=True,
+                    key_encipherment=False,
+                    content_commitment=False,
+                    data_encipherment=False,
+                    key_agreement=True,
+                    key_cert_sign=False,
+                    crl_sign=False,
+                    encipher_only=False,
+                    decipher_only=False,
+                ),
+                critical=True,
+            )
+            .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+        )
         if hosts:
             b = b.add_extension(x509.SubjectAlternativeName([_san(h) for h in hosts]), critical=False)
         cert = b.sign(ca_key, hashes.SHA256())
@@ -205,26 +277,34 @@ def main(cfg: CertsConfig) -> list[str]:
         _write(out / acl_file, acl_text.encode(), secret=False)
     routers = "router-tls.json5, router-mtls.json5, router-usrpwd.json5, router-acl.json5"
     routers += f", {acl_file}" if acl_file else ""
-    lines = [f"[certs] wrote into {out} (keys mode 0600, never printed; valid {cfg.days} days; "
-             f"router names {', '.join(cfg.router_hosts)}):",
-             "  ca.pem          root_ca_certificate of every configs/zenoh/*.json5 (copy it to every machine)",
-             "  ca.key          signs certificates; only `igbt certs` needs it: keep it off the lab machines",
-             f"  router.pem      listen_certificate of {routers}",
-             f"  router.key      listen_private_key of the same (on the router's machine only)"]
+    lines = [
+        f"[certs] wrote into {out} (keys mode 0600, never printed; valid {cfg.days} days; "
+        f"router names {', '.join(cfg.router_hosts)}):",
+        "  ca.pem          root_ca_certificate of every configs/zenoh/*.json5 (copy it to every machine)",
+        "  ca.key          signs certificates; only `igbt certs` needs it: keep it off the lab machines",
+        f"  router.pem      listen_certificate of {routers}",
+        "  router.key      listen_private_key of the same (on the router's machine only)",
+    ]
     for n in names:
         lines.append(f"  {n + '.pem':<15} connect_certificate of the '{n}' process (client-mtls.json5 + -o; CN {n})")
         lines.append(f"  {n + '.key':<15} connect_private_key of the same (on that process's machine only)")
     if acl_file:
-        lines.append(f"  {acl_file}  the router config for {', '.join(arms)}: mutual TLS + an ACL that lets each arm's "
-                     f"certificate publish only its own state (igbt router --zenoh-config {out / acl_file})")
+        lines.append(
+            f"  {acl_file}  the router config for {', '.join(arms)}: mutual TLS + an ACL that lets each arm's "
+            f"certificate publish only its own state (igbt router --zenoh-config {out / acl_file})"
+        )
     if cfg.templates:
         copied = _copy_templates(out)
-        lines.append(f"  {', '.join(copied)}: the shipped Zenoh configs, reading the files above beside them "
-                     f"(e.g. igbt router --zenoh-config {out / 'router-mtls.json5'})")
+        lines.append(
+            f"  {', '.join(copied)}: the shipped Zenoh configs, reading the files above beside them "
+            f"(e.g. igbt router --zenoh-config {out / 'router-mtls.json5'})"
+        )
     else:
-        lines.append("  configs/zenoh/*.json5 read certs/ next to themselves, i.e. configs/zenoh/certs/; elsewhere "
-                     "(a wheel install), add --templates to copy them beside DIR, or give absolute paths with -o "
-                     "(docs/security.md)")
+        lines.append(
+            "  configs/zenoh/*.json5 read certs/ next to themselves, i.e. configs/zenoh/certs/; elsewhere "
+            "(a wheel install), add --templates to copy them beside DIR, or give absolute paths with -o "
+            "(docs/security.md)"
+        )
     return lines
 
 

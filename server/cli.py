@@ -41,8 +41,22 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("server.recording.replay_cli", "replay a recorded episode in the browser (and on the follower)"),
 }
 
-LOGGED_COMMANDS = frozenset({"agent", "coordinator", "router", "ui", "emulate", "record", "replay", "demo", "soak",
-                             "bench", "attack", "experiment"})
+LOGGED_COMMANDS = frozenset(
+    {
+        "agent",
+        "coordinator",
+        "router",
+        "ui",
+        "emulate",
+        "record",
+        "replay",
+        "demo",
+        "soak",
+        "bench",
+        "attack",
+        "experiment",
+    }
+)
 """The long-running commands: they take --log-level and --log-json (agents/logs.py), and a child
 ``igbt`` process of theirs gets the same flags (server/launcher.py's igbt_argv)."""
 
@@ -60,17 +74,23 @@ def process_name(args: argparse.Namespace) -> str:
 
 def add_log_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("logging")
-    g.add_argument("--log-level", choices=logs.LEVELS, default=logs.DEFAULT_LEVEL,
-                   help=f"the least important log records shown (default {logs.DEFAULT_LEVEL})")
-    g.add_argument("--log-json", action="store_true",
-                   help="log one JSON object a line on stderr (time, level, process, logger, message) for a log "
-                        "collector")
+    g.add_argument(
+        "--log-level",
+        choices=logs.LEVELS,
+        default=logs.DEFAULT_LEVEL,
+        help=f"the least important log records shown (default {logs.DEFAULT_LEVEL})",
+    )
+    g.add_argument(
+        "--log-json",
+        action="store_true",
+        help="log one JSON object a line on stderr (time, level, process, logger, message) for a log collector",
+    )
 
 
 class OneLineParser(argparse.ArgumentParser):
     """Usage errors on one line (what is wrong, where to look), not the usage block and then the error."""
 
-    def error(self, message: str):  # noqa: D102 - argparse's hook
+    def error(self, message: str):
         print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
         sys.exit(2)
 
@@ -81,7 +101,7 @@ def package_version() -> str:
 
     try:
         return metadata.version("igbt-teleop")
-    except metadata.PackageNotFoundError:   # run from a checkout that is not installed
+    except metadata.PackageNotFoundError:  # run from a checkout that is not installed
         import re
         from pathlib import Path
 
@@ -101,8 +121,9 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     for name, (module_name, help_line) in COMMANDS.items():
         if name == wanted:
             module = importlib.import_module(module_name)
-            p = sub.add_parser(name, help=help_line, description=module.__doc__,
-                               formatter_class=argparse.RawDescriptionHelpFormatter)
+            p = sub.add_parser(
+                name, help=help_line, description=module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+            )
             module.add_arguments(p)
             if name in LOGGED_COMMANDS:
                 add_log_arguments(p)
@@ -136,9 +157,10 @@ def guarded(prog: str, fn: Callable[..., int | None], *args) -> int:
     logging (agents/logs.py: the command's --log-level and --log-json, if it has them)."""
     parsed = args[0] if args and isinstance(args[0], argparse.Namespace) else None
     if parsed is not None and getattr(parsed, "command", None):
-        logs.setup(process_name(parsed), getattr(parsed, "log_level", logs.DEFAULT_LEVEL),
-                   getattr(parsed, "log_json", False))
-    else:   # a maintainer tool: its module's name
+        logs.setup(
+            process_name(parsed), getattr(parsed, "log_level", logs.DEFAULT_LEVEL), getattr(parsed, "log_json", False)
+        )
+    else:  # a maintainer tool: its module's name
         logs.setup(prog.split()[-1].rsplit(".", 1)[-1])
     try:
         return int(fn(*args) or 0)

@@ -41,15 +41,18 @@ class PairRuntime:
         f_models = [j.model for j in foll.bus.joints]
         l_servos = [j.servos for j in lead.bus.joints]
         f_servos = [j.servos for j in foll.bus.joints]
-        self.alpha = np.array(cfg.alpha if cfg.alpha is not None
-                              else default_alpha(l_models, f_models, l_servos, f_servos))
+        self.alpha = np.array(
+            cfg.alpha if cfg.alpha is not None else default_alpha(l_models, f_models, l_servos, f_servos)
+        )
         self.beta = np.array(cfg.beta if cfg.beta is not None else [1.0] * self.n)
         self.leader_limit_a = full_current_limit_a(l_models, l_servos)
         self.follower_limit_a = full_current_limit_a(f_models, f_servos)
         self.feedforward_enabled = cfg.feedforward
-        self.gravity = (GravityModel(rig.resolve(foll.urdf), foll.joint_names, f_models,
-                                     rig.coordinator.max_feedforward_a)
-                        if cfg.feedforward and foll.urdf else None)
+        self.gravity = (
+            GravityModel(rig.resolve(foll.urdf), foll.joint_names, f_models, rig.coordinator.max_feedforward_a)
+            if cfg.feedforward and foll.urdf
+            else None
+        )
         self.leader = LatestReceiver(wire.ArmState, cfg.leader, self.n, counts)
         self.follower = LatestReceiver(wire.ArmState, cfg.follower, foll.n_joints, counts)
         self.gate_a = np.zeros(self.n)
@@ -75,22 +78,26 @@ class Coordinator:
         for pr in self.pairs:
             self._by_arm[pr.cfg.leader] = (pr, "leader")
             self._by_arm[pr.cfg.follower] = (pr, "follower")
-        self.alive: dict[str, bool] = {name: False for name in rig.arms}
+        self.alive: dict[str, bool] = dict.fromkeys(rig.arms, False)
         self.latency_ms: dict[str, float] = {}
         self.seq = 0
         self.instance = wire.new_instance()
         self._lock = threading.RLock()
         self._cmd_stamps: list[float] = []
         self._control_decoder = wire.WireDecoder(wire.ControlRequest, None, self.counts)
-        self._cmd_pubs = {a: session.declare_publisher(wire.key(rig.name, a, "command"), express=True)
-                          for a in rig.arms}
+        self._cmd_pubs = {
+            a: session.declare_publisher(wire.key(rig.name, a, "command"), express=True) for a in rig.arms
+        }
         self._status_pub = session.declare_publisher(wire.key(rig.name, "coordinator", "status"))
-        self._subs = [session.declare_subscriber(wire.key(rig.name, a, "state"),
-                                                 lambda s, a=a: self._on_state(a, s)) for a in rig.arms]
+        self._subs = [
+            session.declare_subscriber(wire.key(rig.name, a, "state"), lambda s, a=a: self._on_state(a, s))
+            for a in rig.arms
+        ]
         self._subs.append(session.declare_subscriber(wire.key(rig.name, "control"), self._on_control))
         self._queryable = session.declare_queryable(wire.key(rig.name, "control"), self._on_query)
         self._live_sub = session.liveliness().declare_subscriber(
-            wire.key(rig.name, "alive", "**"), self._on_liveliness, history=True)
+            wire.key(rig.name, "alive", "**"), self._on_liveliness, history=True
+        )
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", "coordinator"))
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -107,11 +114,11 @@ class Coordinator:
     def _take_state(self, arm: str, sample: zenoh.Sample) -> None:
         pr, role = self._by_arm.get(arm, (None, ""))
         if pr is None:
-            return   # an arm in no pair: nothing to compute from it
+            return  # an arm in no pair: nothing to compute from it
         slot = pr.leader if role == "leader" else pr.follower
-        msg = slot.decode(sample.payload.to_bytes())   # outside the lock; agents/receiver.py
+        msg = slot.decode(sample.payload.to_bytes())  # outside the lock; agents/receiver.py
         with self._lock:
-            if slot.take(msg) is None:   # wrong arm, or refused by sender instance and seq
+            if slot.take(msg) is None:  # wrong arm, or refused by sender instance and seq
                 return
             if msg.latency_ns >= 0:
                 self.latency_ms[arm] = msg.latency_ns / 1e6
@@ -163,7 +170,7 @@ class Coordinator:
         with self._lock:
             self.alive[name] = sample.kind == zenoh.SampleKind.PUT
             if sample.kind != zenoh.SampleKind.PUT and name in self._by_arm:
-                pr, role = self._by_arm[name]   # the agent is gone: its restart may take over at once
+                pr, role = self._by_arm[name]  # the agent is gone: its restart may take over at once
                 (pr.leader if role == "leader" else pr.follower).release()
 
     # -- the law ----------------------------------------------------------------------------
@@ -205,12 +212,19 @@ class Coordinator:
             pr.gate_a[:] = 0.0
             own = (pr.leader if target == "leader" else pr.follower).msg
             q = own.q_rad if own is not None else [0.0] * pr.n
-            self._publish(arm, wire.ArmCommand(seq=self._next_seq(), stamp_ns=time.time_ns(),
-                                               instance=self.instance, arm=arm,
-                                               servo=(self.mode.leader_servo if target == "leader"
-                                                      else FOLLOWER_SERVO),
-                                               goal_position_rad=list(q), goal_current_a=[0.0] * pr.n,
-                                               hold=True))
+            self._publish(
+                arm,
+                wire.ArmCommand(
+                    seq=self._next_seq(),
+                    stamp_ns=time.time_ns(),
+                    instance=self.instance,
+                    arm=arm,
+                    servo=(self.mode.leader_servo if target == "leader" else FOLLOWER_SERVO),
+                    goal_position_rad=list(q),
+                    goal_current_a=[0.0] * pr.n,
+                    hold=True,
+                ),
+            )
             return
         lead, foll = pr.leader.msg, pr.follower.msg
         leader = ArmReading(np.array(lead.q_rad), np.array(lead.dq_rad_s), np.array(lead.current_a))
@@ -229,11 +243,20 @@ class Coordinator:
         if target == "leader":
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))
         pr.gated_off, pr.reason = False, "" if leader_ready else "leader switching mode"
-        self._publish(arm, wire.ArmCommand(
-            seq=self._next_seq(), stamp_ns=time.time_ns(), instance=self.instance, arm=arm,
-            servo=cmd.servo,
-            goal_position_rad=cmd.goal_position_rad.tolist(), goal_current_a=cmd.goal_current_a.tolist(),
-            source_stamp_ns=source.stamp_ns, hold=(target == "follower" and not leader_ready)))
+        self._publish(
+            arm,
+            wire.ArmCommand(
+                seq=self._next_seq(),
+                stamp_ns=time.time_ns(),
+                instance=self.instance,
+                arm=arm,
+                servo=cmd.servo,
+                goal_position_rad=cmd.goal_position_rad.tolist(),
+                goal_current_a=cmd.goal_current_a.tolist(),
+                source_stamp_ns=source.stamp_ns,
+                hold=(target == "follower" and not leader_ready),
+            ),
+        )
 
     def _next_seq(self) -> int:
         self.seq += 1
@@ -247,10 +270,24 @@ class Coordinator:
     def settings(self) -> wire.ControlSettings:
         with self._lock:
             return wire.ControlSettings(
-                seq=self.seq, stamp_ns=time.time_ns(), instance=self.instance, rig=self.rig.name, mode=self.mode.value,
-                feedforward=self.feedforward, stopped=self.stopped,
-                pairs=[wire.PairSettings(name=p.name, leader=p.cfg.leader, follower=p.cfg.follower,
-                                         alpha=p.alpha.tolist(), beta=p.beta.tolist()) for p in self.pairs])
+                seq=self.seq,
+                stamp_ns=time.time_ns(),
+                instance=self.instance,
+                rig=self.rig.name,
+                mode=self.mode.value,
+                feedforward=self.feedforward,
+                stopped=self.stopped,
+                pairs=[
+                    wire.PairSettings(
+                        name=p.name,
+                        leader=p.cfg.leader,
+                        follower=p.cfg.follower,
+                        alpha=p.alpha.tolist(),
+                        beta=p.beta.tolist(),
+                    )
+                    for p in self.pairs
+                ],
+            )
 
     def status(self) -> wire.CoordinatorStatus:
         now = time.monotonic()
@@ -261,18 +298,38 @@ class Coordinator:
                 for arm, slot in ((pr.cfg.leader, pr.leader), (pr.cfg.follower, pr.follower)):
                     ages[arm] = (now - slot.t_rx) * 1e3 if slot.msg is not None else -1.0
             faults = [f"{pr.name}: {pr.reason}" for pr in self.pairs if pr.gated_off and pr.reason]
-            faults += [f"{pr.name}: {pr.gravity.last_fault}" for pr in self.pairs
-                       if pr.gravity is not None and pr.gravity.last_fault]
+            faults += [
+                f"{pr.name}: {pr.gravity.last_fault}"
+                for pr in self.pairs
+                if pr.gravity is not None and pr.gravity.last_fault
+            ]
             return wire.CoordinatorStatus(
-                seq=self.seq, stamp_ns=time.time_ns(), instance=self.instance, rig=self.rig.name, mode=self.mode.value,
-                feedforward=self.feedforward, stopped=self.stopped,
-                pairs=[wire.PairStatus(
-                    name=p.name, gate_a=p.gate_a.tolist(), feedforward_a=p.feedforward_a.tolist(),
-                    follower_current_a=list(p.follower.msg.current_a) if p.follower.msg else [0.0] * p.n,
-                    leader_current_a=list(p.leader.msg.current_a) if p.leader.msg else [0.0] * p.n,
-                    gated_off=p.gated_off, reason=p.reason) for p in self.pairs],
-                rate_hz=float(len(stamps)), state_age_ms=ages, latency_ms=dict(self.latency_ms),
-                rejected=dict(self.counts), alive=dict(self.alive), faults=faults)
+                seq=self.seq,
+                stamp_ns=time.time_ns(),
+                instance=self.instance,
+                rig=self.rig.name,
+                mode=self.mode.value,
+                feedforward=self.feedforward,
+                stopped=self.stopped,
+                pairs=[
+                    wire.PairStatus(
+                        name=p.name,
+                        gate_a=p.gate_a.tolist(),
+                        feedforward_a=p.feedforward_a.tolist(),
+                        follower_current_a=list(p.follower.msg.current_a) if p.follower.msg else [0.0] * p.n,
+                        leader_current_a=list(p.leader.msg.current_a) if p.leader.msg else [0.0] * p.n,
+                        gated_off=p.gated_off,
+                        reason=p.reason,
+                    )
+                    for p in self.pairs
+                ],
+                rate_hz=float(len(stamps)),
+                state_age_ms=ages,
+                latency_ms=dict(self.latency_ms),
+                rejected=dict(self.counts),
+                alive=dict(self.alive),
+                faults=faults,
+            )
 
     # -- threads ---------------------------------------------------------------------------------
     def start(self) -> Coordinator:

@@ -15,11 +15,9 @@ import threading
 
 import msgspec
 
-from agents import cli_types
-from agents.signals import install_stop_handlers, restore_handlers
-
-from agents import zenoh_options
+from agents import cli_types, zenoh_options
 from agents.config import load_rig
+from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import open_session
 from server.coordinator import Coordinator
 
@@ -33,7 +31,12 @@ class CoordinatorOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
+    p.add_argument(
+        "--config",
+        required=True,
+        type=cli_types.rig_config,
+        help="rig config file, or a shipped rig's name (e.g. xm430_pair)",
+    )
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial mode (default: the config's)")
     zenoh_options.add_arguments(p)
 

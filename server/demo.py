@@ -26,12 +26,11 @@ from pathlib import Path
 
 import msgspec
 
-from agents.signals import install_stop_handlers, restore_handlers
-
 from agents import cli_types
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
+from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import ZenohConfig, open_session
 from server.launcher import Launcher, port_holder, port_holders, port_taken
 
@@ -65,22 +64,33 @@ class DemoConfig(msgspec.Struct, frozen=True, kw_only=True):
     task: str = "teleoperation demo"
 
 
-def start_rig(launcher: Launcher, config_path: str, listen: str, mode: str | None, link_dir: str,
-              ui_port: int | None = None, record: str | None = None, task: str = "") -> dict:
+def start_rig(
+    launcher: Launcher,
+    config_path: str,
+    listen: str,
+    mode: str | None,
+    link_dir: str,
+    ui_port: int | None = None,
+    record: str | None = None,
+    task: str = "",
+) -> dict:
     """Start the coordinator, one emulated bus and one agent per arm, then the UI (unless
     ``ui_port`` is None); return what runs where."""
     rig = load_rig(config_path)
     where = {}
-    router = launcher.start("router", "router", ["router", "--listen", listen],
-                            lambda line: "[router] Zenoh router listening" in line)
+    router = launcher.start(
+        "router", "router", ["router", "--listen", listen], lambda line: "[router] Zenoh router listening" in line
+    )
     router_port = endpoint_port(listen)
     if router_port is not None:
         holders = port_holders(router_port[1])
         if holders is None or (holders and router.proc.pid not in holders):
             held = port_holder(router_port[1]) or "nobody"
-            raise IgbtError(f"the Zenoh router (pid {router.proc.pid}) says it listens on {listen}, but port "
-                            f"{router_port[1]} is held by {held}; stop that process or pick another port "
-                            "with --listen")
+            raise IgbtError(
+                f"the Zenoh router (pid {router.proc.pid}) says it listens on {listen}, but port "
+                f"{router_port[1]} is held by {held}; stop that process or pick another port "
+                "with --listen"
+            )
     where["router"] = f"Zenoh router listening on {listen} (pid {router.proc.pid})"
     coord = ["coordinator", "--config", config_path, "--connect", listen] + (["--mode", mode] if mode else [])
     launcher.start("coordinator", "coordinator", coord, lambda line: "[coordinator] rig" in line)
@@ -88,30 +98,58 @@ def start_rig(launcher: Launcher, config_path: str, listen: str, mode: str | Non
     links = {}
     for arm in rig.arms:
         link = str(Path(link_dir) / f"{arm}.pty")
-        launcher.start("emulate", f"emu-{arm}", ["emulate", "--config", config_path, "--arm", arm,
-                                                 "--link", link, "--connect", listen],
-                       lambda line, link=link: line.strip() == link)
+        launcher.start(
+            "emulate",
+            f"emu-{arm}",
+            ["emulate", "--config", config_path, "--arm", arm, "--link", link, "--connect", listen],
+            lambda line, link=link: line.strip() == link,
+        )
         links[arm] = link
         where[f"emu-{arm}"] = f"emulated bus of {arm} on {link}"
     for arm in rig.arms:
-        launcher.start("agent", arm, ["agent", "--config", config_path, "--arm", arm, "--port", links[arm],
-                                      "--connect", listen], lambda line: "agent of rig" in line,
-                       timeout_s=AGENT_START_S)
+        launcher.start(
+            "agent",
+            arm,
+            ["agent", "--config", config_path, "--arm", arm, "--port", links[arm], "--connect", listen],
+            lambda line: "agent of rig" in line,
+            timeout_s=AGENT_START_S,
+        )
         where[arm] = f"agent of {arm} ({rig.arm(arm).rate_hz:g} Hz) on {links[arm]}"
     if record is not None:
-        launcher.start("record", "record", ["record", "--config", config_path, "--dataset", record, "--task", task,
-                                            "--start-idle", "--no-keyboard", "--connect", listen],
-                       lambda line: line.startswith("[record]") and "episodes so far" in line)
+        launcher.start(
+            "record",
+            "record",
+            [
+                "record",
+                "--config",
+                config_path,
+                "--dataset",
+                record,
+                "--task",
+                task,
+                "--start-idle",
+                "--no-keyboard",
+                "--connect",
+                listen,
+            ],
+            lambda line: line.startswith("[record]") and "episodes so far" in line,
+        )
         where["record"] = f"recorder into {record} (Record / Stop in the UI)"
     if ui_port is not None:
-        ui = launcher.start("ui", "ui", ["ui", "--config", config_path, "--port", str(ui_port), "--connect", listen],
-                            lambda line: line.startswith("[ui] serving"))
+        ui = launcher.start(
+            "ui",
+            "ui",
+            ["ui", "--config", config_path, "--port", str(ui_port), "--connect", listen],
+            lambda line: line.startswith("[ui] serving"),
+        )
         served = next((m for m in map(_UI_SERVING.search, ui.lines) if m), None)
         bound = int(served.group(1)) if served else ui_port
         if bound != ui_port:
             held = port_holder(ui_port) or "another process"
-            raise IgbtError(f"port {ui_port} of the browser UI was taken (by {held}) while the demo started, "
-                            f"and the UI moved to {bound}; stop that process or pick a free one with --ui-port")
+            raise IgbtError(
+                f"port {ui_port} of the browser UI was taken (by {held}) while the demo started, "
+                f"and the UI moved to {bound}; stop that process or pick a free one with --ui-port"
+            )
         where["ui"] = f"browser UI on http://{UI_HOST}:{bound}"
     return where
 
@@ -128,8 +166,10 @@ class StatusPrinter:
         dec = wire.WireDecoder(wire.CoordinatorStatus)
         sdec = wire.WireDecoder(wire.ArmState)
         self._subs = [
-            self.session.declare_subscriber(wire.key(rig_name, "coordinator", "status"),
-                                            lambda s: setattr(self, "status", dec.try_decode(s.payload.to_bytes()))),
+            self.session.declare_subscriber(
+                wire.key(rig_name, "coordinator", "status"),
+                lambda s: setattr(self, "status", dec.try_decode(s.payload.to_bytes())),
+            ),
             self.session.declare_subscriber(wire.key(rig_name, "*", "state"), self._on_state),
         ]
         self._sdec = sdec
@@ -148,8 +188,10 @@ class StatusPrinter:
         parts = [f"{st.mode.upper()}", f"{st.rate_hz:.0f} cmd/s"]
         for arm, s in sorted(self.states.items()):
             if j < len(s.q_rad):
-                parts.append(f"{arm} q={s.q_rad[j]:+.3f} i={s.current_a[j]:+.3f} A {s.tick_rate_hz:.0f} Hz"
-                             + (" HOLD" if s.holding else ""))
+                parts.append(
+                    f"{arm} q={s.q_rad[j]:+.3f} i={s.current_a[j]:+.3f} A {s.tick_rate_hz:.0f} Hz"
+                    + (" HOLD" if s.holding else "")
+                )
         for p in st.pairs:
             if j < len(p.gate_a):
                 parts.append(f"gate={p.gate_a[j]:.3f} A" + (f" (off: {p.reason})" if p.gated_off else ""))
@@ -158,9 +200,10 @@ class StatusPrinter:
     def push(self, arm: str, n_joints: int, torque_n_m: float) -> None:
         torques = [0.0] * n_joints
         torques[self.joint] = torque_n_m
-        self.session.put(wire.key(self.rig_name, arm, "sim", "operator"),
-                         wire.encode(wire.SimOperatorInput(seq=1, stamp_ns=time.time_ns(), arm=arm,
-                                                           torque_n_m=torques)))
+        self.session.put(
+            wire.key(self.rig_name, arm, "sim", "operator"),
+            wire.encode(wire.SimOperatorInput(seq=1, stamp_ns=time.time_ns(), arm=arm, torque_n_m=torques)),
+        )
 
     def close(self) -> None:
         for s in self._subs:
@@ -174,8 +217,10 @@ def watched_joint(rig: RigConfig, name: str | None) -> int:
     if name is None:
         return 0
     if name not in leader.joint_names:
-        raise ConfigError(f"--push-joint {name!r}: the leader {rig.pairs[0].leader!r} of rig {rig.name!r} has no "
-                          f"such joint; valid: {', '.join(leader.joint_names)}")
+        raise ConfigError(
+            f"--push-joint {name!r}: the leader {rig.pairs[0].leader!r} of rig {rig.name!r} has no "
+            f"such joint; valid: {', '.join(leader.joint_names)}"
+        )
     return leader.joint_names.index(name)
 
 
@@ -205,13 +250,16 @@ def check_ports(config: DemoConfig) -> None:
         try:
             holder = port_taken(host, port)
         except OSError as exc:
-            raise ConfigError(f"cannot listen on {host}:{port} ({what} port): {exc}; pick another with "
-                              f"{flag}") from None
+            raise ConfigError(
+                f"cannot listen on {host}:{port} ({what} port): {exc}; pick another with {flag}"
+            ) from None
         if holder is not None:
             pids = port_holders(port) or []
             how = f"`kill {' '.join(map(str, pids))}`" if pids else f"find it with `ss -ltnp 'sport = :{port}'`"
-            raise ConfigError(f"port {port} ({what}) is already taken by {holder}; stop that process ({how}; "
-                              f"a demo left behind?) or pick another port with {flag}")
+            raise ConfigError(
+                f"port {port} ({what}) is already taken by {holder}; stop that process ({how}; "
+                f"a demo left behind?) or pick another port with {flag}"
+            )
 
 
 def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
@@ -225,8 +273,16 @@ def main(config: DemoConfig, stop: threading.Event | None = None) -> int:
     printer = None
     try:
         with tempfile.TemporaryDirectory(prefix="igbt-demo-") as link_dir:
-            where = start_rig(launcher, config_path, config.listen, config.mode, link_dir,
-                              config.ui_port if config.ui else None, config.record, config.task)
+            where = start_rig(
+                launcher,
+                config_path,
+                config.listen,
+                config.mode,
+                link_dir,
+                config.ui_port if config.ui else None,
+                config.record,
+                config.task,
+            )
             print(f"\nigbt demo: rig {rig.name!r} on emulated buses, Zenoh on {config.listen}")
             for name, what in where.items():
                 print(f"  {name:>12}: {what}")
@@ -260,10 +316,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=cli_types.rig_config, help="a rig config file instead of a shipped rig")
     p.add_argument("--listen", default=d.listen, help=f"Zenoh endpoint of the coordinator (default {d.listen})")
     p.add_argument("--mode", choices=("spbt", "frbt", "igbt"), help="initial control mode")
-    p.add_argument("--push", type=float, dest="push_n_m", metavar="NM",
-                   help="push a joint of the first pair's emulated leader with this torque (N*m)")
-    p.add_argument("--push-joint", metavar="NAME",
-                   help="the joint to push and to show in the status line (default: the first)")
+    p.add_argument(
+        "--push",
+        type=float,
+        dest="push_n_m",
+        metavar="NM",
+        help="push a joint of the first pair's emulated leader with this torque (N*m)",
+    )
+    p.add_argument(
+        "--push-joint", metavar="NAME", help="the joint to push and to show in the status line (default: the first)"
+    )
     p.add_argument("--duration", type=float, dest="duration_s", metavar="S", help="stop after S seconds")
     p.add_argument("--no-ui", action="store_false", dest="ui", help="do not start the browser UI")
     p.add_argument("--ui-port", type=int, default=d.ui_port, help=f"port of the browser UI (default {d.ui_port})")
@@ -272,6 +334,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(DemoConfig(rig=args.rig, config=args.config, listen=args.listen, mode=args.mode,
-                           push_n_m=args.push_n_m, push_joint=args.push_joint, duration_s=args.duration_s, ui=args.ui,
-                           ui_port=args.ui_port, record=args.record, task=args.task))
+    return main(
+        DemoConfig(
+            rig=args.rig,
+            config=args.config,
+            listen=args.listen,
+            mode=args.mode,
+            push_n_m=args.push_n_m,
+            push_joint=args.push_joint,
+            duration_s=args.duration_s,
+            ui=args.ui,
+            ui_port=args.ui_port,
+            record=args.record,
+            task=args.task,
+        )
+    )

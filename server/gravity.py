@@ -21,8 +21,9 @@ from agents.errors import ConfigError
 
 
 class GravityModel:
-    def __init__(self, urdf_path: str, joint_names: Sequence[str], motor_models: Sequence[str],
-                 max_current_a: float = 2.0) -> None:
+    def __init__(
+        self, urdf_path: str, joint_names: Sequence[str], motor_models: Sequence[str], max_current_a: float = 2.0
+    ) -> None:
         try:
             self.model = pin.buildModelFromUrdf(urdf_path)
         except (RuntimeError, ValueError, OSError) as exc:
@@ -31,8 +32,9 @@ class GravityModel:
         names = [self.model.names[j] for j in range(1, self.model.njoints)]
         missing = [n for n in joint_names if n not in names]
         if missing:
-            raise ConfigError(f"{urdf_path}: joints {missing} of the config are not in the URDF; "
-                              f"its joints are {names}")
+            raise ConfigError(
+                f"{urdf_path}: joints {missing} of the config are not in the URDF; its joints are {names}"
+            )
         ids = [self.model.getJointId(n) for n in joint_names]
         self.idx_q = np.array([self.model.joints[i].idx_q for i in ids])
         self.idx_v = np.array([self.model.joints[i].idx_v for i in ids])
@@ -56,8 +58,10 @@ class GravityModel:
             return self._fallback("gravity model returned a non-finite value")
         worst = float(np.max(np.abs(i))) if i.size else 0.0
         if worst > self.max_current_a:
-            return self._fallback(f"gravity feedforward {worst:.2f} A exceeds {self.max_current_a:g} A "
-                                  "(check the URDF masses and the joint offsets)")
+            return self._fallback(
+                f"gravity feedforward {worst:.2f} A exceeds {self.max_current_a:g} A "
+                "(check the URDF masses and the joint offsets)"
+            )
         return i
 
     def _fallback(self, reason: str) -> np.ndarray:
@@ -66,9 +70,12 @@ class GravityModel:
         return np.zeros(len(self.idx_v))
 
 
-def default_alpha(leader_models: Sequence[str], follower_models: Sequence[str],
-                  leader_servos: Sequence[int] | None = None,
-                  follower_servos: Sequence[int] | None = None) -> list[float]:
+def default_alpha(
+    leader_models: Sequence[str],
+    follower_models: Sequence[str],
+    leader_servos: Sequence[int] | None = None,
+    follower_servos: Sequence[int] | None = None,
+) -> list[float]:
     """Per joint, the force scale between unlike actuators as a current ratio.
 
     The paper scales by the ratio of the actuators' nominal maximum torques; with
@@ -83,7 +90,8 @@ def default_alpha(leader_models: Sequence[str], follower_models: Sequence[str],
     for lm, fm, nl, nf in zip(leader_models, follower_models, ls, fs):
         lead, foll = get_model(lm), get_model(fm)
         ratio = (nl * lead.stall_torque_n_m / (nf * foll.stall_torque_n_m)) * (
-            foll.torque_constant_n_m_per_a / lead.torque_constant_n_m_per_a)
+            foll.torque_constant_n_m_per_a / lead.torque_constant_n_m_per_a
+        )
         out.append(ratio if math.isfinite(ratio) and ratio > 0 else 1.0)
     return out
 

@@ -38,8 +38,15 @@ from agents.errors import IgbtError
 class Child:
     """One child process with line-prefixed output and a wait for a ready line."""
 
-    def __init__(self, name: str, argv: Sequence[str], ready: Callable[[str], bool], *,
-                 echo: bool = True, env: dict | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: Sequence[str],
+        ready: Callable[[str], bool],
+        *,
+        echo: bool = True,
+        env: dict | None = None,
+    ) -> None:
         self.name = name
         self.argv = list(argv)
         self.lines: list[str] = []
@@ -49,8 +56,15 @@ class Child:
         self.ready_seen = False
         """The ready line was seen (an end of output before it means the child failed to start)."""
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     env=full_env, start_new_session=True, preexec_fn=_death_signal_preexec())
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=full_env,
+            start_new_session=True,
+            preexec_fn=_death_signal_preexec(),
+        )
         _WATCHDOG.watch(self.proc.pid)
         self._reader = threading.Thread(target=self._read, name=f"out-{name}", daemon=True)
         self._reader.start()
@@ -66,7 +80,7 @@ class Child:
             if not self._ready.is_set() and self._is_ready(line):
                 self.ready_seen = True
                 self._ready.set()
-        self._ready.set()   # end of output: wait_ready() tells it apart from the ready line
+        self._ready.set()  # end of output: wait_ready() tells it apart from the ready line
 
     def wait_ready(self, timeout_s: float) -> None:
         """Return once the ready line was printed and the child still runs; IgbtError otherwise.
@@ -87,8 +101,10 @@ class Child:
         else:
             return
         tail = "".join(f"\n  {self.name} | {line}" for line in self.lines[-15:]) or " (no output)"
-        raise IgbtError(f"{self.name} failed to start: it {why}; run `{' '.join(self.argv)}` by hand to "
-                        f"see why. Its last output:{tail}")
+        raise IgbtError(
+            f"{self.name} failed to start: it {why}; run `{' '.join(self.argv)}` by hand to "
+            f"see why. Its last output:{tail}"
+        )
 
     def signal(self, sig: int) -> None:
         if self.proc.poll() is None:
@@ -137,8 +153,9 @@ class Launcher:
         self.echo = echo
         self._stopped = False
 
-    def start(self, kind: str, name: str, args: Sequence[str], ready: Callable[[str], bool],
-              timeout_s: float = 60.0) -> Child:
+    def start(
+        self, kind: str, name: str, args: Sequence[str], ready: Callable[[str], bool], timeout_s: float = 60.0
+    ) -> Child:
         child = Child(name, igbt_argv(*args), ready, echo=self.echo)
         self.children.append((kind, child))
         child.wait_ready(timeout_s)
@@ -204,7 +221,7 @@ def set_priority(pid: int, nice: int) -> bool:
 # -- children die with the launcher ------------------------------------------------------------
 _PR_SET_PDEATHSIG = 1
 try:
-    _prctl = ctypes.CDLL(None, use_errno=True).prctl   # resolved here, not in the forked child
+    _prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the forked child
 except (OSError, AttributeError):  # pragma: no cover - not Linux
     _prctl = None
 
@@ -221,8 +238,9 @@ def _death_signal_preexec() -> Callable[[], None] | None:
 
     def preexec() -> None:
         _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        if os.getppid() != parent:   # the parent died before the request took effect
+        if os.getppid() != parent:  # the parent died before the request took effect
             os.kill(os.getpid(), signal.SIGKILL)
+
     return preexec
 
 
@@ -255,7 +273,7 @@ def _watchdog_main(grace_s: float = 5.0) -> int:
     """The watchdog process: read ``PID START`` lines from stdin until it closes (the launcher
     died or exited), then SIGTERM every listed process still alive and its descendants, and
     SIGKILL after ``grace_s`` what is left."""
-    for sig in (signal.SIGINT, signal.SIGHUP):   # a Ctrl+C is the launcher's to handle
+    for sig in (signal.SIGINT, signal.SIGHUP):  # a Ctrl+C is the launcher's to handle
         signal.signal(sig, signal.SIG_IGN)
     watched: dict[int, str] = {}
     for line in sys.stdin:
@@ -265,7 +283,7 @@ def _watchdog_main(grace_s: float = 5.0) -> int:
     targets = {pid: start for pid, start in watched.items() if _start_time(pid) == start}
     tree = _children_by_parent()
     todo = list(targets)
-    while todo:   # descendants (a child's own children are still its children: it is alive)
+    while todo:  # descendants (a child's own children are still its children: it is alive)
         for kid in tree.get(todo.pop(), ()):
             start = _start_time(kid)
             if kid not in targets and start is not None:
@@ -305,20 +323,28 @@ class _Watchdog:
                 self._start()
             try:
                 os.write(self._pipe, f"{pid} {start}\n".encode())
-            except OSError:   # the watchdog is gone: start another one and tell it again
+            except OSError:  # the watchdog is gone: start another one and tell it again
                 self._start()
                 os.write(self._pipe, f"{pid} {start}\n".encode())
 
     def _start(self) -> None:
         if self._pipe is not None:
             os.close(self._pipe)
-        read, write = os.pipe()   # both ends non-inheritable: only the watchdog gets ``read``
+        read, write = os.pipe()  # both ends non-inheritable: only the watchdog gets ``read``
         try:
             root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
             env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (root, os.environ.get("PYTHONPATH"))))}
-            self.proc = subprocess.Popen([sys.executable, "-c", "import sys; from server.launcher import "
-                                          "_watchdog_main; sys.exit(_watchdog_main())"],
-                                         stdin=read, stdout=subprocess.DEVNULL, env=env, start_new_session=True)
+            self.proc = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    "import sys; from server.launcher import _watchdog_main; sys.exit(_watchdog_main())",
+                ],
+                stdin=read,
+                stdout=subprocess.DEVNULL,
+                env=env,
+                start_new_session=True,
+            )
         finally:
             os.close(read)
         self._pipe = write
@@ -353,7 +379,7 @@ def _command_line(pid: int) -> str:
             text = " ".join(a.decode(errors="replace") for a in f.read().split(b"\0") if a)
     except OSError:
         return "?"
-    text = " ".join(text.split())   # one line
+    text = " ".join(text.split())  # one line
     return text if len(text) <= 160 else text[:157] + "..."
 
 
@@ -381,8 +407,7 @@ def port_holders(port: int) -> list[int] | None:
                 continue
     if not pids and shutil.which("ss"):
         try:
-            out = subprocess.run(["ss", "-Hltnp", f"sport = :{port}"], capture_output=True, text=True,
-                                 timeout=5).stdout
+            out = subprocess.run(["ss", "-Hltnp", f"sport = :{port}"], capture_output=True, text=True, timeout=5).stdout
         except (OSError, subprocess.SubprocessError):
             out = ""
         pids = sorted({int(p) for p in _SS_PID.findall(out)})
@@ -403,7 +428,7 @@ def port_taken(host: str, port: int) -> str | None:
     """None when ``host:port`` can be listened on; else who holds it (see :func:`port_holder`)."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # as servers do: TIME_WAIT is free
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers do: TIME_WAIT is free
         try:
             s.bind((host, port))
         except OSError as exc:

@@ -17,7 +17,6 @@ import msgspec
 
 from agents import zenoh_options
 from agents.signals import install_stop_handlers, restore_handlers
-
 from agents.zenoh_session import ZenohConfig, open_session
 
 logger = logging.getLogger(__name__)
@@ -31,34 +30,48 @@ class RouterOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    zenoh_options.add_arguments(p, connect_help="another router to connect to (repeatable)",
-                                listen_help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    zenoh_options.add_arguments(
+        p,
+        connect_help="another router to connect to (repeatable)",
+        listen_help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)",
+    )
     p.add_argument("--scout", action="store_true", help="enable multicast scouting on the network")
 
 
 def run(args: argparse.Namespace) -> int:
     flags = zenoh_options.from_args(args)
-    return main(RouterOptions(listen=flags.listen or RouterOptions().listen, scout=args.scout,
-                              zenoh=msgspec.structs.replace(flags, listen=())))
+    return main(
+        RouterOptions(
+            listen=flags.listen or RouterOptions().listen,
+            scout=args.scout,
+            zenoh=msgspec.structs.replace(flags, listen=()),
+        )
+    )
 
 
 def main(opts: RouterOptions, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
-    cfg = zenoh_options.session_config(ZenohConfig(mode="router", listen=opts.listen,
-                                                   multicast_scouting=opts.scout), opts.zenoh)
+    cfg = zenoh_options.session_config(
+        ZenohConfig(mode="router", listen=opts.listen, multicast_scouting=opts.scout), opts.zenoh
+    )
     session = open_session(cfg)
     try:
         # The ready line (igbt demo, the experiment harness and the tests wait for it): on stdout.
         print(f"[router] Zenoh router listening on {', '.join(opts.listen)}", flush=True)
         exposed = any(e.split("/")[1].split(":")[0] not in ("127.0.0.1", "localhost", "[::1]") for e in opts.listen)
         if exposed and not opts.zenoh.config_file:
-            logger.warning("warning: reachable from the network without TLS or access control; anyone who "
-                           "can reach it can read the states and command the arms. Use --zenoh-config "
-                           "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)")
+            logger.warning(
+                "warning: reachable from the network without TLS or access control; anyone who "
+                "can reach it can read the states and command the arms. Use --zenoh-config "
+                "configs/zenoh/router-acl.json5 (mutual TLS + ACL, docs/security.md)"
+            )
         elif exposed:
-            logger.info("reachable from the network with %s: only what that config's TLS and access control "
-                        "allow gets in (docs/security.md)", opts.zenoh.config_file)
+            logger.info(
+                "reachable from the network with %s: only what that config's TLS and access control "
+                "allow gets in (docs/security.md)",
+                opts.zenoh.config_file,
+            )
         stop.wait()
         return 0
     finally:

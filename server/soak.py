@@ -36,9 +36,9 @@ from agents import cli_types
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.signals import install_stop_handlers, restore_handlers
-from server.launcher import set_priority
 from server.bench import _cpu_s, with_rate
 from server.experiments.harness import RigHarness
+from server.launcher import set_priority
 from server.soak_stats import ArmWindow, Sample, format_verdict, minute_table, percentile, verdict
 
 logger = logging.getLogger(__name__)
@@ -90,8 +90,10 @@ class Monitor:
         self.gated_off = 0
         self.fault_texts: set[str] = set()
         session = h.recorder.session
-        self._subs = [session.declare_subscriber(wire.key(self.rig.name, "*", "state"), self._on_state),
-                      session.declare_subscriber(wire.key(self.rig.name, "coordinator", "status"), self._on_status)]
+        self._subs = [
+            session.declare_subscriber(wire.key(self.rig.name, "*", "state"), self._on_state),
+            session.declare_subscriber(wire.key(self.rig.name, "coordinator", "status"), self._on_status),
+        ]
         self._cdec = wire.WireDecoder(wire.CoordinatorStatus)
 
     def _on_state(self, sample) -> None:
@@ -125,8 +127,9 @@ class FaultInjector:
         self.h, self.config, self.rng = h, config, rng
         self.counts = {"drop": 0, "corrupt": 0, "freeze": 0}
         self._seq = 0
-        self._pubs = {a: h.recorder.session.declare_publisher(wire.key(h.rig.name, a, "sim", "fault"))
-                      for a in h.rig.arms}
+        self._pubs = {
+            a: h.recorder.session.declare_publisher(wire.key(h.rig.name, a, "sim", "fault")) for a in h.rig.arms
+        }
         self.next_t = self._draw(time.monotonic())
 
     def _draw(self, now: float) -> float:
@@ -135,9 +138,19 @@ class FaultInjector:
 
     def _put(self, arm: str, fault: str, dxl_id: int = -1, count: int = 1, duration_ms: float = 0.0) -> None:
         self._seq += 1
-        self._pubs[arm].put(wire.encode(wire.SimFaultRequest(seq=self._seq, stamp_ns=time.time_ns(), arm=arm,
-                                                             fault=fault, dxl_id=dxl_id, count=count,
-                                                             duration_ms=duration_ms)))
+        self._pubs[arm].put(
+            wire.encode(
+                wire.SimFaultRequest(
+                    seq=self._seq,
+                    stamp_ns=time.time_ns(),
+                    arm=arm,
+                    fault=fault,
+                    dxl_id=dxl_id,
+                    count=count,
+                    duration_ms=duration_ms,
+                )
+            )
+        )
 
     def maybe_inject(self, now: float) -> None:
         if now < self.next_t:
@@ -216,10 +229,17 @@ def _new_errors(states: list[wire.ArmState], before: int) -> tuple[int, int]:
 def _arm_window(states: list[wire.ArmState], leader: bool, new_errors: int = 0) -> ArmWindow:
     rates = [s.tick_rate_hz for s in states]
     lat = [s.latency_ns / 1e6 for s in states if s.latency_ns >= 0] if leader else []
-    return ArmWindow(states=len(states), rate_p50_hz=percentile(rates, 50), rate_p1_hz=percentile(rates, 1),
-                     latency_p50_ms=percentile(lat, 50), latency_p99_ms=percentile(lat, 99),
-                     holds=sum(s.holding for s in states), faulted=sum(bool(s.fault) for s in states),
-                     bus_errors=states[-1].bus_errors if states else 0, new_bus_errors=new_errors)
+    return ArmWindow(
+        states=len(states),
+        rate_p50_hz=percentile(rates, 50),
+        rate_p1_hz=percentile(rates, 1),
+        latency_p50_ms=percentile(lat, 50),
+        latency_p99_ms=percentile(lat, 99),
+        holds=sum(s.holding for s in states),
+        faulted=sum(bool(s.fault) for s in states),
+        bus_errors=states[-1].bus_errors if states else 0,
+        new_bus_errors=new_errors,
+    )
 
 
 def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=print) -> dict:
@@ -243,8 +263,15 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=prin
         next_sample = t0 + config.sample_every_s
         mon.take()
         arm_rates = ", ".join(f"{a} {rig.arm(a).rate_hz:g} Hz" for a in rig.arms)
-        logger.info("rig %r up (%s); running %.1f min, a fault every ~%g s; autogroup priority set for %d of %d "
-                    "processes", rig.name, arm_rates, config.seconds / 60, config.fault_every_s, pinned, len(procs))
+        logger.info(
+            "rig %r up (%s); running %.1f min, a fault every ~%g s; autogroup priority set for %d of %d processes",
+            rig.name,
+            arm_rates,
+            config.seconds / 60,
+            config.fault_every_s,
+            pinned,
+            len(procs),
+        )
         try:
             while not stop.wait(0.05):
                 now = time.monotonic()
@@ -272,21 +299,33 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=prin
                     if a in leaders:
                         latency.setdefault(minute, []).extend(s.latency_ns / 1e6 for s in states if s.latency_ns >= 0)
                 st = mon.status
-                s = Sample(t_s=now - t0, rss_mb={n: rss_mb(p) for n, p in procs.items()},
-                           cpu_percent={n: 100.0 * (cpu1[n] - cpu0[n]) / span for n in procs},
-                           arms=arms, rejected=(sum(st.rejected.values()) if st else 0) + sum(
-                               getattr(m, "rejected", 0) for m in h.recorder.latest_state.values()),
-                           gated_off=gated, faults_injected=dict(inj.counts),
-                           dead=[c.name for c in h.launcher.dead()], recovers=rec.sent, load_avg_1min=load_avg(),
-                           rejected_by_reason=dict(st.rejected) if st else {})
+                s = Sample(
+                    t_s=now - t0,
+                    rss_mb={n: rss_mb(p) for n, p in procs.items()},
+                    cpu_percent={n: 100.0 * (cpu1[n] - cpu0[n]) / span for n in procs},
+                    arms=arms,
+                    rejected=(sum(st.rejected.values()) if st else 0)
+                    + sum(getattr(m, "rejected", 0) for m in h.recorder.latest_state.values()),
+                    gated_off=gated,
+                    faults_injected=dict(inj.counts),
+                    dead=[c.name for c in h.launcher.dead()],
+                    recovers=rec.sent,
+                    load_avg_1min=load_avg(),
+                    rejected_by_reason=dict(st.rejected) if st else {},
+                )
                 samples.append(s)
                 cpu0, t_last = cpu1, now
-                logger.info("%s", f"{s.t_s / 60:5.1f} min: " + "; ".join(
-                    f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.new_bus_errors} bus errors)"
-                    for a, w in arms.items())
+                logger.info(
+                    "%s",
+                    f"{s.t_s / 60:5.1f} min: "
+                    + "; ".join(
+                        f"{a} {w.rate_p50_hz:.0f} Hz ({w.states} states, {w.holds} held, {w.new_bus_errors} bus errors)"
+                        for a, w in arms.items()
+                    )
                     + f"; latency p50 {percentile(latency.get(minute, []), 50):.2f} ms; rejected {s.rejected}; "
                     f"faults injected {sum(inj.counts.values())}; load {s.load_avg_1min:.1f}"
-                    + (f"; DEAD {s.dead}" if s.dead else ""))
+                    + (f"; DEAD {s.dead}" if s.dead else ""),
+                )
                 if s.dead or now - t0 >= config.seconds:
                     break
         finally:
@@ -298,16 +337,26 @@ def run_soak(rig: RigConfig, config: SoakConfig, stop: threading.Event, out=prin
     for line in table + format_verdict(v):
         out(line)
     if samples and samples[-1].rejected_by_reason:
-        out("[soak] rejected by the coordinator: " + ", ".join(
-            f"{r} x{n}" for r, n in sorted(samples[-1].rejected_by_reason.items())))
+        out(
+            "[soak] rejected by the coordinator: "
+            + ", ".join(f"{r} x{n}" for r, n in sorted(samples[-1].rejected_by_reason.items()))
+        )
     if hold_reasons:
         out("[soak] held ticks by reason: " + "; ".join(f"{r} x{n}" for r, n in hold_reasons.most_common(8)))
     if faults_seen:
         out("[soak] latched faults seen: " + " | ".join(sorted(faults_seen))[:600])
-    return {"rig": rig.name, "rate_hz": {a: rig.arm(a).rate_hz for a in rig.arms}, "seconds": duration,
-            "seed": config.seed, "fault_every_s": config.fault_every_s, "samples": msgspec.to_builtins(samples),
-            "table": table, "verdict": msgspec.to_builtins(v), "faults_seen": sorted(faults_seen),
-            "hold_reasons": dict(hold_reasons.most_common(20))}
+    return {
+        "rig": rig.name,
+        "rate_hz": {a: rig.arm(a).rate_hz for a in rig.arms},
+        "seconds": duration,
+        "seed": config.seed,
+        "fault_every_s": config.fault_every_s,
+        "samples": msgspec.to_builtins(samples),
+        "table": table,
+        "verdict": msgspec.to_builtins(v),
+        "faults_seen": sorted(faults_seen),
+        "hold_reasons": dict(hold_reasons.most_common(20)),
+    }
 
 
 def main(config: SoakConfig, stop: threading.Event | None = None) -> int:
@@ -328,21 +377,40 @@ def main(config: SoakConfig, stop: threading.Event | None = None) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = SoakConfig()
     p.add_argument("--rig", default=d.rig, help=f"shipped rig (default {d.rig})")
-    p.add_argument("--config", type=cli_types.rig_config, help="a rig config file (or a shipped rig's name) instead of --rig")
+    p.add_argument(
+        "--config", type=cli_types.rig_config, help="a rig config file (or a shipped rig's name) instead of --rig"
+    )
     length = p.add_mutually_exclusive_group()
     length.add_argument("--minutes", type=cli_types.positive_float, help="length of the run (default 30)")
     length.add_argument("--seconds", type=cli_types.positive_float, help="length of the run in seconds (short checks)")
     p.add_argument("--rate-hz", type=cli_types.positive_float, help="loop rate of every arm (default: the config's)")
-    p.add_argument("--fault-every-s", type=cli_types.positive_float, default=d.fault_every_s,
-                   help=f"mean time between injected faults, 0 for none (default {d.fault_every_s:g})")
-    p.add_argument("--sample-every-s", type=cli_types.positive_float, default=d.sample_every_s,
-                   help=f"sampling period of the figures (default {d.sample_every_s:g})")
+    p.add_argument(
+        "--fault-every-s",
+        type=cli_types.positive_float,
+        default=d.fault_every_s,
+        help=f"mean time between injected faults, 0 for none (default {d.fault_every_s:g})",
+    )
+    p.add_argument(
+        "--sample-every-s",
+        type=cli_types.positive_float,
+        default=d.sample_every_s,
+        help=f"sampling period of the figures (default {d.sample_every_s:g})",
+    )
     p.add_argument("--seed", type=int, default=d.seed, help="seed of the fault schedule")
     p.add_argument("--json", dest="json_path", metavar="OUT", help="write samples, table and verdict as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     seconds = args.seconds if args.seconds is not None else 60.0 * (args.minutes if args.minutes is not None else 30.0)
-    return main(SoakConfig(rig=args.rig, config=args.config, seconds=seconds, rate_hz=args.rate_hz,
-                           fault_every_s=args.fault_every_s, sample_every_s=args.sample_every_s,
-                           seed=args.seed, json_path=args.json_path))
+    return main(
+        SoakConfig(
+            rig=args.rig,
+            config=args.config,
+            seconds=seconds,
+            rate_hz=args.rate_hz,
+            fault_every_s=args.fault_every_s,
+            sample_every_s=args.sample_every_s,
+            seed=args.seed,
+            json_path=args.json_path,
+        )
+    )

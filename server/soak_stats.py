@@ -98,14 +98,18 @@ def rss_slopes(samples: list[Sample], warmup_s: float = 60.0) -> dict[str, float
     return out
 
 
-def minute_table(samples: list[Sample], latency: dict[int, list[float]], rates: dict[int, dict[str, list[float]]],
-                 leader: str) -> list[str]:
+def minute_table(
+    samples: list[Sample], latency: dict[int, list[float]], rates: dict[int, dict[str, list[float]]], leader: str
+) -> list[str]:
     """One line per minute: RSS per process (last sample), leader rate p50/p1, latency p50/p99."""
     if not samples:
         return ["(no samples)"]
     procs = sorted({n for s in samples for n in s.rss_mb})
-    head = ("min | " + " ".join(f"{p[:11]:>11}" for p in procs)
-            + " | rate p50/p1 Hz | latency p50/p99 ms | errs holds | load")
+    head = (
+        "min | "
+        + " ".join(f"{p[:11]:>11}" for p in procs)
+        + " | rate p50/p1 Hz | latency p50/p99 ms | errs holds | load"
+    )
     lines = [head, "-" * len(head)]
     by_min: dict[int, list[Sample]] = {}
     for s in samples:
@@ -117,14 +121,17 @@ def minute_table(samples: list[Sample], latency: dict[int, list[float]], rates: 
         lat = latency.get(m, [])
         errs = sum(a.new_bus_errors for s in by_min[m] for a in s.arms.values())
         holds = sum(a.holds for s in by_min[m] for a in s.arms.values())
-        lines.append(f"{m:>3} | {rss} | {percentile(r, 50):6.0f} / {percentile(r, 1):4.0f} | "
-                     f"{percentile(lat, 50):7.2f} / {percentile(lat, 99):6.2f} | {errs:5d} {holds:5d} | "
-                     f"{last.load_avg_1min:4.1f}")
+        lines.append(
+            f"{m:>3} | {rss} | {percentile(r, 50):6.0f} / {percentile(r, 1):4.0f} | "
+            f"{percentile(lat, 50):7.2f} / {percentile(lat, 99):6.2f} | {errs:5d} {holds:5d} | "
+            f"{last.load_avg_1min:4.1f}"
+        )
     return lines
 
 
-def verdict(samples: list[Sample], latency: dict[int, list[float]], duration_s: float,
-            max_slope_mb_per_min: float = 0.5) -> Verdict:
+def verdict(
+    samples: list[Sample], latency: dict[int, list[float]], duration_s: float, max_slope_mb_per_min: float = 0.5
+) -> Verdict:
     """Pass when nothing died, no fault latched, RSS does not grow and latency does not drift."""
     notes: list[str] = []
     crashed = sorted({d for s in samples for d in s.dead})
@@ -141,13 +148,17 @@ def verdict(samples: list[Sample], latency: dict[int, list[float]], duration_s: 
     if crashed:
         notes.append(f"processes died: {', '.join(crashed)}")
     if latched:
-        notes.append(f"{latched} states carried a latched fault (the rig did not ride through); "
-                     f"the soak sent {recovers} recover request(s) to go on")
+        notes.append(
+            f"{latched} states carried a latched fault (the rig did not ride through); "
+            f"the soak sent {recovers} recover request(s) to go on"
+        )
     # the soak's own process keeps the figures it reports: it grows by design and is not judged
     grows = {n: v for n, v in slopes.items() if n != "soak" and math.isfinite(v) and v > max_slope_mb_per_min}
     if grows and minutes < 5:
-        notes.append("memory grows during warm-up (not judged under 5 minutes): "
-                     + ", ".join(f"{n} {v:+.2f} MB/min" for n, v in grows.items()))
+        notes.append(
+            "memory grows during warm-up (not judged under 5 minutes): "
+            + ", ".join(f"{n} {v:+.2f} MB/min" for n, v in grows.items())
+        )
     elif grows:
         passed = False
         notes.append("memory grows: " + ", ".join(f"{n} {v:+.2f} MB/min" for n, v in grows.items()))
@@ -156,18 +167,29 @@ def verdict(samples: list[Sample], latency: dict[int, list[float]], duration_s: 
         notes.append(f"latency drifts: p50 {f50:.2f} ms -> {l50:.2f} ms")
     if minutes < 10:
         notes.append(f"a {minutes:.1f}-minute run: too short to judge slow growth (30 minutes is the target)")
-    return Verdict(passed=passed, crashed=crashed, latched_faults=latched, recovers=recovers, rss_slope_mb_per_min=slopes,
-                   latency_first_p50_ms=f50, latency_last_p50_ms=l50, latency_first_p99_ms=f99,
-                   latency_last_p99_ms=l99, notes=notes)
+    return Verdict(
+        passed=passed,
+        crashed=crashed,
+        latched_faults=latched,
+        recovers=recovers,
+        rss_slope_mb_per_min=slopes,
+        latency_first_p50_ms=f50,
+        latency_last_p50_ms=l50,
+        latency_first_p99_ms=f99,
+        latency_last_p99_ms=l99,
+        notes=notes,
+    )
 
 
 def format_verdict(v: Verdict) -> list[str]:
     slopes = ", ".join(f"{n} {s:+.3f}" for n, s in sorted(v.rss_slope_mb_per_min.items()))
-    lines = [f"verdict: {'PASS' if v.passed else 'FAIL'}",
-             f"  crashed: {', '.join(v.crashed) or 'none'}; states with a latched fault: {v.latched_faults} "
-             f"(recover requests: {v.recovers})",
-             f"  memory growth (MB/min, linear fit): {slopes}",
-             f"  leader latency p50 {v.latency_first_p50_ms:.2f} -> {v.latency_last_p50_ms:.2f} ms, "
-             f"p99 {v.latency_first_p99_ms:.2f} -> {v.latency_last_p99_ms:.2f} ms (first vs last window)"]
+    lines = [
+        f"verdict: {'PASS' if v.passed else 'FAIL'}",
+        f"  crashed: {', '.join(v.crashed) or 'none'}; states with a latched fault: {v.latched_faults} "
+        f"(recover requests: {v.recovers})",
+        f"  memory growth (MB/min, linear fit): {slopes}",
+        f"  leader latency p50 {v.latency_first_p50_ms:.2f} -> {v.latency_last_p50_ms:.2f} ms, "
+        f"p99 {v.latency_first_p99_ms:.2f} -> {v.latency_last_p99_ms:.2f} ms (first vs last window)",
+    ]
     lines += [f"  note: {n}" for n in v.notes]
     return lines

@@ -39,22 +39,23 @@ SHIPPED_ARMS = ("leader", "follower", "left_leader", "left_follower", "right_lea
 
 
 def _rule(rid: str, flows: Sequence[str], messages: Sequence[str], keys: Sequence[str]) -> dict:
-    return {"id": rid, "permission": "allow", "flows": list(flows), "messages": list(messages),
-            "key_exprs": list(keys)}
+    return {"id": rid, "permission": "allow", "flows": list(flows), "messages": list(messages), "key_exprs": list(keys)}
 
 
 def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
     """The ``access_control`` table for ``{rig name: arm names}`` (``"*"``: any rig name)."""
     if not rigs:
         raise ConfigError("an ACL needs at least one rig (igbt certs --rig configs/RIG.toml)")
-    arms: dict[str, list[str]] = {}     # arm (CN) -> the rigs it is an arm of
+    arms: dict[str, list[str]] = {}  # arm (CN) -> the rigs it is an arm of
     for rig, names in rigs.items():
         if not rig or any(c in rig for c in "/$?# ") or ("*" in rig and rig != "*"):
             raise ConfigError(f"rig name {rig!r} cannot be part of a key expression")
         for arm in names:
             if arm in ROLES:
-                raise ConfigError(f"rig {rig!r}: arm {arm!r} has the name of the {arm!r} role; its agent "
-                                  "could not have a certificate of its own: rename the arm")
+                raise ConfigError(
+                    f"rig {rig!r}: arm {arm!r} has the name of the {arm!r} role; its agent "
+                    "could not have a certificate of its own: rename the arm"
+                )
             if not arm or any(c in arm for c in "/*$?# "):
                 raise ConfigError(f"rig {rig!r}: arm name {arm!r} cannot be part of a key expression")
             arms.setdefault(arm, []).append(rig)
@@ -74,8 +75,12 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         _rule("coordinator-alive", ["ingress"], ["liveliness_token"], k("alive/coordinator")),
         # --- the UI: live control, the emulated operator; reads everything ---
         _rule("ui-publish", ["ingress"], ["put"], k("control", "recorder/control", "*/sim/operator")),
-        _rule("ui-publish-match", ["egress"], ["declare_subscriber", "declare_queryable"],
-              k("control", "recorder/control", "*/sim/operator")),
+        _rule(
+            "ui-publish-match",
+            ["egress"],
+            ["declare_subscriber", "declare_queryable"],
+            k("control", "recorder/control", "*/sim/operator"),
+        ),
         _rule("ui-ask", ["ingress"], ["query"], k("control")),
         _rule("ui-ask-reply", ["egress"], ["reply"], k("control")),
         _rule("ui-alive", ["ingress"], ["liveliness_token"], k("alive/ui")),
@@ -93,7 +98,9 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         _rule("sim-read", ["ingress"], ["declare_subscriber"], k("*/sim/operator", "*/sim/fault")),
         _rule("sim-read-deliver", ["egress"], ["put"], k("*/sim/operator", "*/sim/fault")),
         # --- the viewer: states and statuses ---
-        _rule("viewer-read", ["ingress"], ["declare_subscriber"], k("*/state", "coordinator/status", "recorder/status")),
+        _rule(
+            "viewer-read", ["ingress"], ["declare_subscriber"], k("*/state", "coordinator/status", "recorder/status")
+        ),
         _rule("viewer-read-deliver", ["egress"], ["put"], k("*/state", "coordinator/status", "recorder/status")),
         # --- shared by the UI, the recorder and replay ---
         _rule("read-all", ["ingress"], ["declare_subscriber"], k("**")),
@@ -103,28 +110,80 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
     ]
     subjects = [{"id": role, "cert_common_names": [role]} for role in ROLES]
     policies = [
-        {"id": "coordinator", "subjects": ["coordinator"],
-         "rules": ["coordinator-publish", "coordinator-publish-match", "coordinator-read", "coordinator-read-deliver",
-                   "coordinator-answer", "coordinator-answer-query", "coordinator-alive", "alive-watch",
-                   "alive-watch-deliver"]},
-        {"id": "ui", "subjects": ["ui"],
-         "rules": ["ui-publish", "ui-publish-match", "ui-ask", "ui-ask-reply", "read-all", "read-all-deliver",
-                   "ui-alive", "alive-watch", "alive-watch-deliver"]},
-        {"id": "recorder", "subjects": ["recorder"],
-         "rules": ["recorder-publish", "recorder-publish-match", "read-all", "read-all-deliver", "recorder-alive",
-                   "alive-watch", "alive-watch-deliver"]},
-        {"id": "replay", "subjects": ["replay"],
-         "rules": ["replay-publish", "replay-publish-match", "read-all", "read-all-deliver", "replay-alive",
-                   "alive-watch", "alive-watch-deliver"]},
-        {"id": "sim", "subjects": ["sim"], "rules": ["sim-publish", "sim-publish-match", "sim-read", "sim-read-deliver"]},
+        {
+            "id": "coordinator",
+            "subjects": ["coordinator"],
+            "rules": [
+                "coordinator-publish",
+                "coordinator-publish-match",
+                "coordinator-read",
+                "coordinator-read-deliver",
+                "coordinator-answer",
+                "coordinator-answer-query",
+                "coordinator-alive",
+                "alive-watch",
+                "alive-watch-deliver",
+            ],
+        },
+        {
+            "id": "ui",
+            "subjects": ["ui"],
+            "rules": [
+                "ui-publish",
+                "ui-publish-match",
+                "ui-ask",
+                "ui-ask-reply",
+                "read-all",
+                "read-all-deliver",
+                "ui-alive",
+                "alive-watch",
+                "alive-watch-deliver",
+            ],
+        },
+        {
+            "id": "recorder",
+            "subjects": ["recorder"],
+            "rules": [
+                "recorder-publish",
+                "recorder-publish-match",
+                "read-all",
+                "read-all-deliver",
+                "recorder-alive",
+                "alive-watch",
+                "alive-watch-deliver",
+            ],
+        },
+        {
+            "id": "replay",
+            "subjects": ["replay"],
+            "rules": [
+                "replay-publish",
+                "replay-publish-match",
+                "read-all",
+                "read-all-deliver",
+                "replay-alive",
+                "alive-watch",
+                "alive-watch-deliver",
+            ],
+        },
+        {
+            "id": "sim",
+            "subjects": ["sim"],
+            "rules": ["sim-publish", "sim-publish-match", "sim-read", "sim-read-deliver"],
+        },
         {"id": "viewer", "subjects": ["viewer"], "rules": ["viewer-read", "viewer-read-deliver"]},
     ]
     for arm, arm_rigs in arms.items():
         p = [f"igbt/{rig}" for rig in arm_rigs]
         own = [f"{x}/{arm}/state" for x in p]
         inbox = [f"{x}/{arm}/command" for x in p] + [f"{x}/control" for x in p]
-        ids = [f"arm-{arm}-publish", f"arm-{arm}-publish-match", f"arm-{arm}-read", f"arm-{arm}-read-deliver",
-               f"arm-{arm}-alive"]
+        ids = [
+            f"arm-{arm}-publish",
+            f"arm-{arm}-publish-match",
+            f"arm-{arm}-read",
+            f"arm-{arm}-read-deliver",
+            f"arm-{arm}-alive",
+        ]
         rules += [
             _rule(ids[0], ["ingress"], ["put"], own),
             # Where its state's subscribers are. Wider than its state: a subscription must lie inside
@@ -137,8 +196,7 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         ]
         subjects.append({"id": f"arm-{arm}", "cert_common_names": [arm]})
         policies.append({"id": f"arm-{arm}", "subjects": [f"arm-{arm}"], "rules": ids})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 def router_acl_json5(rigs: Mapping[str, Sequence[str]], certs_dir: str = "certs", how: str = "") -> str:
@@ -186,9 +244,17 @@ def router_acl_json5(rigs: Mapping[str, Sequence[str]], certs_dir: str = "certs"
     body = {
         "mode": "router",
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"protocols": ["tls"], "tls": {
-            "root_ca_certificate": f"{d}ca.pem", "listen_certificate": f"{d}router.pem",
-            "listen_private_key": f"{d}router.key", "enable_mtls": True}}},
+        "transport": {
+            "link": {
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": f"{d}ca.pem",
+                    "listen_certificate": f"{d}router.pem",
+                    "listen_private_key": f"{d}router.key",
+                    "enable_mtls": True,
+                },
+            }
+        },
     }
     lines = [header + "{"]
     for key, value in body.items():

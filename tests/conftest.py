@@ -25,7 +25,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
 
-from rig_runner import free_tcp_port  # noqa: E402 - tests/support/ is on sys.path only from here on
+from rig_runner import free_tcp_port
 
 
 @pytest.fixture
@@ -57,5 +57,5 @@ def pytest_terminal_summary(terminalreporter):
     for nodeid, text in _RERUN_REASONS:
         lines = text.splitlines()
         terminalreporter.write_line(f"{nodeid}:")
-        for line in lines[-40:]:   # the end of the traceback: the assertion and its message
+        for line in lines[-40:]:  # the end of the traceback: the assertion and its message
             terminalreporter.write_line("    " + line)

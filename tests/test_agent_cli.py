@@ -19,11 +19,31 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_agent_with_sim_starts_its_emulator_and_shuts_down_holding() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "server.cli", "router", "--listen", endpoint], cwd=ROOT,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    agent = subprocess.Popen([sys.executable, "-m", "server.cli", "agent", "--config", "xm430_pair", "--arm",
-                              "follower", "--sim", "--connect", endpoint], cwd=ROOT, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
+    router = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "router", "--listen", endpoint],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    agent = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "agent",
+            "--config",
+            "xm430_pair",
+            "--arm",
+            "follower",
+            "--sim",
+            "--connect",
+            endpoint,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines = []
     try:
         deadline = time.monotonic() + 60

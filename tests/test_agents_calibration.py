@@ -65,8 +65,9 @@ def test_missing_calibration_names_the_command(rig):
 
 def test_changed_ids_make_the_calibration_stale(rig, tmp_path):
     with build_emulator(rig, "leader", clock="manual") as emu:
-        save_calibration(calibration_path(rig, "leader"),
-                         scripted_calibration(rig, "leader", "zero", False, emulator=emu))
+        save_calibration(
+            calibration_path(rig, "leader"), scripted_calibration(rig, "leader", "zero", False, emulator=emu)
+        )
     text = (tmp_path / "openmanipulator_x.toml").read_text().replace("dxl_id = 15", "dxl_id = 25", 1)
     (tmp_path / "openmanipulator_x.toml").write_text(text)
     with pytest.raises(ConfigError) as info:
@@ -79,8 +80,10 @@ def test_agent_bus_config_is_calibrated_and_unwrapped_and_homing_changes_are_cau
     emu = build_emulator(rig, "follower", clock="manual")
     mount = np.array([0.3, -0.2, 0.1, 0.0, 0.05])
     with emu:
-        save_calibration(calibration_path(rig, "follower"),
-                         scripted_calibration(rig, "follower", "zero", False, emulator=emu, world_q_rad=mount))
+        save_calibration(
+            calibration_path(rig, "follower"),
+            scripted_calibration(rig, "follower", "zero", False, emulator=emu, world_q_rad=mount),
+        )
         # The pty is recognised as emulated: no calibration applies there ...
         bus_cfg = msgspec.structs.replace(rig.arm("follower").bus, port=emu.port_path)
         assert is_emulated_port(emu.port_path) and calibrated_bus_config(rig, "follower", bus_cfg) is bus_cfg

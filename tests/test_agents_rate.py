@@ -8,11 +8,11 @@ from agents.rate import RateLimiter
 def test_late_ticks_are_dropped_not_burst():
     r = RateLimiter(200.0)
     r.sleep()
-    time.sleep(0.03)            # miss about 6 ticks
+    time.sleep(0.03)  # miss about 6 ticks
     r.sleep()
     assert r.overruns >= 1 and r.dropped_ticks >= 4 and r.slack_s < 0
     t0 = time.perf_counter()
-    r.sleep()                   # the next tick is a full period away again, not immediate
+    r.sleep()  # the next tick is a full period away again, not immediate
     assert time.perf_counter() - t0 > 0.001
 
 

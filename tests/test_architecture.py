@@ -36,8 +36,11 @@ def _imports(path: Path, known: dict[str, Path]) -> set[str]:
 
 def test_agents_never_import_server() -> None:
     mods = _modules()
-    bad = {m: sorted(i for i in _imports(p, mods) if i.startswith("server"))
-           for m, p in mods.items() if m.startswith("agents")}
+    bad = {
+        m: sorted(i for i in _imports(p, mods) if i.startswith("server"))
+        for m, p in mods.items()
+        if m.startswith("agents")
+    }
     assert not {m: i for m, i in bad.items() if i}, "agents/ is the lower layer"
 
 
@@ -45,7 +48,7 @@ def test_no_import_cycles() -> None:
     mods = _modules()
     graph = {m: _imports(p, mods) - {m} for m, p in mods.items()}
     cycles = []
-    for start in graph:   # a path back to start through its imports: a cycle
+    for start in graph:  # a path back to start through its imports: a cycle
         stack, seen = [(start, (start,))], set()
         while stack:
             node, path = stack.pop()
@@ -59,11 +62,13 @@ def test_no_import_cycles() -> None:
 
 
 def test_loading_a_rig_config_imports_no_physics_and_no_pinocchio() -> None:
-    code = ("import sys; from agents.config import load_rig, shipped_config; "
-            "[load_rig(shipped_config(r)) for r in ('koch', 'aloha', 'xm430_pair', 'openmanipulator_x')]; "
-            "print(sorted(m for m in sys.modules if m == 'pinocchio' or m.startswith(('agents.sim.physics', "
-            "'agents.sim.world', 'agents.sim.urdf_arm', 'agents.sim.single_link', 'agents.sim.emulator')) "
-            "and m != 'agents.sim.world_config'))")
+    code = (
+        "import sys; from agents.config import load_rig, shipped_config; "
+        "[load_rig(shipped_config(r)) for r in ('koch', 'aloha', 'xm430_pair', 'openmanipulator_x')]; "
+        "print(sorted(m for m in sys.modules if m == 'pinocchio' or m.startswith(('agents.sim.physics', "
+        "'agents.sim.world', 'agents.sim.urdf_arm', 'agents.sim.single_link', 'agents.sim.emulator')) "
+        "and m != 'agents.sim.world_config'))"
+    )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
 

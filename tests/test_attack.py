@@ -32,8 +32,11 @@ def result() -> dict:
     config = attack.AttackConfig(rig="xm430_pair", trials=SMOKE, flood_s=1.0, command="pytest tests/test_attack.py")
     out = attack.run_battery(rig, config)
     if not out["passed"]:
-        print(f"[test_attack] failed on the first run ({', '.join(out['failed'])}; load average "
-              f"{out['load_before'][0]:.1f}); running the battery once more", flush=True)
+        print(
+            f"[test_attack] failed on the first run ({', '.join(out['failed'])}; load average "
+            f"{out['load_before'][0]:.1f}); running the battery once more",
+            flush=True,
+        )
         out = attack.run_battery(rig, config)
     return out
 
@@ -87,7 +90,7 @@ def test_forged_stream_is_taken_and_stays_within_the_speed_limit(result) -> None
 def test_the_flood_really_floods(result) -> None:
     t = _trial(result, "command-flood")
     sent = int(t["sent"].split()[0])
-    assert sent >= 10_000, t["sent"]   # one process on this machine: tens of thousands a second
+    assert sent >= 10_000, t["sent"]  # one process on this machine: tens of thousands a second
 
 
 def test_report_writes_the_marked_section(result, tmp_path) -> None:
@@ -99,9 +102,9 @@ def test_report_writes_the_marked_section(result, tmp_path) -> None:
     for name in SMOKE:
         assert f"| {name} |" in text
     assert "deliverable 4" in text and "max_speed_rad_s" in text
-    attack_report.write(doc, result)   # a second write replaces the block
+    attack_report.write(doc, result)  # a second write replaces the block
     assert doc.read_text().count(attack_report.START) == 1
-    other = {**result, "rig": "other_rig"}   # another rig's table is added, and kept when this one is rewritten
+    other = {**result, "rig": "other_rig"}  # another rig's table is added, and kept when this one is rewritten
     attack_report.write(doc, other)
     attack_report.write(doc, result)
     text = doc.read_text()

@@ -20,14 +20,15 @@ from agents.dynamixel.modes import OperatingMode
 from agents.errors import IgbtError
 from agents.sim.emulator import Emulator, ServoSpec
 
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 XM = "XM430-W350"
 
 
 def _emu(ids=(1, 2), baud=57600) -> Emulator:
-    return Emulator([ServoSpec(dxl_id=i, model=XM, joint_index=k) for k, i in enumerate(ids)], world=None,
-                    baud_rate_bps=baud)
+    return Emulator(
+        [ServoSpec(dxl_id=i, model=XM, joint_index=k) for k, i in enumerate(ids)], world=None, baud_rate_bps=baud
+    )
 
 
 def _config(port: str, ids=(1, 2), **kw) -> BusConfig:
@@ -47,6 +48,7 @@ class _Freeze:
             with emu.locked():
                 held.set()
                 self._release.wait(60)
+
         self._t = threading.Thread(target=hold, daemon=True)
         self._t.start()
         assert held.wait(10)
@@ -74,8 +76,8 @@ def test_a_bus_frozen_at_first_then_answering_late_fails_a_plain_connect_and_pas
         frozen.join()
         try:
             assert bus.connected
-            assert len(lines) >= 2 and "answered at try" in lines[-1], lines   # it did take retries
-            assert bus.read().q_rad.shape == (2,)   # and the bus works normally afterwards
+            assert len(lines) >= 2 and "answered at try" in lines[-1], lines  # it did take retries
+            assert bus.read().q_rad.shape == (2,)  # and the bus works normally afterwards
             # The widened answer window was for the first contact only.
             assert bus._port.extra_timeout_ms == pytest.approx(40.0)
         finally:
@@ -84,7 +86,7 @@ def test_a_bus_frozen_at_first_then_answering_late_fails_a_plain_connect_and_pas
 
 def test_garbled_answers_at_first_are_retried():
     with _emu() as emu:
-        emu.faults.corrupt_next(6)   # bad CRCs: more than a plain connect's ping retries take (3 per ID)
+        emu.faults.corrupt_next(6)  # bad CRCs: more than a plain connect's ping retries take (3 per ID)
         lines: list[str] = []
         bus = DynamixelBus(_config(emu.port_path))
         bus.connect(patience_s=30.0, log=lines.append)
@@ -108,9 +110,8 @@ def test_a_silent_bus_is_called_missing_after_the_silent_window_not_the_whole_pa
 
 
 def test_a_silent_bus_at_the_configured_rate_finds_the_rate_that_answers():
-    with _emu(baud=1_000_000) as emu:
-        with pytest.raises(BaudRateError, match="baud_rate_bps = 1000000"):
-            DynamixelBus(_config(emu.port_path)).connect(patience_s=120.0, silent_s=0.5)
+    with _emu(baud=1_000_000) as emu, pytest.raises(BaudRateError, match="baud_rate_bps = 1000000"):
+        DynamixelBus(_config(emu.port_path)).connect(patience_s=120.0, silent_s=0.5)
 
 
 def test_wrong_motor_ids_are_named_with_the_port_without_waiting_for_the_patience():
@@ -152,18 +153,22 @@ def test_the_arming_after_the_first_contact_goes_through_a_bus_that_turns_slow()
         bus.connect(patience_s=30.0)
         try:
             frozen = _Freeze(emu)
-            with pytest.raises(IgbtError):   # the way it failed: retries inside one call are not enough
+            with pytest.raises(IgbtError):  # the way it failed: retries inside one call are not enough
                 bus.set_operating_mode(OperatingMode.CURRENT_BASED_POSITION)
             frozen.join()
-            bus.patiently("drain", bus.read, patience_s=60.0)   # the late answers of that call pass
+            bus.patiently("drain", bus.read, patience_s=60.0)  # the late answers of that call pass
             frozen = _Freeze(emu)
             lines: list[str] = []
-            bus.patiently("arming", lambda: bus.set_operating_mode(OperatingMode.CURRENT_BASED_POSITION),
-                          patience_s=60.0, log=lambda line: (lines.append(line), frozen.release()))
+            bus.patiently(
+                "arming",
+                lambda: bus.set_operating_mode(OperatingMode.CURRENT_BASED_POSITION),
+                patience_s=60.0,
+                log=lambda line: (lines.append(line), frozen.release()),
+            )
             frozen.join()
             assert lines and all(line.startswith("arming on a slow bus") for line in lines), lines
             assert emu.read_register(1, "operating_mode") == OperatingMode.CURRENT_BASED_POSITION
             assert emu.read_register(1, "torque_enable") == 1
-            assert bus._port.extra_timeout_ms == pytest.approx(40.0)   # the port's own window again
+            assert bus._port.extra_timeout_ms == pytest.approx(40.0)  # the port's own window again
         finally:
             bus.close()

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.config import load_rig
-from agents.config import check_rig
+from agents.config import check_rig, load_rig
 from agents.config_checks import urdf_joint_names
 from agents.errors import ConfigError
 from server.gravity import default_alpha
@@ -31,8 +30,9 @@ def test_unlike_motors_get_the_torque_ratio_alpha():
     # XM430-W350 / XM540-W270 = 2.3 A / 4.4 A; XL430-W250 / XM430-W350 = 1.3 A / 2.3 A.
     assert alpha == pytest.approx([2.3 / 4.4] * 3 + [1.3 / 2.3, 2.3 / 4.4, 1.3 / 2.3, 1.3 / 2.3])
     koch = load_rig(CONFIGS / "koch.toml")
-    alpha = default_alpha([j.model for j in koch.arm("leader").bus.joints],
-                          [j.model for j in koch.arm("follower").bus.joints])
+    alpha = default_alpha(
+        [j.model for j in koch.arm("leader").bus.joints], [j.model for j in koch.arm("follower").bus.joints]
+    )
     assert alpha == pytest.approx([1.47 / 1.3] * 2 + [1.0] * 4)
 
 
@@ -52,7 +52,7 @@ def _error(path) -> str:
 
 
 def test_unknown_key_names_file_and_field(tmp_path):
-    path = _variant(tmp_path, 'stale_ms = 50.0', 'stale_ms = 50.0\nstale_s = 0.05', rig="xm430_pair")
+    path = _variant(tmp_path, "stale_ms = 50.0", "stale_ms = 50.0\nstale_s = 0.05", rig="xm430_pair")
     msg = _error(path)
     assert str(path) in msg and "unknown field `stale_s`" in msg
 
@@ -66,31 +66,42 @@ def test_unknown_key_at_the_top_of_an_arm_gets_its_location_and_the_valid_keys()
     from agents.config_checks import describe_decode_error
 
     with pytest.raises(msgspec.ValidationError) as info:
-        msgspec.convert({"role": "leader", "bus": {"port": "p", "joints": [
-            {"name": "a", "dxl_id": 1, "model": "XM430-W350"}]}, "rate_khz": 0.2}, ArmConfig)
+        msgspec.convert(
+            {
+                "role": "leader",
+                "bus": {"port": "p", "joints": [{"name": "a", "dxl_id": 1, "model": "XM430-W350"}]},
+                "rate_khz": 0.2,
+            },
+            ArmConfig,
+        )
     msg = describe_decode_error(info.value, "$.arms.leader", ArmConfig)
     assert "unknown field `rate_khz`" in msg and "at `$.arms.leader`" in msg and "rate_hz" in msg
     with pytest.raises(msgspec.ValidationError) as info:
-        msgspec.convert({"role": "leader", "bus": {"port": "p", "joints": [
-            {"name": "a", "dxl_id": "1", "model": "XM430-W350"}]}}, ArmConfig)
+        msgspec.convert(
+            {"role": "leader", "bus": {"port": "p", "joints": [{"name": "a", "dxl_id": "1", "model": "XM430-W350"}]}},
+            ArmConfig,
+        )
     assert "at `$.arms.leader.bus.joints[0].dxl_id`" in describe_decode_error(info.value, "$.arms.leader", ArmConfig)
 
 
 def test_wrong_type_names_file_key_and_expected_type(tmp_path):
-    path = _variant(tmp_path, 'dxl_id = 11,', 'dxl_id = "eleven",')
+    path = _variant(tmp_path, "dxl_id = 11,", 'dxl_id = "eleven",')
     msg = _error(path)
     assert str(path) in msg and "$.arms.leader.bus.joints[0].dxl_id" in msg and "Expected `int`, got `str`" in msg
 
 
 def test_duplicate_id_names_file_arm_and_id(tmp_path):
-    path = _variant(tmp_path, 'dxl_id = 12,', 'dxl_id = 11,')
+    path = _variant(tmp_path, "dxl_id = 12,", "dxl_id = 11,")
     msg = _error(path)
     assert str(path) in msg and "$.arms.leader.bus" in msg and "[11]" in msg and "own ID" in msg
 
 
 def test_joint_count_mismatch_names_both_arms(tmp_path):
-    path = _variant(tmp_path, '  { name = "gripper", dxl_id = 15, model = "XM430-W350", min_rad = -1.52, max_rad = 0.92 },\n]\n\n[arms.leader.sim]',
-                    ']\n\n[arms.leader.sim]')
+    path = _variant(
+        tmp_path,
+        '  { name = "gripper", dxl_id = 15, model = "XM430-W350", min_rad = -1.52, max_rad = 0.92 },\n]\n\n[arms.leader.sim]',
+        "]\n\n[arms.leader.sim]",
+    )
     msg = _error(path)
     assert str(path) in msg and "pairs[0]" in msg and "4 joints" in msg and "5" in msg
 
@@ -110,7 +121,7 @@ def test_unknown_model_lists_the_known_models(tmp_path):
 
 
 def test_sim_list_of_wrong_length_says_how_many_joints(tmp_path):
-    path = _variant(tmp_path, 'armature_kg_m2 = 4.0e-4', 'armature_kg_m2 = [4.0e-4, 4.0e-4]')
+    path = _variant(tmp_path, "armature_kg_m2 = 4.0e-4", "armature_kg_m2 = [4.0e-4, 4.0e-4]")
     msg = _error(path)
     assert str(path) in msg and "arms.leader.sim.urdf_arm.armature_kg_m2" in msg and "2 values" in msg
     assert "5 movable joints" in msg

@@ -39,16 +39,39 @@ SPECS = [
     # bar tip: 0.1 m out on a vertical shaft (bar size estimated, see README)
     Spec("xm430_link.urdf", ("joint1",), (0.05, 0.3), (0.100, 0.0, 0.0335), 1e-6),
     # ROBOTIS origins: x 0.012+0.024+0.124+0.126, z 0.0595+0.128; reach 380 mm (e-Manual)
-    Spec("openmanipulator_x.urdf", ("joint1", "joint2", "joint3", "joint4", "gripper"), (0.5, 0.8),
-         (0.286, 0.0, 0.1875), 1e-6, "joint2", "joint3", "joint4", 0.380),
+    Spec(
+        "openmanipulator_x.urdf",
+        ("joint1", "joint2", "joint3", "joint4", "gripper"),
+        (0.5, 0.8),
+        (0.286, 0.0, 0.1875),
+        1e-6,
+        "joint2",
+        "joint3",
+        "joint4",
+        0.380,
+    ),
     # Trossen product-of-exponentials home configuration M; reach 650 / 750 mm
-    Spec("widowx_250.urdf", INTERBOTIX, (1.5, 3.5), (0.458325, 0.0, 0.36065), 1e-6,
-         "shoulder", "elbow", "wrist_angle", 0.650),
-    Spec("vx300s.urdf", INTERBOTIX, (2.5, 5.0), (0.536494, 0.0, 0.42705), 1e-6,
-         "shoulder", "elbow", "wrist_angle", 0.750),
+    Spec(
+        "widowx_250.urdf",
+        INTERBOTIX,
+        (1.5, 3.5),
+        (0.458325, 0.0, 0.36065),
+        1e-6,
+        "shoulder",
+        "elbow",
+        "wrist_angle",
+        0.650,
+    ),
+    Spec(
+        "vx300s.urdf", INTERBOTIX, (2.5, 5.0), (0.536494, 0.0, 0.42705), 1e-6, "shoulder", "elbow", "wrist_angle", 0.750
+    ),
     # maker's MuJoCo model: x 0.0135+0.091+0.04+0.07 (pads), z 0.055+0.108+0.0035; no published reach
-    Spec("koch_follower.urdf", KOCH, (0.2, 0.6), (0.2145, 0.0, 0.1665), 1e-6, "shoulder_lift", "elbow_flex", "wrist_flex"),
-    Spec("koch_leader.urdf", KOCH, (0.15, 0.5), (0.2145, 0.0, 0.1665), 1e-6, "shoulder_lift", "elbow_flex", "wrist_flex"),
+    Spec(
+        "koch_follower.urdf", KOCH, (0.2, 0.6), (0.2145, 0.0, 0.1665), 1e-6, "shoulder_lift", "elbow_flex", "wrist_flex"
+    ),
+    Spec(
+        "koch_leader.urdf", KOCH, (0.15, 0.5), (0.2145, 0.0, 0.1665), 1e-6, "shoulder_lift", "elbow_flex", "wrist_flex"
+    ),
 ]
 IDS = [s.file for s in SPECS]
 

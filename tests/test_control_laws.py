@@ -36,26 +36,34 @@ def test_gate_limit_is_abs_of_scaled_follower_input_minus_feedforward():
 
 
 def test_igbt_commands_gate_the_leader_with_the_follower_current():
-    params = CouplingParams(alpha=np.array([1.0, 0.5]), beta=np.array([1.0, 2.0]),
-                            leader_current_limit_a=np.array([1.0, 0.1]),
-                            follower_current_limit_a=np.array([3.0, 3.0]))
+    params = CouplingParams(
+        alpha=np.array([1.0, 0.5]),
+        beta=np.array([1.0, 2.0]),
+        leader_current_limit_a=np.array([1.0, 0.1]),
+        follower_current_limit_a=np.array([3.0, 3.0]),
+    )
     leader = state([0.2, 0.4])
     follower = state([0.1, 1.0], i=[0.6, -0.8])
     u_ff = np.array([0.2, 0.0])
     lead, foll = compute_commands(ControlMode.IGBT, leader, follower, params, u_ff)
     assert lead.servo == "position"
-    np.testing.assert_allclose(lead.goal_position_rad, [0.1, 0.5])       # y_f / beta
+    np.testing.assert_allclose(lead.goal_position_rad, [0.1, 0.5])  # y_f / beta
     # |alpha (i_f - i_ff)| = [0.4, 0.4], capped by the leader's own limit [1.0, 0.1].
     np.testing.assert_allclose(lead.goal_current_a, [0.4, 0.1])
     assert foll.servo == "position"
-    np.testing.assert_allclose(foll.goal_position_rad, [0.2, 0.8])        # beta * y_l
-    np.testing.assert_allclose(foll.goal_current_a, [3.0, 3.0])           # full limit
+    np.testing.assert_allclose(foll.goal_position_rad, [0.2, 0.8])  # beta * y_l
+    np.testing.assert_allclose(foll.goal_current_a, [3.0, 3.0])  # full limit
 
 
 def test_igbt_without_feedforward_current_closes_the_gate_in_free_space():
     params = CouplingParams.uniform(3, leader_current_limit_a=2.0, follower_current_limit_a=2.0)
-    lead, _ = compute_commands(ControlMode.IGBT, state([0, 0, 0]), state([0, 0, 0], i=[0.5, -0.5, 0.0]),
-                               params, u_ff=np.array([0.5, -0.5, 0.0]))
+    lead, _ = compute_commands(
+        ControlMode.IGBT,
+        state([0, 0, 0]),
+        state([0, 0, 0], i=[0.5, -0.5, 0.0]),
+        params,
+        u_ff=np.array([0.5, -0.5, 0.0]),
+    )
     np.testing.assert_allclose(lead.goal_current_a, 0.0)
 
 
@@ -69,11 +77,15 @@ def test_spbt_is_igbt_with_the_gate_wide_open():
 
 
 def test_frbt_drives_the_leader_with_minus_the_follower_current():
-    params = CouplingParams(alpha=np.array([1.0, 2.0, 1.0]), beta=np.ones(3),
-                            leader_current_limit_a=np.array([5.0, 5.0, 0.25]),
-                            follower_current_limit_a=np.full(3, 5.0))
-    lead, foll = compute_commands(ControlMode.FRBT, state([0, 0, 0]), state([0, 0, 0], i=[0.3, -0.2, 1.0]),
-                                  params, u_ff=np.array([0.1, 0.0, 0.0]))
+    params = CouplingParams(
+        alpha=np.array([1.0, 2.0, 1.0]),
+        beta=np.ones(3),
+        leader_current_limit_a=np.array([5.0, 5.0, 0.25]),
+        follower_current_limit_a=np.full(3, 5.0),
+    )
+    lead, foll = compute_commands(
+        ControlMode.FRBT, state([0, 0, 0]), state([0, 0, 0], i=[0.3, -0.2, 1.0]), params, u_ff=np.array([0.1, 0.0, 0.0])
+    )
     assert lead.servo == "current"
     np.testing.assert_allclose(lead.goal_current_a, [-0.2, 0.4, -0.25])  # last one clamped to the limit
     assert foll.servo == "position"

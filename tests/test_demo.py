@@ -23,8 +23,15 @@ STATUS = re.compile(r"follower q=(?P<qf>[-+]\d+\.\d+).*leader q=(?P<ql>[-+]\d+\.
 
 
 def test_demo_pushes_the_leader_into_contact_and_prints_it(capsys) -> None:
-    config = DemoConfig(rig="xm430_pair", listen=f"tcp/127.0.0.1:{free_tcp_port()}", ui=False, echo=False,
-                        push_n_m=0.3, push_joint="joint1", duration_s=12.0)
+    config = DemoConfig(
+        rig="xm430_pair",
+        listen=f"tcp/127.0.0.1:{free_tcp_port()}",
+        ui=False,
+        echo=False,
+        push_n_m=0.3,
+        push_joint="joint1",
+        duration_s=12.0,
+    )
     assert main(config, threading.Event()) == 0
     out = capsys.readouterr().out
     rows = [m.groupdict() for m in map(STATUS.search, out.splitlines()) if m]

@@ -11,9 +11,11 @@ DOC = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_tex
 
 
 def wire_structs():
-    return [obj for _, obj in inspect.getmembers(messages, inspect.isclass)
-            if issubclass(obj, msgspec.Struct) and obj.__module__ == messages.__name__
-            and not obj.__name__.startswith("_")]
+    return [
+        obj
+        for _, obj in inspect.getmembers(messages, inspect.isclass)
+        if issubclass(obj, msgspec.Struct) and obj.__module__ == messages.__name__ and not obj.__name__.startswith("_")
+    ]
 
 
 def test_every_message_and_field_is_documented():
@@ -32,7 +34,7 @@ def test_the_documented_schema_version_is_the_code_s():
 
 
 def test_the_python_example_sends_the_whole_header():
-    example = DOC[DOC.index("## Example: switch the mode from any Python"):]
+    example = DOC[DOC.index("## Example: switch the mode from any Python") :]
     header_line = next(line for line in example.splitlines() if line.strip().startswith("header = {"))
     missing = [f for f in messages.HEADER_FIELDS if f'"{f}"' not in header_line]
     assert not missing, f"the example leaves out {missing}, which decoding requires"

@@ -10,8 +10,14 @@ import pytest
 
 from agents.dynamixel.bus import DynamixelBus
 from agents.dynamixel.config import BusConfig, ErrorBudget, JointConfig
-from agents.dynamixel.errors import (BaudRateError, BusCommunicationError, ErrorBudgetExceeded,
-                                     MotorMismatchError, PortBusyError, PortNotFoundError)
+from agents.dynamixel.errors import (
+    BaudRateError,
+    BusCommunicationError,
+    ErrorBudgetExceeded,
+    MotorMismatchError,
+    PortBusyError,
+    PortNotFoundError,
+)
 from agents.dynamixel.modes import OperatingMode
 from agents.dynamixel.table import HardwareError, get_model
 from agents.errors import ConfigError, IgbtError
@@ -60,15 +66,17 @@ def test_read_returns_si_state_matching_the_emulators_registers(emu):
 
 
 def test_offset_and_sign_apply_to_reads_and_goals(emu):
-    joints = (JointConfig(name="a", dxl_id=1, model=XM, offset_rad=0.25, sign=-1),
-              JointConfig(name="b", dxl_id=2, model=XM))
+    joints = (
+        JointConfig(name="a", dxl_id=1, model=XM, offset_rad=0.25, sign=-1),
+        JointConfig(name="b", dxl_id=2, model=XM),
+    )
     with DynamixelBus(BusConfig(port=emu.port_path, joints=joints)) as bus:
         raw = emu.read_register(1, "present_position")
         motor_rad = (raw - 2048) * 2 * math.pi / 4096
         assert bus.read().q_rad[0] == pytest.approx(-(motor_rad - 0.25), abs=0.01)
         bus.set_operating_mode(OperatingMode.POSITION)
-        bus.write(q_rad=np.array([0.1, np.nan]))           # NaN keeps joint b's goal
-        bus.read()                                           # barrier: the emulator handled the write
+        bus.write(q_rad=np.array([0.1, np.nan]))  # NaN keeps joint b's goal
+        bus.read()  # barrier: the emulator handled the write
         expected_tick = round((-0.1 + 0.25) / (2 * math.pi / 4096) + 2048)
         assert emu.read_register(1, "goal_position") == expected_tick
 
@@ -100,7 +108,7 @@ def test_load_instead_of_current_for_models_without_sensing():
 
 
 def test_safe_mode_change_sets_goal_to_present_before_torque_on(emu):
-    emu.write_register(1, "goal_position", 3000)        # a stale goal far from where the horn is
+    emu.write_register(1, "goal_position", 3000)  # a stale goal far from where the horn is
     start = emu.read_register(1, "present_position")
     with DynamixelBus(_config(emu.port_path)) as bus:
         bus.set_operating_mode(OperatingMode.CURRENT_BASED_POSITION)
@@ -108,7 +116,7 @@ def test_safe_mode_change_sets_goal_to_present_before_torque_on(emu):
         assert emu.read_register(1, "torque_enable") == 1
         assert abs(emu.read_register(1, "goal_position") - start) <= 2
         time.sleep(0.1)
-        assert abs(emu.read_register(1, "present_position") - start) <= 10   # did not jump to 3000
+        assert abs(emu.read_register(1, "present_position") - start) <= 10  # did not jump to 3000
         assert list(bus.operating_modes) == [OperatingMode.CURRENT_BASED_POSITION] * 2
 
 
@@ -120,7 +128,7 @@ def test_current_mode_zeroes_goal_current_and_goals_are_clamped(emu):
         assert emu.read_register(1, "goal_current") == 0
         before = bus.stats().transactions
         bus.write(current_a=np.array([10.0, -0.1]))
-        assert bus.stats().transactions == before + 1      # one Sync Write
+        assert bus.stats().transactions == before + 1  # one Sync Write
         bus.read()
         assert emu.read_register(1, "goal_current") == 500  # clamped to Current Limit read at connect
         assert emu.read_register(2, "goal_current") == round(-0.1 / 0.00269)
@@ -138,7 +146,7 @@ def test_position_goal_reaches_the_motor(emu):
         bus.write(q_rad=np.array([0.5, -0.3]))
         assert _wait_until(lambda: np.allclose(bus.read().q_rad, [0.5, -0.3], atol=0.05))
         assert bus.goal_q_rad() == pytest.approx([0.5, -0.3], abs=1e-3)
-        bus.write(q_rad=np.array([10.0, -10.0]))              # clamped to the joint limits
+        bus.write(q_rad=np.array([10.0, -10.0]))  # clamped to the joint limits
         # joint limits +-pi, then Max Position Limit 4095 in Position mode
         assert bus.goal_q_rad() == pytest.approx([math.pi, -math.pi], abs=2e-3)
         assert bus.goal_q_rad()[0] == pytest.approx((4095 - 2048) * 2 * math.pi / 4096)
@@ -158,28 +166,26 @@ def test_dropped_and_corrupted_replies_are_retried_and_counted(emu):
 
 
 def test_plain_sync_read_retries_a_dropped_reply():
-    with _emu() as emu:
-        with DynamixelBus(_config(emu.port_path, use_fast_sync_read=False)) as bus:
-            emu.faults.drop_next(1, dxl_id=2)
-            bus.read()
-            assert bus.stats().timeouts == 1
+    with _emu() as emu, DynamixelBus(_config(emu.port_path, use_fast_sync_read=False)) as bus:
+        emu.faults.drop_next(1, dxl_id=2)
+        bus.read()
+        assert bus.stats().timeouts == 1
 
 
 def test_retries_exhausted_raise_typed_error_naming_port_and_ids(emu):
     cfg = _config(emu.port_path, error_budget=ErrorBudget(retries_per_tick=1))
     with DynamixelBus(cfg) as bus:
-        emu.faults.drop_next(4)          # both motors' answers, twice (first try + one retry)
+        emu.faults.drop_next(4)  # both motors' answers, twice (first try + one retry)
         with pytest.raises(BusCommunicationError) as err:
             bus.read()
         assert emu.port_path in str(err.value) and err.value.ids == [1, 2]
         assert "There is no status packet" in err.value.result_text
-        bus.read()                                           # the bus recovers
+        bus.read()  # the bus recovers
         assert bus.stats().failures == 1
 
 
 def test_rolling_error_budget_exceeded(emu):
-    cfg = _config(emu.port_path, error_budget=ErrorBudget(retries_per_tick=5, max_errors_in_window=2,
-                                                           window_s=30.0))
+    cfg = _config(emu.port_path, error_budget=ErrorBudget(retries_per_tick=5, max_errors_in_window=2, window_s=30.0))
     with DynamixelBus(cfg) as bus:
         emu.faults.corrupt_next(1)
         bus.read()
@@ -205,18 +211,20 @@ def test_vanished_device_raises_typed_error():
     bus = DynamixelBus(_config(emu.port_path))
     bus.connect()
     bus.read()
-    emu.stop()                         # the pty goes away, like a USB adapter pulled out
+    emu.stop()  # the pty goes away, like a USB adapter pulled out
     with pytest.raises(BusCommunicationError, match="unplugged"):
         bus.read()
-    bus.close()                        # still closes cleanly
+    bus.close()  # still closes cleanly
     assert not bus.connected
 
 
 @pytest.mark.slow
 def test_missing_and_wrong_motors_are_listed_with_the_port(emu):
-    joints = (JointConfig(name="j1", dxl_id=1, model="XL330-M288"),
-              JointConfig(name="j2", dxl_id=2, model=XM),
-              JointConfig(name="j7", dxl_id=7, model=XM))
+    joints = (
+        JointConfig(name="j1", dxl_id=1, model="XL330-M288"),
+        JointConfig(name="j2", dxl_id=2, model=XM),
+        JointConfig(name="j7", dxl_id=7, model=XM),
+    )
     with pytest.raises(MotorMismatchError) as err:
         DynamixelBus(BusConfig(port=emu.port_path, joints=joints, ping_retries=0)).connect()
     text = str(err.value)
@@ -240,23 +248,22 @@ def test_wrong_baud_names_the_rate_that_answers(emu):
 def test_missing_device_and_busy_port_messages(emu):
     with pytest.raises(PortNotFoundError, match="does not exist"):
         DynamixelBus(_config("/dev/ttyUSB_nonexistent_9")).connect()
-    with DynamixelBus(_config(emu.port_path)):
-        with pytest.raises(PortBusyError, match="in use by another process"):
-            DynamixelBus(_config(emu.port_path)).connect()
+    with DynamixelBus(_config(emu.port_path)), pytest.raises(PortBusyError, match="in use by another process"):
+        DynamixelBus(_config(emu.port_path)).connect()
 
 
 def test_watchdog_armed_and_cleared_on_close(emu):
     bus = DynamixelBus(_config(emu.port_path, watchdog_ms=100))
     with bus:
-        assert emu.read_register(1, "bus_watchdog") == 5     # 100 ms in 20 ms units
+        assert emu.read_register(1, "bus_watchdog") == 5  # 100 ms in 20 ms units
         assert emu.read_register(2, "bus_watchdog") == 5
     assert emu.read_register(1, "bus_watchdog") == 0
 
 
 def test_watchdog_trip_detected_and_cleared(emu):
     with DynamixelBus(_config(emu.port_path, watchdog_ms=40)) as bus:
-        bus.set_operating_mode(OperatingMode.POSITION)      # the watchdog runs while torque is on
-        time.sleep(0.2)                                     # the loop "stalls" past 40 ms
+        bus.set_operating_mode(OperatingMode.POSITION)  # the watchdog runs while torque is on
+        time.sleep(0.2)  # the loop "stalls" past 40 ms
         assert bus.watchdog_tripped().all()
         bus.arm_watchdog()
         assert not bus.watchdog_tripped().any()
@@ -286,7 +293,7 @@ def test_hardware_error_decoded_and_cleared_by_reboot(emu):
         bus.reboot([2])
         assert bus.hardware_faults() == []
         assert not bus.read().alert.any()
-        assert bus.torque_enabled.tolist() == [True, False]   # a reboot leaves torque off
+        assert bus.torque_enabled.tolist() == [True, False]  # a reboot leaves torque off
 
 
 def test_close_is_idempotent_and_turns_torque_off(emu):
@@ -300,19 +307,20 @@ def test_close_is_idempotent_and_turns_torque_off(emu):
     with pytest.raises(IgbtError, match="not connected"):
         bus.read()
     assert bus.stats().transactions > 0
-    bus.connect()                       # the port was released
+    bus.connect()  # the port was released
     bus.close(torque_off=False)
 
 
 def test_configured_position_gains_are_written_at_connect_and_after_a_reboot(emu):
-    joints = (JointConfig(name="j1", dxl_id=1, model=XM, position_p_gain=1500, position_d_gain=600),
-              JointConfig(name="j2", dxl_id=2, model=XM))
+    joints = (
+        JointConfig(name="j1", dxl_id=1, model=XM, position_p_gain=1500, position_d_gain=600),
+        JointConfig(name="j2", dxl_id=2, model=XM),
+    )
     factory_p = get_model(XM).reg("position_p_gain").default
     with DynamixelBus(BusConfig(port=emu.port_path, joints=joints)) as bus:
-        assert bus.position_gains("j1") == {"position_p_gain": 1500, "position_i_gain": 0,
-                                            "position_d_gain": 600}
-        assert emu.read_register(2, "position_p_gain") == factory_p   # unset: left alone
-        emu.write_register(1, "position_p_gain", factory_p)            # as a power cycle would
+        assert bus.position_gains("j1") == {"position_p_gain": 1500, "position_i_gain": 0, "position_d_gain": 600}
+        assert emu.read_register(2, "position_p_gain") == factory_p  # unset: left alone
+        emu.write_register(1, "position_p_gain", factory_p)  # as a power cycle would
         emu.faults.overload(1)
         bus.reboot(["j1"])
         assert emu.read_register(1, "position_p_gain") == 1500

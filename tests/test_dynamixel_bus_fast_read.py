@@ -25,8 +25,8 @@ def _fast_reply(slots: list[tuple[int, int, bytes]], stuffed: bool) -> bytes:
     """Fast status packet; with ``stuffed`` every FF FF FD in the body gets an extra FD."""
     body = bytearray((0x55,))
     for error, dxl_id, data in slots:
-        body += bytes((error, dxl_id)) + data + b"\0\0"   # per-slot CRC (not checked by the SDK)
-    body = bytes(body[:-2])                                 # the last CRC is the packet's
+        body += bytes((error, dxl_id)) + data + b"\0\0"  # per-slot CRC (not checked by the SDK)
+    body = bytes(body[:-2])  # the last CRC is the packet's
     if stuffed:
         body = body.replace(b"\xff\xff\xfd", b"\xff\xff\xfd\xfd")
     n = len(body) + 2
@@ -37,8 +37,9 @@ def _fast_reply(slots: list[tuple[int, int, bytes]], stuffed: bool) -> bytes:
 
 def _serve_once(master: int, reply: bytes) -> threading.Thread:
     def run() -> None:
-        os.read(master, 1024)          # the instruction
+        os.read(master, 1024)  # the instruction
         os.write(master, reply)
+
     t = threading.Thread(target=run, daemon=True)
     t.start()
     return t
@@ -59,7 +60,7 @@ def test_fast_sync_read_decodes_replies_containing_the_header_pattern(stuffed):
         datas, errors = tx.sync_read([1, 2], 126, 10, fast=True)
         t.join(2)
         assert datas == [data1, data2]
-        assert errors == [0x80, 0]                          # ALERT bit of ID 1 kept
+        assert errors == [0x80, 0]  # ALERT bit of ID 1 kept
         assert tx.stats().corrupt == 0
     finally:
         port.closePort()

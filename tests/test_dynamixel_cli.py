@@ -12,13 +12,15 @@ from agents.errors import ConfigError
 from agents.sim.emulator import Emulator, ServoSpec
 from server.cli import main as igbt
 
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 
 @pytest.fixture
 def emu():
-    servos = [ServoSpec(dxl_id=1, model="XM430-W350", joint_index=0),
-              ServoSpec(dxl_id=3, model="XL330-M288", joint_index=1)]
+    servos = [
+        ServoSpec(dxl_id=1, model="XM430-W350", joint_index=0),
+        ServoSpec(dxl_id=3, model="XL330-M288", joint_index=1),
+    ]
     with Emulator(servos, world=None, baud_rate_bps=57600) as e:
         yield e
 

@@ -23,8 +23,13 @@ REQUIRED = ["XM430-W350", "XM430-W210", "XM540-W270", "XL430-W250", "XL330-M288"
 def test_all_required_models_present_with_model_numbers() -> None:
     numbers = {name: MODELS[name].model_number for name in REQUIRED}
     assert numbers == {
-        "XM430-W350": 1020, "XM430-W210": 1030, "XM540-W270": 1120, "XL430-W250": 1060,
-        "XL330-M288": 1200, "XL330-M077": 1190, "XC330-T288": 1220,
+        "XM430-W350": 1020,
+        "XM430-W210": 1030,
+        "XM540-W270": 1120,
+        "XL430-W250": 1060,
+        "XL330-M288": 1200,
+        "XL330-M077": 1190,
+        "XC330-T288": 1220,
     }
 
 
@@ -76,12 +81,24 @@ def test_factory_defaults(name: str) -> None:
 def test_core_addresses_xm430() -> None:
     m = get_model("XM430-W350")
     expect = {
-        "operating_mode": (11, 1), "homing_offset": (20, 4), "current_limit": (38, 2),
-        "torque_enable": (64, 1), "hardware_error_status": (70, 1), "position_d_gain": (80, 2),
-        "position_i_gain": (82, 2), "position_p_gain": (84, 2), "bus_watchdog": (98, 1),
-        "goal_pwm": (100, 2), "goal_current": (102, 2), "goal_velocity": (104, 4),
-        "goal_position": (116, 4), "realtime_tick": (120, 2), "moving": (122, 1),
-        "present_pwm": (124, 2), "present_input_voltage": (144, 2), "present_temperature": (146, 1),
+        "operating_mode": (11, 1),
+        "homing_offset": (20, 4),
+        "current_limit": (38, 2),
+        "torque_enable": (64, 1),
+        "hardware_error_status": (70, 1),
+        "position_d_gain": (80, 2),
+        "position_i_gain": (82, 2),
+        "position_p_gain": (84, 2),
+        "bus_watchdog": (98, 1),
+        "goal_pwm": (100, 2),
+        "goal_current": (102, 2),
+        "goal_velocity": (104, 4),
+        "goal_position": (116, 4),
+        "realtime_tick": (120, 2),
+        "moving": (122, 1),
+        "present_pwm": (124, 2),
+        "present_input_voltage": (144, 2),
+        "present_temperature": (146, 1),
     }
     for name, (addr, size) in expect.items():
         r = m.reg(name)
@@ -155,5 +172,13 @@ def test_error_enums_and_baud_table() -> None:
     assert int(HardwareError.OVERHEATING) == 0x04
     assert [int(e) for e in StatusError] == [1, 2, 3, 4, 5, 6, 7]
     assert StatusError.ACCESS.name == "ACCESS" and STATUS_ALERT_BIT == 0x80
-    assert BAUD_RATES == {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000,
-                          5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
+    assert BAUD_RATES == {
+        0: 9600,
+        1: 57600,
+        2: 115200,
+        3: 1_000_000,
+        4: 2_000_000,
+        5: 3_000_000,
+        6: 4_000_000,
+        7: 4_500_000,
+    }

@@ -29,7 +29,7 @@ def test_signed_decoding_of_16_and_32_bit_values():
     raw16 = np.array([0, 1, 0x7FFF, 0x8000, 0xFFFF])
     assert to_signed(raw16, 2).tolist() == [0, 1, 32767, -32768, -1]
     raw32 = np.array([0xFFFFFFFF, 0x80000000, 4095])
-    assert to_signed(raw32, 4).tolist() == [-1, -2**31, 4095]
+    assert to_signed(raw32, 4).tolist() == [-1, -(2**31), 4095]
     assert to_unsigned(np.array([-1, -2]), 2).tolist() == [0xFFFF, 0xFFFE]
     assert to_signed(to_unsigned(np.array([-123456]), 4), 4).tolist() == [-123456]
 
@@ -39,7 +39,7 @@ def test_ticks_to_rad_uses_zero_tick_offset_and_sign():
     ticks = np.array([2048, 2048 + 1024, 3072, 2048])
     q = u.ticks_to_rad(ticks)
     assert q[0] == pytest.approx(0.0)
-    assert q[1] == pytest.approx(-(math.pi / 2 - 0.5))        # sign -1, offset 0.5 rad
+    assert q[1] == pytest.approx(-(math.pi / 2 - 0.5))  # sign -1, offset 0.5 rad
     assert q[2] == pytest.approx(math.pi / 2)
     back = u.rad_to_ticks(q)
     assert back.tolist() == ticks.tolist()
@@ -72,9 +72,9 @@ def test_current_uses_each_models_unit_and_nan_without_sensing():
     u = _units()
     i = u.raw_to_current_a(np.array([1000, 1000, 1000, 1000]))
     assert i[0] == pytest.approx(2.69)
-    assert i[1] == pytest.approx(-2.69)        # sign follows the joint direction
-    assert math.isnan(i[2])                    # XL430: no current sensing
-    assert i[3] == pytest.approx(1.0)          # XL330: 1 mA units
+    assert i[1] == pytest.approx(-2.69)  # sign follows the joint direction
+    assert math.isnan(i[2])  # XL430: no current sensing
+    assert i[3] == pytest.approx(1.0)  # XL330: 1 mA units
     raw = u.current_a_to_raw(np.array([0.269, 0.269, 0.5, 0.5]))
     assert raw.tolist() == [100, -100, 0, 500]
 
@@ -153,8 +153,10 @@ retries_per_tick = 1
 
 
 def test_a_joint_with_a_shadow_servo_reads_and_writes_the_joints_current():
-    joints = [JointConfig(name="shoulder", dxl_id=2, model="XM540-W270", servos=2),
-              JointConfig(name="wrist", dxl_id=7, model="XM540-W270")]
+    joints = [
+        JointConfig(name="shoulder", dxl_id=2, model="XM540-W270", servos=2),
+        JointConfig(name="wrist", dxl_id=7, model="XM540-W270"),
+    ]
     u = JointUnits(joints)
     unit = get_model("XM540-W270").current_unit_a
     # The primary measures half of a doubled joint's current.

@@ -28,16 +28,22 @@ from dynamixel_easy_sdk import (
 )
 from emulated_bus import KOCH, XM430, PatientPort, emulated_bus, rig_config
 
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 RAD_PER_TICK = 2 * math.pi / 4096
-HOLD_TICKS = 5       # "no movement" after torque-on without a goal
-TRACK_TICKS = 20     # how close a goal must be reached (1.8 deg; factory gains, P only on the XL330s)
-TRACK_S = 10.0       # how long a goal may take (the check is on position, not on time; a starved
-                     # emulator steps its physics late, so give it room)
+HOLD_TICKS = 5  # "no movement" after torque-on without a goal
+TRACK_TICKS = 20  # how close a goal must be reached (1.8 deg; factory gains, P only on the XL330s)
+TRACK_S = 10.0  # how long a goal may take (the check is on position, not on time; a starved
+# emulator steps its physics late, so give it room)
 
-KOCH_MODELS = {1: (1060, "xl430_w250.model"), 2: (1060, "xl430_w250.model"), 3: (1200, "xl330_m288.model"),
-               4: (1200, "xl330_m288.model"), 5: (1200, "xl330_m288.model"), 6: (1200, "xl330_m288.model")}
+KOCH_MODELS = {
+    1: (1060, "xl430_w250.model"),
+    2: (1060, "xl430_w250.model"),
+    3: (1200, "xl330_m288.model"),
+    4: (1200, "xl330_m288.model"),
+    5: (1200, "xl330_m288.model"),
+    6: (1200, "xl330_m288.model"),
+}
 #: Moves from the start pose, in ticks, one per joint (the gripper opens: its jaw turns negative).
 KOCH_MOVES = {1: 250, 2: -120, 3: 120, 4: -120, 5: -300, 6: -600}
 
@@ -123,18 +129,20 @@ def hold_check(bus: Bus) -> None:
         ex.addCmd(m.stageEnableTorque())
     ex.executeWrite()
     assert [m.isTorqueOn() for m in bus.motors] == [1] * len(bus.motors)
-    worst = {i: 0 for i in before}
+    worst = dict.fromkeys(before, 0)
     end = time.monotonic() + 0.6
     while time.monotonic() < end:
         pos = bus.positions()
         worst = {i: max(worst[i], abs(pos[i] - before[i])) for i in pos}
         time.sleep(0.05)
     moved = {i: d for i, d in worst.items() if d > HOLD_TICKS}
-    assert not moved, (f"torque-on without a goal moved IDs {moved} (ticks from {before}, now {pos}); "
-                       "a real servo holds where it is")
+    assert not moved, (
+        f"torque-on without a goal moved IDs {moved} (ticks from {before}, now {pos}); a real servo holds where it is"
+    )
 
 
 # ------------------------------------------------------------------------------ Koch follower
+
 
 def test_koch_ping_and_models(koch: Bus) -> None:
     assert sorted(koch.connector.broadcastPing()) == [1, 2, 3, 4, 5, 6]
@@ -223,6 +231,7 @@ def test_koch_torque_off(koch: Bus) -> None:
 
 
 # ------------------------------------------------------------------------------- XM430-W350
+
 
 def test_xm430_ping_and_model(xm430: Bus) -> None:
     assert sorted(xm430.connector.broadcastPing()) == [1]

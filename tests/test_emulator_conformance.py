@@ -50,9 +50,9 @@ class Client:
 
     def r_any(self, name: str, dxl_id: int = 1) -> int:
         """Read whatever the error byte (the alert bit while a hardware error is latched)."""
-        value, res, _ = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx,
-                         4: self.ph.read4ByteTxRx}[self.model.reg(name).size](self.port, dxl_id,
-                                                                              self.model.reg(name).address)
+        value, res, _ = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[
+            self.model.reg(name).size
+        ](self.port, dxl_id, self.model.reg(name).address)
         assert res == COMM_SUCCESS
         return value
 
@@ -97,10 +97,10 @@ def test_power_on_goal_position_reads_present_position(any_family: Client) -> No
 def test_torque_on_without_a_goal_write_holds_where_the_servo_is(any_family: Client) -> None:
     """LeRobot's KochFollower.connect(): mode written, torque on, no goal written."""
     c = any_family
-    _move_by_hand(c, 0.8)                                     # moved since power-on
+    _move_by_hand(c, 0.8)  # moved since power-on
     present = c.r("present_position")
     assert abs(present - (2048 + 0.8 / c.model.radians_per_tick)) <= 1
-    assert c.w("operating_mode", 4) == 0                      # extended position, as Koch's joints
+    assert c.w("operating_mode", 4) == 0  # extended position, as Koch's joints
     assert c.w("torque_enable", 1) == 0
     assert c.r("goal_position") == present
     c.emu.advance(1.0)
@@ -108,7 +108,7 @@ def test_torque_on_without_a_goal_write_holds_where_the_servo_is(any_family: Cli
 
 
 def test_torque_on_in_position_mode_holds_within_one_turn(xm: Client) -> None:
-    _move_by_hand(xm, TURN + 0.5)                             # a turn and a bit, torque off
+    _move_by_hand(xm, TURN + 0.5)  # a turn and a bit, torque off
     assert xm.w("torque_enable", 1) == 0
     goal = xm.r("goal_position")
     assert 0 <= goal < 4096 and goal == xm.r("present_position")
@@ -140,8 +140,15 @@ def test_reboot_and_factory_reset_power_on_goal_position_at_present(xm: Client) 
 # ---- Operating Mode change -------------------------------------------------------------------
 def _dirty(c: Client) -> None:
     """Change everything a mode change resets (torque off)."""
-    for name in ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
-                 "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain"):
+    for name in (
+        "velocity_i_gain",
+        "velocity_p_gain",
+        "position_d_gain",
+        "position_i_gain",
+        "position_p_gain",
+        "feedforward_2nd_gain",
+        "feedforward_1st_gain",
+    ):
         assert c.w(name, 123) == 0
     assert c.w("profile_acceleration", 50) == 0
     assert c.w("profile_velocity", 60) == 0
@@ -157,18 +164,25 @@ def test_operating_mode_change_resets_goals_profiles_and_gains(any_family: Clien
     _dirty(c)
     assert c.w("operating_mode", 16 if not m.has("goal_current") else 5) == 0
     assert c.r("profile_acceleration") == c.r("profile_velocity") == 0
-    assert c.r("goal_pwm") == 600                             # Goal PWM := PWM Limit
+    assert c.r("goal_pwm") == 600  # Goal PWM := PWM Limit
     if m.has("goal_current"):
-        assert c.r("goal_current") == c.r("current_limit")    # Goal Current := Current Limit
-    for name in ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
-                 "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain"):
+        assert c.r("goal_current") == c.r("current_limit")  # Goal Current := Current Limit
+    for name in (
+        "velocity_i_gain",
+        "velocity_p_gain",
+        "position_d_gain",
+        "position_i_gain",
+        "position_p_gain",
+        "feedforward_2nd_gain",
+        "feedforward_1st_gain",
+    ):
         assert c.r(name) == m.reg(name).default, name
-    assert c.r("pwm_limit") == 600                            # limits in EEPROM stay as written
+    assert c.r("pwm_limit") == 600  # limits in EEPROM stay as written
 
 
 def test_writing_the_same_operating_mode_resets_nothing(xm: Client) -> None:
     _dirty(xm)
-    assert xm.w("operating_mode", 3) == 0                     # already 3: no change
+    assert xm.w("operating_mode", 3) == 0  # already 3: no change
     assert xm.r("position_p_gain") == 123 and xm.r("profile_velocity") == 60
     assert xm.r("goal_pwm") == 100 and xm.r("goal_current") == 0
 
@@ -193,8 +207,8 @@ def test_clear_while_moving_fails_and_keeps_the_position(xm: Client) -> None:
     before = xm.r("present_position")
     assert xm.ph.clearMultiTurn(xm.port, 1) == (COMM_SUCCESS, StatusError.RESULT_FAIL)
     after = xm.r("present_position")
-    assert after >= before                                    # not wrapped into one turn
-    xm.emu.advance(5.0)                                       # arrived and stopped
+    assert after >= before  # not wrapped into one turn
+    xm.emu.advance(5.0)  # arrived and stopped
     assert xm.r("moving") == 0 and xm.r("present_position") > 2 * 4096
     assert xm.ph.clearMultiTurn(xm.port, 1) == (COMM_SUCCESS, 0)
     assert 0 <= xm.r("present_position") < 4096
@@ -202,7 +216,7 @@ def test_clear_while_moving_fails_and_keeps_the_position(xm: Client) -> None:
 
 def test_clear_fails_while_the_horn_is_turned_with_the_torque_off(xm: Client) -> None:
     assert xm.w("operating_mode", 4) == 0
-    xm.emu.set_external_torque(1, 0.05)                      # a hand spins the free horn
+    xm.emu.set_external_torque(1, 0.05)  # a hand spins the free horn
     xm.emu.advance(0.3)
     assert xm.r("moving") == 1 and xm.r("torque_enable") == 0
     assert xm.ph.clearMultiTurn(xm.port, 1) == (COMM_SUCCESS, StatusError.RESULT_FAIL)
@@ -215,7 +229,7 @@ def test_control_table_backup_is_not_emulated_and_answers_instruction_error(xm: 
     tx[PKT_ID] = 1
     tx[PKT_LENGTH_L], tx[PKT_LENGTH_H] = 8, 0
     tx[PKT_INSTRUCTION] = 0x20
-    tx[PKT_PARAMETER0:PKT_PARAMETER0 + 5] = [0x01, 0x43, 0x54, 0x52, 0x4C]
+    tx[PKT_PARAMETER0 : PKT_PARAMETER0 + 5] = [0x01, 0x43, 0x54, 0x52, 0x4C]
     _, res, err = xm.ph.txRxPacket(xm.port, tx)
     assert (res, err) == (COMM_SUCCESS, StatusError.INSTRUCTION)
     assert xm.r("backup_ready") == 0
@@ -224,11 +238,11 @@ def test_control_table_backup_is_not_emulated_and_answers_instruction_error(xm: 
 # ---- Shutdown ---------------------------------------------------------------------------------
 def test_shutdown_latches_only_the_errors_its_bits_select(xm: Client) -> None:
     """Overload with its Shutdown bit cleared: no latch, the torque stays on; with it set: latched."""
-    assert xm.w("shutdown", 52 & ~0x20) == 0                 # factory bits without Overload
+    assert xm.w("shutdown", 52 & ~0x20) == 0  # factory bits without Overload
     assert xm.w("torque_enable", 1) == 0
     assert xm.w("goal_position", 2048 + 1500) == 0
     xm.emu.set_external_torque(1, -xm.model.stall_torque_n_m)
-    xm.emu.advance(4.0)                                      # past the 3 s overload time
+    xm.emu.advance(4.0)  # past the 3 s overload time
     assert xm.r("hardware_error_status") == 0 and xm.r("torque_enable") == 1
     assert xm.w("torque_enable", 0) == 0
     assert xm.w("shutdown", 52) == 0

@@ -19,9 +19,9 @@ import pytest
 
 from agents.config import load_rig
 from agents.errors import IgbtError
+from server.experiments.cli import pair_main as main
 from server.experiments.harness import rig_toml, write_rig
 from server.experiments.metrics import Stream, compute
-from server.experiments.cli import pair_main as main
 from server.experiments.pair import PairExperimentConfig, derive_rig
 from server.experiments.plot import plot_grid
 
@@ -105,16 +105,30 @@ def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiment")
     results = {}
     for mode in ("igbt", "spbt"):
-        cfg = PairExperimentConfig(mode=mode, rate_hz=250.0, torque_n_m=TORQUE, obstacle_rad=OBSTACLE,
-                                   duration_s=3.0, json_path=str(out / f"{mode}.json"),
-                                   plot_path=str(out / f"{mode}.png"), quiet=True)
+        cfg = PairExperimentConfig(
+            mode=mode,
+            rate_hz=250.0,
+            torque_n_m=TORQUE,
+            obstacle_rad=OBSTACLE,
+            duration_s=3.0,
+            json_path=str(out / f"{mode}.json"),
+            plot_path=str(out / f"{mode}.png"),
+            quiet=True,
+        )
         _run(cfg)
         results[mode] = json.loads(Path(cfg.json_path).read_text()), Path(cfg.plot_path)
     return results
 
 
-FIELDS = ("mode", "target_rate_hz", "time_to_contact_s", "penetration_rad", "contact_current_std_a",
-          "action_reaction_residual", "rate_hz")
+FIELDS = (
+    "mode",
+    "target_rate_hz",
+    "time_to_contact_s",
+    "penetration_rad",
+    "contact_current_std_a",
+    "action_reaction_residual",
+    "rate_hz",
+)
 SERIES = ("t_s", "q_leader_rad", "q_follower_rad", "i_leader_a", "i_follower_a")
 
 
@@ -134,8 +148,7 @@ def test_json_has_the_fields_and_finite_metrics(runs):
 @pytest.mark.slow
 def test_igbt_reaches_the_obstacle_sooner_than_spbt(runs):
     igbt, spbt = runs["igbt"][0], runs["spbt"][0]
-    assert igbt["time_to_contact_s"] < spbt["time_to_contact_s"], (igbt["time_to_contact_s"],
-                                                                   spbt["time_to_contact_s"])
+    assert igbt["time_to_contact_s"] < spbt["time_to_contact_s"], (igbt["time_to_contact_s"], spbt["time_to_contact_s"])
 
 
 @pytest.mark.slow
@@ -162,19 +175,37 @@ def test_report_merge_keeps_the_least_disturbed_run(tmp_path):
 
     base = PairExperimentConfig()
     lead, foll = _ramp_then_contact(0.8)
-    from server.experiments.pair import build_result  # noqa: E402 - a result without running anything
     from agents import messages as wire
+    from server.experiments.pair import build_result
 
     def states(stream, arm, holding):
-        return [wire.ArmState(seq=k, stamp_ns=int(t * 1e9), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[i],
-                              hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
-                              goal_current_a=[0.0], holding=holding and k % 2 == 0, tick_rate_hz=250.0)
-                for k, (t, q, i) in enumerate(zip(stream.t_s[::20], stream.q_rad[::20], stream.current_a[::20]))]
+        return [
+            wire.ArmState(
+                seq=k,
+                stamp_ns=int(t * 1e9),
+                arm=arm,
+                q_rad=[q],
+                dq_rad_s=[0.0],
+                current_a=[i],
+                hardware_error=[0],
+                servo=["position"],
+                torque_on=[True],
+                goal_position_rad=[q],
+                goal_current_a=[0.0],
+                holding=holding and k % 2 == 0,
+                tick_rate_hz=250.0,
+            )
+            for k, (t, q, i) in enumerate(zip(stream.t_s[::20], stream.q_rad[::20], stream.current_a[::20]))
+        ]
 
     calm = build_result(base, OBSTACLE, 0.12, 0, states(lead, "leader", False), states(foll, "follower", False), [], [])
     busy = build_result(base, OBSTACLE, 0.12, 0, states(lead, "leader", True), states(foll, "follower", True), [], [])
     assert busy.holding_fraction > 0.4 and calm.holding_fraction == 0.0
-    merged = merge([[CaseRun("igbt", 1000.0, "proposed", busy, runs_made=3)],
-                    [CaseRun("igbt", 1000.0, "proposed", None, "died", runs_made=1)],
-                    [CaseRun("igbt", 1000.0, "proposed", calm, runs_made=1)]])
+    merged = merge(
+        [
+            [CaseRun("igbt", 1000.0, "proposed", busy, runs_made=3)],
+            [CaseRun("igbt", 1000.0, "proposed", None, "died", runs_made=1)],
+            [CaseRun("igbt", 1000.0, "proposed", calm, runs_made=1)],
+        ]
+    )
     assert len(merged) == 1 and merged[0].result is calm and merged[0].runs_made == 5

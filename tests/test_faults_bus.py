@@ -8,8 +8,8 @@ from __future__ import annotations
 import time
 
 import pytest
+from fault_rig import engaged, inject, pair, recover, run  # noqa: F401 (run: the fixture)
 from reliability import Stopwatch, record
-from fault_rig import inject, pair, engaged, recover, run  # noqa: F401 (run: the fixture)
 
 from agents.dynamixel.table import HardwareError
 from server.launcher import wait_for
@@ -42,10 +42,16 @@ def test_1_sporadic_bus_errors_are_retried_then_past_the_budget_the_pair_gates_o
     assert pair(run).gated_off and obs.states["follower"].holding
     recover(run, "follower")
     assert wait_for(lambda: engaged(run), 20), (obs.states["follower"].fault, pair(run).reason)
-    record(1, "sporadic no-status / CRC errors, then past the error budget",
-           "retried within the tick (no hold); past the budget: fault, gate closed, status names the bus; "
-           "re-armed only on recover", f"gate closed {gated_ms:.0f} ms after the bus went silent",
-           True, gate_off_ms=gated_ms, retried_errors=4)
+    record(
+        1,
+        "sporadic no-status / CRC errors, then past the error budget",
+        "retried within the tick (no hold); past the budget: fault, gate closed, status names the bus; "
+        "re-armed only on recover",
+        f"gate closed {gated_ms:.0f} ms after the bus went silent",
+        True,
+        gate_off_ms=gated_ms,
+        retried_errors=4,
+    )
     assert leader is not None
 
 
@@ -55,9 +61,15 @@ def test_2_unplugged_follower_bus_latches_a_fault_until_an_operator_recovers(run
     q_before = obs.worlds["follower"].q_rad[0]
     sw = Stopwatch().start()
     inject(run, "follower", "unplug")
-    t = sw.first({"fault": lambda: bool(obs.states["follower"].fault), "gate": lambda: pair(run).gated_off,
-                  "alive": lambda: not obs.status.alive.get("follower", True),
-                  "leader": lambda: obs.states["leader"].holding}, 10)
+    t = sw.first(
+        {
+            "fault": lambda: bool(obs.states["follower"].fault),
+            "gate": lambda: pair(run).gated_off,
+            "alive": lambda: not obs.status.alive.get("follower", True),
+            "leader": lambda: obs.states["leader"].holding,
+        },
+        10,
+    )
     fault_ms, gate_ms, alive_ms = t["fault"], t["gate"], t["alive"]
     assert fault_ms is not None and gate_ms is not None and alive_ms is not None
     fault = obs.states["follower"].fault
@@ -74,16 +86,29 @@ def test_2_unplugged_follower_bus_latches_a_fault_until_an_operator_recovers(run
     assert obs.status.alive.get("follower"), "liveliness not back after recovery"
     # Goal = Present before torque on: the follower did not jump when it re-armed.
     assert abs(obs.worlds["follower"].q_rad[0] - q_before) < 0.05
-    record(2, "follower bus unplugged mid-teleop, then replugged",
-           "typed fault, liveliness lost, leader gate closed; re-armed only on recover, Goal = Present first",
-           f"gate closed {gate_ms:.0f} ms (leader holds, gate shut, {t['leader']:.0f} ms), typed fault {fault_ms:.0f} ms, "
-           f"liveliness lost {alive_ms:.0f} ms; "
-           f"re-armed {rec_ms:.0f} ms after recover", True,
-           fault_ms=fault_ms, gate_off_ms=gate_ms, liveliness_lost_ms=alive_ms, recover_ms=rec_ms)
+    record(
+        2,
+        "follower bus unplugged mid-teleop, then replugged",
+        "typed fault, liveliness lost, leader gate closed; re-armed only on recover, Goal = Present first",
+        f"gate closed {gate_ms:.0f} ms (leader holds, gate shut, {t['leader']:.0f} ms), typed fault {fault_ms:.0f} ms, "
+        f"liveliness lost {alive_ms:.0f} ms; "
+        f"re-armed {rec_ms:.0f} ms after recover",
+        True,
+        fault_ms=fault_ms,
+        gate_off_ms=gate_ms,
+        liveliness_lost_ms=alive_ms,
+        recover_ms=rec_ms,
+    )
 
 
-@pytest.mark.parametrize("fault,bit", [("overload", HardwareError.OVERLOAD), ("overheat", HardwareError.OVERHEATING),
-                                       ("electrical_shock", HardwareError.ELECTRICAL_SHOCK)])
+@pytest.mark.parametrize(
+    "fault,bit",
+    [
+        ("overload", HardwareError.OVERLOAD),
+        ("overheat", HardwareError.OVERHEATING),
+        ("electrical_shock", HardwareError.ELECTRICAL_SHOCK),
+    ],
+)
 def test_6_a_hardware_error_latches_the_arm_safe_until_a_reboot_on_request(run, fault, bit):
     obs = run.observer
     assert wait_for(lambda: engaged(run), 20)
@@ -92,8 +117,13 @@ def test_6_a_hardware_error_latches_the_arm_safe_until_a_reboot_on_request(run, 
     inject(run, "follower", fault, dxl_id=dxl_id)
     recovered = False
     try:
-        t = sw.first({"latched": lambda: bool(obs.states["follower"].hardware_error[0] & bit),
-                      "gate": lambda: pair(run).gated_off}, 10)
+        t = sw.first(
+            {
+                "latched": lambda: bool(obs.states["follower"].hardware_error[0] & bit),
+                "gate": lambda: pair(run).gated_off,
+            },
+            10,
+        )
         assert None not in t.values(), (t, obs.states["follower"].hardware_error, pair(run).reason)
         safe_ms = max(t.values())
         f = obs.states["follower"]
@@ -107,10 +137,15 @@ def test_6_a_hardware_error_latches_the_arm_safe_until_a_reboot_on_request(run, 
         assert rec_ms is not None, obs.states["follower"].fault
         recovered = True
     finally:
-        if not recovered:   # leave the shared rig usable for the next case (and this one's rerun)
+        if not recovered:  # leave the shared rig usable for the next case (and this one's rerun)
             recover(run, "follower")
             wait_for(lambda: engaged(run), 20)
-    record(6, f"hardware error on a joint: {fault}",
-           "that arm latches safe, the error decoded per joint, reboot only on request",
-           f"latched and gated off in {safe_ms:.0f} ms; rebooted and re-armed {rec_ms:.0f} ms after recover",
-           True, safe_ms=safe_ms, recover_ms=rec_ms)
+    record(
+        6,
+        f"hardware error on a joint: {fault}",
+        "that arm latches safe, the error decoded per joint, reboot only on request",
+        f"latched and gated off in {safe_ms:.0f} ms; rebooted and re-armed {rec_ms:.0f} ms after recover",
+        True,
+        safe_ms=safe_ms,
+        recover_ms=rec_ms,
+    )

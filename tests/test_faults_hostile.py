@@ -39,12 +39,17 @@ def test_forged_leader_states_neither_lock_the_real_leader_out_nor_steer_the_fol
     reasons = set()
     moved = 0.0
     t_end = time.monotonic() + 1.5
-    while time.monotonic() < t_end:   # the finding: pairs of forged states (seq 0, then a huge one)
+    while time.monotonic() < t_end:  # the finding: pairs of forged states (seq 0, then a huge one)
         now = time.time_ns()
-        for seq, instance in ((0, 4242), (wire.SEQ_MAX, 4242), (obs.states["leader"].seq + 1, real.instance),
-                              (wire.SEQ_MAX, real.instance)):
-            forged = msgspec.structs.replace(obs.states["leader"], seq=seq, instance=instance, stamp_ns=now,
-                                             q_rad=far, goal_position_rad=far)
+        for seq, instance in (
+            (0, 4242),
+            (wire.SEQ_MAX, 4242),
+            (obs.states["leader"].seq + 1, real.instance),
+            (wire.SEQ_MAX, real.instance),
+        ):
+            forged = msgspec.structs.replace(
+                obs.states["leader"], seq=seq, instance=instance, stamp_ns=now, q_rad=far, goal_position_rad=far
+            )
             obs.session.put(key, wire.encode(forged))
         reasons.add(pair(run).reason)
         moved = max(moved, abs(follower_q(run) - q0))
@@ -80,16 +85,25 @@ def test_forged_commands_with_a_huge_seq_do_not_lock_the_coordinator_out_of_the_
         coord = seen[-1]
         q0 = follower_q(run)
         for instance in (coord.instance, 987654321):
-            forged = msgspec.structs.replace(coord, seq=wire.SEQ_MAX - 1, instance=instance, stamp_ns=time.time_ns(),
-                                             source_stamp_ns=time.time_ns(),
-                                             goal_position_rad=[coord.goal_position_rad[0] + 1.5])
+            forged = msgspec.structs.replace(
+                coord,
+                seq=wire.SEQ_MAX - 1,
+                instance=instance,
+                stamp_ns=time.time_ns(),
+                source_stamp_ns=time.time_ns(),
+                goal_position_rad=[coord.goal_position_rad[0] + 1.5],
+            )
             for _ in range(20):
                 obs.session.put(key, wire.encode(forged))
                 time.sleep(0.002)
         applied = obs.states["follower"].command_seq
-        assert wait_for(lambda: obs.states["follower"].command_seq > applied + 20
-                        and obs.states["follower"].command_seq < wire.SEQ_MAX - 1, 5), \
-            "the follower no longer applies the coordinator's commands"
+        assert wait_for(
+            lambda: (
+                obs.states["follower"].command_seq > applied + 20
+                and obs.states["follower"].command_seq < wire.SEQ_MAX - 1
+            ),
+            5,
+        ), "the follower no longer applies the coordinator's commands"
         assert abs(follower_q(run) - q0) < 0.2
         assert engaged(run) or wait_for(lambda: engaged(run), 5)
     finally:

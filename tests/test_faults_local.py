@@ -48,8 +48,12 @@ def _config(tmp: Path, **bus) -> Path:
 
 
 def _agent(config: Path, port: str, endpoint: str = "tcp/127.0.0.1:1") -> subprocess.CompletedProcess:
-    return subprocess.run(igbt_argv("agent", "--config", str(config), "--arm", "follower", "--port", port,
-                                    "--connect", endpoint), capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        igbt_argv("agent", "--config", str(config), "--arm", "follower", "--port", port, "--connect", endpoint),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_10_bad_buses_are_refused_at_connect_with_an_actionable_message_and_torque_untouched(tmp_path):
@@ -61,8 +65,11 @@ def test_10_bad_buses_are_refused_at_connect_with_an_actionable_message_and_torq
         cases.append(("wrong ID", _agent(_config(tmp_path, dxl_id=7), port), ["7", port]))
         cases.append(("wrong model", _agent(_config(tmp_path, model="XM540-W270"), port), ["XM540-W270", "XM430-W350"]))
         cases.append(("wrong baud rate", _agent(_config(tmp_path, baud_rate_bps=57600), port), ["4000000"]))
-        holder = DynamixelBus(load_rig(_config(tmp_path)).arm("follower").bus.__class__(
-            **{**msgspec.structs.asdict(load_rig(_config(tmp_path)).arm("follower").bus), "port": port}))
+        holder = DynamixelBus(
+            load_rig(_config(tmp_path))
+            .arm("follower")
+            .bus.__class__(**{**msgspec.structs.asdict(load_rig(_config(tmp_path)).arm("follower").bus), "port": port})
+        )
         holder.connect()
         try:
             cases.append(("busy port", _agent(_config(tmp_path), port), [port]))
@@ -76,25 +83,38 @@ def test_10_bad_buses_are_refused_at_connect_with_an_actionable_message_and_torq
             failures.append(f"{name}: exit {proc.returncode}, expected {words} in: {text[-600:]}")
     assert not failures, "\n".join(failures)
     assert torque == 0, "a refused connect turned the torque on"
-    record(10, "busy port, missing device, wrong ID, wrong model, wrong baud rate",
-           "refused at connect with an actionable message (names the port, ID, model, baud), torque untouched",
-           f"{len(cases)} of {len(cases)} refused, each naming what was wrong; torque stayed off", True)
+    record(
+        10,
+        "busy port, missing device, wrong ID, wrong model, wrong baud rate",
+        "refused at connect with an actionable message (names the port, ID, model, baud), torque untouched",
+        f"{len(cases)} of {len(cases)} refused, each naming what was wrong; torque stayed off",
+        True,
+    )
 
 
 @pytest.fixture
 def router():
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    child = Child("router", igbt_argv("router", "--listen", endpoint),
-                  lambda line: "[router] Zenoh router listening" in line, echo=False)
+    child = Child(
+        "router",
+        igbt_argv("router", "--listen", endpoint),
+        lambda line: "[router] Zenoh router listening" in line,
+        echo=False,
+    )
     child.wait_ready(30)
     yield endpoint
     child.stop()
 
 
 def _start_agent(arm: str, port: str, endpoint: str) -> Child:
-    child = Child(arm, igbt_argv("agent", "--config", str(shipped_config("xm430_pair")), "--arm", arm,
-                                 "--port", port, "--connect", endpoint),
-                  lambda line: "agent of rig" in line, echo=False)
+    child = Child(
+        arm,
+        igbt_argv(
+            "agent", "--config", str(shipped_config("xm430_pair")), "--arm", arm, "--port", port, "--connect", endpoint
+        ),
+        lambda line: "agent of rig" in line,
+        echo=False,
+    )
     child.wait_ready(30)
     time.sleep(0.5)
     return child
@@ -102,10 +122,14 @@ def _start_agent(arm: str, port: str, endpoint: str) -> Child:
 
 def _emulate(arm: str, tmp: Path) -> tuple[Child, str]:
     link = str(tmp / f"{arm}.pty")
-    child = Child(f"emu-{arm}", igbt_argv("emulate", "--config", str(shipped_config("xm430_pair")), "--arm", arm,
-                                          "--link", link), lambda line, link=link: line.strip() == link, echo=False)
+    child = Child(
+        f"emu-{arm}",
+        igbt_argv("emulate", "--config", str(shipped_config("xm430_pair")), "--arm", arm, "--link", link),
+        lambda line, link=link: line.strip() == link,
+        echo=False,
+    )
     child.wait_ready(30)
-    set_priority(child.proc.pid, -5)   # the emulated bus stands for hardware, never starved (root)
+    set_priority(child.proc.pid, -5)  # the emulated bus stands for hardware, never starved (root)
     return child, link
 
 
@@ -174,7 +198,7 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
         stop = threading.Event()
         loop = threading.Thread(target=agent.run, args=(stop,), daemon=True)
         loop.start()
-        try:   # the bug latches a fault: the process lives on, holding, until it is stopped
+        try:  # the bug latches a fault: the process lives on, holding, until it is stopped
             assert wait_for(lambda: agent.fault.startswith("internal error: RuntimeError: a bug in the loop"), 10)
             assert loop.is_alive() and agent.last_goals.holding
         finally:
@@ -183,15 +207,20 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
             summary = agent.shutdown()
         assert "holding its present position" in summary
         assert emu.read_register(1, "torque_enable") == 1
-        assert agent.shutdown() == "already shut down"   # idempotent
+        assert agent.shutdown() == "already shut down"  # idempotent
     finally:
         session.close()
         emu.stop()
-    record(11, "Ctrl+C, SIGTERM, an exception in the loop after arming, a second Ctrl+C during teardown",
-           "shutdown completes (idempotent) and leaves the arms safe: the follower holding with torque on, "
-           "the leader torque off",
-           ", ".join(f"{k}: both agents out in {v:.0f} ms" for k, v in results.items())
-           + "; exception: a latched fault, the follower held, then shutdown held it", True, **{k.replace(" ", "_"): v for k, v in results.items()})
+    record(
+        11,
+        "Ctrl+C, SIGTERM, an exception in the loop after arming, a second Ctrl+C during teardown",
+        "shutdown completes (idempotent) and leaves the arms safe: the follower holding with torque on, "
+        "the leader torque off",
+        ", ".join(f"{k}: both agents out in {v:.0f} ms" for k, v in results.items())
+        + "; exception: a latched fault, the follower held, then shutdown held it",
+        True,
+        **{k.replace(" ", "_"): v for k, v in results.items()},
+    )
 
 
 @pytest.mark.parametrize("misbehaviour", ["raises", "NaN", "absurd"])
@@ -214,8 +243,11 @@ def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_sa
         pr = coord.pairs[0]
         assert pr.gravity is not None, "openmanipulator_x runs gravity feedforward"
         n = pr.n
-        bad = {"raises": lambda q: (_ for _ in ()).throw(RuntimeError("pinocchio blew up")),
-               "NaN": lambda q: np.full(n, np.nan), "absurd": lambda q: np.full(n, 1e6)}[misbehaviour]
+        bad = {
+            "raises": lambda q: (_ for _ in ()).throw(RuntimeError("pinocchio blew up")),
+            "NaN": lambda q: np.full(n, np.nan),
+            "absurd": lambda q: np.full(n, 1e6),
+        }[misbehaviour]
         pr.gravity.torque_n_m = bad
         sw = Stopwatch().start()
         fell_back = sw.until(lambda: pr.gravity.faults > 0 and "follower" in commands and "leader" in commands, 5)
@@ -233,9 +265,14 @@ def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_sa
         for t in alive:
             t.undeclare()
         session.close()
-    record(13, f"the gravity model misbehaving: {misbehaviour}",
-           "feedforward bounded, falls back to zero and says why (CoordinatorStatus.faults); commands stay finite "
-           "and within the limits", f"fell back at once ({fell_back:.0f} ms): {pr.gravity.last_fault[:60]}", True)
+    record(
+        13,
+        f"the gravity model misbehaving: {misbehaviour}",
+        "feedforward bounded, falls back to zero and says why (CoordinatorStatus.faults); commands stay finite "
+        "and within the limits",
+        f"fell back at once ({fell_back:.0f} ms): {pr.gravity.last_fault[:60]}",
+        True,
+    )
 
 
 def test_absurd_but_finite_states_gate_the_pair_off_instead_of_breaking_the_coordinator():
@@ -247,14 +284,28 @@ def test_absurd_but_finite_states_gate_the_pair_off_instead_of_breaking_the_coor
     coord = Coordinator(rig, session).start()
     try:
         pr = coord.pairs[0]
-        pr.beta[:] = 1e-3                      # the smallest beta the wire accepts
+        pr.beta[:] = 1e-3  # the smallest beta the wire accepts
         for seq in range(1, 40):
             for arm in rig.arms:
                 q = 1e306 if arm == "follower" else 0.0
-                session.put(wire.key(rig.name, arm, "state"), wire.encode(wire.ArmState(
-                    seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[0.0],
-                    hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
-                    goal_current_a=[0.0])))
+                session.put(
+                    wire.key(rig.name, arm, "state"),
+                    wire.encode(
+                        wire.ArmState(
+                            seq=seq,
+                            stamp_ns=time.time_ns(),
+                            arm=arm,
+                            q_rad=[q],
+                            dq_rad_s=[0.0],
+                            current_a=[0.0],
+                            hardware_error=[0],
+                            servo=["position"],
+                            torque_on=[True],
+                            goal_position_rad=[q],
+                            goal_current_a=[0.0],
+                        )
+                    ),
+                )
             time.sleep(0.005)
         time.sleep(0.2)
         st = coord.status()

@@ -28,7 +28,8 @@ def test_feedforward_holds_every_pose_with_a_small_gate(rig_name: str) -> None:
     # Somewhere the feedforward matters: without it, some pose sinks or its gate opens.
     without = [r for r in results if not r.feedforward]
     assert any(r.drift_rad > 0.03 or max(r.gate_a) > 0.1 for r in without), (
-        f"{rig_name}: without feedforward every pose holds with a small gate; the check shows nothing")
+        f"{rig_name}: without feedforward every pose holds with a small gate; the check shows nothing"
+    )
 
 
 def test_the_lockstep_check_is_deterministic() -> None:
@@ -36,7 +37,7 @@ def test_the_lockstep_check_is_deterministic() -> None:
     emulator's advance() first waits until it has handled every packet already on the bus;
     before that, a sinking pose drifted 0.28-0.47 rad from one run to the next."""
     rig = load_rig(shipped_config("openmanipulator_x"))
-    pose = [POSES["openmanipulator_x"][2]]      # sinks without feedforward: the most sensitive
+    pose = [POSES["openmanipulator_x"][2]]  # sinks without feedforward: the most sensitive
     first = check_rig(rig, pose, settle_s=0.5, measure_s=1.0)
     again = check_rig(rig, pose, settle_s=0.5, measure_s=1.0)
     assert first == again

@@ -30,20 +30,25 @@ from agents.sim.emulator import Emulator, ServoSpec
 from agents.sim.protocol import BROADCAST_ID, HEADER, Inst, PacketParser, build_instruction, crc16
 
 EXAMPLES = int(os.environ.get("IGBT_FUZZ_EXAMPLES", "400"))
-FUZZ = settings(max_examples=EXAMPLES, deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-                database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    max_examples=EXAMPLES,
+    deadline=timedelta(seconds=2),
+    derandomize=EXAMPLES <= 1000,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 IDS = (1, 2)
 _FMT = {(1, False): "<B", (1, True): "<b", (2, False): "<H", (2, True): "<h", (4, False): "<I", (4, True): "<i"}
 
 
 def make_emulator() -> Emulator:
-    return Emulator([ServoSpec(dxl_id=1, model="XM430-W350"), ServoSpec(dxl_id=2, model="XL430-W250")],
-                    clock="manual")
+    return Emulator([ServoSpec(dxl_id=1, model="XM430-W350"), ServoSpec(dxl_id=2, model="XL430-W250")], clock="manual")
 
 
 def identity(emu: Emulator) -> list[tuple[int, int, int, int]]:
-    return [(len(s.mem), s.get("model_number"), s.get("model_information"), s.get("firmware_version"))
-            for s in emu.servos]
+    return [
+        (len(s.mem), s.get("model_number"), s.get("model_information"), s.get("firmware_version")) for s in emu.servos
+    ]
 
 
 def check_consistent(emu: Emulator, before: list[tuple[int, int, int, int]]) -> None:
@@ -69,13 +74,22 @@ def status_packets(data: bytes) -> list[tuple[int, bool]]:
 
 # ---- strategies ----------------------------------------------------------------------------------
 ids = st.sampled_from((*IDS, BROADCAST_ID, 0, 3, 200, 253, 255))
-addresses = st.one_of(st.sampled_from((7, 8, 10, 11, 31, 36, 38, 44, 48, 52, 64, 65, 68, 98, 100, 102, 104, 112,
-                                       116, 126, 132, 168, 224, 578, 634)), st.integers(0, 700))
+addresses = st.one_of(
+    st.sampled_from(
+        (7, 8, 10, 11, 31, 36, 38, 44, 48, 52, 64, 65, 68, 98, 100, 102, 104, 112, 116, 126, 132, 168, 224, 578, 634)
+    ),
+    st.integers(0, 700),
+)
 u16 = st.integers(0, 0xFFFF).map(lambda v: struct.pack("<H", v))
 lengths = st.one_of(st.sampled_from((0, 1, 2, 4, 8, 28, 147)), st.integers(0, 0xFFFF)).map(
-    lambda v: struct.pack("<H", v))
-values = st.one_of(st.integers(-2**31, 2**31 - 1).map(lambda v: struct.pack("<i", v)),
-                   st.integers(0, 0xFF).map(lambda v: bytes((v,))), u16, st.binary(max_size=12))
+    lambda v: struct.pack("<H", v)
+)
+values = st.one_of(
+    st.integers(-(2**31), 2**31 - 1).map(lambda v: struct.pack("<i", v)),
+    st.integers(0, 0xFF).map(lambda v: bytes((v,))),
+    u16,
+    st.binary(max_size=12),
+)
 
 
 @st.composite
@@ -89,11 +103,18 @@ def params_for(draw, inst: int) -> bytes:
         return a + draw(lengths) + bytes(draw(st.lists(ids, max_size=6)))
     if inst == Inst.SYNC_WRITE:
         n = draw(st.integers(0, 6))
-        return a + struct.pack("<H", n) + b"".join(bytes((draw(ids),)) + draw(st.binary(min_size=n, max_size=n))
-                                                   for _ in range(draw(st.integers(0, 3))))
+        return (
+            a
+            + struct.pack("<H", n)
+            + b"".join(
+                bytes((draw(ids),)) + draw(st.binary(min_size=n, max_size=n)) for _ in range(draw(st.integers(0, 3)))
+            )
+        )
     if inst in (Inst.BULK_READ, Inst.FAST_BULK_READ):
-        return b"".join(bytes((draw(ids),)) + draw(addresses).to_bytes(2, "little") + draw(lengths)
-                        for _ in range(draw(st.integers(0, 4))))
+        return b"".join(
+            bytes((draw(ids),)) + draw(addresses).to_bytes(2, "little") + draw(lengths)
+            for _ in range(draw(st.integers(0, 4)))
+        )
     if inst == Inst.BULK_WRITE:
         out = b""
         for _ in range(draw(st.integers(0, 3))):
@@ -107,9 +128,27 @@ def params_for(draw, inst: int) -> bytes:
     return draw(st.binary(max_size=16))
 
 
-INSTRUCTIONS = (Inst.PING, Inst.READ, Inst.WRITE, Inst.REG_WRITE, Inst.ACTION, Inst.FACTORY_RESET, Inst.REBOOT,
-                Inst.CLEAR, Inst.SYNC_READ, Inst.SYNC_WRITE, Inst.FAST_SYNC_READ, Inst.BULK_READ,
-                Inst.BULK_WRITE, Inst.FAST_BULK_READ, Inst.STATUS, 0x00, 0x07, 0x99, 0xFF)
+INSTRUCTIONS = (
+    Inst.PING,
+    Inst.READ,
+    Inst.WRITE,
+    Inst.REG_WRITE,
+    Inst.ACTION,
+    Inst.FACTORY_RESET,
+    Inst.REBOOT,
+    Inst.CLEAR,
+    Inst.SYNC_READ,
+    Inst.SYNC_WRITE,
+    Inst.FAST_SYNC_READ,
+    Inst.BULK_READ,
+    Inst.BULK_WRITE,
+    Inst.FAST_BULK_READ,
+    Inst.STATUS,
+    0x00,
+    0x07,
+    0x99,
+    0xFF,
+)
 
 
 @st.composite
@@ -127,11 +166,11 @@ def mutated(draw, pkt: bytes) -> bytes:
             i = draw(st.integers(0, len(b) - 1))
             b[i] ^= 1 << draw(st.integers(0, 7))
     elif kind == "truncate":
-        del b[draw(st.integers(0, len(b) - 1)):]
+        del b[draw(st.integers(0, len(b) - 1)) :]
     elif kind in ("length", "huge_length"):
         n = 0xFFFF if kind == "huge_length" and draw(st.booleans()) else draw(st.integers(0, 0xFFFF))
         b[5:7] = struct.pack("<H", n)
-        if draw(st.booleans()):   # and a CRC that matches the lie
+        if draw(st.booleans()):  # and a CRC that matches the lie
             crc = crc16(b[:-2])
             b[-2:] = struct.pack("<H", crc)
     elif kind == "crc":
@@ -147,11 +186,15 @@ def streams(draw) -> list[bytes]:
     """Chunks to feed: mutated packets, garbage and fake headers, in random cuts."""
     parts = []
     for _ in range(draw(st.integers(1, 8))):
-        parts.append(draw(st.one_of(
-            valid_packets().flatmap(mutated),
-            st.binary(max_size=64),
-            st.just(HEADER + draw(st.binary(max_size=6))),
-        )))
+        parts.append(
+            draw(
+                st.one_of(
+                    valid_packets().flatmap(mutated),
+                    st.binary(max_size=64),
+                    st.just(HEADER + draw(st.binary(max_size=6))),
+                )
+            )
+        )
     stream = b"".join(parts)
     cuts = sorted(draw(st.lists(st.integers(0, len(stream)), max_size=5)))
     return [stream[i:j] for i, j in zip([0, *cuts], [*cuts, len(stream)])]
@@ -184,7 +227,7 @@ def test_mutated_packets_keep_the_servos_consistent(chunks: list[bytes]) -> None
     before = identity(emu)
     out = serve_all(emu, chunks)
     check_consistent(emu, before)
-    assert all(crc_ok for _, crc_ok in status_packets(out))   # whatever it answers is well framed
+    assert all(crc_ok for _, crc_ok in status_packets(out))  # whatever it answers is well framed
 
 
 @pytest.mark.slow
@@ -204,7 +247,7 @@ def test_resynchronises_after_garbage_and_lying_headers(garbage: bytes, claimed:
     next packet) in the garbage never swallows the valid packet after it, and never makes the
     parser buffer more than one maximal packet."""
     parser = PacketParser()
-    if claimed < 16:   # relative: the claimed packet ends ``claimed`` bytes past the body
+    if claimed < 16:  # relative: the claimed packet ends ``claimed`` bytes past the body
         claimed = max(0, len(body) + claimed)
     fake = HEADER + bytes((1,)) + struct.pack("<H", claimed) + body
     valid = build_instruction(1, Inst.READ, bytes((132, 0, 4, 0)))
@@ -241,7 +284,7 @@ def test_a_valid_packet_whose_crc_looks_like_a_header_start_is_kept() -> None:
     """The other side of that rule: a whole packet with a valid CRC stays one packet even when its
     last bytes and the next ones read FF FF FD 00."""
     found = {}
-    for v in range(1 << 20):   # Write packets to ID 1 whose CRC reads FF FF, or ends in FF
+    for v in range(1 << 20):  # Write packets to ID 1 whose CRC reads FF FF, or ends in FF
         pkt = build_instruction(1, Inst.WRITE, struct.pack("<HI", 116, v))
         if pkt[-2:] == b"\xff\xff":
             found.setdefault(2, pkt)
@@ -252,7 +295,7 @@ def test_a_valid_packet_whose_crc_looks_like_a_header_start_is_kept() -> None:
     assert len(found) == 2
     ping = build_instruction(1, Inst.PING)
     for overlap, pkt in found.items():
-        tail = HEADER[overlap:]   # with the packet's last bytes, they read FF FF FD 00
+        tail = HEADER[overlap:]  # with the packet's last bytes, they read FF FF FD 00
         got = PacketParser().feed(pkt + tail + ping)
         assert [p.raw for p in got if p.crc_ok] == [pkt, ping]
 
@@ -263,23 +306,26 @@ def test_a_fast_read_of_an_impossible_length_does_not_kill_the_bus() -> None:
     status packet can hold; the ValueError would have stopped the serving thread (a silent bus)."""
     emu = make_emulator()
     before = identity(emu)
-    out = emu.serve_bytes(bytes.fromhex("fffffd000103000119 4e".replace(" ", ""))
-                          + bytes.fromhex("fffffd00fe08008a0700fbff017fbd"))
-    assert (1, True) in status_packets(out)     # the ping; the impossible read answers with its error
+    out = emu.serve_bytes(
+        bytes.fromhex("fffffd000103000119 4e".replace(" ", "")) + bytes.fromhex("fffffd00fe08008a0700fbff017fbd")
+    )
+    assert (1, True) in status_packets(out)  # the ping; the impossible read answers with its error
     fast = [p for p in PacketParser().feed(out) if p.dxl_id == BROADCAST_ID]
-    assert fast and fast[0].crc_ok and fast[0].params[0] & 0x7F == 7   # ACCESS error in the slot
+    assert fast and fast[0].crc_ok and fast[0].params[0] & 0x7F == 7  # ACCESS error in the slot
     check_consistent(emu, before)
 
 
 def test_fast_reads_answer_each_servo_once_even_when_listed_many_times() -> None:
     emu = make_emulator()
     ids = bytes([1] * 300 + [2] * 300)
-    for inst, params in ((Inst.FAST_SYNC_READ, struct.pack("<HH", 132, 4) + ids),
-                         (Inst.FAST_BULK_READ, b"".join(bytes((i,)) + struct.pack("<HH", 132, 4) for i in ids[:100] + ids[300:400]))):
+    for inst, params in (
+        (Inst.FAST_SYNC_READ, struct.pack("<HH", 132, 4) + ids),
+        (Inst.FAST_BULK_READ, b"".join(bytes((i,)) + struct.pack("<HH", 132, 4) for i in ids[:100] + ids[300:400])),
+    ):
         out = emu.serve_bytes(build_instruction(BROADCAST_ID, inst, params))
         fast = [p for p in PacketParser().feed(out) if p.dxl_id == BROADCAST_ID]
         assert len(fast) == 1 and fast[0].crc_ok
-        assert len(fast[0].params) == 2 * (2 + 4 + 2) - 2   # (ERR ID DATA CRC) x 2, the last CRC is the packet's
+        assert len(fast[0].params) == 2 * (2 + 4 + 2) - 2  # (ERR ID DATA CRC) x 2, the last CRC is the packet's
     assert emu.stats["oversized_answers"] == 0
 
 
@@ -292,8 +338,13 @@ def test_huge_length_field_does_not_make_the_parser_wait() -> None:
     assert parser.pending == 0
 
 
-@settings(max_examples=min(EXAMPLES, 25), deadline=timedelta(seconds=5), derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=min(EXAMPLES, 25),
+    deadline=timedelta(seconds=5),
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(garbage=st.binary(min_size=1, max_size=200))
 def test_sdk_over_the_pty_after_garbage(garbage: bytes) -> None:
     """The real dynamixel-sdk over the real pty: garbage on the wire, then a ping that works."""
@@ -303,7 +354,7 @@ def test_sdk_over_the_pty_after_garbage(garbage: bytes) -> None:
         try:
             port.writePort(list(garbage))
             ph = PacketHandler(2.0)
-            for _ in range(3):   # the first ping may be taken as the rest of a lying header
+            for _ in range(3):  # the first ping may be taken as the rest of a lying header
                 model, result, error = ph.ping(port, 1)
                 if result == COMM_SUCCESS:
                     break

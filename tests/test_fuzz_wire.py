@@ -27,55 +27,132 @@ from agents.agent import CommandSlot
 from agents.config import load_rig, shipped_config
 
 EXAMPLES = int(os.environ.get("IGBT_FUZZ_EXAMPLES", "300"))
-FUZZ = settings(max_examples=EXAMPLES, deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-                database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    max_examples=EXAMPLES,
+    deadline=timedelta(seconds=2),
+    derandomize=EXAMPLES <= 1000,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 N = 2
 NOW = time.time_ns()
 
 
 def _pair_status() -> wire.PairStatus:
-    return wire.PairStatus(name="pair", gate_a=[0.1, 0.2], feedforward_a=[0.0, 0.0], follower_current_a=[0.1, 0.2],
-                           leader_current_a=[0.0, 0.1], gated_off=False)
+    return wire.PairStatus(
+        name="pair",
+        gate_a=[0.1, 0.2],
+        feedforward_a=[0.0, 0.0],
+        follower_current_a=[0.1, 0.2],
+        leader_current_a=[0.0, 0.1],
+        gated_off=False,
+    )
 
 
 SAMPLES: dict[type, wire._Message] = {
-    wire.ArmState: wire.ArmState(seq=5, stamp_ns=NOW, arm="leader", q_rad=[0.1, -0.2], dq_rad_s=[0.0, 0.0],
-                                 current_a=[0.01, 0.02], hardware_error=[0, 0], servo=["position", "position"],
-                                 torque_on=[True, True], goal_position_rad=[0.1, -0.2], goal_current_a=[0.5, 0.5],
-                                 command_seq=3, tick_rate_hz=250.0, latency_ns=2_000_000),
-    wire.ArmCommand: wire.ArmCommand(seq=7, stamp_ns=NOW, arm="leader", servo="position",
-                                     goal_position_rad=[0.1, 0.2], goal_current_a=[0.3, 0.4], source_stamp_ns=NOW),
-    wire.ControlRequest: wire.ControlRequest(seq=1, stamp_ns=NOW, mode="igbt", pair="pair", alpha=[1.0, 1.0],
-                                             beta=[1.0, 1.0], feedforward=True, stop=False,
-                                             torque={"leader": True}, recover=["leader"]),
-    wire.ControlSettings: wire.ControlSettings(seq=1, stamp_ns=NOW, rig="r", mode="igbt", feedforward=True,
-                                               stopped=False, pairs=[wire.PairSettings(
-                                                   name="pair", leader="leader", follower="follower",
-                                                   alpha=[1.0, 1.0], beta=[1.0, 1.0])]),
-    wire.CoordinatorStatus: wire.CoordinatorStatus(seq=1, stamp_ns=NOW, rig="r", mode="igbt", feedforward=True,
-                                                   stopped=False, pairs=[_pair_status()], rate_hz=250.0,
-                                                   state_age_ms={"leader": 1.0}, latency_ms={"leader": 2.0},
-                                                   rejected={"ArmState.invalid": 1}, alive={"leader": True},
-                                                   faults=[]),
+    wire.ArmState: wire.ArmState(
+        seq=5,
+        stamp_ns=NOW,
+        arm="leader",
+        q_rad=[0.1, -0.2],
+        dq_rad_s=[0.0, 0.0],
+        current_a=[0.01, 0.02],
+        hardware_error=[0, 0],
+        servo=["position", "position"],
+        torque_on=[True, True],
+        goal_position_rad=[0.1, -0.2],
+        goal_current_a=[0.5, 0.5],
+        command_seq=3,
+        tick_rate_hz=250.0,
+        latency_ns=2_000_000,
+    ),
+    wire.ArmCommand: wire.ArmCommand(
+        seq=7,
+        stamp_ns=NOW,
+        arm="leader",
+        servo="position",
+        goal_position_rad=[0.1, 0.2],
+        goal_current_a=[0.3, 0.4],
+        source_stamp_ns=NOW,
+    ),
+    wire.ControlRequest: wire.ControlRequest(
+        seq=1,
+        stamp_ns=NOW,
+        mode="igbt",
+        pair="pair",
+        alpha=[1.0, 1.0],
+        beta=[1.0, 1.0],
+        feedforward=True,
+        stop=False,
+        torque={"leader": True},
+        recover=["leader"],
+    ),
+    wire.ControlSettings: wire.ControlSettings(
+        seq=1,
+        stamp_ns=NOW,
+        rig="r",
+        mode="igbt",
+        feedforward=True,
+        stopped=False,
+        pairs=[wire.PairSettings(name="pair", leader="leader", follower="follower", alpha=[1.0, 1.0], beta=[1.0, 1.0])],
+    ),
+    wire.CoordinatorStatus: wire.CoordinatorStatus(
+        seq=1,
+        stamp_ns=NOW,
+        rig="r",
+        mode="igbt",
+        feedforward=True,
+        stopped=False,
+        pairs=[_pair_status()],
+        rate_hz=250.0,
+        state_age_ms={"leader": 1.0},
+        latency_ms={"leader": 2.0},
+        rejected={"ArmState.invalid": 1},
+        alive={"leader": True},
+        faults=[],
+    ),
     wire.SimOperatorInput: wire.SimOperatorInput(seq=1, stamp_ns=NOW, arm="leader", torque_n_m=[0.1, 0.0]),
-    wire.SimFaultRequest: wire.SimFaultRequest(seq=1, stamp_ns=NOW, arm="leader", fault="freeze", dxl_id=1,
-                                               duration_ms=20.0),
-    wire.SimWorldState: wire.SimWorldState(seq=1, stamp_ns=NOW, arm="leader", q_rad=[0.0, 0.1], dq_rad_s=[0.0, 0.0],
-                                           contact_torque_n_m=[0.0, 0.0], external_torque_n_m=[0.0, 0.0],
-                                           sim_time_s=1.5),
+    wire.SimFaultRequest: wire.SimFaultRequest(
+        seq=1, stamp_ns=NOW, arm="leader", fault="freeze", dxl_id=1, duration_ms=20.0
+    ),
+    wire.SimWorldState: wire.SimWorldState(
+        seq=1,
+        stamp_ns=NOW,
+        arm="leader",
+        q_rad=[0.0, 0.1],
+        dq_rad_s=[0.0, 0.0],
+        contact_torque_n_m=[0.0, 0.0],
+        external_torque_n_m=[0.0, 0.0],
+        sim_time_s=1.5,
+    ),
     wire.RecorderControl: wire.RecorderControl(seq=1, stamp_ns=NOW, action="record", notes="x"),
-    wire.RecorderStatus: wire.RecorderStatus(seq=1, stamp_ns=NOW, rig="r", dataset="/tmp/d", task="t",
-                                             phase="recording", episode_index=0, episodes_saved=0, episodes_total=0,
-                                             episodes_target=0, elapsed_s=1.0, phase_time_s=10.0, frames=30,
-                                             fps=30.0),
+    wire.RecorderStatus: wire.RecorderStatus(
+        seq=1,
+        stamp_ns=NOW,
+        rig="r",
+        dataset="/tmp/d",
+        task="t",
+        phase="recording",
+        episode_index=0,
+        episodes_saved=0,
+        episodes_total=0,
+        episodes_target=0,
+        elapsed_s=1.0,
+        phase_time_s=10.0,
+        frames=30,
+        fps=30.0,
+    ),
 }
 KINDS = sorted(SAMPLES, key=lambda k: k.__name__)
 
 
 def test_every_message_type_has_a_sample() -> None:
     """A new message type in agents/messages.py must be added to SAMPLES (and so be fuzzed)."""
-    defined = {v for v in vars(wire).values()
-               if isinstance(v, type) and issubclass(v, wire._Message) and v is not wire._Message}
+    defined = {
+        v
+        for v in vars(wire).values()
+        if isinstance(v, type) and issubclass(v, wire._Message) and v is not wire._Message
+    }
     assert defined == set(SAMPLES)
 
 
@@ -90,7 +167,7 @@ def _floats(value) -> list[float]:
 
 
 def check_contract(msg: wire._Message, kind: type, n_joints: int | None) -> None:
-    assert isinstance(msg, kind)   # the strict wire subclass of kind (agents/messages.py)
+    assert isinstance(msg, kind)  # the strict wire subclass of kind (agents/messages.py)
     assert msg.schema == wire.SCHEMA_VERSION and msg.seq >= 0
     assert all(math.isfinite(f) for f in _floats(msgspec.to_builtins(msg))), msg
     if n_joints is not None and hasattr(msg, "joint_fields"):
@@ -112,9 +189,35 @@ def decode_checked(kind: type, payload: bytes, n_joints: int | None = N) -> wire
 
 # ---- strategies ----------------------------------------------------------------------------------
 odd_values = st.one_of(
-    st.sampled_from([math.nan, math.inf, -math.inf, -0.0, 1e308, -1e308, 5e-324, 2**63, -(2**63) - 1, 2**64,
-                     -1, 0, None, True, "", "x" * 300, b"\x00\xff", [], {}, [math.nan], [math.inf, 0.0],
-                     {"a": math.nan}, [[1.0]], ["a", "b"], [1, 2, 3]]),
+    st.sampled_from(
+        [
+            math.nan,
+            math.inf,
+            -math.inf,
+            -0.0,
+            1e308,
+            -1e308,
+            5e-324,
+            2**63,
+            -(2**63) - 1,
+            2**64,
+            -1,
+            0,
+            None,
+            True,
+            "",
+            "x" * 300,
+            b"\x00\xff",
+            [],
+            {},
+            [math.nan],
+            [math.inf, 0.0],
+            {"a": math.nan},
+            [[1.0]],
+            ["a", "b"],
+            [1, 2, 3],
+        ]
+    ),
     st.floats(allow_nan=True, allow_infinity=True),
     st.integers(-(2**70), 2**70),
     st.text(max_size=20),
@@ -166,7 +269,7 @@ def mutated_maps(draw, kinds=KINDS, base=None) -> tuple[type, bytes]:
                     raw[k] = {draw(st.text(max_size=4)): draw(odd_values)}
     try:
         payload = msgspec.msgpack.encode(raw)
-    except (OverflowError, TypeError):   # ints beyond 64 bits: msgspec cannot encode them; send a raw one
+    except (OverflowError, TypeError):  # ints beyond 64 bits: msgspec cannot encode them; send a raw one
         payload = b"\x81\xa6schema\xcf" + (2**64 - 1).to_bytes(8, "big")
     return kind, payload
 
@@ -204,8 +307,14 @@ def test_truncated_and_foreign_encodings(kind: type, other: type, data) -> None:
 
 
 def test_deep_nesting_and_huge_containers_are_rejected() -> None:
-    for payload in (b"\x91" * 100_000, b"\x81\xa1a" * 50_000, b"\xdd\xff\xff\xff\xff", b"\xdf\xff\xff\xff\xff",
-                    b"\xdb\xff\xff\xff\xff", b"\xc6\xff\xff\xff\xff"):
+    for payload in (
+        b"\x91" * 100_000,
+        b"\x81\xa1a" * 50_000,
+        b"\xdd\xff\xff\xff\xff",
+        b"\xdf\xff\xff\xff\xff",
+        b"\xdb\xff\xff\xff\xff",
+        b"\xc6\xff\xff\xff\xff",
+    ):
         for kind in KINDS:
             assert decode_checked(kind, payload) is None
 
@@ -256,7 +365,7 @@ def test_malformed_commands_never_reach_the_command_slot(payloads: list[bytes]) 
     if cmd is not None:
         check_contract(cmd, wire.ArmCommand, N)
         assert cmd.arm == "leader"
-    assert sum(counts.values()) + accepted >= 1   # every payload was either taken or counted
+    assert sum(counts.values()) + accepted >= 1  # every payload was either taken or counted
 
 
 @pytest.fixture(scope="module")
@@ -271,9 +380,13 @@ def coordinator():
     session.close()
 
 
-@settings(max_examples=min(EXAMPLES, 2000), deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-          database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
-                                 HealthCheck.data_too_large])
+@settings(
+    max_examples=min(EXAMPLES, 2000),
+    deadline=timedelta(seconds=2),
+    derandomize=EXAMPLES <= 1000,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture, HealthCheck.data_too_large],
+)
 @given(mutated_maps(kinds=(wire.ArmState, wire.ControlRequest), base=one_joint))
 def test_coordinator_inputs_take_only_valid_messages(coordinator, case: tuple[type, bytes]) -> None:
     _, payload = case
@@ -282,8 +395,11 @@ def test_coordinator_inputs_take_only_valid_messages(coordinator, case: tuple[ty
     counted = sum(coordinator.counts.values())
     coordinator._on_state(arm, Carrier(payload))
     coordinator._on_control(Carrier(payload))
-    assert sum(coordinator.counts.values()) > counted or decode_checked(wire.ArmState, payload, n) \
-        or decode_checked(wire.ControlRequest, payload, None)   # taken by one input or counted
+    assert (
+        sum(coordinator.counts.values()) > counted
+        or decode_checked(wire.ArmState, payload, n)
+        or decode_checked(wire.ControlRequest, payload, None)
+    )  # taken by one input or counted
     for pr in coordinator.pairs:
         for slot in (pr.leader, pr.follower):
             if slot.msg is not None:
@@ -300,7 +416,7 @@ def side_channel():
     from agents.zenoh_session import ZenohConfig, open_session
 
     rig = load_rig(shipped_config("xm430_pair"))
-    emu = build_emulator(rig, "leader", clock="manual")   # not started: the callbacks need no pty
+    emu = build_emulator(rig, "leader", clock="manual")  # not started: the callbacks need no pty
     session = open_session(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))
     ch = ArmSideChannel(rig, "leader", emu, session)
     yield ch
@@ -314,8 +430,23 @@ def side_channel_inputs(draw) -> bytes:
     raw = one_joint(msgspec.to_builtins(SAMPLES[kind]))
     raw["arm"] = "leader"
     if kind is wire.SimFaultRequest:
-        raw["fault"] = draw(st.sampled_from(["drop", "corrupt", "unplug", "replug", "power_cycle", "overload",
-                                             "overheat", "electrical_shock", "freeze", "unfreeze", "melt"]))
+        raw["fault"] = draw(
+            st.sampled_from(
+                [
+                    "drop",
+                    "corrupt",
+                    "unplug",
+                    "replug",
+                    "power_cycle",
+                    "overload",
+                    "overheat",
+                    "electrical_shock",
+                    "freeze",
+                    "unfreeze",
+                    "melt",
+                ]
+            )
+        )
         raw["dxl_id"] = draw(st.sampled_from((-1, 0, 1, 2, 252, 253, 2**40)))
         raw["count"] = draw(st.sampled_from((0, 1, 3, 100_000, 100_001)))
         raw["duration_ms"] = draw(st.sampled_from((0.0, 1.0, 50.0, -1.0, 1e9, math.nan)))
@@ -330,8 +461,13 @@ def side_channel_inputs(draw) -> bytes:
         return b"\xc1"
 
 
-@settings(max_examples=min(EXAMPLES, 2000), deadline=timedelta(seconds=2), derandomize=EXAMPLES <= 1000,
-          database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=min(EXAMPLES, 2000),
+    deadline=timedelta(seconds=2),
+    derandomize=EXAMPLES <= 1000,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(side_channel_inputs())
 def test_the_emulators_side_channel_takes_any_payload(side_channel, payload: bytes) -> None:
     """sim/fault and sim/operator callbacks: a bad request is counted, never raised into Zenoh."""
@@ -347,8 +483,9 @@ def test_the_emulators_side_channel_takes_any_payload(side_channel, payload: byt
     ch.emu.faults.unplugged = False
 
 
-@pytest.mark.parametrize("field,value", [("beta", [5e-324]), ("beta", [1e-4]), ("beta", [1e4]),
-                                         ("alpha", [1.7e308]), ("alpha", [-1e4])])
+@pytest.mark.parametrize(
+    "field,value", [("beta", [5e-324]), ("beta", [1e-4]), ("beta", [1e4]), ("alpha", [1.7e308]), ("alpha", [-1e4])]
+)
 def test_control_scales_that_overflow_the_law_are_rejected(field: str, value: list[float]) -> None:
     """Regression (found by fuzzing): finite but absurd scales passed: beta 5e-324 made the leader's
     goal y_f / beta infinite (the coordinator then raised building every command), alpha 1e308 made

@@ -80,8 +80,9 @@ class _Output:
             self.lines.append(line.rstrip("\n"))
 
     def wait_for(self, text: str, timeout_s: float) -> bool:
-        return wait_for(lambda: any(text in line for line in self.lines) or self.proc.poll() is not None,
-                        timeout_s, poll_s=0.1) and any(text in line for line in self.lines)
+        return wait_for(
+            lambda: any(text in line for line in self.lines) or self.proc.poll() is not None, timeout_s, poll_s=0.1
+        ) and any(text in line for line in self.lines)
 
     @property
     def text(self) -> str:
@@ -89,8 +90,15 @@ class _Output:
 
 
 def _demo(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "server.cli", "demo", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=ENV, cwd=ROOT, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "demo", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        start_new_session=True,
+    )
 
 
 def _kill_all(procs: dict[int, str]) -> None:
@@ -151,8 +159,15 @@ PARENT = textwrap.dedent("""
 
 
 def test_children_of_threads_and_grandchildren_that_ignore_sigterm_die_with_a_killed_parent():
-    parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True, env=ENV, cwd=ROOT, start_new_session=True)
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=ENV,
+        cwd=ROOT,
+        start_new_session=True,
+    )
     out = _Output(parent)
     procs: dict[int, str] = {}
     try:
@@ -185,10 +200,14 @@ def held_port():
 
 def test_a_demo_refuses_to_start_on_a_taken_port_naming_it_and_its_holder(held_port):
     # Both at once (each refusal is a whole `igbt demo` start-up): the router's port taken, the UI's.
-    demos = {"--listen": _demo("--listen", f"tcp/127.0.0.1:{held_port}", "--ui-port", str(free_tcp_port()),
-                               "--duration", "5"),
-             "--ui-port": _demo("--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--ui-port", str(held_port),
-                                "--duration", "5")}
+    demos = {
+        "--listen": _demo(
+            "--listen", f"tcp/127.0.0.1:{held_port}", "--ui-port", str(free_tcp_port()), "--duration", "5"
+        ),
+        "--ui-port": _demo(
+            "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--ui-port", str(held_port), "--duration", "5"
+        ),
+    }
     outs = {}
     try:
         for flag, demo in demos.items():
@@ -213,8 +232,7 @@ def test_a_router_that_cannot_bind_fails_the_start(held_port, tmp_path):
     launcher = Launcher(echo=False)
     try:
         with pytest.raises(IgbtError, match=r"router failed to start: .*exit code 1") as exc:
-            start_rig(launcher, str(shipped_config("xm430_pair")), f"tcp/127.0.0.1:{held_port}", None,
-                      str(tmp_path))
+            start_rig(launcher, str(shipped_config("xm430_pair")), f"tcp/127.0.0.1:{held_port}", None, str(tmp_path))
         assert "Address already in use" in str(exc.value)
         assert [k for k, _ in launcher.children] == ["router"], "it went on past the router"
     finally:
@@ -222,8 +240,16 @@ def test_a_router_that_cannot_bind_fails_the_start(held_port, tmp_path):
 
 
 def test_a_child_that_closes_its_output_before_its_ready_line_failed_to_start():
-    closes = Child("closes", [sys.executable, "-c", "import os, time; print('starting', flush=True); "
-                              "os.close(1); os.close(2); time.sleep(60)"], lambda line: line == "ready", echo=False)
+    closes = Child(
+        "closes",
+        [
+            sys.executable,
+            "-c",
+            "import os, time; print('starting', flush=True); os.close(1); os.close(2); time.sleep(60)",
+        ],
+        lambda line: line == "ready",
+        echo=False,
+    )
     with pytest.raises(IgbtError, match="closes failed to start: it closed its output before its ready line") as exc:
         closes.wait_ready(60)
     assert "starting" in str(exc.value)
@@ -231,8 +257,12 @@ def test_a_child_that_closes_its_output_before_its_ready_line_failed_to_start():
 
 
 def test_a_child_that_exits_before_its_ready_line_reports_its_exit_code_and_last_output():
-    exits = Child("exits", [sys.executable, "-c", "import sys; print('cannot open the bus', flush=True); sys.exit(3)"],
-                  lambda line: line == "ready", echo=False)
+    exits = Child(
+        "exits",
+        [sys.executable, "-c", "import sys; print('cannot open the bus', flush=True); sys.exit(3)"],
+        lambda line: line == "ready",
+        echo=False,
+    )
     with pytest.raises(IgbtError, match=r"exits failed to start: .*\(exit code 3\)") as exc:
         exits.wait_ready(60)
     assert "cannot open the bus" in str(exc.value)

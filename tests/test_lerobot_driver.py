@@ -25,21 +25,31 @@ from emulated_bus import KOCH, ROOT, XM430, emulated_bus, rig_config
 
 LEROBOT_PY = ROOT / ".venv-lerobot" / "bin" / "python"
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(
-    not LEROBOT_PY.exists(),
-    reason=f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or `make lerobot-venv`, about 2 minutes)")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not LEROBOT_PY.exists(),
+        reason=f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or `make lerobot-venv`, about 2 minutes)",
+    ),
+]
 
 KOCH_MOTORS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 #: LeRobot's model numbers (lerobot.motors.dynamixel.tables), which the emulator must answer.
-KOCH_MODELS = {"shoulder_pan": 1060, "shoulder_lift": 1060, "elbow_flex": 1200, "wrist_flex": 1200,
-               "wrist_roll": 1200, "gripper": 1200}
+KOCH_MODELS = {
+    "shoulder_pan": 1060,
+    "shoulder_lift": 1060,
+    "elbow_flex": 1200,
+    "wrist_flex": 1200,
+    "wrist_roll": 1200,
+    "gripper": 1200,
+}
 #: "No movement" after torque-on without a goal: a few ticks (1 tick = 0.088 deg).
 HOLD_TICKS = 5
 #: send_action: how close each joint must get, in LeRobot's normalized units. Body joints are
 #: RANGE_M100_100 over the calibrated range (2000 ticks: 1 unit = 10 ticks; the full-turn
 #: shoulder_pan and wrist_roll 4095 ticks: 1 unit = 20 ticks), the gripper RANGE_0_100 over
 #: 1520 ticks (1 unit = 15 ticks).
-KOCH_TRACK_UNITS = {"gripper": 2.0, **{m: 1.5 for m in KOCH_MOTORS[:-1]}}
+KOCH_TRACK_UNITS = {"gripper": 2.0, **dict.fromkeys(KOCH_MOTORS[:-1], 1.5)}
 XM430_TRACK_DEG = 1.0
 
 
@@ -47,16 +57,34 @@ XM430_TRACK_DEG = 1.0
 def lerobot(tmp_path_factory: pytest.TempPathFactory) -> dict:
     tmp = tmp_path_factory.mktemp("lerobot-driver")
     q0 = rig_config(KOCH)["arms"]["follower"]["sim"]["urdf_arm"]["q0_rad"]
-    with emulated_bus(KOCH, "follower", tmp / "koch") as koch, \
-            emulated_bus(XM430, "follower", tmp / "xm430") as xm430:
+    with emulated_bus(KOCH, "follower", tmp / "koch") as koch, emulated_bus(XM430, "follower", tmp / "xm430") as xm430:
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(tmp / "hf-home")}
-        proc = subprocess.run([str(LEROBOT_PY), str(ROOT / "tests" / "support" / "lerobot_driver_check.py"),
-                               "--koch", koch, "--xm430", xm430, "--calibration-dir", str(tmp / "calibration"),
-                               "--koch-q0", json.dumps(q0)],
-                              capture_output=True, text=True, env=env, timeout=240, cwd=ROOT, check=False)
+        proc = subprocess.run(
+            [
+                str(LEROBOT_PY),
+                str(ROOT / "tests" / "support" / "lerobot_driver_check.py"),
+                "--koch",
+                koch,
+                "--xm430",
+                xm430,
+                "--calibration-dir",
+                str(tmp / "calibration"),
+                "--koch-q0",
+                json.dumps(q0),
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=240,
+            cwd=ROOT,
+            check=False,
+        )
     if proc.returncode != 0 or not proc.stdout.strip():
-        hint = ("\n.venv-lerobot lacks LeRobot's motor packages: rebuild it (`make lerobot-venv`)"
-                if "ModuleNotFoundError" in proc.stderr else "")
+        hint = (
+            "\n.venv-lerobot lacks LeRobot's motor packages: rebuild it (`make lerobot-venv`)"
+            if "ModuleNotFoundError" in proc.stderr
+            else ""
+        )
         pytest.fail(f"tests/support/lerobot_driver_check.py exited {proc.returncode}{hint}:\n{proc.stderr[-4000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -72,12 +100,15 @@ def step(out: dict, rig: str, name: str) -> dict:
 
 def departures_ok(res: dict) -> None:
     moved = {m: d for m, d in res["max_departure"].items() if d > HOLD_TICKS}
-    assert not moved, (f"torque-on without a goal moved the servos (max ticks from the pre-torque position "
-                       f"{moved}); a real servo holds where it is. Before {res['reference']}, "
-                       f"first read after {res['first']}, last {res['last']}")
+    assert not moved, (
+        f"torque-on without a goal moved the servos (max ticks from the pre-torque position "
+        f"{moved}); a real servo holds where it is. Before {res['reference']}, "
+        f"first read after {res['first']}, last {res['last']}"
+    )
 
 
 # ------------------------------------------------------------------------------ Koch follower
+
 
 def test_koch_connect_checks_the_models(lerobot: dict) -> None:
     res = step(lerobot, "koch", "connect")
@@ -90,8 +121,10 @@ def test_koch_connect_checks_the_models(lerobot: dict) -> None:
 
 def test_koch_calibration_written_read_back_and_loaded(lerobot: dict) -> None:
     res = step(lerobot, "koch", "calibration")
-    assert all(c == {"id": c["id"], "drive_mode": 0, "homing_offset": 0, "range_min": 0, "range_max": 4095}
-               for c in res["factory"].values()), res["factory"]
+    assert all(
+        c == {"id": c["id"], "drive_mode": 0, "homing_offset": 0, "range_min": 0, "range_max": 4095}
+        for c in res["factory"].values()
+    ), res["factory"]
     # Present Position = actual position + Homing Offset: LeRobot's half-turn homing puts each at 2047.
     assert all(abs(p - 2047) <= 2 for p in res["after_homing"].values()), res["after_homing"]
     assert res["read_back"] == res["written"]
@@ -103,10 +136,13 @@ def test_koch_calibration_written_read_back_and_loaded(lerobot: dict) -> None:
 
 def test_koch_configure(lerobot: dict) -> None:
     reg = step(lerobot, "koch", "robot_connect")["registers"]
-    assert reg["Operating_Mode"] == {**{m: 4 for m in KOCH_MOTORS[:-1]}, "gripper": 5}
+    assert reg["Operating_Mode"] == {**dict.fromkeys(KOCH_MOTORS[:-1], 4), "gripper": 5}
     assert set(reg["Return_Delay_Time"].values()) == {0}
-    assert (reg["Position_P_Gain"]["elbow_flex"], reg["Position_I_Gain"]["elbow_flex"],
-            reg["Position_D_Gain"]["elbow_flex"]) == (1500, 0, 600)
+    assert (
+        reg["Position_P_Gain"]["elbow_flex"],
+        reg["Position_I_Gain"]["elbow_flex"],
+        reg["Position_D_Gain"]["elbow_flex"],
+    ) == (1500, 0, 600)
     assert set(reg["Torque_Enable"].values()) == {1}
 
 
@@ -137,9 +173,11 @@ def test_koch_send_action_tracks_every_joint(lerobot: dict) -> None:
     for i, phase in enumerate(res["phases"]):
         assert phase["sent"] == phase["action"]  # no max_relative_target: sent as asked
         off = {k: round(e, 2) for k, e in phase["error"].items() if abs(e) > KOCH_TRACK_UNITS[k.removesuffix(".pos")]}
-        assert not off, (f"goal {i + 1} ({'start pose' if i == 0 else 'every joint moved'}): joints off their "
-                         f"targets after {phase['actions_sent']} actions, in LeRobot units: {off}; "
-                         f"registers (raw) {phase['registers']}")
+        assert not off, (
+            f"goal {i + 1} ({'start pose' if i == 0 else 'every joint moved'}): joints off their "
+            f"targets after {phase['actions_sent']} actions, in LeRobot units: {off}; "
+            f"registers (raw) {phase['registers']}"
+        )
 
 
 def test_koch_disconnect_turns_torque_off(lerobot: dict) -> None:
@@ -149,6 +187,7 @@ def test_koch_disconnect_turns_torque_off(lerobot: dict) -> None:
 
 
 # ------------------------------------------------------------------- XM430-W350, bus directly
+
 
 def test_xm430_connect_checks_the_model(lerobot: dict) -> None:
     res = step(lerobot, "xm430", "connect")
@@ -166,8 +205,13 @@ def test_xm430_calibration_written_and_read_back(lerobot: dict) -> None:
 
 def test_xm430_configure(lerobot: dict) -> None:
     reg = step(lerobot, "xm430", "configure")
-    assert (reg["Return_Delay_Time"], reg["Operating_Mode"], reg["Position_P_Gain"], reg["Position_D_Gain"],
-            reg["Torque_Enable"]) == (0, 3, 800, 100, 0)
+    assert (
+        reg["Return_Delay_Time"],
+        reg["Operating_Mode"],
+        reg["Position_P_Gain"],
+        reg["Position_D_Gain"],
+        reg["Torque_Enable"],
+    ) == (0, 3, 800, 100, 0)
 
 
 def test_xm430_torque_on_holds_position(lerobot: dict) -> None:

@@ -33,8 +33,12 @@ ROOT = Path(__file__).resolve().parent.parent
 def fresh_logs():
     """Restore the logging set-up this process had (none) after a test that sets it up."""
     root = logging.getLogger()
-    before = (list(root.handlers), root.level, dict(logs._state),
-              {n: logging.getLogger(n).level for n in logs.OWN_LOGGERS})
+    before = (
+        list(root.handlers),
+        root.level,
+        dict(logs._state),
+        {n: logging.getLogger(n).level for n in logs.OWN_LOGGERS},
+    )
     yield
     if logs._handler is not None:
         root.removeHandler(logs._handler)
@@ -56,26 +60,40 @@ def _emit(capsys, *records: tuple[str, int, str]) -> list[str]:
     return err.splitlines()
 
 
-@pytest.mark.parametrize("process", ["follower", "coordinator", "router", "ui", "record", "replay",
-                                     "emulate-leader"])
+@pytest.mark.parametrize("process", ["follower", "coordinator", "router", "ui", "record", "replay", "emulate-leader"])
 def test_text_lines_are_the_process_in_brackets_then_the_message(process, capsys, fresh_logs):
     logs.setup(process, "info", json_lines=False)
-    lines = _emit(capsys, ("agents.agent", logging.WARNING, "loop late by 1.40 ms at 250 Hz"),
-                  ("server.coordinator_cli", logging.INFO, "stopped; the agents' deadmen now hold the followers"))
-    assert lines == [f"[{process}] loop late by 1.40 ms at 250 Hz",
-                     f"[{process}] stopped; the agents' deadmen now hold the followers"]
+    lines = _emit(
+        capsys,
+        ("agents.agent", logging.WARNING, "loop late by 1.40 ms at 250 Hz"),
+        ("server.coordinator_cli", logging.INFO, "stopped; the agents' deadmen now hold the followers"),
+    )
+    assert lines == [
+        f"[{process}] loop late by 1.40 ms at 250 Hz",
+        f"[{process}] stopped; the agents' deadmen now hold the followers",
+    ]
 
 
 def test_the_process_name_is_the_command_or_the_arm():
     names = {}
     emulate = ["emulate", "--config", "configs/xm430_pair.toml", "--arm", "leader", "--link", "/tmp/x.pty"]
-    for argv in (["agent", "--config", "xm430_pair", "--arm", "follower"], ["router"],
-                 ["coordinator", "--config", "xm430_pair"], emulate, ["soak"]):
+    for argv in (
+        ["agent", "--config", "xm430_pair", "--arm", "follower"],
+        ["router"],
+        ["coordinator", "--config", "xm430_pair"],
+        emulate,
+        ["soak"],
+    ):
         args = cli.build_parser(argv).parse_args(argv)
         names[argv[0]] = cli.process_name(args)
         assert args.log_level == "info" and args.log_json is False
-    assert names == {"agent": "follower", "router": "router", "coordinator": "coordinator",
-                     "emulate": "emulate-leader", "soak": "soak"}
+    assert names == {
+        "agent": "follower",
+        "router": "router",
+        "coordinator": "coordinator",
+        "emulate": "emulate-leader",
+        "soak": "soak",
+    }
 
 
 def test_json_lines_carry_time_level_process_logger_message_and_the_exception(capsys, fresh_logs):
@@ -88,7 +106,7 @@ def test_json_lines_carry_time_level_process_logger_message_and_the_exception(ca
     except RuntimeError:
         log.exception("internal error")
     lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 2, lines   # the traceback is inside the second object, not lines of its own
+    assert len(lines) == 2, lines  # the traceback is inside the second object, not lines of its own
     first, second = map(json.loads, lines)
     assert set(first) == {"time", "level", "process", "logger", "message"}
     assert first["level"] == "error" and first["process"] == "follower" and first["logger"] == "agents.agent"
@@ -101,14 +119,20 @@ def test_json_lines_carry_time_level_process_logger_message_and_the_exception(ca
 
 def test_warning_level_hides_info_and_debug_shows_debug(capsys, fresh_logs):
     logs.setup("router", "warning")
-    lines = _emit(capsys, ("server.router_cli", logging.INFO, "an info line"),
-                  ("server.router_cli", logging.WARNING, "warning: reachable from the network"),
-                  ("server.router_cli", logging.DEBUG, "a debug line"))
+    lines = _emit(
+        capsys,
+        ("server.router_cli", logging.INFO, "an info line"),
+        ("server.router_cli", logging.WARNING, "warning: reachable from the network"),
+        ("server.router_cli", logging.DEBUG, "a debug line"),
+    )
     assert lines == ["[router] warning: reachable from the network"]
     logs.setup("router", "debug")
-    lines = _emit(capsys, ("server.router_cli", logging.DEBUG, "a debug line"),
-                  ("some.library", logging.INFO, "a library's chatter"),
-                  ("some.library", logging.WARNING, "a library's warning"))
+    lines = _emit(
+        capsys,
+        ("server.router_cli", logging.DEBUG, "a debug line"),
+        ("some.library", logging.INFO, "a library's chatter"),
+        ("some.library", logging.WARNING, "a library's warning"),
+    )
     assert lines == ["[router] a debug line", "[router] a library's warning"]
 
 
@@ -125,20 +149,34 @@ def test_child_args_pass_the_set_up_on(fresh_logs):
     assert igbt_argv("router", "--listen", "tcp/127.0.0.1:7447")[-2:] == ["--listen", "tcp/127.0.0.1:7447"]
     logs.setup("demo", "warning", json_lines=True)
     assert logs.child_args() == ["--log-level", "warning", "--log-json"]
-    assert igbt_argv("agent", "--arm", "follower")[3:] == ["agent", "--arm", "follower", "--log-level", "warning",
-                                                           "--log-json"]
-    assert igbt_argv("scan", "--port", "/dev/null")[3:] == ["scan", "--port", "/dev/null"]   # takes no log flags
-    for argv in (igbt_argv("agent", "--config", "xm430_pair", "--arm", "follower"),
-                 igbt_argv("emulate", "--config", "configs/xm430_pair.toml", "--arm", "leader", "--link", "x.pty")):
+    assert igbt_argv("agent", "--arm", "follower")[3:] == [
+        "agent",
+        "--arm",
+        "follower",
+        "--log-level",
+        "warning",
+        "--log-json",
+    ]
+    assert igbt_argv("scan", "--port", "/dev/null")[3:] == ["scan", "--port", "/dev/null"]  # takes no log flags
+    for argv in (
+        igbt_argv("agent", "--config", "xm430_pair", "--arm", "follower"),
+        igbt_argv("emulate", "--config", "configs/xm430_pair.toml", "--arm", "leader", "--link", "x.pty"),
+    ):
         args = cli.build_parser(argv[3:]).parse_args(argv[3:])
         assert (args.log_level, args.log_json) == ("warning", True)
 
 
-@pytest.mark.slow   # imports every command module
+@pytest.mark.slow  # imports every command module
 def test_every_long_running_command_takes_the_flags():
     for name in sorted(cli.LOGGED_COMMANDS):
-        help_text = subprocess.run([sys.executable, "-m", "server.cli", name, "--help"], cwd=ROOT,
-                                   capture_output=True, text=True, timeout=120, check=False).stdout
+        help_text = subprocess.run(
+            [sys.executable, "-m", "server.cli", name, "--help"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        ).stdout
         assert "--log-level" in help_text and "--log-json" in help_text, name
 
 
@@ -162,14 +200,38 @@ def _wait_for_line(proc: subprocess.Popen, stream, text: str, timeout_s: float) 
 @pytest.mark.slow
 def test_a_real_agent_logs_json_lines_on_stderr_and_its_ready_line_on_stdout():
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "server.cli", "router", "--listen", endpoint, "--log-json"],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    router = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "router", "--listen", endpoint, "--log-json"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     agent = None
     try:
         _wait_for_line(router, router.stdout, "[router] Zenoh router listening", 60)
-        agent = subprocess.Popen([sys.executable, "-m", "server.cli", "agent", "--config", "xm430_pair", "--arm",
-                                  "follower", "--sim", "--connect", endpoint, "--log-json", "--log-level", "info"],
-                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        agent = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "agent",
+                "--config",
+                "xm430_pair",
+                "--arm",
+                "follower",
+                "--sim",
+                "--connect",
+                endpoint,
+                "--log-json",
+                "--log-level",
+                "info",
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         ready = _wait_for_line(agent, agent.stdout, "agent of rig 'xm430_pair'", 90)
         assert ready[-1].startswith("[follower] agent of rig"), ready
         agent.send_signal(signal.SIGTERM)
@@ -194,9 +256,27 @@ def test_the_launcher_passes_the_flags_to_its_children():
     """`igbt demo --log-json --log-level warning`: every child's command line carries both flags
     (seen from the demo's own output: its children's JSON lines, prefixed by the launcher)."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    demo = subprocess.run([sys.executable, "-m", "server.cli", "demo", "--duration", "3", "--no-ui", "--listen",
-                           endpoint, "--log-json", "--log-level", "debug"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300, check=False)
+    demo = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "demo",
+            "--duration",
+            "3",
+            "--no-ui",
+            "--listen",
+            endpoint,
+            "--log-json",
+            "--log-level",
+            "debug",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     out = demo.stdout + demo.stderr
     assert demo.returncode == 0, out[-3000:]
     children = {}

@@ -26,17 +26,18 @@ import time
 from pathlib import Path
 
 import pytest
-
 from netns import Topology, sweep_stale, unavailable
-from reliability import record
 from netns_rig import HERE, NetnsRig, Proc, cut_follower_link, measure, rig_variant
+from reliability import record
 
 CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parents[1] / "configs" / "xm430_pair.toml"))
 # The emulated buses share 2 cores with everything else: a wider bus error budget keeps a
 # starved emulator from faulting an agent, so that what is measured is the network.
 # (and no baud-rate probing: a late answer to a 4 Mbps ping was once taken for a 9600 bps motor)
-BUS_TOLERANCE = ("error_budget = { retries_per_tick = 20, max_errors_in_window = 2000 }\n"
-                 "probe_other_baud_rates = false\nping_retries = 5")
+BUS_TOLERANCE = (
+    "error_budget = { retries_per_tick = 20, max_errors_in_window = 2000 }\n"
+    "probe_other_baud_rates = false\nping_retries = 5"
+)
 # Settings to change (JSON {"key": "TOML value"}), e.g. '{"deadman_ms": "150.0", "stale_ms": "100.0"}'.
 SETTINGS = json.loads(os.environ.get("IGBT_NETNS_SET", "{}"))
 # A lower TCP minimum retransmission timeout on the links' routes (Linux default: 200 ms).
@@ -77,7 +78,19 @@ def _report() -> None:
     for name, figures in RESULTS.items():
         print(f"  {name}: {json.dumps(figures)}")
     if os.environ.get("IGBT_NETNS_JSON"):
-        Path(os.environ["IGBT_NETNS_JSON"]).write_text(json.dumps({"config": str(CONFIG), "settings": SETTINGS, "bus": BUS_TOLERANCE, "rto_min_ms": RTO_MIN_MS, "nice": NICE, **RESULTS}, indent=1))
+        Path(os.environ["IGBT_NETNS_JSON"]).write_text(
+            json.dumps(
+                {
+                    "config": str(CONFIG),
+                    "settings": SETTINGS,
+                    "bus": BUS_TOLERANCE,
+                    "rto_min_ms": RTO_MIN_MS,
+                    "nice": NICE,
+                    **RESULTS,
+                },
+                indent=1,
+            )
+        )
 
 
 def _window(rig: NetnsRig, name: str, delay_ms: float, loss: float) -> dict:
@@ -107,12 +120,16 @@ def test_namespaces_are_private_and_removed(netns_ok):
     assert not any(n in listed for n in names), "a namespace survived its topology"
 
 
-ECHO = ("import socket,sys\ns=socket.create_server(('127.0.0.1',7449));print('echo ready',flush=True)\n"
-        "c,_=s.accept()\nwhile d:=c.recv(4096): c.sendall(d)\n")
-PING = ("import socket,time\nc=socket.create_connection(('127.0.0.1',7448))\n"
-        "c.setsockopt(socket.IPPROTO_TCP,socket.TCP_NODELAY,1)\nr=[]\nfor i in range(20):\n"
-        " t=time.monotonic();c.sendall(b'x'*64);n=0\n while n<64: n+=len(c.recv(64-n))\n"
-        " r.append(time.monotonic()-t)\nprint(sorted(r)[10]*1e3, min(r)*1e3)\n")
+ECHO = (
+    "import socket,sys\ns=socket.create_server(('127.0.0.1',7449));print('echo ready',flush=True)\n"
+    "c,_=s.accept()\nwhile d:=c.recv(4096): c.sendall(d)\n"
+)
+PING = (
+    "import socket,time\nc=socket.create_connection(('127.0.0.1',7448))\n"
+    "c.setsockopt(socket.IPPROTO_TCP,socket.TCP_NODELAY,1)\nr=[]\nfor i in range(20):\n"
+    " t=time.monotonic();c.sendall(b'x'*64);n=0\n while n<64: n+=len(c.recv(64-n))\n"
+    " r.append(time.monotonic()-t)\nprint(sorted(r)[10]*1e3, min(r)*1e3)\n"
+)
 
 
 def test_delay_proxy_holds_each_direction(netns_ok):
@@ -121,10 +138,27 @@ def test_delay_proxy_holds_each_direction(netns_ok):
         procs = []
         try:
             procs.append(Proc("echo", t.exec_argv("p", [sys.executable, "-c", ECHO]), "echo ready"))
-            procs.append(Proc("proxy", t.exec_argv("p", [sys.executable, str(HERE / "delay_proxy.py"),
-                                                        "--listen", "127.0.0.1:7448", "--target", "127.0.0.1:7449",
-                                                        "--delay-ms", "15", "--max-seconds", "30"]),
-                              "delay_proxy ready"))
+            procs.append(
+                Proc(
+                    "proxy",
+                    t.exec_argv(
+                        "p",
+                        [
+                            sys.executable,
+                            str(HERE / "delay_proxy.py"),
+                            "--listen",
+                            "127.0.0.1:7448",
+                            "--target",
+                            "127.0.0.1:7449",
+                            "--delay-ms",
+                            "15",
+                            "--max-seconds",
+                            "30",
+                        ],
+                    ),
+                    "delay_proxy ready",
+                )
+            )
             out = t.run("p", [sys.executable, "-c", PING]).stdout.split()
         finally:
             for p in reversed(procs):
@@ -191,9 +225,14 @@ def test_a_cut_link_trips_the_deadman_and_gates_the_pair_off(rig):
     assert c["coordinator_gate_off_ms"] is not None and "follower" in c["coordinator_reason"], c
     assert c["leader_gate_closed_ms"] is not None, f"the leader's gate never closed: {c}"
     assert c["recovered"], f"teleop did not resume after the link came back: {c}"
-    record(4, "network partition: the follower's machine cut off (network namespaces, link down 1 s)",
-           "the follower's own deadman holds it, the coordinator gates the pair off, the leader's gate closes",
-           f"follower deadman {c['deadman_trip_ms']:.0f} ms, gate off {c['coordinator_gate_off_ms']:.0f} ms, "
-           f"leader gate closed {c['leader_gate_closed_ms']:.0f} ms; resumed after the link came back", True,
-           deadman_ms=c["deadman_trip_ms"], gate_off_ms=c["coordinator_gate_off_ms"],
-           leader_closed_ms=c["leader_gate_closed_ms"])
+    record(
+        4,
+        "network partition: the follower's machine cut off (network namespaces, link down 1 s)",
+        "the follower's own deadman holds it, the coordinator gates the pair off, the leader's gate closes",
+        f"follower deadman {c['deadman_trip_ms']:.0f} ms, gate off {c['coordinator_gate_off_ms']:.0f} ms, "
+        f"leader gate closed {c['leader_gate_closed_ms']:.0f} ms; resumed after the link came back",
+        True,
+        deadman_ms=c["deadman_trip_ms"],
+        gate_off_ms=c["coordinator_gate_off_ms"],
+        leader_closed_ms=c["leader_gate_closed_ms"],
+    )

@@ -18,11 +18,11 @@ import subprocess
 import sys
 import sysconfig
 import time
-import tomllib
 import urllib.request
 from pathlib import Path
 
 import pytest
+import tomllib
 from rig_runner import free_tcp_port
 
 from agents import resources
@@ -36,10 +36,14 @@ def test_every_code_package_is_in_the_wheel_list() -> None:
     """pyproject.toml lists the packages by hand (the data folders are mapped in): a new
     subpackage that is not listed would be missing from the wheel."""
     listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {str(p.parent.relative_to(REPO)).replace("/", ".")
-             for top in ("agents", "server") for p in (REPO / top).rglob("__init__.py")}
-    assert found - listed == set(), f"add these packages to [tool.setuptools] packages in pyproject.toml: " \
-                                    f"{sorted(found - listed)}"
+    found = {
+        str(p.parent.relative_to(REPO)).replace("/", ".")
+        for top in ("agents", "server")
+        for p in (REPO / top).rglob("__init__.py")
+    }
+    assert found - listed == set(), (
+        f"add these packages to [tool.setuptools] packages in pyproject.toml: {sorted(found - listed)}"
+    )
 
 
 def test_the_shipped_data_is_found_through_importlib_resources() -> None:
@@ -53,34 +57,54 @@ def test_the_shipped_data_is_found_through_importlib_resources() -> None:
 def installed(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("wheel")
     dist = root / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(REPO)],
-                   check=True, cwd=root, timeout=600)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(REPO)],
+        check=True,
+        cwd=root,
+        timeout=600,
+    )
     wheels = list(dist.glob("igbt_teleop-*.whl"))
     assert len(wheels) == 1, wheels
     venv = root / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     py = venv / "bin" / "python"
-    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          check=True, capture_output=True, text=True).stdout.strip()
+    site = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     deps = Path(sysconfig.get_paths()["purelib"])
-    lines = [str(deps)] + [line for pth in sorted(deps.glob("*.pth"))   # e.g. pin's cmeel.pth, not the editable
-                           if not pth.name.startswith(("__editable__", "distutils-"))
-                           for line in pth.read_text().splitlines()]
+    lines = [str(deps)] + [
+        line
+        for pth in sorted(deps.glob("*.pth"))  # e.g. pin's cmeel.pth, not the editable
+        if not pth.name.startswith(("__editable__", "distutils-"))
+        for line in pth.read_text().splitlines()
+    ]
     (Path(site) / "igbt_deps_from_dot_venv.pth").write_text("\n".join(lines) + "\n")
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheels[0])],
-                   check=True, timeout=300)
+    subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheels[0])], check=True, timeout=300
+    )
     elsewhere = root / "elsewhere"
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     env["IGBT_TELEOP_HOME"] = str(root / "home")
-    return {"venv": venv, "py": py, "igbt": venv / "bin" / "igbt", "cwd": elsewhere, "env": env,
-            "wheel": wheels[0], "site": Path(site)}
+    return {
+        "venv": venv,
+        "py": py,
+        "igbt": venv / "bin" / "igbt",
+        "cwd": elsewhere,
+        "env": env,
+        "wheel": wheels[0],
+        "site": Path(site),
+    }
 
 
 def _run(inst: dict, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([str(inst["igbt"]), *args], cwd=inst["cwd"], env=inst["env"], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [str(inst["igbt"]), *args], cwd=inst["cwd"], env=inst["env"], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) -> None:
@@ -95,11 +119,20 @@ def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) 
         assert f"igbt_configs/zenoh/{template.name}" in names
     assert "igbt_web_assets/logo.svg" in names
     assert not [n for n in names if "certs/" in n or ".calibration/" in n], "keys or calibrations in the wheel"
-    probe = subprocess.run([str(installed["py"]), "-c",
-                            "import agents, server; from agents import resources; "
-                            "print(agents.__file__); print(server.__file__); print(resources.configs_dir()); "
-                            "print(resources.is_installed_data(resources.shipped_config('koch')))"],
-                           cwd=installed["cwd"], env=installed["env"], capture_output=True, text=True, check=True)
+    probe = subprocess.run(
+        [
+            str(installed["py"]),
+            "-c",
+            "import agents, server; from agents import resources; "
+            "print(agents.__file__); print(server.__file__); print(resources.configs_dir()); "
+            "print(resources.is_installed_data(resources.shipped_config('koch')))",
+        ],
+        cwd=installed["cwd"],
+        env=installed["env"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     lines = probe.stdout.split()
     for path in lines[:3]:
         assert path.startswith(str(installed["site"])), f"not the installed wheel: {probe.stdout}"
@@ -120,9 +153,25 @@ def test_a_shipped_rig_runs_from_the_wheel_with_ui_and_recorder(installed) -> No
     episode that `igbt dataset info` reads back."""
     listen = f"tcp/127.0.0.1:{free_tcp_port()}"
     ui_port = free_tcp_port()
-    demo = subprocess.Popen([str(installed["igbt"]), "demo", "--rig", "koch", "--duration", "60", "--listen", listen,
-                             "--ui-port", str(ui_port)], cwd=installed["cwd"], env=installed["env"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    demo = subprocess.Popen(
+        [
+            str(installed["igbt"]),
+            "demo",
+            "--rig",
+            "koch",
+            "--duration",
+            "60",
+            "--listen",
+            listen,
+            "--ui-port",
+            str(ui_port),
+        ],
+        cwd=installed["cwd"],
+        env=installed["env"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     try:
         deadline = time.monotonic() + 90
@@ -138,9 +187,26 @@ def test_a_shipped_rig_runs_from_the_wheel_with_ui_and_recorder(installed) -> No
         page = urllib.request.urlopen(f"http://127.0.0.1:{ui_port}/", timeout=10).read()
         assert b"<html" in page.lower()
         dataset = installed["cwd"] / "data" / "koch_wheel"
-        rec = _run(installed, "record", "--config", "koch", "--dataset", str(dataset), "--task", "wheel test",
-                   "--episodes", "1", "--episode-time", "2", "--reset-time", "0", "--no-keyboard",
-                   "--connect", listen, timeout=120)
+        rec = _run(
+            installed,
+            "record",
+            "--config",
+            "koch",
+            "--dataset",
+            str(dataset),
+            "--task",
+            "wheel test",
+            "--episodes",
+            "1",
+            "--episode-time",
+            "2",
+            "--reset-time",
+            "0",
+            "--no-keyboard",
+            "--connect",
+            listen,
+            timeout=120,
+        )
         assert rec.returncode == 0, rec.stdout + rec.stderr
         info = _run(installed, "dataset", "info", "--json", str(dataset))
         assert info.returncode == 0, info.stderr

@@ -9,7 +9,7 @@ from server.cli import main as cli_main
 from server.papersim.metrics import compute_metrics
 from server.papersim.sim import PaperSimParams, simulate
 
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 
 def metrics(params):
@@ -86,8 +86,21 @@ def test_penetration_is_measured_from_the_wall(default_runs):
 
 def test_cli_writes_json_and_plot(tmp_path, capsys):
     out_json, out_png = tmp_path / "r.json", tmp_path / "r.png"
-    rc = cli_main(["papersim", "--f1", "200", "--duration", "1.5", "--contact-time", "0.5",
-                   "--json", str(out_json), "--plot", str(out_png)])
+    rc = cli_main(
+        [
+            "papersim",
+            "--f1",
+            "200",
+            "--duration",
+            "1.5",
+            "--contact-time",
+            "0.5",
+            "--json",
+            str(out_json),
+            "--plot",
+            str(out_png),
+        ]
+    )
     assert rc == 0
     data = json.loads(out_json.read_text())
     assert data["params"]["f1_hz"] == [200.0]

@@ -10,10 +10,22 @@ from agents.receiver import LatestReceiver
 
 
 def state(seq: int, instance: int = 7, arm: str = "leader") -> bytes:
-    return wire.encode(wire.ArmState(
-        seq=seq, stamp_ns=time.time_ns(), instance=instance, arm=arm, q_rad=[0.1], dq_rad_s=[0.0],
-        current_a=[0.0], hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[0.1],
-        goal_current_a=[0.0]))
+    return wire.encode(
+        wire.ArmState(
+            seq=seq,
+            stamp_ns=time.time_ns(),
+            instance=instance,
+            arm=arm,
+            q_rad=[0.1],
+            dq_rad_s=[0.0],
+            current_a=[0.0],
+            hardware_error=[0],
+            servo=["position"],
+            torque_on=[True],
+            goal_position_rad=[0.1],
+            goal_current_a=[0.0],
+        )
+    )
 
 
 def test_it_keeps_the_newest_message_of_one_sender_and_counts_every_refusal():
@@ -32,7 +44,7 @@ def test_it_keeps_the_newest_message_of_one_sender_and_counts_every_refusal():
 def test_a_new_sender_is_taken_after_silence_or_at_once_once_the_old_one_is_released():
     r = LatestReceiver(wire.ArmState, "leader", 1, Counter())
     r.offer(state(100), now=0.0)
-    assert r.offer(state(1, instance=9), now=0.5) is None                     # the old one may still talk
+    assert r.offer(state(1, instance=9), now=0.5) is None  # the old one may still talk
     assert r.offer(state(1, instance=9), now=0.5 + wire.SENDER_SILENCE_S) is not None
     r.release()
     assert r.offer(state(1, instance=10), now=0.5 + wire.SENDER_SILENCE_S + 0.01) is not None

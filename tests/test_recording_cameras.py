@@ -43,8 +43,7 @@ def project(cam: CameraConfig, p_world: np.ndarray) -> tuple[float, float]:
     up = np.cross(right, fwd)
     d = np.asarray(p_world) - eye
     f = (cam.height_px / 2) / math.tan(math.radians(cam.fov_deg) / 2)
-    return ((cam.width_px - 1) / 2 + f * (d @ right) / (d @ fwd),
-            (cam.height_px - 1) / 2 - f * (d @ up) / (d @ fwd))
+    return ((cam.width_px - 1) / 2 + f * (d @ right) / (d @ fwd), (cam.height_px - 1) / 2 - f * (d @ up) / (d @ fwd))
 
 
 def frame_points(rig, arm: str, q_bus: np.ndarray, placement) -> dict[str, np.ndarray]:
@@ -58,8 +57,11 @@ def frame_points(rig, arm: str, q_bus: np.ndarray, placement) -> dict[str, np.nd
     pin.framesForwardKinematics(model, data, q)
     yaw = math.radians(placement.yaw_deg)
     rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
-    return {f.name: rot @ data.oMf[i].translation + np.asarray(placement.xyz_m)
-            for i, f in enumerate(model.frames) if f.name != "universe"}
+    return {
+        f.name: rot @ data.oMf[i].translation + np.asarray(placement.xyz_m)
+        for i, f in enumerate(model.frames)
+        if f.name != "universe"
+    }
 
 
 def shade_of(pixel: np.ndarray, rgb01) -> tuple[float, float]:
@@ -78,8 +80,9 @@ def assert_arm_colour(img: np.ndarray, uv, rgb01) -> None:
 
 def bbox_px(cam, points: list[np.ndarray], margin_m: float):
     """Pixel bounding box of the points, each grown by a cube of +-margin_m."""
-    corners = [p + np.array([sx, sy, sz]) * margin_m for p in points
-               for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    corners = [
+        p + np.array([sx, sy, sz]) * margin_m for p in points for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
+    ]
     uv = np.array([project(cam, c) for c in corners])
     return uv.min(axis=0), uv.max(axis=0)
 
@@ -119,7 +122,7 @@ def test_two_poses_differ_only_where_the_arm_is(rig_name, camera):
     assert cols.min() >= lo[0] - 1 and cols.max() <= hi[0] + 1, (cols.min(), cols.max(), lo, hi)
     assert rows.min() >= lo[1] - 1 and rows.max() <= hi[1] + 1, (rows.min(), rows.max(), lo, hi)
     outside = np.ones_like(diff)
-    outside[max(int(lo[1]), 0):int(hi[1]) + 2, max(int(lo[0]), 0):int(hi[0]) + 2] = False
+    outside[max(int(lo[1]), 0) : int(hi[1]) + 2, max(int(lo[0]), 0) : int(hi[0]) + 2] = False
     assert outside.sum() > 0.3 * diff.size and np.array_equal(img_a[outside], img_b[outside])
 
 
@@ -140,11 +143,13 @@ def test_koch_link_pixels_have_the_arms_colour():
             assert_arm_colour(img, uv, role_rgb(rig.arm(arm)))
     # The leader (blue) stands at its start pose: its upper arm is blue.
     lead = frame_points(rig, "leader", np.array(rig.arm("leader").sim.urdf_arm.q0_rad), place["leader"])
-    view = CameraConfig(kind="synthetic", width_px=320, height_px=240, eye_m=[0.6, -0.5, 0.3],
-                        target_m=[0.0, -0.26, 0.1], fov_deg=50.0)
+    view = CameraConfig(
+        kind="synthetic", width_px=320, height_px=240, eye_m=[0.6, -0.5, 0.3], target_m=[0.0, -0.26, 0.1], fov_deg=50.0
+    )
     img = SyntheticCamera("lead", view, msgspec.structs.replace(rig, cameras={"lead": view})).render_now()
-    assert_arm_colour(img, project(view, (lead["upper_arm_link"] + lead["forearm_link"]) / 2),
-                      role_rgb(rig.arm("leader")))
+    assert_arm_colour(
+        img, project(view, (lead["upper_arm_link"] + lead["forearm_link"]) / 2), role_rgb(rig.arm("leader"))
+    )
     assert role_rgb(rig.arm("leader")) != role_rgb(rig.arm("follower"))
 
 
@@ -153,10 +158,13 @@ def is_obstacle_red(pixel: np.ndarray) -> bool:
     return r > g + 60 and r > b + 60 and r >= 0.5 * OBSTACLE_COLOUR[0]
 
 
-@pytest.mark.parametrize("rig_name, camera, arm, centre", [
-    ("koch", KOCH_CAM, "follower", [0.19, 0.0, 0.05]),
-    ("aloha", ALOHA_CAM, "left_follower", [0.6, 0.0, 0.1]),
-])
+@pytest.mark.parametrize(
+    "rig_name, camera, arm, centre",
+    [
+        ("koch", KOCH_CAM, "follower", [0.19, 0.0, 0.05]),
+        ("aloha", ALOHA_CAM, "left_follower", [0.6, 0.0, 0.1]),
+    ],
+)
 def test_obstacles_are_drawn(rig_name, camera, arm, centre):
     rig = rig_with_camera(rig_name, **camera)
     cam_cfg = rig.cameras["scene"]
@@ -167,8 +175,9 @@ def test_obstacles_are_drawn(rig_name, camera, arm, centre):
     assert is_obstacle_red(img[v, u]), img[v, u]
     # Without the obstacle (a rig whose follower has none) that pixel is not red.
     sim = rig.arm(arm).sim
-    bare_arm = msgspec.structs.replace(rig.arm(arm), sim=msgspec.structs.replace(
-        sim, urdf_arm=msgspec.structs.replace(sim.urdf_arm, obstacles=[])))
+    bare_arm = msgspec.structs.replace(
+        rig.arm(arm), sim=msgspec.structs.replace(sim, urdf_arm=msgspec.structs.replace(sim.urdf_arm, obstacles=[]))
+    )
     bare = msgspec.structs.replace(rig, arms={**rig.arms, arm: bare_arm})
     img2 = SyntheticCamera("scene", cam_cfg, bare).render_now()
     assert not is_obstacle_red(img2[v, u]), img2[v, u]
@@ -177,8 +186,9 @@ def test_obstacles_are_drawn(rig_name, camera, arm, centre):
 def test_single_link_walls_and_sizes():
     """xm430_pair: the follower's single-link obstacle angle is drawn as a wall; both sizes render."""
     for w, h in ((320, 240), (640, 480)):
-        rig = rig_with_camera("xm430_pair", width_px=w, height_px=h, eye_m=[0.25, -0.1, 0.35],
-                              target_m=[0.0, 0.0, 0.02], fov_deg=60.0)
+        rig = rig_with_camera(
+            "xm430_pair", width_px=w, height_px=h, eye_m=[0.25, -0.1, 0.35], target_m=[0.0, 0.0, 0.02], fov_deg=60.0
+        )
         cam = SyntheticCamera("scene", rig.cameras["scene"], rig)
         img = cam.render_now()
         assert img.shape == (h, w, 3) and img.dtype == np.uint8
@@ -225,8 +235,9 @@ def test_synthetic_thread_start_latest_stop():
 def test_synthetic_camera_on_an_arm_without_urdf_names_the_arm():
     rig = load_rig(CONFIGS / "koch.toml")
     no_urdf = msgspec.structs.replace(rig.arm("leader"), urdf=None)
-    rig = msgspec.structs.replace(rig, arms={**rig.arms, "leader": no_urdf},
-                                  cameras={"top": CameraConfig(kind="synthetic", arms=["leader"])})
+    rig = msgspec.structs.replace(
+        rig, arms={**rig.arms, "leader": no_urdf}, cameras={"top": CameraConfig(kind="synthetic", arms=["leader"])}
+    )
     with pytest.raises(CameraError, match="'leader'") as err:
         open_cameras(rig)
     assert "urdf" in str(err.value) and "'top'" in str(err.value)
@@ -243,14 +254,16 @@ def test_config_refuses_a_camera_of_an_unknown_arm(tmp_path):
     path.write_text(text + '\n[cameras.side]\nkind = "synthetic"\narms = ["follower", "nope"]\n')
     with pytest.raises(ConfigError, match="nope"):
         load_rig(path)
-    path.write_text(text + '\n[cameras.side]\nkind = "synthetic"\narms = ["follower"]\n'
-                    '[cameras.wrist]\ndevice = "/dev/video0"\n')
+    path.write_text(
+        text + '\n[cameras.side]\nkind = "synthetic"\narms = ["follower"]\n[cameras.wrist]\ndevice = "/dev/video0"\n'
+    )
     cams = open_cameras(load_rig(path))
     assert isinstance(cams["side"], SyntheticCamera) and isinstance(cams["wrist"], OpenCVCamera)
 
 
 # ------------------------------------------------------------------------------------------------
 # OpenCV camera on a real video source (a file written here)
+
 
 def write_video(path: Path, n_frames: int, size=(64, 48), fps=20.0) -> None:
     """Left half pure red, right half pure blue (written as BGR), a grey bar that grows per frame."""
@@ -260,8 +273,8 @@ def write_video(path: Path, n_frames: int, size=(64, 48), fps=20.0) -> None:
     for i in range(n_frames):
         bgr = np.zeros((h, w, 3), np.uint8)
         bgr[:, : w // 2] = (0, 0, 255)
-        bgr[:, w // 2:] = (255, 0, 0)
-        bgr[h - 4:, : i + 1] = (128, 128, 128)
+        bgr[:, w // 2 :] = (255, 0, 0)
+        bgr[h - 4 :, : i + 1] = (128, 128, 128)
         writer.write(bgr)
     writer.release()
 
@@ -277,8 +290,8 @@ def test_opencv_capture_converts_resizes_and_goes_stale(tmp_path):
         first = cam.wait_frame(timeout_s=10.0)
         assert first is not None and first.image.shape == (24, 32, 3) and first.image.dtype == np.uint8
         assert cam.source_size == (64, 48)
-        assert tuple(first.image[8, 4]) == (255, 0, 0)      # red stays red (BGR -> RGB)
-        assert tuple(first.image[8, 28]) == (0, 0, 255)     # blue stays blue
+        assert tuple(first.image[8, 4]) == (255, 0, 0)  # red stays red (BGR -> RGB)
+        assert tuple(first.image[8, 28]) == (0, 0, 255)  # blue stays blue
         stamps = [first.stamp_ns]
         while len(stamps) < 5:
             f = cam.wait_frame(timeout_s=10.0, after_ns=stamps[-1])
@@ -385,15 +398,15 @@ def test_a_lost_live_source_is_reopened_when_it_comes_back():
         cam.start()
         first = cam.wait_frame(timeout_s=10.0)
         assert first is not None
-        stream.stop()                                   # unplugged
+        stream.stop()  # unplugged
         deadline = time.monotonic() + 10.0
         while not cam.stale and time.monotonic() < deadline:
             time.sleep(0.05)
         assert cam.stale and "wrist" in cam.error
         gone = cam.latest()
-        time.sleep(2.5)                                 # it keeps trying while the source is gone
+        time.sleep(2.5)  # it keeps trying while the source is gone
         assert cam.reopens == 0 and cam.stale and "reopening it every" in cam.error
-        stream.start()                                  # plugged back in, same URL
+        stream.start()  # plugged back in, same URL
         again = cam.wait_frame(timeout_s=15.0, after_ns=gone.stamp_ns)
         assert again is not None and again.stamp_ns > gone.stamp_ns, "no frame after the source came back"
         assert cam.reopens == 1 and not cam.stale and cam.error is None

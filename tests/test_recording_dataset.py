@@ -19,11 +19,16 @@ from server.recording.dataset import DatasetError, DatasetWriter, Feature, open_
 
 
 def make(root: Path, episodes: int = 2, n: int = 100, video: bool = True) -> None:
-    with DatasetWriter.create(root, repo_id="local/test", fps=synth.FPS, features=synth.features(video),
-                              robot_type="koch", metadata={"rig": "koch"}) as w:
+    with DatasetWriter.create(
+        root,
+        repo_id="local/test",
+        fps=synth.FPS,
+        features=synth.features(video),
+        robot_type="koch",
+        metadata={"rig": "koch"},
+    ) as w:
         for e in range(episodes):
-            assert synth.record(w, e, n + 10 * e, video, task="push" if e % 2 == 0 else "pull",
-                                success=e == 0) == e
+            assert synth.record(w, e, n + 10 * e, video, task="push" if e % 2 == 0 else "pull", success=e == 0) == e
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +77,7 @@ def test_stats_match_numpy(two: Path) -> None:
     assert set(s) >= {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
     img = ds.stats[synth.CAM]
     assert np.asarray(img["mean"]).shape == (3, 1, 1)
-    assert 0.0 <= float(np.min(img["min"])) and float(np.max(img["max"])) <= 1.0
+    assert float(np.min(img["min"])) >= 0.0 and float(np.max(img["max"])) <= 1.0
     assert set(ds.stats) >= {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 
 
@@ -97,12 +102,15 @@ def test_append_continues_indices_and_reuses_tasks(tmp_path: Path) -> None:
     np.testing.assert_array_equal(ds.frames(1)["index"], np.arange(20, 35))
 
 
-@pytest.mark.parametrize("change, needle", [
-    (lambda f: f.pop("observation.effort"), "observation.effort: in the dataset"),
-    (lambda f: f.__setitem__("action", Feature("float32", (7,), None)), "action: shape (6,)"),
-    (lambda f: f.__setitem__("action", Feature("float32", (6,), list("abcdef"))), "action: names"),
-    (lambda f: f.__setitem__(synth.CAM, Feature("video", (96, 128, 3), None)), "observation.images.scene: shape"),
-])
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        (lambda f: f.pop("observation.effort"), "observation.effort: in the dataset"),
+        (lambda f: f.__setitem__("action", Feature("float32", (7,), None)), "action: shape (6,)"),
+        (lambda f: f.__setitem__("action", Feature("float32", (6,), list("abcdef"))), "action: names"),
+        (lambda f: f.__setitem__(synth.CAM, Feature("video", (96, 128, 3), None)), "observation.images.scene: shape"),
+    ],
+)
 def test_append_refuses_feature_mismatch(two: Path, change, needle: str) -> None:
     feats = synth.features()
     change(feats)
@@ -154,8 +162,10 @@ def test_discard_leaves_nothing(tmp_path: Path) -> None:
 
 
 def test_second_writer_refused(two: Path) -> None:
-    with DatasetWriter.open(two, fps=50, features=synth.features()), \
-            pytest.raises(DatasetError, match="another process is writing"):
+    with (
+        DatasetWriter.open(two, fps=50, features=synth.features()),
+        pytest.raises(DatasetError, match="another process is writing"),
+    ):
         DatasetWriter.open(two, fps=50, features=synth.features())
 
 
@@ -174,7 +184,7 @@ def test_sigkill_with_video_recovers_the_frames_data_and_video_share(tmp_path: P
     assert ep["recovered"] is True and ep["success"] is False and ep["length"] >= 20
     video = list(ds.video_frames(2, synth.CAM))
     assert len(video) == ep["length"] == len(ds.frames(2)["timestamp"])
-    for i in (0, ep["length"] - 1):   # the right frames, in order (h264 is lossy: compare levels)
+    for i in (0, ep["length"] - 1):  # the right frames, in order (h264 is lossy: compare levels)
         t, img = video[i]
         assert t == pytest.approx(i / 50, abs=1e-6)
         assert abs(float(img[..., 1].mean()) - float(synth.image(2, i)[..., 1].mean())) < 4.0
@@ -186,7 +196,7 @@ def test_sigkill_with_video_recovers_the_frames_data_and_video_share(tmp_path: P
 def test_a_staged_video_without_a_readable_frame_is_discarded(tmp_path: Path) -> None:
     root = tmp_path / "v"
     synth.kill_mid_episode(root, video=True)
-    (root / lm.PARTIAL_DIR / f"{synth.CAM}.mp4").write_bytes(b"\x00" * 64)   # a torn first fragment
+    (root / lm.PARTIAL_DIR / f"{synth.CAM}.mp4").write_bytes(b"\x00" * 64)  # a torn first fragment
     with DatasetWriter.open(root, fps=50, features=synth.features()) as w:
         assert w.recovered.startswith("discarded an interrupted episode ("), w.recovered
         assert "its video has no readable frame" in w.recovered
@@ -230,8 +240,9 @@ def test_unwritable_path_refused(tmp_path: Path) -> None:
 
 def test_low_disk_refused_up_front(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="MB free on the disk"):
-        DatasetWriter.create(tmp_path / "big", repo_id="x/y", fps=50, features=synth.features(),
-                             expected_episode_s=1e12)
+        DatasetWriter.create(
+            tmp_path / "big", repo_id="x/y", fps=50, features=synth.features(), expected_episode_s=1e12
+        )
     DatasetWriter.create(tmp_path / "big", repo_id="x/y", fps=50, features=synth.features()).close()
 
 
@@ -265,8 +276,10 @@ def test_enospc_while_staging_stops_episode(tmp_path: Path, monkeypatch: pytest.
     w = DatasetWriter.create(root, repo_id="x/y", fps=50, features=synth.features(False))
     w.begin_episode(task="t")
     w.add_frame(synth.frame(0, 0, False), timestamp_s=0.0)
-    monkeypatch.setattr("server.recording.staging.os.write",
-                        lambda *a: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")))
+    monkeypatch.setattr(
+        "server.recording.staging.os.write",
+        lambda *a: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")),
+    )
     with pytest.raises(DatasetError, match="disk full while staging frame 1"):
         w.add_frame(synth.frame(0, 1, False), timestamp_s=0.02)
     assert not w.in_episode and not (root / lm.PARTIAL_DIR).exists()
@@ -275,16 +288,24 @@ def test_enospc_while_staging_stops_episode(tmp_path: Path, monkeypatch: pytest.
 
 def test_cli_info(two: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from server.cli import main
+
     assert main(["dataset", "info", str(two)]) == 0
     out = capsys.readouterr().out
-    for text in ("episodes    2", "frames      210", "observation.state", "shoulder_pan", "push",
-                 "codec", "(48, 64, 3)"):
+    for text in (
+        "episodes    2",
+        "frames      210",
+        "observation.state",
+        "shoulder_pan",
+        "push",
+        "codec",
+        "(48, 64, 3)",
+    ):
         assert text in out
     assert main(["dataset", "info", str(two), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert [e["success"] for e in s["per_episode"]] == [True, False]
     assert s["duration_s"] == pytest.approx(4.2)
-    with pytest.raises(SystemExit) as exited:   # a usage error, at parse time: one line, exit code 2
+    with pytest.raises(SystemExit) as exited:  # a usage error, at parse time: one line, exit code 2
         main(["dataset", "info", str(two.parent / "none")])
     assert exited.value.code == 2 and "no such folder" in capsys.readouterr().err
     assert dataset_cli.SUBCOMMANDS.keys() >= {"info"}
@@ -300,13 +321,16 @@ def test_real_disk_full_on_tiny_tmpfs(tmp_path: Path) -> None:
     """A real ENOSPC: a 70 MB tmpfs, filled up after the up-front check passed."""
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=70m", "tmpfs", str(mnt)],
-                      capture_output=True, check=False).returncode != 0:
+    if (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=70m", "tmpfs", str(mnt)], capture_output=True, check=False
+        ).returncode
+        != 0
+    ):
         pytest.skip("cannot mount a tmpfs here (needs root); the injected-ENOSPC tests still run")
     try:
         root = mnt / "ds"
-        w = DatasetWriter.create(root, repo_id="x/y", fps=50, features=synth.features(False),
-                                 expected_episode_s=10)
+        w = DatasetWriter.create(root, repo_id="x/y", fps=50, features=synth.features(False), expected_episode_s=10)
         try:
             synth.record(w, 0, 50, video=False)
 

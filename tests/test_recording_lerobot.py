@@ -18,7 +18,7 @@ import recording_synth as synth
 
 from server.recording.dataset import DatasetWriter, open_dataset
 
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 REPO = Path(__file__).resolve().parents[1]
 LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
@@ -26,12 +26,19 @@ LEROBOT_PY = REPO / ".venv-lerobot" / "bin" / "python"
 
 def lerobot_load(root: Path, *indices: int) -> dict:
     if not LEROBOT_PY.exists():
-        pytest.fail(f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or run "
-                    "`make lerobot-venv`, about 2 minutes)")
+        pytest.fail(
+            f"{LEROBOT_PY} is missing: `make test` builds .venv-lerobot (or run `make lerobot-venv`, about 2 minutes)"
+        )
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HOME": str(root.parent / "hf-home")}
-    proc = subprocess.run([str(LEROBOT_PY), str(REPO / "tests" / "support" / "lerobot_load_check.py"), str(root),
-                           *map(str, indices)],
-                          capture_output=True, text=True, env=env, timeout=300, cwd=REPO, check=False)
+    proc = subprocess.run(
+        [str(LEROBOT_PY), str(REPO / "tests" / "support" / "lerobot_load_check.py"), str(root), *map(str, indices)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=REPO,
+        check=False,
+    )
     assert proc.returncode == 0, f"LeRobot failed to load {root}:\n{proc.stderr[-4000:]}"
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -39,8 +46,9 @@ def lerobot_load(root: Path, *indices: int) -> dict:
 @pytest.fixture(scope="module")
 def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     root = tmp_path_factory.mktemp("lerobot") / "ds"
-    with DatasetWriter.create(root, repo_id="local/test", fps=synth.FPS, features=synth.features(True),
-                              robot_type="koch") as w:
+    with DatasetWriter.create(
+        root, repo_id="local/test", fps=synth.FPS, features=synth.features(True), robot_type="koch"
+    ) as w:
         for e in range(2):  # 2 s each at 50 fps
             synth.record(w, e, 100, True, task=f"task {e}")
     return root, lerobot_load(root)
@@ -97,5 +105,6 @@ def test_lerobot_loads_recovered_numeric_only(tmp_path: Path) -> None:
     assert out["num_frames"] == ours.num_frames == 200 + ours.episodes[2]["length"]
     last = out["items"][str(out["num_frames"] - 1)]
     assert (last["episode_index"], last["task"]) == (2, "interrupted")
-    np.testing.assert_allclose(last["numeric"]["observation.state"],
-                               synth.numeric(2, last["frame_index"])["observation.state"], rtol=1e-6)
+    np.testing.assert_allclose(
+        last["numeric"]["observation.state"], synth.numeric(2, last["frame_index"])["observation.state"], rtol=1e-6
+    )

@@ -34,7 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.system]
 def _config(tmp: Path) -> Path:
     raw = msgspec.toml.decode((CONFIGS / "xm430_pair.toml").read_bytes())
     raw["cameras"] = {"scene": {"kind": "synthetic", "width_px": 64, "height_px": 48, "fps": 25.0}}
-    raw.setdefault("coordinator", {})["stale_ms"] = 300.0   # a loaded 2-core test machine
+    raw.setdefault("coordinator", {})["stale_ms"] = 300.0  # a loaded 2-core test machine
     for arm in raw["arms"].values():
         arm["deadman_ms"] = 300.0
     path = tmp / "xm430_pair.toml"
@@ -64,9 +64,26 @@ def rig(tmp_path_factory):
 
 def _record(run: RigRun, dataset: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "record", "--config", run.config_path, "--dataset", str(dataset),
-         "--task", "push the link", "--no-keyboard", "--connect", run.endpoint, *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "record",
+            "--config",
+            run.config_path,
+            "--dataset",
+            str(dataset),
+            "--task",
+            "push the link",
+            "--no-keyboard",
+            "--connect",
+            run.endpoint,
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 class StatusWatch:
@@ -80,17 +97,21 @@ class StatusWatch:
             m = dec.try_decode(s.payload.to_bytes())
             if m is not None:
                 self.latest = m
+
         self.sub = run.observer.session.declare_subscriber(wire.key(run.rig.name, "recorder", "status"), on)
         self.run, self.seq = run, 0
 
     def act(self, action: str, notes: str = "") -> None:
         self.seq += 1
-        self.run.observer.session.put(wire.key(self.run.rig.name, "recorder", "control"), wire.encode(
-            wire.RecorderControl(seq=self.seq, stamp_ns=time.time_ns(), action=action, notes=notes)))
+        self.run.observer.session.put(
+            wire.key(self.run.rig.name, "recorder", "control"),
+            wire.encode(wire.RecorderControl(seq=self.seq, stamp_ns=time.time_ns(), action=action, notes=notes)),
+        )
 
     def wait(self, pred, timeout_s: float = 20.0) -> wire.RecorderStatus:
-        assert wait_for(lambda: self.latest is not None and pred(self.latest), timeout_s), \
+        assert wait_for(lambda: self.latest is not None and pred(self.latest), timeout_s), (
             f"recorder status never matched: {self.latest}"
+        )
         return self.latest
 
     def close(self) -> None:
@@ -134,7 +155,7 @@ def test_recorded_episodes_hold_the_frames_timestamps_names_and_statistics(rig, 
         assert np.ptp(leader) > 0.05, "the pushed leader did not move in the recording"
         # The follower's commanded position is the leader's (beta = 1), a tick or two behind.
         assert np.median(np.abs(action - leader)) < 0.05
-        assert np.all(fr["observation.mode"][:, 0] == 2)          # IGBT
+        assert np.all(fr["observation.mode"][:, 0] == 2)  # IGBT
         assert np.all(np.isfinite(fr["observation.gate"]))
         frames = list(ds.video_frames(ep, "observation.images.scene"))
         assert len(frames) == n and frames[0][1].shape == (48, 64, 3)
@@ -179,7 +200,7 @@ def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):
         watch.wait(lambda s: not s.success)
         watch.act("next")
         watch.wait(lambda s: s.episodes_saved == 1 and s.phase == "resetting")
-        watch.act("record")                      # cut the reset short
+        watch.act("record")  # cut the reset short
         watch.wait(lambda s: s.phase == "recording" and s.frames > 5)
         watch.act("discard")
         watch.wait(lambda s: s.phase == "resetting" and "discarded" in s.message)
@@ -227,8 +248,13 @@ def test_14_recording_through_a_killed_and_restarted_follower_agent_loses_no_fin
     assert any("stale" in n for n in notes), notes
     assert lerobot_load(root)["num_episodes"] == ds.num_episodes
     assert wait_for(lambda: rig.observer.states["follower"].holding is False, 20)
-    record(14, "recording while the follower agent is SIGKILLed and restarted",
-           "finished episodes never lost; frames while an arm is silent are counted stale in the episode",
-           f"{ds.num_episodes} episodes saved and loadable by LeRobot; {sum('stale' in n for n in notes)} "
-           "marked with stale frames", True, episodes=ds.num_episodes)
+    record(
+        14,
+        "recording while the follower agent is SIGKILLed and restarted",
+        "finished episodes never lost; frames while an arm is silent are counted stale in the episode",
+        f"{ds.num_episodes} episodes saved and loadable by LeRobot; {sum('stale' in n for n in notes)} "
+        "marked with stale frames",
+        True,
+        episodes=ds.num_episodes,
+    )
     assert st is not None

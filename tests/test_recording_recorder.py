@@ -8,7 +8,6 @@ import errno
 import threading
 
 import pytest
-
 from fake_agents import FakeAgents
 
 from agents.config import load_rig, shipped_config
@@ -42,12 +41,13 @@ def _run(recorder: Recorder) -> tuple[threading.Thread, threading.Event, list]:
 
 def test_a_write_error_mid_episode_stops_cleanly_and_keeps_the_saved_episodes(setup):
     rig, session, fake, layout, writer, root = setup
-    rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0.4, reset_time_s=0.1),
-                   fps=FPS)
+    rec = Recorder(
+        rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0.4, reset_time_s=0.1), fps=FPS
+    )
     real_add = writer.add_frame
 
     def add_frame(frame, timestamp_s):
-        if writer.num_episodes >= 1 and timestamp_s > 0.2:   # the second episode hits a full disk
+        if writer.num_episodes >= 1 and timestamp_s > 0.2:  # the second episode hits a full disk
             raise DatasetError(f"no space left on the device ({errno.ENOSPC}); free some space")
         real_add(frame, timestamp_s=timestamp_s)
 

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from replay_data import CONFIG, FPS, ROOT, SINE_HZ, camera_image, sine_q, write_dataset
 
 from agents.config import load_rig
 from server.recording.dataset import DatasetError, DatasetWriter, open_dataset
 from server.recording.features import rig_layout
 from server.recording.replay_model import EpisodeModel, load_episode, rig_for
-from replay_data import CONFIG, FPS, ROOT, SINE_HZ, camera_image, sine_q, write_dataset
 
 pytestmark = pytest.mark.system
 
@@ -28,7 +28,6 @@ pytestmark = pytest.mark.system
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     return write_dataset(tmp_path_factory.mktemp("replay") / "ds", seconds=4.0, camera=True)
-
 
 
 # ---------------------------------------------------------------------------------- (1) model
@@ -222,8 +221,14 @@ def test_a_bimanual_rig_poses_each_arm_from_its_own_slice(tmp_path: Path) -> Non
     rig = load_rig(aloha)
     layout = rig_layout(rig, camera_shapes={})
     root = tmp_path / "aloha"
-    with DatasetWriter.create(root, repo_id="local/aloha", fps=FPS, features=layout.features, robot_type=rig.name,
-                              metadata={"rig": rig.name, "config": str(aloha)}) as w:
+    with DatasetWriter.create(
+        root,
+        repo_id="local/aloha",
+        fps=FPS,
+        features=layout.features,
+        robot_type=rig.name,
+        metadata={"rig": rig.name, "config": str(aloha)},
+    ) as w:
         w.begin_episode(task="two arms")
         for i in range(10):
             f = {k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items()}
@@ -243,11 +248,9 @@ def test_a_bimanual_rig_poses_each_arm_from_its_own_slice(tmp_path: Path) -> Non
     assert label.startswith("left_") and model.joint_choices()[label] == ("left", 0)
 
 
-
 def test_igbt_replay_refuses_a_missing_episode_with_the_info_command(dataset: Path, capsys) -> None:
     from server.cli import main as igbt
 
     assert igbt(["replay", "--dataset", str(dataset), "--episode", "5", "--no-ui"]) == 1
     err = capsys.readouterr().err
     assert "episode 5" in err and "igbt dataset info" in err, err
-

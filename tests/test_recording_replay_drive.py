@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from replay_data import CONFIG, FPS, SINE_HZ, frame
 
 from agents.config import load_rig
 from agents.zenoh_options import ZenohFlags
@@ -18,7 +19,6 @@ from server.recording import replay_cli
 from server.recording.dataset import DatasetWriter, open_dataset
 from server.recording.features import rig_layout
 from server.recording.replay_model import EpisodeModel
-from replay_data import CONFIG, FPS, SINE_HZ, frame
 
 pytestmark = pytest.mark.system
 
@@ -35,8 +35,14 @@ def cosine_q(t):
 def write_drive_dataset(root: Path, config: Path) -> Path:
     rig = load_rig(config)
     layout = rig_layout(rig, camera_shapes={})
-    with DatasetWriter.create(root, repo_id="local/drive", fps=FPS, features=layout.features, robot_type=rig.name,
-                              metadata={"rig": rig.name, "config": str(config)}) as w:
+    with DatasetWriter.create(
+        root,
+        repo_id="local/drive",
+        fps=FPS,
+        features=layout.features,
+        robot_type=rig.name,
+        metadata={"rig": rig.name, "config": str(config)},
+    ) as w:
         w.begin_episode(task="drive the cosine", metadata={"mode": "igbt"})
         for i in range(int(DRIVE_S * FPS)):
             f = frame(layout, i, camera=False)
@@ -63,16 +69,21 @@ def follower_rig(tmp_path_factory):
         run.start_router()
         link = str(folder / "follower.pty")
         up = threading.Event()
-        cfg = ServeArmConfig(rig=run.rig, arm="follower", link=link,
-                             zenoh=ZenohConfig(mode="client", connect=(endpoint,)))
+        cfg = ServeArmConfig(
+            rig=run.rig, arm="follower", link=link, zenoh=ZenohConfig(mode="client", connect=(endpoint,))
+        )
         t = threading.Thread(target=serve, args=(cfg, run._stop, lambda *_: up.set()), daemon=True)
         t.start()
         assert up.wait(15), "the follower's emulated bus did not come up"
         run._threads.append(t)
         run.links["follower"] = link
         run.start_agent("follower")
-        yield {"run": run, "config": config, "endpoint": endpoint,
-               "dataset": write_drive_dataset(folder / "ds", config)}
+        yield {
+            "run": run,
+            "config": config,
+            "endpoint": endpoint,
+            "dataset": write_drive_dataset(folder / "ds", config),
+        }
     finally:
         run.__exit__()
 
@@ -118,9 +129,11 @@ def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_ri
     assert inside.sum() > 100, f"only {inside.sum()} world samples during the episode"
     t_ep = np.interp(w[inside, 0], sent_ns, sent_t)
     err = w[inside, 1] - cosine_q(t_ep)
-    rms = float(np.sqrt(np.mean(err ** 2)))
-    print(f"drive tracking: RMS {rms:.4f} rad, max {np.abs(err).max():.4f} rad over {inside.sum()} samples, "
-          f"ramp {res.ramp_s:.2f} s, holds {res.holds}")
+    rms = float(np.sqrt(np.mean(err**2)))
+    print(
+        f"drive tracking: RMS {rms:.4f} rad, max {np.abs(err).max():.4f} rad over {inside.sum()} samples, "
+        f"ramp {res.ramp_s:.2f} s, holds {res.holds}"
+    )
     assert rms < 0.05, f"the follower did not follow the recorded action: RMS {rms:.3f} rad"
     # After the drive the agent's deadman holds the follower at the last frame.
     time.sleep(0.3)
@@ -130,8 +143,9 @@ def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_ri
     try:
         got = []
         dec_s = wire.WireDecoder(wire.ArmState)
-        sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "state"),
-                                         lambda s: got.append(dec_s.try_decode(s.payload.to_bytes())))
+        sub = session.declare_subscriber(
+            wire.key(model.rig.name, "follower", "state"), lambda s: got.append(dec_s.try_decode(s.payload.to_bytes()))
+        )
         time.sleep(0.5)
         sub.undeclare()
     finally:
@@ -149,10 +163,23 @@ def _fake_rig_model(follower_rig, name: str) -> EpisodeModel:
 def _state(seq: int, q: float) -> bytes:
     from agents import messages as wire
 
-    return wire.encode(wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm="follower", q_rad=[q], dq_rad_s=[0.0],
-                                     current_a=[0.0], hardware_error=[0], servo=["position"], torque_on=[True],
-                                     goal_position_rad=[q], goal_current_a=[2.0], holding=True,
-                                     hold_reason="no command received yet"))
+    return wire.encode(
+        wire.ArmState(
+            seq=seq,
+            stamp_ns=time.time_ns(),
+            arm="follower",
+            q_rad=[q],
+            dq_rad_s=[0.0],
+            current_a=[0.0],
+            hardware_error=[0],
+            servo=["position"],
+            torque_on=[True],
+            goal_position_rad=[q],
+            goal_current_a=[2.0],
+            holding=True,
+            hold_reason="no command received yet",
+        )
+    )
 
 
 @pytest.mark.slow
@@ -194,9 +221,25 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
             token.undeclare()
         time.sleep(0.2)
         cmd_pub = session.declare_publisher(wire.key("fakerig", "follower", "command"))
-        other = threading.Thread(target=lambda: [cmd_pub.put(wire.encode(wire.ArmCommand(
-            seq=k + 1, stamp_ns=time.time_ns(), arm="follower", servo="position", goal_position_rad=[0.0],
-            goal_current_a=[1.0]))) or time.sleep(0.02) for k in range(60)], daemon=True)
+        other = threading.Thread(
+            target=lambda: [
+                cmd_pub.put(
+                    wire.encode(
+                        wire.ArmCommand(
+                            seq=k + 1,
+                            stamp_ns=time.time_ns(),
+                            arm="follower",
+                            servo="position",
+                            goal_position_rad=[0.0],
+                            goal_current_a=[1.0],
+                        )
+                    )
+                )
+                or time.sleep(0.02)
+                for k in range(60)
+            ],
+            daemon=True,
+        )
         other.start()
         with pytest.raises(DriveRefused, match="someone else publishes commands"):
             drive(real=True).preflight()
@@ -238,8 +281,9 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
     session = _session(follower_rig["endpoint"])
     got: list[wire.ArmState] = []
     dec = wire.WireDecoder(wire.ArmState)
-    sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "state"),
-                                     lambda s: got.append(dec.try_decode(s.payload.to_bytes())))
+    sub = session.declare_subscriber(
+        wire.key(model.rig.name, "follower", "state"), lambda s: got.append(dec.try_decode(s.payload.to_bytes()))
+    )
     d = FollowerDrive(model, session, DriveOptions(speed=4.0))
     try:
         d.preflight()
@@ -248,8 +292,18 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
         pub = session.declare_publisher(wire.key(model.rig.name, "follower", "command"))
         q = got[-1].q_rad[0]
         for k in range(1, 60):
-            pub.put(wire.encode(wire.ArmCommand(seq=k, stamp_ns=time.time_ns(), arm="follower", servo="position",
-                                                goal_position_rad=[q], goal_current_a=[2.0])))
+            pub.put(
+                wire.encode(
+                    wire.ArmCommand(
+                        seq=k,
+                        stamp_ns=time.time_ns(),
+                        arm="follower",
+                        servo="position",
+                        goal_position_rad=[q],
+                        goal_current_a=[2.0],
+                    )
+                )
+            )
             time.sleep(0.01)
         pub.undeclare()
         applied = [s.command_seq for s in got[-30:] if s is not None]
@@ -265,10 +319,16 @@ def test_igbt_replay_drive_command_serves_the_page_and_drives(follower_rig, caps
     from rig_runner import free_tcp_port
 
     caplog.set_level(logging.INFO, logger="server")
-    cfg = replay_cli.ReplayConfig(dataset=str(follower_rig["dataset"]), episode=0, port=free_tcp_port(), drive=True,
-                                  speed=4.0, zenoh=ZenohFlags(connect=(follower_rig["endpoint"],)), keep_open=False)
+    cfg = replay_cli.ReplayConfig(
+        dataset=str(follower_rig["dataset"]),
+        episode=0,
+        port=free_tcp_port(),
+        drive=True,
+        speed=4.0,
+        zenoh=ZenohFlags(connect=(follower_rig["endpoint"],)),
+        keep_open=False,
+    )
     assert replay_cli.main(cfg) == 0
     text = capsys.readouterr().out + "\n".join(r.getMessage() for r in caplog.records)
     assert "drive the cosine" in text and "page at http://127.0.0.1:" in text, text
     assert "follower: emulated" in text and "drive episode done" in text, text
-

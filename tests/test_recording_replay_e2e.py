@@ -26,7 +26,7 @@ from server.recording.replay_model import load_episode
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 
-pytestmark = [pytest.mark.slow, pytest.mark.system]   # one rerun (tests/conftest.py)
+pytestmark = [pytest.mark.slow, pytest.mark.system]  # one rerun (tests/conftest.py)
 
 
 def _recording_config(tmp: Path) -> Path:
@@ -62,10 +62,33 @@ def test_an_episode_recorded_by_igbt_record_replays_on_the_emulator_along_the_re
         t.start()
         try:
             proc = subprocess.run(
-                [sys.executable, "-m", "server.cli", "record", "--config", str(config), "--dataset", str(root),
-                 "--task", "push the link", "--no-keyboard", "--connect", run.endpoint, "--episodes", "1",
-                 "--episode-time", "4", "--reset-time", "0"],
-                check=False, capture_output=True, text=True, timeout=90, cwd=ROOT)
+                [
+                    sys.executable,
+                    "-m",
+                    "server.cli",
+                    "record",
+                    "--config",
+                    str(config),
+                    "--dataset",
+                    str(root),
+                    "--task",
+                    "push the link",
+                    "--no-keyboard",
+                    "--connect",
+                    run.endpoint,
+                    "--episodes",
+                    "1",
+                    "--episode-time",
+                    "4",
+                    "--reset-time",
+                    "0",
+                ],
+                check=False,
+                capture_output=True,
+                text=True,
+                timeout=90,
+                cwd=ROOT,
+            )
         finally:
             stop.set()
             t.join(2)
@@ -79,9 +102,10 @@ def test_an_episode_recorded_by_igbt_record_replays_on_the_emulator_along_the_re
         session = open_session(ZenohConfig(mode="client", connect=(run.endpoint,)))
         worlds: list[tuple[int, float]] = []
         dec = wire.WireDecoder(wire.SimWorldState)
-        sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "sim", "world"),
-                                         lambda s: worlds.append(((m := dec.try_decode(s.payload.to_bytes())).stamp_ns,
-                                                                  m.q_rad[0])))
+        sub = session.declare_subscriber(
+            wire.key(model.rig.name, "follower", "sim", "world"),
+            lambda s: worlds.append(((m := dec.try_decode(s.payload.to_bytes())).stamp_ns, m.q_rad[0])),
+        )
         drive = FollowerDrive(model, session, DriveOptions(), log=print)
         try:
             drive.preflight()
@@ -96,7 +120,9 @@ def test_an_episode_recorded_by_igbt_record_replays_on_the_emulator_along_the_re
     w = np.array(worlds)
     inside = (w[:, 0] > sent_ns[0] + 0.3e9) & (w[:, 0] < sent_ns[-1])
     err = w[inside, 1] - np.interp(np.interp(w[inside, 0], sent_ns, sent_t), model.t_s, recorded)
-    rms = float(np.sqrt(np.mean(err ** 2)))
-    print(f"record -> replay: recorded path spans {np.ptp(recorded):.3f} rad; replay RMS {rms:.4f} rad, "
-          f"max {np.abs(err).max():.4f} rad over {inside.sum()} samples; ramp {res.ramp_s:.2f} s, holds {res.holds}")
+    rms = float(np.sqrt(np.mean(err**2)))
+    print(
+        f"record -> replay: recorded path spans {np.ptp(recorded):.3f} rad; replay RMS {rms:.4f} rad, "
+        f"max {np.abs(err).max():.4f} rad over {inside.sum()} samples; ramp {res.ramp_s:.2f} s, holds {res.holds}"
+    )
     assert rms < 0.05, f"the replay did not retrace the recorded follower path: RMS {rms:.3f} rad"

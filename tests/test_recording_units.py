@@ -19,21 +19,34 @@ def test_arrow_keys_and_letters_decode_to_actions():
     assert decode_keys("\x1b[C") == ["next"]
     assert decode_keys("\x1b[Dn f") == ["discard", "next", "record", "mark_failed"]
     assert decode_keys("\x1b") == ["quit"]
-    assert decode_keys("xyz\x1b[A") == []          # unknown keys and the up arrow do nothing
+    assert decode_keys("xyz\x1b[A") == []  # unknown keys and the up arrow do nothing
 
 
 def test_the_episode_grid_counts_due_frames_without_gaps():
     c = EpisodeClock(t0_s=10.0, fps=50, episode=1)
-    assert c.due(10.0) == 1                          # frame 0 at t0
+    assert c.due(10.0) == 1  # frame 0 at t0
     c.next_k = 1
     assert c.due(10.019) == 0
-    assert c.due(10.1) == 5                          # frames 1..5 (a late sampler fills them all)
+    assert c.due(10.1) == 5  # frames 1..5 (a late sampler fills them all)
 
 
 def _status(**kw) -> wire.RecorderStatus:
-    base = dict(seq=1, stamp_ns=time.time_ns(), rig="r", dataset="/d", task="t", phase="recording", episode_index=2,
-                episodes_saved=2, episodes_total=2, episodes_target=5, elapsed_s=7.5, phase_time_s=30.0,
-                frames=375, fps=50.0)
+    base = dict(
+        seq=1,
+        stamp_ns=time.time_ns(),
+        rig="r",
+        dataset="/d",
+        task="t",
+        phase="recording",
+        episode_index=2,
+        episodes_saved=2,
+        episodes_total=2,
+        episodes_target=5,
+        elapsed_s=7.5,
+        phase_time_s=30.0,
+        frames=375,
+        fps=50.0,
+    )
     return wire.RecorderStatus(**{**base, **kw})
 
 
@@ -53,10 +66,19 @@ def test_bimanual_layout_prefixes_joint_names_and_fills_each_pairs_slice():
     states = {}
     for k, arm in enumerate(rig.arms):
         n = rig.arm(arm).n_joints
-        states[arm] = wire.ArmState(seq=1, stamp_ns=time.time_ns(), arm=arm, q_rad=[k + 0.1] * n, dq_rad_s=[0.0] * n,
-                                    current_a=[k * 0.01] * n, hardware_error=[0] * n, servo=["position"] * n,
-                                    torque_on=[True] * n, goal_position_rad=[k + 0.2] * n,
-                                    goal_current_a=[0.0] * n)
+        states[arm] = wire.ArmState(
+            seq=1,
+            stamp_ns=time.time_ns(),
+            arm=arm,
+            q_rad=[k + 0.1] * n,
+            dq_rad_s=[0.0] * n,
+            current_a=[k * 0.01] * n,
+            hardware_error=[0] * n,
+            servo=["position"] * n,
+            torque_on=[True] * n,
+            goal_position_rad=[k + 0.2] * n,
+            goal_current_a=[0.0] * n,
+        )
     frame = lay.frame(states, None)
     left_f = list(rig.arms).index("left_follower")
     right_l = list(rig.arms).index("right_leader")

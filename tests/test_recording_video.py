@@ -36,7 +36,7 @@ def test_frame_i_presents_at_i_over_fps(tmp_path: Path, codec: str) -> None:
     frames = list(read_frames(path))
     assert [round(t * 50, 6) for t, _ in frames] == list(range(12))
     levels = [float(img[..., 1].mean()) for _, img in frames]
-    assert levels[-1] > levels[0] + 150   # the frames in their order
+    assert levels[-1] > levels[0] + 150  # the frames in their order
 
 
 def test_a_file_cut_off_by_a_kill_decodes_up_to_its_last_fragment(tmp_path: Path) -> None:
@@ -66,6 +66,5 @@ def test_the_configs_codec_names_pick_the_encoders_we_tune(tmp_path: Path) -> No
 
     from server.recording.dataset import DatasetWriter
 
-    with DatasetWriter.create(tmp_path / "d", repo_id="local/t", fps=50, features=features(True),
-                              codec="h264") as w:
+    with DatasetWriter.create(tmp_path / "d", repo_id="local/t", fps=50, features=features(True), codec="h264") as w:
         assert w.codec == "libx264"

@@ -26,9 +26,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+from rig_runner import RigRun, free_tcp_port
 
 from agents.dynamixel.table import get_model
-from rig_runner import RigRun, free_tcp_port
 from server.launcher import wait_for
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
@@ -62,24 +62,62 @@ class RigCase:
 
 CASES = {
     "openmanipulator_x": RigCase(
-        "openmanipulator_x", "pair", "leader", "follower", push_joint=1, push_n_m=0.3, contact_rad=0.62,
-        free_tol_rad=0.08, grip_n_m_per_rad=6.0, grip_n_m_s_per_rad=0.6, hand_max_n_m=0.4,
+        "openmanipulator_x",
+        "pair",
+        "leader",
+        "follower",
+        push_joint=1,
+        push_n_m=0.3,
+        contact_rad=0.62,
+        free_tol_rad=0.08,
+        grip_n_m_per_rad=6.0,
+        grip_n_m_s_per_rad=0.6,
+        hand_max_n_m=0.4,
         poses=((0.0, -0.05, -1.40, 0.05, 0.0), (0.6, -0.30, -0.90, 0.50, 0.0), (-0.9, 0.20, -1.20, 0.30, 0.0)),
-        gate_small_a=0.15),
+        gate_small_a=0.15,
+    ),
     "koch": RigCase(
-        "koch", "pair", "leader", "follower", push_joint=1, push_n_m=-0.05, contact_rad=-0.60,
-        free_tol_rad=0.10, grip_n_m_per_rad=0.6, grip_n_m_s_per_rad=0.06, hand_max_n_m=0.06,
-        poses=((0.0, 0.0, 1.57, 0.0, 0.0, 0.0), (-0.7, -0.30, 1.20, 0.40, 0.0, 0.0), (0.9, -0.30, 1.00, 0.30, 0.0, 0.0)),
-        gate_small_a=0.15),
+        "koch",
+        "pair",
+        "leader",
+        "follower",
+        push_joint=1,
+        push_n_m=-0.05,
+        contact_rad=-0.60,
+        free_tol_rad=0.10,
+        grip_n_m_per_rad=0.6,
+        grip_n_m_s_per_rad=0.06,
+        hand_max_n_m=0.06,
+        poses=(
+            (0.0, 0.0, 1.57, 0.0, 0.0, 0.0),
+            (-0.7, -0.30, 1.20, 0.40, 0.0, 0.0),
+            (0.9, -0.30, 1.00, 0.30, 0.0, 0.0),
+        ),
+        gate_small_a=0.15,
+    ),
     "aloha": RigCase(
-        "aloha", "left", "left_leader", "left_follower", push_joint=1, push_n_m=0.8, contact_rad=0.75,
+        "aloha",
+        "left",
+        "left_leader",
+        "left_follower",
+        push_joint=1,
+        push_n_m=0.8,
+        contact_rad=0.75,
         # The emulated ViperX's doubled shoulder and elbow (servos = 2) run raised gains; the arm is
         # heavy and still sags a little when it leans out.
-        free_tol_rad=0.20, grip_n_m_per_rad=24.0, grip_n_m_s_per_rad=6.0, hand_max_n_m=3.0,
+        free_tol_rad=0.20,
+        grip_n_m_per_rad=24.0,
+        grip_n_m_s_per_rad=6.0,
+        hand_max_n_m=3.0,
         # Poses clear of the box (leaning forward over it, the arm would rest on it).
-        poses=((0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0), (-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0),
-               (0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0)),
-        gate_small_a=0.25, contact_margin_rad=0.15),
+        poses=(
+            (0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0),
+            (-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0),
+            (0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0),
+        ),
+        gate_small_a=0.25,
+        contact_margin_rad=0.15,
+    ),
 }
 
 
@@ -100,8 +138,11 @@ def _derived_config(name: str, tmp: Path) -> Path:
     raw.setdefault("coordinator", {})["stale_ms"] = SLACK_MS
     for arm in raw["arms"].values():
         arm["deadman_ms"] = SLACK_MS
-        arm["bus"]["error_budget"] = {"retries_per_tick": RETRIES_PER_TICK, "max_errors_in_window": 500,
-                                      "window_s": 1.0}
+        arm["bus"]["error_budget"] = {
+            "retries_per_tick": RETRIES_PER_TICK,
+            "max_errors_in_window": 500,
+            "window_s": 1.0,
+        }
     path = tmp / f"{name}.toml"
     path.write_bytes(msgspec.toml.encode(raw))
     (tmp / "urdf").symlink_to(CONFIGS / "urdf")
@@ -109,8 +150,13 @@ def _derived_config(name: str, tmp: Path) -> Path:
 
 
 def _start(name: str, tmp: Path) -> RigRun:
-    run = RigRun(_derived_config(name, tmp), f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True,
-                 emulator_priority=-5, engage_timeout_s=40)
+    run = RigRun(
+        _derived_config(name, tmp),
+        f"tcp/127.0.0.1:{free_tcp_port()}",
+        emulator_processes=True,
+        emulator_priority=-5,
+        engage_timeout_s=40,
+    )
     run.__enter__()
     return run
 
@@ -125,8 +171,11 @@ def rig(request, tmp_path_factory):
 
 def tails(run: RigRun) -> str:
     """The last lines of every child that exited (for assertion messages)."""
-    return "\n".join(f"[{c.name} exited {c.proc.poll()}] " + " | ".join(c.lines[-3:])
-                     for _, c in run.launcher.children if c.proc.poll() is not None)
+    return "\n".join(
+        f"[{c.name} exited {c.proc.poll()}] " + " | ".join(c.lines[-3:])
+        for _, c in run.launcher.children
+        if c.proc.poll() is not None
+    )
 
 
 def world_q(run: RigRun, arm: str) -> np.ndarray:
@@ -149,17 +198,28 @@ def hand(run: RigRun, case: RigCase, target, timeout_s: float = 6.0, tol_rad: fl
     obs, arm = run.observer, case.leader
     target = np.asarray(target, dtype=float)
     n = len(target)
-    obs.push(arm, [0.0] * n, hold_q_rad=target.tolist(), stiffness_n_m_per_rad=[case.grip_n_m_per_rad] * n,
-             damping_n_m_s_per_rad=[case.grip_n_m_s_per_rad] * n, max_torque_n_m=hand_limit(run, case).tolist())
-    ok = wait_for(lambda: (np.max(np.abs(target - world_q(run, arm))) < tol_rad
-                           and np.max(np.abs(obs.worlds[arm].dq_rad_s)) < 0.1), timeout_s, poll_s=0.02)
+    obs.push(
+        arm,
+        [0.0] * n,
+        hold_q_rad=target.tolist(),
+        stiffness_n_m_per_rad=[case.grip_n_m_per_rad] * n,
+        damping_n_m_s_per_rad=[case.grip_n_m_s_per_rad] * n,
+        max_torque_n_m=hand_limit(run, case).tolist(),
+    )
+    ok = wait_for(
+        lambda: np.max(np.abs(target - world_q(run, arm))) < tol_rad and np.max(np.abs(obs.worlds[arm].dq_rad_s)) < 0.1,
+        timeout_s,
+        poll_s=0.02,
+    )
     obs.push(arm, [0.0] * n)
     if not ok:
         st, fs = pair_status(run, case), obs.states.get(case.follower)
-        print(f"hand: leader at {np.round(world_q(run, arm), 3)}, follower at "
-              f"{np.round(world_q(run, case.follower), 3)}, target {target}; gate {np.round(st.gate_a, 3)} "
-              f"{st.reason!r}; follower holding={fs.holding if fs else None} {fs.hold_reason if fs else ''!r} {fs.fault if fs else ''!r} "
-              f"goal {np.round(fs.goal_position_rad, 3) if fs else None}")
+        print(
+            f"hand: leader at {np.round(world_q(run, arm), 3)}, follower at "
+            f"{np.round(world_q(run, case.follower), 3)}, target {target}; gate {np.round(st.gate_a, 3)} "
+            f"{st.reason!r}; follower holding={fs.holding if fs else None} {fs.hold_reason if fs else ''!r} {fs.fault if fs else ''!r} "
+            f"goal {np.round(fs.goal_position_rad, 3) if fs else None}"
+        )
     return ok
 
 
@@ -188,8 +248,14 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
     damping[j] = 0.5 * case.grip_n_m_s_per_rad
     # A hand that grips the other joints at the start pose and pushes joint j with push_n_m,
     # with a hand's damping on it (a human arm damps the contact it feels).
-    obs.push(case.leader, torque, hold_q_rad=pose.tolist(), stiffness_n_m_per_rad=stiffness,
-             damping_n_m_s_per_rad=damping, max_torque_n_m=hand_limit(run, case).tolist())
+    obs.push(
+        case.leader,
+        torque,
+        hold_q_rad=pose.tolist(),
+        stiffness_n_m_per_rad=stiffness,
+        damping_n_m_s_per_rad=damping,
+        max_torque_n_m=hand_limit(run, case).tolist(),
+    )
     t_end = time.monotonic() + 10.0
     while time.monotonic() < t_end:
         ql, qf = world_q(run, case.leader)[j], world_q(run, case.follower)[j]
@@ -211,7 +277,7 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
         time.sleep(0.02)
     ql, qf = world_q(run, case.leader)[j], world_q(run, case.follower)[j]
     # The gate over the last half second of pushing (a stiff contact sampled at 100 Hz rings).
-    gate = float(np.median(gates[len(gates) // 3:]))
+    gate = float(np.median(gates[len(gates) // 3 :]))
     print(f"push on joint {j}: gate {np.round(gates, 2).tolist()}")
     obs.push(case.leader, [0.0] * n)
     return free_err, ql, qf, gate, offs
@@ -230,8 +296,12 @@ def test_follower_follows_in_free_motion_and_the_leader_feels_the_contact(rig):
     direction = np.sign(case.push_n_m)
     assert free_err, "the follower never moved in free motion"
     assert max(free_err) < case.free_tol_rad, f"free-motion tracking error up to {max(free_err):.3f} rad"
-    assert direction * (qf - case.contact_rad) < case.contact_margin_rad, f"the follower passed the obstacle: {qf:.3f} rad"
-    assert abs(ql - qf) < case.free_tol_rad + 0.04, f"the leader passed through (leader {ql:.3f}, follower {qf:.3f}): no force feedback"
+    assert direction * (qf - case.contact_rad) < case.contact_margin_rad, (
+        f"the follower passed the obstacle: {qf:.3f} rad"
+    )
+    assert abs(ql - qf) < case.free_tol_rad + 0.04, (
+        f"the leader passed through (leader {ql:.3f}, follower {qf:.3f}): no force feedback"
+    )
     contact = np.abs(np.asarray(run.observer.worlds[case.follower].contact_torque_n_m)).max()
     assert contact > 0.01, "the follower is not touching the obstacle"
     assert gate > 0.1, f"the gate should be open in contact, got {gate:.3f} A (median of the last second)"
@@ -255,13 +325,16 @@ def test_hands_off_the_follower_holds_still_and_the_gate_stays_small(rig):
             time.sleep(0.05)
         moved = np.abs(world_q(run, case.follower) - q0)
         drift = moved.max()
-        assert drift < HOLD_DRIFT_RAD, (f"the follower drifted {drift:.3f} rad in 1 s at {pose} (per joint "
-                                        f"{np.round(moved, 3)}; follower now {np.round(world_q(run, case.follower), 3)}, "
-                                        f"leader {np.round(world_q(run, case.leader), 3)})")
+        assert drift < HOLD_DRIFT_RAD, (
+            f"the follower drifted {drift:.3f} rad in 1 s at {pose} (per joint "
+            f"{np.round(moved, 3)}; follower now {np.round(world_q(run, case.follower), 3)}, "
+            f"leader {np.round(world_q(run, case.leader), 3)})"
+        )
         gate = np.median(np.asarray(gates), axis=0).max()
         assert gate < case.gate_small_a, (
             f"gate {gate:.3f} A (median) at {pose} with feedforward (follower at "
-            f"{np.round(world_q(run, case.follower), 3)}, contact {np.round(run.observer.worlds[case.follower].contact_torque_n_m, 2)})")
+            f"{np.round(world_q(run, case.follower), 3)}, contact {np.round(run.observer.worlds[case.follower].contact_torque_n_m, 2)})"
+        )
     # The last (loaded) pose without feedforward: the gate is the raw holding current, which
     # opens the leader's loop toward the sagging follower; the pair sinks, or at least the gate grows.
     obs.control(feedforward=False)
@@ -273,6 +346,7 @@ def test_hands_off_the_follower_holds_still_and_the_gate_stays_small(rig):
         sank = np.abs(world_q(run, case.follower) - q0).max()
         without = np.median(np.asarray(gates_off), axis=0).max()
         assert sank > HOLD_DRIFT_RAD or without > gate + 0.03, (
-            f"without feedforward: gate {without:.3f} A (with: {gate:.3f} A), follower moved {sank:.3f} rad")
+            f"without feedforward: gate {without:.3f} A (with: {gate:.3f} A), follower moved {sank:.3f} rad"
+        )
     finally:
         obs.control(feedforward=True)

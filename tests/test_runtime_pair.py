@@ -5,9 +5,9 @@ import time
 from pathlib import Path
 
 import pytest
+from rig_runner import RigRun, free_tcp_port
 
 from server.launcher import wait_for
-from rig_runner import RigRun, free_tcp_port
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 OBSTACLE_RAD = 0.8  # configs/xm430_pair.toml, arms.follower.sim.single_link.obstacle_rad
@@ -62,7 +62,7 @@ def test_stop_holds_both_arms_and_release_resumes(run):
     obs = run.observer
     obs.control(stop=True)
     assert wait_for(lambda: obs.states["leader"].holding and obs.states["follower"].holding, 3)
-    assert obs.states["leader"].goal_current_a == [0.0]           # the leader's gate is shut
+    assert obs.states["leader"].goal_current_a == [0.0]  # the leader's gate is shut
     assert "stop" in obs.states["follower"].hold_reason
     obs.control(stop=False)
     assert wait_for(lambda: not obs.states["follower"].holding, 5), obs.states["follower"].hold_reason
@@ -85,8 +85,7 @@ def test_bimanual_rig_couples_each_pair_on_its_own():
     above the rest (as in the rig end-to-end tests) so that a bus answers in time."""
     from rig_runner import RigRun, free_tcp_port
 
-    with RigRun(BIMANUAL, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True,
-                emulator_priority=-5) as r:
+    with RigRun(BIMANUAL, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True, emulator_priority=-5) as r:
         obs = r.observer
         assert {p.name for p in obs.status.pairs} == {"left", "right"}
         # A hand pulls each leader toward +-1 rad with at most 0.2 N m: through a gate-off (a starved
@@ -95,9 +94,13 @@ def test_bimanual_rig_couples_each_pair_on_its_own():
         obs.push("left_leader", [0.0], hold_q_rad=[1.0], stiffness_n_m_per_rad=[1.0], max_torque_n_m=[0.2])
         obs.push("right_leader", [0.0], hold_q_rad=[-1.0], stiffness_n_m_per_rad=[1.0], max_torque_n_m=[0.2])
         # Each follower meets its own obstacle (+0.6 for the left, -0.6 for the right).
-        assert wait_for(lambda: r.observer.worlds["left_follower"].q_rad[0] > 0.55
-                        and r.observer.worlds["right_follower"].q_rad[0] < -0.55, 20), \
-            {a: (w.q_rad, r.observer.states[a].hold_reason) for a, w in r.observer.worlds.items()}
+        assert wait_for(
+            lambda: (
+                r.observer.worlds["left_follower"].q_rad[0] > 0.55
+                and r.observer.worlds["right_follower"].q_rad[0] < -0.55
+            ),
+            20,
+        ), {a: (w.q_rad, r.observer.states[a].hold_reason) for a, w in r.observer.worlds.items()}
         # Each leader moved its own way (contact feel itself is checked on the single pair above).
         assert obs.worlds["left_leader"].q_rad[0] > 0.4 and obs.worlds["right_leader"].q_rad[0] < -0.4
         # Stopping the left leader's agent gates off the left pair only.

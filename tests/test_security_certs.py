@@ -20,7 +20,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from agents.errors import ConfigError, IgbtError
 from agents.zenoh_session import ZenohConfig, build_config, credentials, open_session
 from server import cli
-from server.certs_cli import CertsConfig, main as make_certs
+from server.certs_cli import CertsConfig
+from server.certs_cli import main as make_certs
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "zenoh"
 
@@ -34,8 +35,9 @@ def cn(cert: x509.Certificate) -> str:
 
 
 def test_certs_makes_a_ca_a_router_and_one_client_per_name_signed_by_it(tmp_path):
-    lines = make_certs(CertsConfig(out=str(tmp_path), router_hosts=("lab-pc", "192.0.2.10"),
-                                   clients=("leader", "ui"), days=30))
+    lines = make_certs(
+        CertsConfig(out=str(tmp_path), router_hosts=("lab-pc", "192.0.2.10"), clients=("leader", "ui"), days=30)
+    )
     ca, router = load(tmp_path / "ca.pem"), load(tmp_path / "router.pem")
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     sans = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
@@ -44,17 +46,19 @@ def test_certs_makes_a_ca_a_router_and_one_client_per_name_signed_by_it(tmp_path
     for name in ("router", "leader", "ui"):
         cert = load(tmp_path / f"{name}.pem")
         assert cn(cert) == name
-        cert.verify_directly_issued_by(ca)       # raises if not signed by the lab CA
+        cert.verify_directly_issued_by(ca)  # raises if not signed by the lab CA
         assert (cert.not_valid_after_utc - cert.not_valid_before_utc).days in (30, 29)
     eku = load(tmp_path / "leader.pem").extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
     assert list(eku) == [ExtendedKeyUsageOID.CLIENT_AUTH]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        f"{n}.{s}" for n in ("ca", "router", "leader", "ui") for s in ("pem", "key"))
+        f"{n}.{s}" for n in ("ca", "router", "leader", "ui") for s in ("pem", "key")
+    )
     for key in tmp_path.glob("*.key"):
         assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
         k = key.read_bytes()
         assert b"PRIVATE KEY" in k and not any(k.decode() in line for line in lines)
     from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
     assert isinstance(load_pem_private_key((tmp_path / "ui.key").read_bytes(), None), ec.EllipticCurvePrivateKey)
     text = "\n".join(lines)
     assert "ui.pem" in text and "router-acl.json5" in text and "client-mtls.json5" in text
@@ -78,7 +82,7 @@ def test_igbt_certs_command_prints_what_it_wrote_and_never_a_key(tmp_path, capsy
     assert cli.main(["certs", "--out", str(tmp_path / "c"), "--client", "viewer", "--router-host", "lab-pc"]) == 0
     out = capsys.readouterr().out
     assert "viewer.pem" in out and "lab-pc" in out and "PRIVATE KEY" not in out
-    assert cli.main(["certs", "--out", str(tmp_path / "c"), "--client", "viewer"]) == 1   # exists: refused
+    assert cli.main(["certs", "--out", str(tmp_path / "c"), "--client", "viewer"]) == 1  # exists: refused
     assert "refusing to overwrite" in capsys.readouterr().err
 
 
@@ -100,8 +104,12 @@ def test_shipped_configs_parse_and_their_relative_paths_follow_the_file(tmp_path
     c = build_config(ZenohConfig(config_file=str(tmp_path / "client-mtls.json5"), connect=("tls/lab-pc:7447",)))
     assert json.loads(c.get_json("connect/endpoints")) == ["tls/lab-pc:7447"]
     # -o overrides are taken as given (relative to the working directory, as Zenoh does).
-    c = build_config(ZenohConfig(config_file=str(tmp_path / "client-mtls.json5"),
-                                 overrides=('transport/link/tls/connect_certificate:"/abs/ui.pem"',)))
+    c = build_config(
+        ZenohConfig(
+            config_file=str(tmp_path / "client-mtls.json5"),
+            overrides=('transport/link/tls/connect_certificate:"/abs/ui.pem"',),
+        )
+    )
     assert json.loads(c.get_json("transport/link/tls/connect_certificate")) == "/abs/ui.pem"
     usr = build_config(ZenohConfig(mode="router", config_file=str(tmp_path / "router-usrpwd.json5")))
     assert json.loads(usr.get_json("transport/auth/usrpwd/dictionary_file")) == str(tmp_path / "certs" / "users.txt")
@@ -127,7 +135,7 @@ def test_credentials_come_from_the_environment_and_never_from_argv(tmp_path):
 def test_a_failed_session_does_not_echo_the_password(monkeypatch):
     monkeypatch.setenv("IGBT_ZENOH_USER", "ui")
     monkeypatch.setenv("IGBT_ZENOH_PASSWORD", "pw-visible-nowhere")
-    with pytest.raises(IgbtError) as e:   # nothing listens on port 1
+    with pytest.raises(IgbtError) as e:  # nothing listens on port 1
         open_session(ZenohConfig(connect=("tcp/127.0.0.1:1",), overrides=("scouting/timeout:200",)))
     assert "could not open a Zenoh session" in str(e.value) and "pw-visible-nowhere" not in str(e.value)
 
@@ -137,8 +145,9 @@ def test_the_shipped_acl_is_what_the_generator_writes():
     an edit by hand would drift from the per-rig ACLs `igbt certs --rig` writes."""
     from server.zenoh_acl import shipped_router_acl
 
-    assert (CONFIGS / "router-acl.json5").read_text() == shipped_router_acl(), \
+    assert (CONFIGS / "router-acl.json5").read_text() == shipped_router_acl(), (
         "regenerate it: .venv/bin/python -m server.zenoh_acl > configs/zenoh/router-acl.json5"
+    )
 
 
 def test_every_shipped_arm_has_its_own_subject_in_the_shipped_acl():
@@ -151,8 +160,12 @@ def test_every_shipped_arm_has_its_own_subject_in_the_shipped_acl():
     for arm in arms:
         rules = {r["id"]: r for r in acl["rules"]}
         policy = next(p for p in acl["policies"] if p["subjects"] == [f"arm-{arm}"])
-        puts = [k for rid in policy["rules"] for k in rules[rid]["key_exprs"]
-                if rules[rid]["flows"] == ["ingress"] and "put" in rules[rid]["messages"]]
+        puts = [
+            k
+            for rid in policy["rules"]
+            for k in rules[rid]["key_exprs"]
+            if rules[rid]["flows"] == ["ingress"] and "put" in rules[rid]["messages"]
+        ]
         assert puts == [f"igbt/*/{arm}/state"], (arm, puts)
 
 
@@ -165,10 +178,10 @@ def test_certs_with_a_rig_writes_its_acl_and_a_certificate_per_arm(tmp_path):
         assert cn(load(tmp_path / f"{arm}.pem")) == arm
     text = acl_path.read_text()
     assert '"igbt/aloha/left_leader/state"' in text and "igbt/*/" not in text
-    assert '"root_ca_certificate": "ca.pem"' in text     # next to the certificates
+    assert '"root_ca_certificate": "ca.pem"' in text  # next to the certificates
     import zenoh
 
-    zenoh.Config.from_file(str(acl_path))                 # zenoh accepts it
+    zenoh.Config.from_file(str(acl_path))  # zenoh accepts it
     with pytest.raises(ConfigError, match="refusing to overwrite"):
         make_certs(CertsConfig(out=str(tmp_path), rigs=(str(rig),)))
 

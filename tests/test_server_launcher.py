@@ -6,10 +6,12 @@ import sys
 
 from server.launcher import Child, Launcher
 
-SCRIPT = ("import signal, sys, time\n"
-          "signal.signal(signal.SIGINT, lambda *a: (print('bye', flush=True), sys.exit(0)))\n"
-          "print('ready', flush=True)\n"
-          "time.sleep(60)\n")
+SCRIPT = (
+    "import signal, sys, time\n"
+    "signal.signal(signal.SIGINT, lambda *a: (print('bye', flush=True), sys.exit(0)))\n"
+    "print('ready', flush=True)\n"
+    "time.sleep(60)\n"
+)
 
 
 def test_stop_reaches_every_kind_in_the_safe_order(monkeypatch):
@@ -30,4 +32,4 @@ def test_stop_reaches_every_kind_in_the_safe_order(monkeypatch):
     assert order == ["record", "leader", "replay", "router"]
     assert set(codes) == {"record", "leader", "replay", "router"}
     assert all(c.proc.poll() is not None for _, c in la.children), "a child was left running"
-    assert la.stop() == {}   # idempotent
+    assert la.stop() == {}  # idempotent

@@ -38,23 +38,32 @@ def test_integrator_removes_the_static_deflection():
 
 def test_current_based_position_limits_the_output_to_goal_current():
     edge = EdgeController(3, EdgeGains(kp_a_per_rad=10.0, kd_a_s_per_rad=0.0), current_limit_a=2.0)
-    edge.set_goals(mode=int(OperatingMode.CURRENT_BASED_POSITION),
-                   goal_position_rad=np.array([1.0, -1.0, 1.0]), goal_current_a=np.array([0.3, -0.3, 0.0]))
+    edge.set_goals(
+        mode=int(OperatingMode.CURRENT_BASED_POSITION),
+        goal_position_rad=np.array([1.0, -1.0, 1.0]),
+        goal_current_a=np.array([0.3, -0.3, 0.0]),
+    )
     u = edge.step(np.zeros(3), DT)
     np.testing.assert_allclose(u, [0.3, -0.3, 0.0])  # |Goal Current| is the limit, a zero gate is shut
 
 
 def test_position_mode_uses_the_full_current_limit_and_current_mode_the_goal():
     edge = EdgeController(2, EdgeGains(kp_a_per_rad=10.0, kd_a_s_per_rad=0.0), current_limit_a=np.array([2.0, 1.0]))
-    edge.set_goals(mode=np.array([int(OperatingMode.POSITION), int(OperatingMode.CURRENT)]),
-                   goal_position_rad=np.array([1.0, 1.0]), goal_current_a=np.array([0.1, -5.0]))
+    edge.set_goals(
+        mode=np.array([int(OperatingMode.POSITION), int(OperatingMode.CURRENT)]),
+        goal_position_rad=np.array([1.0, 1.0]),
+        goal_current_a=np.array([0.1, -5.0]),
+    )
     np.testing.assert_allclose(edge.step(np.zeros(2), DT), [2.0, -1.0])
 
 
 def test_pwm_and_velocity_modes_produce_no_current_here():
     edge = EdgeController(2, EdgeGains(kp_a_per_rad=10.0, kd_a_s_per_rad=0.0), current_limit_a=1.0)
-    edge.set_goals(mode=np.array([int(OperatingMode.PWM), int(OperatingMode.VELOCITY)]),
-                   goal_position_rad=np.ones(2), goal_current_a=np.ones(2))
+    edge.set_goals(
+        mode=np.array([int(OperatingMode.PWM), int(OperatingMode.VELOCITY)]),
+        goal_position_rad=np.ones(2),
+        goal_current_a=np.ones(2),
+    )
     np.testing.assert_allclose(edge.step(np.zeros(2), DT), 0.0)
 
 
@@ -62,7 +71,7 @@ def test_derivative_on_error_kicks_on_a_goal_step_and_measurement_does_not():
     kicks = {}
     for on in ("error", "measurement"):
         edge = EdgeController(1, EdgeGains(kp_a_per_rad=10.0, kd_a_s_per_rad=2.0, derivative_on=on), np.inf)
-        edge.step(np.zeros(1), DT)                       # primes with goal 0: no kick
+        edge.step(np.zeros(1), DT)  # primes with goal 0: no kick
         assert edge.u_a[0] == 0.0
         edge.set_goals(goal_position_rad=np.array([0.01]))
         kicks[on] = edge.step(np.zeros(1), DT)[0]

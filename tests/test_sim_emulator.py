@@ -141,7 +141,7 @@ def test_models_without_current_sensing_reject_current_modes() -> None:
         assert ph.ping(port, 1)[0] == 1060
         assert ph.write1ByteTxRx(port, 1, 11, 5) == (COMM_SUCCESS, StatusError.DATA_RANGE)
         assert ph.write1ByteTxRx(port, 1, 11, 16) == (COMM_SUCCESS, 0)
-        assert ph.write2ByteTxRx(port, 1, 102, 0)[1] == StatusError.ACCESS   # no Goal Current
+        assert ph.write2ByteTxRx(port, 1, 102, 0)[1] == StatusError.ACCESS  # no Goal Current
         assert ph.read2ByteTxRx(port, 1, xl.reg("present_load").address) == (0, COMM_SUCCESS, 0)
         port.closePort()
 
@@ -160,7 +160,7 @@ def test_reg_write_then_action(bus) -> None:
     # broadcast action runs every registered write
     assert ph.regWriteTxRx(port, 1, A["led"], 1, [1]) == (COMM_SUCCESS, 0)
     assert ph.regWriteTxRx(port, 3, A["led"], 1, [1]) == (COMM_SUCCESS, 0)
-    assert ph.action(port, 0xFE) == COMM_SUCCESS   # broadcast: no answer
+    assert ph.action(port, 0xFE) == COMM_SUCCESS  # broadcast: no answer
     assert [ph.read1ByteTxRx(port, i, A["led"])[0] for i in (1, 2, 3)] == [1, 0, 1]
     # a reg write that would fail is refused at once
     assert ph.regWriteTxRx(port, 1, A["operating_mode"], 1, [2]) == (COMM_SUCCESS, StatusError.DATA_RANGE)
@@ -195,11 +195,11 @@ def test_factory_reset_options(bus) -> None:
 
 def test_id_and_baud_changes_take_effect_after_the_answer(bus) -> None:
     emu, port, ph = bus
-    assert ph.write1ByteTxRx(port, 3, A["id"], 9) == (COMM_SUCCESS, 0)   # answered by ID 3
+    assert ph.write1ByteTxRx(port, 3, A["id"], 9) == (COMM_SUCCESS, 0)  # answered by ID 3
     assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 9) == (1020, COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 9, A["baud_rate"], 2) == (COMM_SUCCESS, 0)
-    assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT          # it now listens at 115200
+    assert ph.ping(port, 9)[1] == COMM_RX_TIMEOUT  # it now listens at 115200
     assert ph.ping(port, 1)[1] == COMM_SUCCESS
     assert port.setBaudRate(115200)
     assert ph.ping(port, 9) == (1020, COMM_SUCCESS, 0)
@@ -220,14 +220,14 @@ def test_reboot_clears_hardware_error_and_torque(bus) -> None:
     assert ph.ping(port, 1) == (1020, COMM_SUCCESS, STATUS_ALERT_BIT)
     assert ph.reboot(port, 1) == (COMM_SUCCESS, STATUS_ALERT_BIT)
     assert ph.read1ByteTxRx(port, 1, A["hardware_error_status"]) == (0, COMM_SUCCESS, 0)
-    assert ph.read1ByteTxRx(port, 1, A["led"])[0] == 0                    # RAM back to defaults
+    assert ph.read1ByteTxRx(port, 1, A["led"])[0] == 0  # RAM back to defaults
     assert ph.write1ByteTxRx(port, 1, A["torque_enable"], 1) == (COMM_SUCCESS, 0)
 
 
 def test_clear_multi_turn(bus) -> None:
     emu, port, ph = bus
     assert ph.write1ByteTxRx(port, 1, A["operating_mode"], 4) == (COMM_SUCCESS, 0)
-    emu.world.q_rad[0] = 2 * 3.141592653589793 * 2 + 0.1      # two and a bit turns
+    emu.world.q_rad[0] = 2 * 3.141592653589793 * 2 + 0.1  # two and a bit turns
     pos = ph.read4ByteTxRx(port, 1, A["present_position"])[0]
     assert pos > 4096 * 2
     assert ph.clearMultiTurn(port, 1) == (COMM_SUCCESS, 0)
@@ -275,7 +275,7 @@ def test_fast_sync_read_needs_a_recent_firmware(bus) -> None:
     except IndexError:
         result = None
     assert result != COMM_SUCCESS
-    assert sr.txRxPacket() == COMM_SUCCESS          # plain Sync Read still works
+    assert sr.txRxPacket() == COMM_SUCCESS  # plain Sync Read still works
     assert ph.ping(port, 2) == (1020, COMM_SUCCESS, 0) and ph.ping(port, 2)[0] == 1020
     emu.write_register(2, "firmware_version", XM.fast_sync_read_min_firmware)
     assert sr.fastSyncRead() == COMM_SUCCESS
@@ -305,7 +305,7 @@ def test_broadcast_write_reaches_every_servo(bus) -> None:
     emu, port, ph = bus
     assert ph.write1ByteTxOnly(port, 0xFE, A["led"], 1) == COMM_SUCCESS
     assert [ph.read1ByteTxRx(port, i, A["led"])[0] for i in (1, 2, 3)] == [1, 1, 1]
-    assert ph.write1ByteTxRx(port, 0xFE, A["led"], 0) == (COMM_SUCCESS, 0)   # SDK does not wait
+    assert ph.write1ByteTxRx(port, 0xFE, A["led"], 0) == (COMM_SUCCESS, 0)  # SDK does not wait
     assert [ph.read1ByteTxRx(port, i, A["led"])[0] for i in (1, 2, 3)] == [0, 0, 0]
 
 
@@ -338,7 +338,7 @@ def test_constructor_errors_say_what_to_do() -> None:
         emu.read_register(5, "id")
     with pytest.raises(IgbtError, match="clock='manual'"):
         emu.advance(0.1)
-    emu.stop()   # idempotent before start
+    emu.stop()  # idempotent before start
     emu.start()
     emu.start()
     emu.stop()

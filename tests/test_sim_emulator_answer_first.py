@@ -39,8 +39,8 @@ class StalledPhysics:
         self._fds = [emu._port.master_fd, emu._wake_r]
         self._step = emu.physics.step
         self._write = emu._port.write
-        emu.physics.step = self.step          # type: ignore[method-assign]
-        emu._port.write = self.write          # type: ignore[method-assign]
+        emu.physics.step = self.step  # type: ignore[method-assign]
+        emu._port.write = self.write  # type: ignore[method-assign]
 
     def step(self) -> None:
         self.steps += 1
@@ -70,7 +70,7 @@ def stalled():
         assert port.openPort() and port.setBaudRate(BAUD)
         deadline = time.monotonic() + 5.0
         while emu.stats["skipped_steps"] == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)                  # the backlog reaches max_catchup_s and stays there
+            time.sleep(0.01)  # the backlog reaches max_catchup_s and stays there
         assert emu.stats["skipped_steps"] > 0, "the stalled physics never fell behind"
         yield emu, stall, port
         port.closePort()
@@ -86,7 +86,7 @@ def test_an_instruction_on_an_idle_bus_is_answered_before_the_backlog(stalled) -
         n = stall.while_waiting - waiting
         assert n <= MAX_STEPS_WHILE_WAITING, f"{n} physics steps started while a Ping waited for its answer"
         assert res == COMM_SUCCESS and model == 1020
-        time.sleep(0.003)                     # idle: the loop is back in its catch-up
+        time.sleep(0.003)  # idle: the loop is back in its catch-up
     assert sum(emu.answer_time_counts) >= 20 and emu.answer_time_s(0.5) is not None
     steps = stall.steps
     time.sleep(0.05)
@@ -96,7 +96,7 @@ def test_an_instruction_on_an_idle_bus_is_answered_before_the_backlog(stalled) -
 def test_a_read_behind_a_sync_write_is_answered_before_the_backlog(stalled) -> None:
     _, stall, port = stalled
     ph = PacketHandler(2.0)
-    sw = GroupSyncWrite(port, ph, 116, 4)      # Goal Position: no answer, then a Read
+    sw = GroupSyncWrite(port, ph, 116, 4)  # Goal Position: no answer, then a Read
     for i in (1, 2):
         sw.addParam(i, (2048).to_bytes(4, "little"))
     for _ in range(20):
@@ -105,8 +105,9 @@ def test_a_read_behind_a_sync_write_is_answered_before_the_backlog(stalled) -> N
         goal, res, _ = ph.read4ByteTxRx(port, 2, 116)
         stall.wait_answer(answers)
         n = stall.while_waiting - waiting
-        assert n <= 2 * MAX_STEPS_WHILE_WAITING, \
+        assert n <= 2 * MAX_STEPS_WHILE_WAITING, (
             f"{n} physics steps started while a Sync Write + Read waited for the Read's answer"
+        )
         assert res == COMM_SUCCESS and goal == 2048
         time.sleep(0.003)
 

@@ -18,7 +18,7 @@ from agents.errors import ConfigError
 from agents.sim.emulate_cli import EmulateConfig, main
 from agents.sim.rigs import RIGS, get_rig
 
-pytestmark = pytest.mark.slow   # real igbt emulate processes: not in make test-fast
+pytestmark = pytest.mark.slow  # real igbt emulate processes: not in make test-fast
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,9 +69,26 @@ def test_link_over_a_regular_file_is_refused(tmp_path: Path) -> None:
 def test_command_line_prints_one_line_and_cleans_up_on_sigterm(tmp_path: Path) -> None:
     link = tmp_path / "leader"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "emulate", "--rig", "xm430_pair", "--arm", "leader",
-         "--link", str(link), "--edge-hz", "1000", "--wire-timing"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "emulate",
+            "--rig",
+            "xm430_pair",
+            "--arm",
+            "leader",
+            "--link",
+            str(link),
+            "--edge-hz",
+            "1000",
+            "--wire-timing",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline().strip()
@@ -91,16 +108,37 @@ def test_command_line_prints_one_line_and_cleans_up_on_sigterm(tmp_path: Path) -
 
 
 def test_command_line_reports_config_errors(tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "server.cli", "emulate", "--rig", "bogus", "--arm", "leader",
-                          "--link", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "emulate",
+            "--rig",
+            "bogus",
+            "--arm",
+            "leader",
+            "--link",
+            str(tmp_path / "x"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert res.returncode == 1
     assert "unknown rig 'bogus'" in res.stderr and "arm6" in res.stderr
 
 
 def _start(tmp_path: Path, *args: str) -> tuple[subprocess.Popen, str]:
     link = tmp_path / "bus"
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulate", *args, "--link", str(link)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "emulate", *args, "--link", str(link)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout is not None
     line = proc.stdout.readline().strip()
     assert line == str(link), proc.stderr.read() if proc.stderr else ""
@@ -121,7 +159,7 @@ def test_baud_overrides_a_rig_config_and_the_lines_say_so(tmp_path: Path) -> Non
         ph = PacketHandler(2.0)
         assert port.openPort() and port.setBaudRate(1_000_000)
         assert ph.ping(port, 1) == (1020, COMM_SUCCESS, 0)
-        assert port.setBaudRate(4_000_000)             # the config's baud: no longer served
+        assert port.setBaudRate(4_000_000)  # the config's baud: no longer served
         assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
         port.closePort()
         err = _stop(proc)
@@ -169,8 +207,14 @@ def test_a_built_in_bus_names_its_baud_and_prints_a_summary(tmp_path: Path) -> N
 
 
 def test_help_shows_the_real_defaults() -> None:
-    res = subprocess.run([sys.executable, "-m", "server.cli", "emulate", "--help"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=30, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "server.cli", "emulate", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert res.returncode == 0
     text = " ".join(res.stdout.split())
     assert "(default: the rig config's bus baud, e.g. 1000000 for koch; 57600 on a built-in bus)" in text
@@ -180,9 +224,27 @@ def test_help_shows_the_real_defaults() -> None:
 
 
 def test_a_baud_no_servo_has_is_refused(tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "server.cli", "emulate", "--rig", "xm430_pair", "--arm", "leader",
-                          "--link", str(tmp_path / "x"), "--baud", "12345"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=30, check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "emulate",
+            "--rig",
+            "xm430_pair",
+            "--arm",
+            "leader",
+            "--link",
+            str(tmp_path / "x"),
+            "--baud",
+            "12345",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert res.returncode == 1
     assert "--baud 12345 is not a Dynamixel baud rate" in res.stderr and "1000000" in res.stderr
     assert not (tmp_path / "x").exists()

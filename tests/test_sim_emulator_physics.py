@@ -11,7 +11,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 from sim_port import SimPort
 
 from agents.dynamixel.table import StatusError, get_model
@@ -54,8 +54,11 @@ class Bus:
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[r.size]
         value, res, err = fn(self.port, dxl_id, r.address)
         assert res == COMM_SUCCESS
-        return {1: lambda v: v - 256 if r.signed and v > 127 else v, 2: s16 if r.signed else int,
-                4: s32 if r.signed else int}[r.size](value)
+        return {
+            1: lambda v: v - 256 if r.signed and v > 127 else v,
+            2: s16 if r.signed else int,
+            4: s32 if r.signed else int,
+        }[r.size](value)
 
     def torque_on_at_present(self, dxl_id: int = 1) -> int:
         """The client's duty before torque on: Goal Position = Present Position."""
@@ -86,9 +89,9 @@ def test_position_mode_reaches_its_goal(bus: Bus) -> None:
 
 
 def test_torque_on_holds_the_present_position_whatever_goal_was_stored(bus: Bus) -> None:
-    assert bus.r("goal_position") == bus.r("present_position") == 2048   # power-on: Goal = Present
-    assert bus.w("goal_position", 100) == 0      # a stale goal, written while the torque is off
-    assert bus.w("torque_enable", 1) == 0        # torque on: Goal Position := Present Position
+    assert bus.r("goal_position") == bus.r("present_position") == 2048  # power-on: Goal = Present
+    assert bus.w("goal_position", 100) == 0  # a stale goal, written while the torque is off
+    assert bus.w("torque_enable", 1) == 0  # torque on: Goal Position := Present Position
     assert bus.r("goal_position") == 2048
     bus.emu.advance(1.5)
     assert abs(bus.r("present_position") - 2048) <= 1
@@ -109,11 +112,11 @@ def test_current_based_position_current_is_limited_by_goal_current(bus: Bus) -> 
     start = bus.torque_on_at_present()
     assert bus.w("goal_current", 100) == 0
     assert bus.w("goal_position", start + 1000) == 0
-    bus.emu.set_external_torque(1, -0.6)         # pushes back harder than 100 units (0.48 N m) can
+    bus.emu.set_external_torque(1, -0.6)  # pushes back harder than 100 units (0.48 N m) can
     for _ in range(5):
         bus.emu.advance(0.02)
         assert abs(bus.r("present_current") - 100) <= 1
-    assert bus.r("present_position") < start     # the joint yields
+    assert bus.r("present_position") < start  # the joint yields
     bus.emu.set_external_torque(1, 0.0)
     assert bus.w("goal_current", 1193) == 0
     bus.emu.advance(1.0)
@@ -130,7 +133,7 @@ def test_current_mode_holds_goal_current_and_torque_balances(bus: Bus) -> None:
     assert bus.r("present_current") == 200
     assert abs(bus.r("present_velocity")) <= 1
     assert bus.w("goal_current", -200) == 0
-    bus.emu.advance(0.001)                       # before the light link spins up to the no-load speed
+    bus.emu.advance(0.001)  # before the light link spins up to the no-load speed
     assert bus.r("present_current") == -200 and bus.r("present_velocity") < 0
 
 
@@ -147,10 +150,10 @@ def test_pwm_mode_runs_at_the_datasheet_no_load_speed(bus: Bus) -> None:
     assert bus.w("torque_enable", 1) == 0
     assert bus.w("goal_pwm", 885) == 0
     bus.emu.advance(1.0)
-    no_load_units = XM.no_load_speed_rad_s / XM.velocity_unit_rad_s     # about 200
+    no_load_units = XM.no_load_speed_rad_s / XM.velocity_unit_rad_s  # about 200
     assert 0.85 * no_load_units <= bus.r("present_velocity") <= no_load_units
     assert bus.r("present_pwm") == 885
-    assert bus.w("pwm_limit", 400) == StatusError.ACCESS                # EEPROM, torque on
+    assert bus.w("pwm_limit", 400) == StatusError.ACCESS  # EEPROM, torque on
     assert bus.w("goal_pwm", -442) == 0
     bus.emu.advance(1.0)
     assert -0.55 * no_load_units <= bus.r("present_velocity") <= -0.4 * no_load_units
@@ -183,19 +186,19 @@ def test_drive_mode_reverse_and_homing_offset(bus: Bus) -> None:
 
 def test_bus_watchdog_trips_stops_and_locks_goals(bus: Bus) -> None:
     start = bus.torque_on_at_present()
-    assert bus.w("bus_watchdog", 5) == 0          # 100 ms
+    assert bus.w("bus_watchdog", 5) == 0  # 100 ms
     assert bus.w("goal_position", start + 1500) == 0
     bus.emu.advance(0.08)
-    assert bus.r("bus_watchdog") == 5             # this read is communication, too
-    bus.emu.advance(0.3)                          # silence: trips 100 ms in
+    assert bus.r("bus_watchdog") == 5  # this read is communication, too
+    bus.emu.advance(0.3)  # silence: trips 100 ms in
     assert bus.r("bus_watchdog") == -1
     stopped = bus.r("present_position")
     assert start < stopped < start + 1500 - 300
     bus.emu.advance(0.5)
-    assert abs(bus.r("present_position") - stopped) <= 5        # holds where it stopped
+    assert abs(bus.r("present_position") - stopped) <= 5  # holds where it stopped
     assert bus.w("goal_position", start) == StatusError.DATA_RANGE
     assert bus.w("goal_current", 0) == StatusError.DATA_RANGE
-    assert bus.w("bus_watchdog", 3) == StatusError.DATA_RANGE    # clear first
+    assert bus.w("bus_watchdog", 3) == StatusError.DATA_RANGE  # clear first
     assert bus.w("bus_watchdog", 0) == 0
     assert bus.w("goal_position", start) == 0
     bus.emu.advance(1.0)
@@ -205,7 +208,7 @@ def test_bus_watchdog_trips_stops_and_locks_goals(bus: Bus) -> None:
 def test_sustained_stall_latches_overload_until_reboot(bus: Bus) -> None:
     start = bus.torque_on_at_present()
     assert bus.w("goal_position", start + 1500) == 0
-    bus.emu.set_external_torque(1, -XM.stall_torque_n_m)   # the motor cannot win: near stall
+    bus.emu.set_external_torque(1, -XM.stall_torque_n_m)  # the motor cannot win: near stall
     bus.emu.advance(2.0)
     assert bus.r("hardware_error_status") == 0 and bus.r("torque_enable") == 1
     assert bus.r("present_current") * XM.current_unit_a > 0.8 * XM.stall_current_a
@@ -224,7 +227,7 @@ def test_present_values_tick_voltage_temperature(bus: Bus) -> None:
     assert bus.r("realtime_tick") - t0 == 250
     assert bus.r("present_input_voltage") == 120
     assert bus.r("present_temperature") == 25
-    bus.emu.set_supply_voltage(1, 9.0)            # below Min Voltage Limit 9.5 V; not in Shutdown 52
+    bus.emu.set_supply_voltage(1, 9.0)  # below Min Voltage Limit 9.5 V; not in Shutdown 52
     assert bus.r("present_input_voltage") == 90 and bus.r("hardware_error_status") == 0
     assert bus.w("shutdown", 53) == 0
     bus.emu.set_supply_voltage(1, 9.0)
@@ -285,7 +288,7 @@ def test_realtime_clock_moves_the_servo_and_bounds_catch_up() -> None:
             time.sleep(0.01)
         assert abs(b.r("present_position") - (start + 300)) <= 2
         assert emu.time_s > 0.1
-        with emu._lock:                       # pretend the process stalled for 10 s
+        with emu._lock:  # pretend the process stalled for 10 s
             emu._wall0 -= 10.0
             t_before = emu.time_s
         b.r("present_position")
@@ -296,15 +299,15 @@ def test_realtime_clock_moves_the_servo_and_bounds_catch_up() -> None:
 
 def test_profile_velocity_and_acceleration_shape_the_goal(bus: Bus) -> None:
     start = bus.torque_on_at_present()
-    assert bus.w("profile_velocity", 20) == 0            # 20 x 0.229 rev/min = 0.48 rad/s
-    assert bus.w("profile_acceleration", 10) == 0        # 10 x 214.577 rev/min^2 = 3.7 rad/s^2
+    assert bus.w("profile_velocity", 20) == 0  # 20 x 0.229 rev/min = 0.48 rad/s
+    assert bus.w("profile_acceleration", 10) == 0  # 10 x 214.577 rev/min^2 = 3.7 rad/s^2
     assert bus.w("goal_position", start + 400) == 0
     bus.emu.advance(0.05)
     v_early = bus.r("velocity_trajectory")
-    assert 0 < v_early < 20                              # still accelerating
-    assert bus.r("moving_status") & 2                    # profile ongoing
+    assert 0 < v_early < 20  # still accelerating
+    assert bus.r("moving_status") & 2  # profile ongoing
     bus.emu.advance(0.5)
-    assert bus.r("velocity_trajectory") == 20            # cruising at Profile Velocity
+    assert bus.r("velocity_trajectory") == 20  # cruising at Profile Velocity
     p1 = bus.r("position_trajectory")
     bus.emu.advance(0.1)
     per_s = (bus.r("position_trajectory") - p1) / 0.1
@@ -325,11 +328,11 @@ def test_single_link_world_obstacle_raises_present_current() -> None:
     with Emulator([ServoSpec(dxl_id=1)], world=world, baud_rate_bps=BAUD, clock="manual") as emu:
         b = Bus(emu)
         start = b.torque_on_at_present()
-        assert b.w("goal_position", start + 100) == 0         # 0.15 rad: short of the obstacle
+        assert b.w("goal_position", start + 100) == 0  # 0.15 rad: short of the obstacle
         emu.advance(0.5)
         free = abs(b.r("present_current"))
         assert free <= 5
-        assert b.w("goal_position", start + 300) == 0         # 0.46 rad: behind the obstacle
+        assert b.w("goal_position", start + 300) == 0  # 0.46 rad: behind the obstacle
         emu.advance(0.5)
         blocked = b.r("present_current")
         assert blocked > 100
@@ -342,8 +345,8 @@ def test_position_mode_clamps_a_stale_goal_to_new_limits(bus: Bus) -> None:
     assert bus.w("goal_position", 3000) == 0
     bus.emu.advance(1.5)
     assert bus.w("torque_enable", 0) == 0
-    assert bus.w("max_position_limit", 2500) == 0          # the servo now stands out of range
-    assert bus.w("torque_enable", 1) == 0                  # Goal := Present (3000), clamped to 2500
+    assert bus.w("max_position_limit", 2500) == 0  # the servo now stands out of range
+    assert bus.w("torque_enable", 1) == 0  # Goal := Present (3000), clamped to 2500
     bus.emu.advance(1.5)
     assert abs(bus.r("present_position") - 2500) <= 2
     assert bus.w("goal_position", 2600) == StatusError.DATA_LIMIT
@@ -354,12 +357,12 @@ def test_locked_holds_the_realtime_physics_still() -> None:
         time.sleep(0.02)
         with emu.locked() as world:
             t0, q0 = emu.time_s, world.q_rad.copy()
-            time.sleep(0.05)                       # the serving thread cannot step meanwhile
+            time.sleep(0.05)  # the serving thread cannot step meanwhile
             assert emu.time_s == t0 and np.array_equal(world.q_rad, q0)
         deadline = time.monotonic() + 5.0
         while emu.time_s <= t0 and time.monotonic() < deadline:
             time.sleep(0.005)
-        assert emu.time_s > t0                     # and it catches up afterwards
+        assert emu.time_s > t0  # and it catches up afterwards
 
 
 def test_a_shadow_servo_doubles_the_joints_torque() -> None:
@@ -372,10 +375,10 @@ def test_a_shadow_servo_doubles_the_joints_torque() -> None:
             assert b.w("operating_mode", 0, i) == 0
             assert b.w("torque_enable", 1, i) == 0
             assert b.w("goal_current", 200, i) == 0
-            emu.set_external_torque(i, -2 * tau)   # twice what one servo makes at 200 units
+            emu.set_external_torque(i, -2 * tau)  # twice what one servo makes at 200 units
         emu.advance(0.3)
-        assert abs(b.r("present_velocity", 2)) <= 1   # doubled: balanced
-        assert b.r("present_velocity", 1) < -10       # single: pushed back
+        assert abs(b.r("present_velocity", 2)) <= 1  # doubled: balanced
+        assert b.r("present_velocity", 1) < -10  # single: pushed back
         b.port.closePort()
 
 
@@ -384,10 +387,11 @@ def test_a_light_link_at_factory_gains_holds_still_at_500_hz() -> None:
     Its back-EMF and D term act on the end-of-step speed (implicit): with them explicit
     (D dt / J > 2) the link chattered at full PWM while it seemed to stand still."""
     world = SingleLinkWorld(SingleLinkConfig(link_inertia_kg_m2=1.0e-4, rotor_inertia_kg_m2=2.0e-4))
-    with Emulator([ServoSpec(dxl_id=1, model="XL430-W250")], world=world, baud_rate_bps=BAUD,
-                  clock="manual", edge_rate_hz=500.0) as emu:
+    with Emulator(
+        [ServoSpec(dxl_id=1, model="XL430-W250")], world=world, baud_rate_bps=BAUD, clock="manual", edge_rate_hz=500.0
+    ) as emu:
         b = Bus(emu)
-        assert b.r("position_d_gain") == 4000   # the factory value (same address as the XM430's)
+        assert b.r("position_d_gain") == 4000  # the factory value (same address as the XM430's)
         start = b.torque_on_at_present()
         assert b.w("goal_position", start + 50) == 0
         emu.advance(1.0)
@@ -396,7 +400,7 @@ def test_a_light_link_at_factory_gains_holds_still_at_500_hz() -> None:
         for _ in range(20):
             emu.advance(0.01)
             speeds.append(abs(world.dq_rad_s[0]))
-            loads.append(abs(b.r("present_current")))   # address 126: Present Load on an XL430
+            loads.append(abs(b.r("present_current")))  # address 126: Present Load on an XL430
         assert max(speeds) < 0.01, f"the link chatters: up to {max(speeds):.2f} rad/s"
         assert max(loads) < 20, f"present load up to {max(loads) / 10:.1f} % while holding still"
         b.port.closePort()

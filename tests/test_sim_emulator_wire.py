@@ -65,8 +65,7 @@ class RawPort:
 @pytest.fixture
 def manual_pair() -> Iterator[tuple[Emulator, RawPort]]:
     """Two XM430-W210 at firmware 38, as in the e-Manual's examples."""
-    emu = Emulator([ServoSpec(dxl_id=1, model="XM430-W210"), ServoSpec(dxl_id=2, model="XM430-W210")],
-                   clock="manual")
+    emu = Emulator([ServoSpec(dxl_id=1, model="XM430-W210"), ServoSpec(dxl_id=2, model="XM430-W210")], clock="manual")
     with emu:
         for i in (1, 2):
             emu.write_register(i, "firmware_version", 38)
@@ -90,7 +89,8 @@ def test_emanual_read_write_reg_write_action(manual_pair) -> None:
     emu, raw = manual_pair
     set_present_position(emu, 1, 166)
     assert raw.xfer(H("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15"), 15) == H(
-        "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
+        "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0"
+    )
     ok = H("FF FF FD 00 01 04 00 55 00 A1 0C")
     assert raw.xfer(H("FF FF FD 00 01 09 00 03 74 00 00 02 00 00 CA 89"), 11) == ok
     assert emu.read_register(1, "goal_position") == 512
@@ -114,7 +114,9 @@ def test_emanual_factory_reset_reboot_clear(manual_pair) -> None:
     assert emu.read_register(1, "led") == 0
     assert raw.xfer(H("FF FF FD 00 01 08 00 10 01 44 58 4C 22 B1 DC"), 11) == ok
     # a Clear with other parameters is refused
-    assert raw.xfer(build_instruction(1, Inst.CLEAR, H("01 00 00 00 00")), 11) == build_status(1, StatusError.DATA_RANGE)
+    assert raw.xfer(build_instruction(1, Inst.CLEAR, H("01 00 00 00 00")), 11) == build_status(
+        1, StatusError.DATA_RANGE
+    )
 
 
 def test_emanual_sync_and_bulk_examples(manual_pair) -> None:
@@ -122,14 +124,16 @@ def test_emanual_sync_and_bulk_examples(manual_pair) -> None:
     set_present_position(emu, 1, 166)
     set_present_position(emu, 2, 2079)
     assert raw.xfer(H("FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA"), 30) == H(
-        "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0 FF FF FD 00 02 08 00 55 00 1F 08 00 00 BA BE")
+        "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0 FF FF FD 00 02 08 00 55 00 1F 08 00 00 BA BE"
+    )
     assert raw.xfer(H("FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87")) == b""
     raw.sync()
     assert [emu.read_register(i, "goal_position") for i in (1, 2)] == [150, 170]
     emu.set_supply_voltage(1, 11.9)
     emu.physics.temperature_c[1] = 36.0
     assert raw.xfer(H("FF FF FD 00 FE 0D 00 92 01 90 00 02 00 02 92 00 01 00 1A 05"), 25) == H(
-        "FF FF FD 00 01 06 00 55 00 77 00 C3 69 FF FF FD 00 02 05 00 55 00 24 8B A9")
+        "FF FF FD 00 01 06 00 55 00 77 00 C3 69 FF FF FD 00 02 05 00 55 00 24 8B A9"
+    )
     assert raw.xfer(H("FF FF FD 00 FE 10 00 93 01 20 00 02 00 A0 00 02 1F 00 01 00 50 B7 68")) == b""
     raw.sync()
     assert emu.read_register(1, "max_voltage_limit") == 160 and emu.read_register(2, "temperature_limit") == 80
@@ -138,14 +142,14 @@ def test_emanual_sync_and_bulk_examples(manual_pair) -> None:
 def test_fast_sync_read_wire_format(manual_pair) -> None:
     emu, raw = manual_pair
     req = build_instruction(0xFE, Inst.FAST_SYNC_READ, H("84 00 04 00 02 01"))
-    assert raw.xfer(req) == b""                          # firmware 38 predates Fast Sync Read
+    assert raw.xfer(req) == b""  # firmware 38 predates Fast Sync Read
     for i in (1, 2):
         emu.write_register(i, "firmware_version", W210.fast_sync_read_min_firmware)
     set_present_position(emu, 1, 166)
     set_present_position(emu, 2, 2079)
     got = raw.xfer(req, 8 + 2 * 8)
     assert got[:8] == H("FF FF FD 00 FE 11 00 55")
-    assert got[8:14] == H("00 02 1F 08 00 00")          # answer order = request order
+    assert got[8:14] == H("00 02 1F 08 00 00")  # answer order = request order
     assert got[14] | got[15] << 8 == crc16(got[:14])
     assert got[16:22] == H("00 01 A6 00 00 00")
     assert got[-2] | got[-1] << 8 == crc16(got[:-2])
@@ -250,7 +254,7 @@ def test_fault_unplug_replug_and_power_cycle(sdk_bus) -> None:
     emu.faults.unplug()
     assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT
     assert ph.write1ByteTxRx(port, 2, 65, 1)[0] == COMM_RX_TIMEOUT
-    assert emu.read_register(2, "led") == 0          # not executed either
+    assert emu.read_register(2, "led") == 0  # not executed either
     emu.faults.replug()
     assert ph.read1ByteTxRx(port, 2, 64) == (1, COMM_SUCCESS, 0)  # RAM kept
     emu.faults.unplug()
@@ -299,16 +303,15 @@ def test_wire_timing_paces_answers_by_baud_and_return_delay() -> None:
 
 def test_return_delay_time_delays_each_answer() -> None:
     """At 1 Mbps the Return Delay Time (2 us per unit) dominates; lower bounds only."""
-    emu = Emulator([ServoSpec(dxl_id=i) for i in (1, 2, 3)], baud_rate_bps=1_000_000, wire_timing=True,
-                   clock="manual")
+    emu = Emulator([ServoSpec(dxl_id=i) for i in (1, 2, 3)], baud_rate_bps=1_000_000, wire_timing=True, clock="manual")
     with emu:
         raw = RawPort(emu.port_path, 1_000_000)
         for i in (1, 2, 3):
-            emu.write_register(i, "return_delay_time", 254)          # 508 us
+            emu.write_register(i, "return_delay_time", 254)  # 508 us
         t0 = time.monotonic()
         got = raw.xfer(build_instruction(0xFE, Inst.PING), 3 * 14)
         elapsed = time.monotonic() - t0
-        assert [got[k * 14 + 4] for k in range(3)] == [1, 2, 3]      # broadcast ping: ID order
+        assert [got[k * 14 + 4] for k in range(3)] == [1, 2, 3]  # broadcast ping: ID order
         assert elapsed >= 3 * 508e-6
         for i in (1, 2, 3):
             emu.write_register(i, "return_delay_time", 0)

@@ -28,8 +28,10 @@ def channel():
 
 
 def _put(session, rig, seq: int, **fields) -> None:
-    session.put(wire.key(rig.name, "follower", "sim", "fault"),
-                wire.encode(wire.SimFaultRequest(seq=seq, stamp_ns=time.time_ns(), arm="follower", **fields)))
+    session.put(
+        wire.key(rig.name, "follower", "sim", "fault"),
+        wire.encode(wire.SimFaultRequest(seq=seq, stamp_ns=time.time_ns(), arm="follower", **fields)),
+    )
 
 
 def test_faults_put_over_zenoh_reach_the_emulator(channel):
@@ -48,7 +50,7 @@ def test_bad_fault_requests_are_rejected_and_counted(channel):
     rig, emu, session, ch = channel
     with pytest.raises(ValueError, match="needs a dxl_id"):
         wire.SimFaultRequest(seq=1, stamp_ns=time.time_ns(), arm="follower", fault="overload")
-    _put(session, rig, 1, fault="overload", dxl_id=99)        # no such servo on the bus
+    _put(session, rig, 1, fault="overload", dxl_id=99)  # no such servo on the bus
     session.put(wire.key(rig.name, "follower", "sim", "fault"), b"\x93junk")
     counts = ch._decoder.counts
     assert wait_for(lambda: counts["SimFaultRequest.bad_target"] == 1, 5)
@@ -90,4 +92,4 @@ def test_faults_apply_is_the_one_dispatch_by_name() -> None:
         with pytest.raises(IgbtError, match="unknown fault 'melt'"):
             f.apply("melt", 1)
         with pytest.raises(IgbtError):
-            f.apply("freeze", 9)   # no such servo
+            f.apply("freeze", 9)  # no such servo

@@ -19,8 +19,9 @@ TWO = Path(__file__).parent / "data" / "two_link_planar.urdf"
 
 def light_link() -> SingleLinkWorld:
     """A light link (0.3 g*m^2) without friction: a stiff hand's damping is hard on it."""
-    return SingleLinkWorld(SingleLinkConfig(link_inertia_kg_m2=1e-4, rotor_inertia_kg_m2=2e-4,
-                                            friction=FrictionConfig()))
+    return SingleLinkWorld(
+        SingleLinkConfig(link_inertia_kg_m2=1e-4, rotor_inertia_kg_m2=2e-4, friction=FrictionConfig())
+    )
 
 
 def test_the_grip_holds_its_pose_against_a_push_with_its_stiffness() -> None:
@@ -29,7 +30,7 @@ def test_the_grip_holds_its_pose_against_a_push_with_its_stiffness() -> None:
     world.external_torque_n_m[:] = 0.1
     for _ in range(2000):
         world.step(np.zeros(1), 2e-3)
-    assert world.q_rad[0] == pytest.approx(0.2 + 0.1 / 4.0, abs=1e-4)   # K (hold - q) balances the push
+    assert world.q_rad[0] == pytest.approx(0.2 + 0.1 / 4.0, abs=1e-4)  # K (hold - q) balances the push
     assert abs(world.dq_rad_s[0]) < 1e-6
 
 
@@ -61,16 +62,19 @@ def test_the_urdf_world_grips_every_joint_with_gravity_on() -> None:
     target = np.array([0.3, -0.4])
     world.hand.grip(target, [200.0, 200.0], [2.0, 2.0])
     for _ in range(4000):
-        world.step(world.gravity_torque_n_m(target), 5e-4)   # the motors carry the arm, the hand places it
+        world.step(world.gravity_torque_n_m(target), 5e-4)  # the motors carry the arm, the hand places it
     assert np.allclose(world.q_rad, target, atol=2e-3)
     assert np.abs(world.dq_rad_s).max() < 1e-3
 
 
-@pytest.mark.parametrize("kwargs, words", [
-    (dict(hold_q_rad=[0.0, 0.0], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "one number per joint"),
-    (dict(hold_q_rad=[0.0], stiffness_n_m_per_rad=[-1.0], damping_n_m_s_per_rad=[0.0]), ">= 0"),
-    (dict(hold_q_rad=[float("nan")], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "finite"),
-])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        (dict(hold_q_rad=[0.0, 0.0], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "one number per joint"),
+        (dict(hold_q_rad=[0.0], stiffness_n_m_per_rad=[-1.0], damping_n_m_s_per_rad=[0.0]), ">= 0"),
+        (dict(hold_q_rad=[float("nan")], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "finite"),
+    ],
+)
 def test_bad_grips_say_what_is_wrong(kwargs, words) -> None:
     with pytest.raises(IgbtError, match=words):
         Hand(1).grip(**kwargs)

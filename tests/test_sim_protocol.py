@@ -61,13 +61,17 @@ def test_build_instructions_byte_for_byte() -> None:
     assert build_instruction(1, Inst.CLEAR, H("01 44 58 4C 22")) == EXAMPLES["clear"][0]
     assert build_instruction(0xFE, Inst.PING) == H("FF FF FD 00 FE 03 00 01 31 42")
     assert build_instruction(0xFE, Inst.SYNC_READ, H("84 00 04 00 01 02")) == H(
-        "FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA")
+        "FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA"
+    )
     assert build_instruction(0xFE, Inst.SYNC_WRITE, H("74 00 04 00 01 96 00 00 00 02 AA 00 00 00")) == H(
-        "FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87")
+        "FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87"
+    )
     assert build_instruction(0xFE, Inst.BULK_READ, H("01 90 00 02 00 02 92 00 01 00")) == H(
-        "FF FF FD 00 FE 0D 00 92 01 90 00 02 00 02 92 00 01 00 1A 05")
+        "FF FF FD 00 FE 0D 00 92 01 90 00 02 00 02 92 00 01 00 1A 05"
+    )
     assert build_instruction(0xFE, Inst.BULK_WRITE, H("01 20 00 02 00 A0 00 02 1F 00 01 00 50")) == H(
-        "FF FF FD 00 FE 10 00 93 01 20 00 02 00 A0 00 02 1F 00 01 00 50 B7 68")
+        "FF FF FD 00 FE 10 00 93 01 20 00 02 00 A0 00 02 1F 00 01 00 50 B7 68"
+    )
 
 
 def test_build_status_byte_for_byte() -> None:
@@ -89,7 +93,7 @@ def test_stuffing_round_trip_and_length() -> None:
     assert H("FF FF FD FD") in pkt[7:]
     # the SDK removes our stuffing the same way
     sdk = PacketHandler(2.0).removeStuffing(list(pkt))
-    assert bytes(sdk[8:8 + 5]) == H("00 FF FF FD 00")
+    assert bytes(sdk[8 : 8 + 5]) == H("00 FF FF FD 00")
 
 
 def test_parser_handles_garbage_split_packets_and_bad_crc() -> None:
@@ -123,7 +127,7 @@ def test_parser_recovers_from_a_truncated_packet_without_timing() -> None:
     parser = PacketParser()
     read = EXAMPLES["read"][0]
     ping = EXAMPLES["ping"][0]
-    assert parser.feed(read[:9]) == []                  # cut short: the rest never comes
+    assert parser.feed(read[:9]) == []  # cut short: the rest never comes
     (pkt,) = parser.feed(ping)
     assert pkt.inst == Inst.PING and pkt.crc_ok
     assert parser.dropped_bytes == 9

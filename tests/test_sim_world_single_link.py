@@ -23,9 +23,7 @@ def run(world: SingleLinkWorld, torque: float, dt_s: float, seconds: float) -> N
 
 
 def test_matches_link_plant_with_friction_gravity_and_obstacle_off() -> None:
-    cfg = SingleLinkConfig(
-        n_links=3, link_inertia_kg_m2=0.6e-3, rotor_inertia_kg_m2=0.4e-3, q0_rad=0.2
-    )
+    cfg = SingleLinkConfig(n_links=3, link_inertia_kg_m2=0.6e-3, rotor_inertia_kg_m2=0.4e-3, q0_rad=0.2)
     world = SingleLinkWorld(cfg)
     plant = LinkPlant(3, inertia_kg_m2=J, damping_n_m_s_per_rad=D, q0_rad=0.2)
     rng = np.random.default_rng(7)
@@ -100,7 +98,9 @@ def test_paper_stiff_environment_is_stable_at_emulator_rates(dt_s: float) -> Non
 
 def test_coulomb_friction_holds_a_small_push() -> None:
     fc = 0.05
-    cfg = SingleLinkConfig(friction=FrictionConfig(viscous_n_m_s_per_rad=0.0, coulomb_n_m=fc, stiction_velocity_rad_s=1e-3))
+    cfg = SingleLinkConfig(
+        friction=FrictionConfig(viscous_n_m_s_per_rad=0.0, coulomb_n_m=fc, stiction_velocity_rad_s=1e-3)
+    )
     world = SingleLinkWorld(cfg)
     run(world, 0.8 * fc, 1e-3, 1.0)
     assert 0.0 <= world.q_rad[0] < 1e-3 * 1.0  # creep is bounded by the stiction band

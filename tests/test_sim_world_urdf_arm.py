@@ -191,7 +191,9 @@ def _wall(kind: str) -> ObstacleConfig:
 
 @pytest.mark.parametrize("kind", ["plane", "box", "sphere"])
 def test_obstacle_stops_the_link_and_balances_a_constant_push(kind: str) -> None:
-    world = UrdfArmWorld(ONE, UrdfArmConfig(obstacles=[_wall(kind)], friction=FrictionConfig(viscous_n_m_s_per_rad=0.002)))
+    world = UrdfArmWorld(
+        ONE, UrdfArmConfig(obstacles=[_wall(kind)], friction=FrictionConfig(viscous_n_m_s_per_rad=0.002))
+    )
     push = 0.05
     run(world, push, 5e-4, 1.5)
     q = world.q_rad[0]
@@ -295,7 +297,7 @@ def test_skipping_far_contact_checks_is_exact() -> None:
     table = ObstacleConfig(kind="plane", point_m=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0))
     cfg = UrdfArmConfig(obstacles=[table])
     fast, exhaustive = UrdfArmWorld(SIX, cfg), UrdfArmWorld(SIX, cfg)
-    exhaustive._lever_m = math.inf  # noqa: SLF001 - check every step: the reference
+    exhaustive._lever_m = math.inf
     for world in (fast, exhaustive):
         world.reset(np.array([0.0, 0.3, -0.3, 0.0, 0.0, 0.0]), np.array([1.0, 2.0, -1.0, 3.0, 0.0, 0.0]))
         run(world, 0.0, 5e-4, 0.6)

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from agents.config import load_rig
-from server.launcher import wait_for
 from chromium import CHROMIUM, launch
 from rig_runner import Observer, free_tcp_port
 from ui_rig import lenient_config, start_demo
+
+from agents.config import load_rig
+from server.launcher import wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
@@ -30,11 +30,11 @@ ARTIFACTS = ROOT / "test-artifacts"
 pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 if not os.path.exists(CHROMIUM):
-    pytest.skip(f"{CHROMIUM} is absent: install it with `sudo scripts/install_test_deps.sh` "
-                "(apt-get install chromium)", allow_module_level=True)
+    pytest.skip(
+        f"{CHROMIUM} is absent: install it with `sudo scripts/install_test_deps.sh` (apt-get install chromium)",
+        allow_module_level=True,
+    )
 sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (the test extra)")
-
-
 
 
 def alive(demo) -> None:
@@ -50,16 +50,20 @@ def demo(tmp_path_factory):
     dataset = tmp_path_factory.mktemp("rec") / "ds"
     observer = child = None
     for attempt in (1, 2, 3):  # a loaded shared machine can fault an emulated bus at start-up
-        child = start_demo(config, endpoint, "--ui-port", str(ui_port), "--record", str(dataset),
-                           "--task", "browser test")
+        child = start_demo(
+            config, endpoint, "--ui-port", str(ui_port), "--record", str(dataset), "--task", "browser test"
+        )
         try:
             observer = Observer(load_rig(config), endpoint)
         except Exception:
             observer = None
-        if observer is not None and wait_for(
-                lambda: child.proc.poll() is not None
-                or (observer.status is not None and len(observer.states) == 2), 20) \
-                and child.proc.poll() is None:
+        if (
+            observer is not None
+            and wait_for(
+                lambda: child.proc.poll() is not None or (observer.status is not None and len(observer.states) == 2), 20
+            )
+            and child.proc.poll() is None
+        ):
             break
         if observer is not None:
             observer.close()
@@ -109,7 +113,7 @@ def test_page_loads_and_the_3d_canvas_renders_both_arms(page):
     page.screenshot(path=str(ARTIFACTS / "ui_page.png"))
     img = _png(canvas.screenshot(path=str(ARTIFACTS / "ui_canvas.png")))
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    blue = int(((b > r + 60) & (b > g + 20)).sum())        # the leader (blue)
+    blue = int(((b > r + 60) & (b > g + 20)).sum())  # the leader (blue)
     orange = int(((r > b + 80) & (g > b + 20) & (r > g)).sum())  # the follower (orange)
     assert blue > 50 and orange > 50, f"arms not rendered: {blue} blue, {orange} orange pixels"
     assert "xm430_pair" in page.content()
@@ -132,8 +136,10 @@ def test_stop_button_holds_both_arms_and_release_resumes(page, demo):
     alive(demo)
     obs = demo["observer"]
     page.get_by_role("button", name="STOP", exact=True).click()
-    assert wait_for(lambda: obs.states["leader"].holding and obs.states["follower"].holding, 10), \
-        (obs.states["leader"].hold_reason, obs.states["follower"].hold_reason)
+    assert wait_for(lambda: obs.states["leader"].holding and obs.states["follower"].holding, 10), (
+        obs.states["leader"].hold_reason,
+        obs.states["follower"].hold_reason,
+    )
     assert obs.settings().stopped
     assert wait_for(lambda: "STOPPED" in page.content(), 5), "the page does not show the stop"
     page.get_by_role("button", name="Release stop").click()
@@ -160,7 +166,7 @@ def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
     ok = wait_for(lambda: all(n in page.content() for n in names), 10)
     html = page.content()
     i = html.find("alive")
-    assert ok, f"status does not show all of {names}: ...{html[max(0, i - 300):i + 900]}"
+    assert ok, f"status does not show all of {names}: ...{html[max(0, i - 300) : i + 900]}"
 
 
 def test_the_recording_panel_records_and_saves_an_episode(page, demo):
@@ -177,5 +183,5 @@ def test_the_recording_panel_records_and_saves_an_episode(page, demo):
     ds = open_dataset(demo["dataset"])
     assert ds.num_episodes == 1 and ds.num_frames > 30
     assert ds.episodes[0]["tasks"] == ["browser test"] or "browser test" in str(ds.episodes[0])
-    page.get_by_role("button", name="Stop", exact=True).click()   # out of the reset period: idle
+    page.get_by_role("button", name="Stop", exact=True).click()  # out of the reset period: idle
     assert wait_for(lambda: "IDLE" in page.content(), 15)

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 import viser
+from rig_runner import free_tcp_port
 
 from agents.config import load_rig
 from agents.zenoh_session import ZenohConfig, open_session
@@ -11,7 +12,6 @@ from server.coordinator import Coordinator
 from server.launcher import wait_for
 from server.ui.controls import ControlPublisher, Controls
 from server.ui.telemetry import Telemetry
-from rig_runner import free_tcp_port
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 
@@ -45,8 +45,9 @@ def test_mode_feedforward_and_scales_reach_the_coordinator(setup):
     assert wait_for(lambda: pub.settings().feedforward is False, 5)
     controls.alpha["pair"][0].value = 1.5
     controls.beta["pair"][0].value = 2.0
-    assert wait_for(lambda: pub.settings().pairs[0].alpha == [1.5] and pub.settings().pairs[0].beta == [2.0], 5), \
+    assert wait_for(lambda: pub.settings().pairs[0].alpha == [1.5] and pub.settings().pairs[0].beta == [2.0], 5), (
         pub.settings()
+    )
     assert [m.mode for m in pub.sent if m.mode] == ["frbt"]
 
 
@@ -82,10 +83,21 @@ def test_recover_is_enabled_by_a_faulted_arm_and_asks_for_exactly_those_arms(set
     controls.recover()
     assert not any(m.recover for m in pub.sent), "recover with no faulted arm sent a request"
     n = 1
-    faulted = wire.ArmState(seq=5, stamp_ns=time.time_ns(), arm="follower", q_rad=[0.0], dq_rad_s=[0.0],
-                            current_a=[0.0], hardware_error=[32], servo=["position"], torque_on=[False],
-                            goal_position_rad=[0.0], goal_current_a=[0.0] * n, holding=True,
-                            fault="joint1 (ID 1): Overload")
+    faulted = wire.ArmState(
+        seq=5,
+        stamp_ns=time.time_ns(),
+        arm="follower",
+        q_rad=[0.0],
+        dq_rad_s=[0.0],
+        current_a=[0.0],
+        hardware_error=[32],
+        servo=["position"],
+        torque_on=[False],
+        goal_position_rad=[0.0],
+        goal_current_a=[0.0] * n,
+        holding=True,
+        fault="joint1 (ID 1): Overload",
+    )
     pub.session.put(wire.key(rig.name, "follower", "state"), wire.encode(faulted))
     assert wait_for(lambda: controls.telemetry.state("follower") is not None, 5)
     controls.sync(None)

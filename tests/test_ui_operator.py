@@ -11,14 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rig_runner import Observer, free_tcp_port
+from ui_rig import start_demo
 
 from agents.config import load_rig
 from agents.sim.urdf_arm import UrdfArmWorld
 from agents.zenoh_session import ZenohConfig, open_session
 from server.launcher import wait_for
 from server.ui.operator import MAX_FORCE_N, SPRING_N_PER_M, EndEffector, spring_force
-from rig_runner import Observer, free_tcp_port
-from ui_rig import start_demo
 
 pytestmark = pytest.mark.system
 
@@ -26,8 +26,6 @@ ROOT = Path(__file__).resolve().parent.parent
 OMX = ROOT / "tests" / "data" / "omx_pair.toml"
 URDF = ROOT / "configs" / "urdf" / "openmanipulator_x.urdf"
 JOINTS = ["joint1", "joint2", "joint3", "joint4", "gripper"]
-
-
 
 
 def test_spring_force_is_linear_then_capped():
@@ -63,7 +61,7 @@ def test_the_hands_damping_damps_the_drag_spring_at_each_joint():
     inertia = np.diag(pin.crba(model, model.createData(), q))
     expect = 2 * HAND_DAMPING_RATIO * np.sqrt(SPRING_N_PER_M * (jac * jac).sum(axis=0) * inertia)
     assert np.allclose(ee.hand_damping(q), expect)
-    assert ee.hand_damping(q)[1] > 0.05 and ee.hand_damping(q)[4] == 0.0   # the gripper does not move ee_link
+    assert ee.hand_damping(q)[1] > 0.05 and ee.hand_damping(q)[4] == 0.0  # the gripper does not move ee_link
 
 
 @pytest.mark.slow
@@ -81,8 +79,10 @@ def test_dragging_the_handle_moves_the_emulated_leader():
         app = UiApp(rig, session, UiOptions(port=free_tcp_port()))
         if True:
             op = app.operators[0]
-            assert wait_for(lambda: obs.status is not None and not obs.status.pairs[0].gated_off, 20), \
-                (obs.status, "\n".join(demo.lines[-20:]))
+            assert wait_for(lambda: obs.status is not None and not obs.status.pairs[0].gated_off, 20), (
+                obs.status,
+                "\n".join(demo.lines[-20:]),
+            )
             assert wait_for(lambda: op.visible and "leader" in obs.worlds, 10), "operator never shown"
             assert op.handle is not None and op.handle.visible
             q0 = np.array(obs.worlds["leader"].q_rad)
@@ -91,19 +91,25 @@ def test_dragging_the_handle_moves_the_emulated_leader():
             target = ee0 + np.array([0.0, 0.06, 0.0])
             op.drag_to(target)
             assert np.linalg.norm(op.force_n) > 1.0
-            assert op.damping_n_m_s_per_rad[1] > 0.0   # the hand damps while it drags
-            assert wait_for(lambda: obs.worlds["leader"].q_rad[0] > q0[0] + 0.1, 10), \
+            assert op.damping_n_m_s_per_rad[1] > 0.0  # the hand damps while it drags
+            assert wait_for(lambda: obs.worlds["leader"].q_rad[0] > q0[0] + 0.1, 10), (
                 f"the leader did not turn: {obs.worlds['leader'].q_rad} (force {op.force_n})"
-            assert abs(obs.worlds["leader"].external_torque_n_m[0]) > 0.0 or \
-                obs.worlds["leader"].q_rad[0] > q0[0] + 0.1
+            )
+            assert abs(obs.worlds["leader"].external_torque_n_m[0]) > 0.0 or obs.worlds["leader"].q_rad[0] > q0[0] + 0.1
             # The end effector approaches the handle; the follower follows the leader.
-            assert wait_for(lambda: np.linalg.norm(op.ee.position(obs.worlds["leader"].q_rad) - target)
-                            < 0.5 * np.linalg.norm(ee0 - target), 10)
+            assert wait_for(
+                lambda: (
+                    np.linalg.norm(op.ee.position(obs.worlds["leader"].q_rad) - target)
+                    < 0.5 * np.linalg.norm(ee0 - target)
+                ),
+                10,
+            )
             assert wait_for(lambda: abs(obs.worlds["follower"].q_rad[0] - obs.worlds["leader"].q_rad[0]) < 0.1, 10)
             # Release: the handle snaps back and the operator's torque goes to zero.
             op.drag_to(target, end=True)
-            assert wait_for(lambda: np.allclose(obs.worlds["leader"].external_torque_n_m, 0.0), 5), \
-                obs.worlds["leader"].external_torque_n_m
+            assert wait_for(lambda: np.allclose(obs.worlds["leader"].external_torque_n_m, 0.0), 5), obs.worlds[
+                "leader"
+            ].external_torque_n_m
             assert not op.dragging and np.allclose(op.force_n, 0.0)
             # A torque slider pushes one joint directly.
             op.torques[0].value = 0.2

@@ -28,12 +28,11 @@ import pytest
 import viser
 import websockets
 import zstandard
+from rig_runner import free_tcp_port
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from rig_runner import free_tcp_port
-
-pytestmark = pytest.mark.slow   # real processes or long simulations: not in make test-fast
+pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
@@ -44,9 +43,14 @@ class Proc:
     """A subprocess whose merged output is collected line by line."""
 
     def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *args], cwd=ROOT, text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", *args],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -88,8 +92,19 @@ def ui():
     page = None
     try:
         assert router.wait_line("listening", 30), router.output
-        page = Proc("ui", "--config", str(CONFIG), "--port", str(port), "--nice", "0", "--connect", endpoint,
-                    "--allow-host", "lab.example")
+        page = Proc(
+            "ui",
+            "--config",
+            str(CONFIG),
+            "--port",
+            str(port),
+            "--nice",
+            "0",
+            "--connect",
+            endpoint,
+            "--allow-host",
+            "lab.example",
+        )
         assert page.wait_line("[ui] serving", 60), page.output
         page.port = port
         yield page
@@ -104,8 +119,14 @@ async def _handshake(port: int, host: str | None = None, origin: str | None = No
     headers = {"Origin": origin} if origin is not None else {}
     # The URI gives the Host header; the TCP connection goes to 127.0.0.1 whatever it names.
     try:
-        async with connect(f"ws://{host or f'127.0.0.1:{port}'}", host="127.0.0.1", port=port,
-                           additional_headers=headers, subprotocols=[SUBPROTOCOL], open_timeout=20) as ws:
+        async with connect(
+            f"ws://{host or f'127.0.0.1:{port}'}",
+            host="127.0.0.1",
+            port=port,
+            additional_headers=headers,
+            subprotocols=[SUBPROTOCOL],
+            open_timeout=20,
+        ) as ws:
             frame = await asyncio.wait_for(ws.recv(), 20)
             return 101, frame
     except InvalidStatus as exc:
@@ -147,8 +168,9 @@ def test_a_request_naming_another_host_is_refused(ui):
     # The attack: evil.example re-pointed to 127.0.0.1 (DNS rebinding); the browser sends its name.
     status, body = _get(ui.port, f"evil.example:{ui.port}")
     assert status == 403 and "evil.example" in body and "--allow-host" in body
-    status, body = asyncio.run(_handshake(ui.port, host=f"evil.example:{ui.port}",
-                                          origin=f"http://evil.example:{ui.port}"))
+    status, body = asyncio.run(
+        _handshake(ui.port, host=f"evil.example:{ui.port}", origin=f"http://evil.example:{ui.port}")
+    )
     assert status == 403, body
     # Known names are served; --allow-host adds one.
     for host in (f"127.0.0.1:{ui.port}", f"localhost:{ui.port}", "lab.example:9000"):
@@ -159,7 +181,9 @@ def test_a_request_naming_another_host_is_refused(ui):
 def _find_uuid(frame: bytes, label: str) -> str | None:
     size = int.from_bytes(frame[:8], "little")
     csize = int.from_bytes(frame[8:16], "little")
-    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16:16 + csize], max_output_size=size))
+    inner = msgspec.msgpack.decode(
+        zstandard.ZstdDecompressor().decompress(frame[16 : 16 + csize], max_output_size=size)
+    )
     for m in inner["messages"]:
         props = m.get("props") if isinstance(m.get("props"), dict) else m
         if isinstance(props, dict) and props.get("label") == label and "uuid" in m:
@@ -169,8 +193,13 @@ def _find_uuid(frame: bytes, label: str) -> str | None:
 
 async def _send_bad_messages(port: int) -> None:
     origin = f"http://127.0.0.1:{port}"
-    async with connect(f"ws://127.0.0.1:{port}", additional_headers={"Origin": origin},
-                       subprotocols=[SUBPROTOCOL], open_timeout=20, max_size=None) as ws:
+    async with connect(
+        f"ws://127.0.0.1:{port}",
+        additional_headers={"Origin": origin},
+        subprotocols=[SUBPROTOCOL],
+        open_timeout=20,
+        max_size=None,
+    ) as ws:
         uuids: dict[str, str] = {}
         deadline = time.monotonic() + 20
         while len(uuids) < 2 and time.monotonic() < deadline:
@@ -184,20 +213,34 @@ async def _send_bad_messages(port: int) -> None:
             return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": updates})
 
         # viser counts a client as connected once it reports its camera (as the page does at once).
-        await ws.send(msgspec.msgpack.encode({
-            "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [1.0, 1.0, 1.0], "fov": 1.0,
-            "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
-            "up_direction": [0.0, 0.0, 1.0]}))
+        await ws.send(
+            msgspec.msgpack.encode(
+                {
+                    "type": "ViewerCameraMessage",
+                    "wxyz": [1.0, 0.0, 0.0, 0.0],
+                    "position": [1.0, 1.0, 1.0],
+                    "fov": 1.0,
+                    "near": 0.01,
+                    "far": 100.0,
+                    "image_height": 480,
+                    "image_width": 640,
+                    "look_at": [0.0, 0.0, 0.0],
+                    "up_direction": [0.0, 0.0, 1.0],
+                }
+            )
+        )
         await asyncio.sleep(0.5)
 
         # One at a time: viser's callbacks read the widget's value when they run, not the message's.
-        for bad in (update(uuids["Mode"], value="BOGUS"),                       # not an option
-                    update(uuids["alpha joint1"], value=float("nan")),          # not finite
-                    update(uuids["alpha joint1"], value=1e9),                   # out of range
-                    update(uuids["Mode"], nosuchprop=1)):                       # viser asserts
+        for bad in (
+            update(uuids["Mode"], value="BOGUS"),  # not an option
+            update(uuids["alpha joint1"], value=float("nan")),  # not finite
+            update(uuids["alpha joint1"], value=1e9),  # out of range
+            update(uuids["Mode"], nosuchprop=1),
+        ):  # viser asserts
             await ws.send(bad)
             await asyncio.sleep(0.5)
-        await ws.send(b"\x00garbage that is no msgpack")                         # undecodable: dropped
+        await ws.send(b"\x00garbage that is no msgpack")  # undecodable: dropped
         try:
             await asyncio.wait_for(ws.recv(), 10)
             await asyncio.wait_for(ws.recv(), 10)
@@ -226,15 +269,24 @@ def test_sigterm_while_the_ui_starts_ends_it(after_s):
     """The hang as found: a stop signal during start-up (imports, Zenoh open, viser's start) was lost."""
     import socket
 
-    silent = socket.socket()   # accepts TCP, never speaks Zenoh: the UI's Zenoh open waits on it
+    silent = socket.socket()  # accepts TCP, never speaks Zenoh: the UI's Zenoh open waits on it
     silent.bind(("127.0.0.1", 0))
     silent.listen()
-    p = Proc("ui", "--config", str(CONFIG), "--port", str(free_tcp_port()), "--nice", "0",
-             "--connect", f"tcp/127.0.0.1:{silent.getsockname()[1]}")
+    p = Proc(
+        "ui",
+        "--config",
+        str(CONFIG),
+        "--port",
+        str(free_tcp_port()),
+        "--nice",
+        "0",
+        "--connect",
+        f"tcp/127.0.0.1:{silent.getsockname()[1]}",
+    )
     try:
         time.sleep(after_s)
         p.proc.send_signal(signal.SIGTERM)
-        p.proc.wait(30)   # generous; it takes well under a second
+        p.proc.wait(30)  # generous; it takes well under a second
         assert "Traceback" not in p.output, p.output
     finally:
         p.stop()
@@ -243,7 +295,7 @@ def test_sigterm_while_the_ui_starts_ends_it(after_s):
 
 def test_sigterm_ends_a_running_ui(ui):
     ui.proc.send_signal(signal.SIGTERM)
-    ui.proc.wait(30)   # generous: a clean close takes about a second
+    ui.proc.wait(30)  # generous: a clean close takes about a second
     assert ui.wait_line("[ui] stopped", 5)
     assert "Traceback" not in ui.output
 
@@ -260,8 +312,13 @@ def _one_line_error(result: subprocess.CompletedProcess, *words: str) -> str:
 
 @pytest.mark.parametrize("port", ["70000", "-1"])
 def test_a_port_out_of_range_is_a_one_line_error_at_once(port):
-    r = subprocess.run([sys.executable, "-m", "server.cli", "ui", "--config", str(CONFIG), "--port", port],
-                       cwd=ROOT, capture_output=True, text=True, timeout=30)
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "ui", "--config", str(CONFIG), "--port", port],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     _one_line_error(r, "--port", port, "1..65535")
 
 
@@ -272,8 +329,13 @@ def test_a_taken_port_is_a_one_line_error_naming_it():
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        r = subprocess.run([sys.executable, "-m", "server.cli", "ui", "--config", str(CONFIG), "--port", str(port)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=30)
+        r = subprocess.run(
+            [sys.executable, "-m", "server.cli", "ui", "--config", str(CONFIG), "--port", str(port)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     _one_line_error(r, f"port {port}", "taken", "--port")
 
 
@@ -304,12 +366,22 @@ def test_the_rule_on_headers(caplog):
     from server.ui.origin import MAX_LOGGED_ORIGINS, OriginGuard
 
     g = OriginGuard("127.0.0.1", ("lab.example",))
-    ok = [{"Host": "127.0.0.1:8080", "Origin": "http://127.0.0.1:8080"}, {"Host": "[::1]:8080"},
-          {"Host": "localhost", "Origin": "http://localhost:80"}, {"Host": "LAB.example.:9000"},
-          {"Host": "localhost:9000", "Origin": "http://localhost:9000"}]
-    bad = [{"Host": "evil.example:8080"}, {"Host": "127.0.0.1:8080", "Origin": "http://evil.example"},
-           {"Host": "127.0.0.1:8080", "Origin": "null"}, {"Host": "127.0.0.1:8080", "Origin": "http://127.0.0.1:9999"},
-           {"Host": "192.0.2.1:8080"}, {}, {"Host": "127.0.0.1:8080", "Origin": "file://"}]
+    ok = [
+        {"Host": "127.0.0.1:8080", "Origin": "http://127.0.0.1:8080"},
+        {"Host": "[::1]:8080"},
+        {"Host": "localhost", "Origin": "http://localhost:80"},
+        {"Host": "LAB.example.:9000"},
+        {"Host": "localhost:9000", "Origin": "http://localhost:9000"},
+    ]
+    bad = [
+        {"Host": "evil.example:8080"},
+        {"Host": "127.0.0.1:8080", "Origin": "http://evil.example"},
+        {"Host": "127.0.0.1:8080", "Origin": "null"},
+        {"Host": "127.0.0.1:8080", "Origin": "http://127.0.0.1:9999"},
+        {"Host": "192.0.2.1:8080"},
+        {},
+        {"Host": "127.0.0.1:8080", "Origin": "file://"},
+    ]
     assert [g.check(Headers(h)) for h in ok] == [None] * len(ok)
     assert all(g.check(Headers(h)) is not None for h in bad)
     two_hosts = Headers([("Host", "127.0.0.1"), ("Host", "evil.example")])

@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
+from rig_runner import free_tcp_port
 
 from agents import messages as wire
 from agents.config import load_rig
 from server.ui.placement import Placement
 from server.ui.scene import RigScene, add_obstacles, load_urdf
-from rig_runner import free_tcp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 XM430 = ROOT / "configs" / "xm430_pair.toml"
@@ -27,9 +27,19 @@ def server():
 
 def _state(arm: str, q: list[float], goal: list[float]) -> wire.ArmState:
     n = len(q)
-    return wire.ArmState(seq=1, stamp_ns=time.time_ns(), arm=arm, q_rad=q, dq_rad_s=[0.0] * n, current_a=[0.0] * n,
-                         hardware_error=[0] * n, servo=["position"] * n, torque_on=[True] * n,
-                         goal_position_rad=goal, goal_current_a=[0.0] * n)
+    return wire.ArmState(
+        seq=1,
+        stamp_ns=time.time_ns(),
+        arm=arm,
+        q_rad=q,
+        dq_rad_s=[0.0] * n,
+        current_a=[0.0] * n,
+        hardware_error=[0] * n,
+        servo=["position"] * n,
+        torque_on=[True] * n,
+        goal_position_rad=goal,
+        goal_current_a=[0.0] * n,
+    )
 
 
 def _wxyz(view) -> list[np.ndarray]:
@@ -65,7 +75,7 @@ def test_single_link_obstacle_is_a_wall_at_the_obstacle_angle(server):
     assert add_obstacles(server, rig, "leader", urdf, "/t/leader") == 0
     from server.ui.scene import _single_link_walls
 
-    (center, _, dims), = _single_link_walls(rig, "follower", urdf)
+    ((center, _, dims),) = _single_link_walls(rig, "follower", urdf)
     angle = np.arctan2(center[1], center[0])
     obstacle = rig.arm("follower").sim.single_link.obstacle_rad
     assert obstacle < angle < obstacle + 0.4, f"wall at {angle:.2f} rad, obstacle at {obstacle} rad"
@@ -100,8 +110,9 @@ def test_arms_stand_where_the_config_puts_them_and_the_rest_in_a_row():
     place = default_placements(rig, urdfs)
     assert place["left_follower"].xyz_m == (0.0, 0.5, 0.0) and place["right_leader"].xyz_m == (-0.75, -0.5, 0.0)
     import msgspec
+
     arms = dict(rig.arms)
     arms["left_leader"] = msgspec.structs.replace(arms["left_leader"], base=None)
     place = default_placements(msgspec.structs.replace(rig, arms=arms), urdfs)
-    assert place["left_leader"].xyz_m == (0.0, 0.0, 0.0)   # a row of one, at the origin
+    assert place["left_leader"].xyz_m == (0.0, 0.0, 0.0)  # a row of one, at the origin
     assert place["left_follower"].xyz_m == (0.0, 0.5, 0.0)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rig_runner import free_tcp_port
 
 from agents import messages as wire
 from agents.config import load_rig
@@ -17,7 +18,6 @@ from server.ui import ui_cli
 from server.ui.status import process_rows, status_html
 from server.ui.telemetry import Telemetry
 from server.ui.traces import SERIES_LABELS, joint_choices, trace_arrays
-from rig_runner import free_tcp_port
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 BIMANUAL = Path(__file__).resolve().parent / "data" / "bimanual_xm430.toml"
@@ -37,9 +37,21 @@ def rig_and_telemetry():
 
 
 def _state(arm, seq=1, **kw):
-    base = dict(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[0.2], dq_rad_s=[0.0], current_a=[0.1], hardware_error=[0],
-                servo=["position"], torque_on=[True], goal_position_rad=[0.2], goal_current_a=[0.5],
-                tick_rate_hz=498.0, bus_errors=3)
+    base = dict(
+        seq=seq,
+        stamp_ns=time.time_ns(),
+        arm=arm,
+        q_rad=[0.2],
+        dq_rad_s=[0.0],
+        current_a=[0.1],
+        hardware_error=[0],
+        servo=["position"],
+        torque_on=[True],
+        goal_position_rad=[0.2],
+        goal_current_a=[0.5],
+        tick_rate_hz=498.0,
+        bus_errors=3,
+    )
     base.update(kw)
     return wire.ArmState(**base)
 
@@ -50,11 +62,21 @@ def test_status_shows_liveliness_rates_latency_and_decoded_hardware_errors(rig_a
     pub_f = sender.declare_publisher(wire.key(rig.name, "follower", "state"))
     pub_l = sender.declare_publisher(wire.key(rig.name, "leader", "state"))
     err = int(HardwareError.OVERLOAD)
-    assert wait_for(lambda: (pub_f.put(wire.encode(_state("follower", hardware_error=[err], holding=True,
-                                                           hold_reason="stop button"))) or True)
-                    and (pub_l.put(wire.encode(_state("leader", latency_ns=2_500_000))) or True)
-                    and tel.state("follower") is not None and tel.state("leader") is not None
-                    and tel.alive()["follower"], 5)
+    assert wait_for(
+        lambda: (
+            (
+                pub_f.put(
+                    wire.encode(_state("follower", hardware_error=[err], holding=True, hold_reason="stop button"))
+                )
+                or True
+            )
+            and (pub_l.put(wire.encode(_state("leader", latency_ns=2_500_000))) or True)
+            and tel.state("follower") is not None
+            and tel.state("leader") is not None
+            and tel.alive()["follower"]
+        ),
+        5,
+    )
     html = status_html(rig, tel)
     assert "follower alive" in html and "leader lost" in html and "coordinator lost" in html
     assert "498 Hz" in html and "bus errors 3" in html
@@ -72,13 +94,38 @@ def test_traces_band_is_symmetric_and_the_follower_trace_removes_the_feedforward
     pub_s = sender.declare_publisher(wire.key(rig.name, "coordinator", "status"))
     pub_f = sender.declare_publisher(wire.key(rig.name, "follower", "state"))
     status = wire.CoordinatorStatus(
-        seq=1, stamp_ns=time.time_ns(), rig=rig.name, mode="igbt", feedforward=True, stopped=False,
-        pairs=[wire.PairStatus(name="pair", gate_a=[0.4], feedforward_a=[0.1], follower_current_a=[0.5],
-                               leader_current_a=[0.2], gated_off=False)],
-        rate_hz=1.0, state_age_ms={}, latency_ms={}, rejected={}, alive={}, faults=[])
-    assert wait_for(lambda: (pub_s.put(wire.encode(status)) or True)
-                    and (pub_f.put(wire.encode(_state("follower", current_a=[0.5], q_rad=[0.7]))) or True)
-                    and tel.status() is not None and tel.state("follower") is not None, 5)
+        seq=1,
+        stamp_ns=time.time_ns(),
+        rig=rig.name,
+        mode="igbt",
+        feedforward=True,
+        stopped=False,
+        pairs=[
+            wire.PairStatus(
+                name="pair",
+                gate_a=[0.4],
+                feedforward_a=[0.1],
+                follower_current_a=[0.5],
+                leader_current_a=[0.2],
+                gated_off=False,
+            )
+        ],
+        rate_hz=1.0,
+        state_age_ms={},
+        latency_ms={},
+        rejected={},
+        alive={},
+        faults=[],
+    )
+    assert wait_for(
+        lambda: (
+            (pub_s.put(wire.encode(status)) or True)
+            and (pub_f.put(wire.encode(_state("follower", current_a=[0.5], q_rad=[0.7]))) or True)
+            and tel.status() is not None
+            and tel.state("follower") is not None
+        ),
+        5,
+    )
     n = tel.traces["pair"].appended
     assert wait_for(lambda: tel.traces["pair"].appended > n + 2, 5)
     data = trace_arrays(tel, "pair", 0)

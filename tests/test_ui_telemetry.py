@@ -5,13 +5,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rig_runner import free_tcp_port
 
 from agents import messages as wire
 from agents.config import load_rig
 from agents.zenoh_session import ZenohConfig, open_session
 from server.launcher import wait_for
 from server.ui.telemetry import TRACE_FIELDS, Telemetry, TraceBuffer
-from rig_runner import free_tcp_port
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "xm430_pair.toml"
 
@@ -49,9 +49,20 @@ def sessions():
 
 
 def _state(arm: str, seq: int, q: float, current: float) -> wire.ArmState:
-    return wire.ArmState(seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=[q], dq_rad_s=[0.0], current_a=[current],
-                         hardware_error=[0], servo=["position"], torque_on=[True], goal_position_rad=[q],
-                         goal_current_a=[1.0], tick_rate_hz=500.0)
+    return wire.ArmState(
+        seq=seq,
+        stamp_ns=time.time_ns(),
+        arm=arm,
+        q_rad=[q],
+        dq_rad_s=[0.0],
+        current_a=[current],
+        hardware_error=[0],
+        servo=["position"],
+        torque_on=[True],
+        goal_position_rad=[q],
+        goal_current_a=[1.0],
+        tick_rate_hz=500.0,
+    )
 
 
 def test_telemetry_stores_latest_states_rejects_bad_ones_and_samples_traces(sessions):
@@ -65,10 +76,29 @@ def test_telemetry_stores_latest_states_rejects_bad_ones_and_samples_traces(sess
         pub_f = sender.declare_publisher(wire.key(rig.name, "follower", "state"))
         pub_s = sender.declare_publisher(wire.key(rig.name, "coordinator", "status"))
         status = wire.CoordinatorStatus(
-            seq=1, stamp_ns=time.time_ns(), rig=rig.name, mode="igbt", feedforward=False, stopped=False,
-            pairs=[wire.PairStatus(name="pair", gate_a=[0.3], feedforward_a=[0.05], follower_current_a=[0.35],
-                                   leader_current_a=[0.1], gated_off=False)],
-            rate_hz=500.0, state_age_ms={}, latency_ms={}, rejected={}, alive={}, faults=[])
+            seq=1,
+            stamp_ns=time.time_ns(),
+            rig=rig.name,
+            mode="igbt",
+            feedforward=False,
+            stopped=False,
+            pairs=[
+                wire.PairStatus(
+                    name="pair",
+                    gate_a=[0.3],
+                    feedforward_a=[0.05],
+                    follower_current_a=[0.35],
+                    leader_current_a=[0.1],
+                    gated_off=False,
+                )
+            ],
+            rate_hz=500.0,
+            state_age_ms={},
+            latency_ms={},
+            rejected={},
+            alive={},
+            faults=[],
+        )
 
         seq = iter(range(1, 1000))
 
@@ -78,8 +108,15 @@ def test_telemetry_stores_latest_states_rejects_bad_ones_and_samples_traces(sess
             pub_f.put(wire.encode(_state("follower", k, 0.38, 0.35)))
             pub_s.put(wire.encode(status))
 
-        assert wait_for(lambda: (publish() or True) and tel.state("follower") is not None
-                        and tel.status() is not None and tel.state("leader") is not None, 5)
+        assert wait_for(
+            lambda: (
+                (publish() or True)
+                and tel.state("follower") is not None
+                and tel.status() is not None
+                and tel.state("leader") is not None
+            ),
+            5,
+        )
         assert tel.state("leader").q_rad == [0.4]
         # An older seq, a wrong arm, a wrong joint count and garbage are rejected and counted.
         last = tel.state("leader").seq

@@ -15,16 +15,32 @@ def header(seq=1):
 
 
 def state(**over):
-    base = dict(**header(3), arm="follower", q_rad=[0.1, 0.2], dq_rad_s=[0.0, 0.0],
-                current_a=[0.5, -0.5], hardware_error=[0, 0], servo=["position", "position"], torque_on=[True, True],
-                goal_position_rad=[0.1, 0.2], goal_current_a=[1.0, 1.0])
+    base = dict(
+        **header(3),
+        arm="follower",
+        q_rad=[0.1, 0.2],
+        dq_rad_s=[0.0, 0.0],
+        current_a=[0.5, -0.5],
+        hardware_error=[0, 0],
+        servo=["position", "position"],
+        torque_on=[True, True],
+        goal_position_rad=[0.1, 0.2],
+        goal_current_a=[1.0, 1.0],
+    )
     base.update(over)
     return base
 
 
 def command(**over):
-    base = dict(**header(), arm="leader", servo="position", goal_position_rad=[0.0, 0.1],
-                goal_current_a=[0.2, 0.3], source_stamp_ns=-1, hold=False)
+    base = dict(
+        **header(),
+        arm="leader",
+        servo="position",
+        goal_position_rad=[0.0, 0.1],
+        goal_current_a=[0.2, 0.3],
+        source_stamp_ns=-1,
+        hold=False,
+    )
     base.update(over)
     return base
 
@@ -47,17 +63,20 @@ def test_roundtrip_is_a_messagepack_map_with_field_names():
     assert wire.WireDecoder(wire.ArmState, 2).decode(payload) == msg
 
 
-@pytest.mark.parametrize("payload, reason", [
-    (raw({**full_state(), "extra": 1}), "invalid"),            # unknown field
-    (raw({k: v for k, v in full_state().items() if k != "q_rad"}), "invalid"),   # missing field
-    (raw(full_state(q_rad=[math.nan, 0.0])), "invalid"),       # non-finite
-    (raw(full_state(current_a=[math.inf, 0.0])), "invalid"),
-    (raw(full_state(schema=99)), "invalid"),                   # another schema
-    (raw(full_state(q_rad="no")), "invalid"),                  # wrong type
-    (raw(full_state(q_rad=[0.0, 0.0, 0.0])), "joint_count"),   # wrong joint count
-    (b"\xc1\x00", "malformed"),                                # not MessagePack
-    (raw(full_state())[:-3], "malformed"),                     # truncated
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        (raw({**full_state(), "extra": 1}), "invalid"),  # unknown field
+        (raw({k: v for k, v in full_state().items() if k != "q_rad"}), "invalid"),  # missing field
+        (raw(full_state(q_rad=[math.nan, 0.0])), "invalid"),  # non-finite
+        (raw(full_state(current_a=[math.inf, 0.0])), "invalid"),
+        (raw(full_state(schema=99)), "invalid"),  # another schema
+        (raw(full_state(q_rad="no")), "invalid"),  # wrong type
+        (raw(full_state(q_rad=[0.0, 0.0, 0.0])), "joint_count"),  # wrong joint count
+        (b"\xc1\x00", "malformed"),  # not MessagePack
+        (raw(full_state())[:-3], "malformed"),  # truncated
+    ],
+)
 def test_rejections_are_counted_by_reason(payload, reason):
     dec = wire.WireDecoder(wire.ArmState, n_joints=2)
     assert dec.try_decode(payload) is None
@@ -98,16 +117,21 @@ def test_key_expressions():
 def test_operator_grip_is_checked_and_optional():
     dec = wire.WireDecoder(wire.SimOperatorInput, n_joints=2)
     push = dict(**header(), arm="leader", torque_n_m=[0.1, 0.0])
-    assert not dec.decode(raw(push)).grips                     # a plain push, as before
-    grip = {**push, "hold_q_rad": [0.0, 0.5], "stiffness_n_m_per_rad": [2.0, 2.0],
-            "damping_n_m_s_per_rad": [0.1, 0.1], "max_torque_n_m": [0.3, 0.3]}
+    assert not dec.decode(raw(push)).grips  # a plain push, as before
+    grip = {
+        **push,
+        "hold_q_rad": [0.0, 0.5],
+        "stiffness_n_m_per_rad": [2.0, 2.0],
+        "damping_n_m_s_per_rad": [0.1, 0.1],
+        "max_torque_n_m": [0.3, 0.3],
+    }
     assert dec.decode(raw(grip)).grips
-    assert dec.decode(raw({**push, "damping_n_m_s_per_rad": [0.2, 0.0]})).grips   # damping alone
+    assert dec.decode(raw({**push, "damping_n_m_s_per_rad": [0.2, 0.0]})).grips  # damping alone
     bad = [
-        {**grip, "stiffness_n_m_per_rad": [-1.0, 2.0]},           # negative
-        {**grip, "damping_n_m_s_per_rad": [math.nan, 0.1]},       # not finite
-        {**grip, "hold_q_rad": [0.0]},                            # wrong joint count
-        {**push, "stiffness_n_m_per_rad": [2.0, 2.0]},            # a spring without a pose
+        {**grip, "stiffness_n_m_per_rad": [-1.0, 2.0]},  # negative
+        {**grip, "damping_n_m_s_per_rad": [math.nan, 0.1]},  # not finite
+        {**grip, "hold_q_rad": [0.0]},  # wrong joint count
+        {**push, "stiffness_n_m_per_rad": [2.0, 2.0]},  # a spring without a pose
     ]
     for payload in bad:
         assert dec.try_decode(raw(payload)) is None, payload

@@ -16,8 +16,7 @@ import numpy as np
 from agents.dynamixel.table import MotorModel, Register
 from agents.errors import IgbtError
 
-_FORMATS = {(1, False): "u1", (1, True): "i1", (2, False): "<u2", (2, True): "<i2",
-            (4, False): "<u4", (4, True): "<i4"}
+_FORMATS = {(1, False): "u1", (1, True): "i1", (2, False): "<u2", (2, True): "<i2", (4, False): "<u4", (4, True): "<i4"}
 
 
 class Block:
@@ -28,8 +27,10 @@ class Block:
         for name in names:
             found = {(m.reg(name).address, m.reg(name).size) for m in models if m.has(name)}
             if len(found) > 1:
-                raise IgbtError(f"register {name!r} sits at different addresses on the models "
-                                f"{sorted({m.name for m in models})}; put them on separate buses")
+                raise IgbtError(
+                    f"register {name!r} sits at different addresses on the models "
+                    f"{sorted({m.name for m in models})}; put them on separate buses"
+                )
             owner = next((m for m in models if m.has(name)), None)
             if owner is not None:
                 regs[name] = owner.reg(name)
@@ -38,11 +39,14 @@ class Block:
         self.regs = dict(sorted(regs.items(), key=lambda kv: kv[1].address))
         self.start = min(r.address for r in self.regs.values())
         self.length = max(r.address + r.size for r in self.regs.values()) - self.start
-        self.dtype = np.dtype({
-            "names": list(self.regs),
-            "formats": [_FORMATS[(r.size, r.signed)] for r in self.regs.values()],
-            "offsets": [r.address - self.start for r in self.regs.values()],
-            "itemsize": self.length})
+        self.dtype = np.dtype(
+            {
+                "names": list(self.regs),
+                "formats": [_FORMATS[(r.size, r.signed)] for r in self.regs.values()],
+                "offsets": [r.address - self.start for r in self.regs.values()],
+                "itemsize": self.length,
+            }
+        )
         self.models = list(models)
 
     def decode(self, data: bytes) -> np.ndarray:
@@ -73,10 +77,9 @@ class Block:
         return groups
 
 
-def sync_payload(ids: np.ndarray, rows: np.ndarray, block_bytes: np.ndarray, lo: int, hi: int,
-                 start: int) -> bytes:
+def sync_payload(ids: np.ndarray, rows: np.ndarray, block_bytes: np.ndarray, lo: int, hi: int, start: int) -> bytes:
     """Sync Write parameters ``[ID, data...]`` for ``rows`` of an (n, length) byte view."""
-    part = block_bytes[rows, lo - start:hi - start]
+    part = block_bytes[rows, lo - start : hi - start]
     out = np.empty((len(rows), 1 + hi - lo), dtype=np.uint8)
     out[:, 0] = ids[rows]
     out[:, 1:] = part

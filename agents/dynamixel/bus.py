@@ -40,8 +40,7 @@ from agents.dynamixel.units import JointUnits
 from agents.errors import IgbtError
 
 _STATE_REGS = ("present_velocity", "present_position")
-_GOAL_REGS = ("goal_pwm", "goal_current", "goal_velocity", "profile_acceleration",
-              "profile_velocity", "goal_position")
+_GOAL_REGS = ("goal_pwm", "goal_current", "goal_velocity", "profile_acceleration", "profile_velocity", "goal_position")
 _WATCHDOG_UNIT_MS = 20
 
 SILENT_BUS_S = 5.0
@@ -72,10 +71,10 @@ class JointState:
 
     q_rad: np.ndarray
     dq_rad_s: np.ndarray
-    current_a: np.ndarray       # NaN for joints without current sensing
-    load_percent: np.ndarray    # Present Load for joints without current sensing, else NaN
-    alert: np.ndarray           # bool: the status packet's ALERT bit (hardware error latched)
-    stamp_ns: int               # time.monotonic_ns() when the reply was complete
+    current_a: np.ndarray  # NaN for joints without current sensing
+    load_percent: np.ndarray  # Present Load for joints without current sensing, else NaN
+    alert: np.ndarray  # bool: the status packet's ALERT bit (hardware error latched)
+    stamp_ns: int  # time.monotonic_ns() when the reply was complete
 
 
 class DynamixelBus:
@@ -91,7 +90,7 @@ class DynamixelBus:
         self.n = len(self.ids)
         self._read = Block(self.models, ["present_current", "present_load", *_STATE_REGS])
         self._goal_block = Block(self.models, _GOAL_REGS)
-        self._goal = self._goal_block.zeros(self.n)              # cached goals, raw, one row per motor
+        self._goal = self._goal_block.zeros(self.n)  # cached goals, raw, one row per motor
         self._goal_bytes = self._goal.view(np.uint8).reshape(self.n, self._goal_block.length)
         self._ids_u8 = np.array(self.ids, dtype=np.uint8)
         self._runs: dict[tuple[int, int], dict[tuple[int, int], list[int]]] = {}
@@ -134,12 +133,20 @@ class DynamixelBus:
 
     def _transport(self) -> Transport:
         if self._tx is None:
-            raise IgbtError(f"the bus on {self.port} is not connected; call connect() (or use "
-                            "`with DynamixelBus(config) as bus:`) first")
+            raise IgbtError(
+                f"the bus on {self.port} is not connected; call connect() (or use "
+                "`with DynamixelBus(config) as bus:`) first"
+            )
         return self._tx
 
-    def connect(self, *, patience_s: float = 0.0, silent_s: float = SILENT_BUS_S,
-                stop: threading.Event | None = None, log: Callable[[str], None] | None = None) -> None:
+    def connect(
+        self,
+        *,
+        patience_s: float = 0.0,
+        silent_s: float = SILENT_BUS_S,
+        stop: threading.Event | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
         """Open the port, check every configured motor, read limits, arm the watchdog.
 
         With ``patience_s`` > 0 (a process's first contact with its bus) a bus that answers late,
@@ -174,14 +181,16 @@ class DynamixelBus:
                 self._write_gains(k)
                 self._refresh(k)
             self.fast_sync_read = cfg.use_fast_sync_read and all(
-                fw >= m.fast_sync_read_min_firmware for fw, m in zip(self.firmware, self.models))
+                fw >= m.fast_sync_read_min_firmware for fw, m in zip(self.firmware, self.models)
+            )
             self.arm_watchdog()
         except BaseException:
             self._tx = None
             raise
 
-    def _first_contact(self, patience_s: float, silent_s: float, stop: threading.Event | None,
-                       log: Callable[[str], None] | None) -> None:
+    def _first_contact(
+        self, patience_s: float, silent_s: float, stop: threading.Event | None, log: Callable[[str], None] | None
+    ) -> None:
         """:meth:`connect` with patience (see there). Every try gets a fresh error budget; between
         tries the late answers are thrown away and counted as signs of a slow (not missing) bus."""
         cfg, port = self.config, self._port
@@ -204,8 +213,11 @@ class DynamixelBus:
                     self._connect_once(tx, quiet, list_bus=False)
                     self.patient_extra_ms = port.extra_timeout_ms - base_extra_ms
                     if tries > 1:
-                        _say(log, logging.INFO, f"the bus on {cfg.port} answered at try {tries}, after "
-                                                f"{time.monotonic() - t0:.1f} s")
+                        _say(
+                            log,
+                            logging.INFO,
+                            f"the bus on {cfg.port} answered at try {tries}, after {time.monotonic() - t0:.1f} s",
+                        )
                     return
                 except MotorMismatchError as exc:
                     # Missing IDs, another model or firmware: believed when two clean tries in a row
@@ -213,33 +225,51 @@ class DynamixelBus:
                     # a late answer to an earlier request can pass for a ping's answer (a "model").
                     late = self._late(port)
                     heard = port.rx_bytes > rx0
-                    clean = (not late and tx.timeouts == 0 and tx.corrupt == 0
-                             and (len(exc.missing) < self.n or bool(exc.wrong)))
+                    clean = (
+                        not late
+                        and tx.timeouts == 0
+                        and tx.corrupt == 0
+                        and (len(exc.missing) < self.n or bool(exc.wrong))
+                    )
                     outcome = (tuple(exc.missing), tuple(exc.wrong), str(exc))
                     clean_misses = clean_misses + 1 if clean and (clean_misses == 0 or outcome == last) else int(clean)
                     last = outcome
                     elapsed = time.monotonic() - t0
                     verdict = None
-                    if clean_misses >= 2:   # the same clean answer twice: that is what is on the bus
+                    if clean_misses >= 2:  # the same clean answer twice: that is what is on the bus
                         verdict = ""
                     elif not heard and elapsed >= silent_s and tries >= 4:
-                        verdict = (f"nothing at all answers on {cfg.port} at {cfg.baud_rate_bps} bps (not one "
-                                   f"byte in {elapsed:.1f} s, {tries} tries): ")
+                        verdict = (
+                            f"nothing at all answers on {cfg.port} at {cfg.baud_rate_bps} bps (not one "
+                            f"byte in {elapsed:.1f} s, {tries} tries): "
+                        )
                     elif elapsed >= patience_s or (stop is not None and stop.is_set()):
-                        verdict = (f"the bus on {cfg.port} answered, but late or garbled ({tries} tries in "
-                                   f"{elapsed:.1f} s; an overloaded machine or a bad cable?): ")
+                        verdict = (
+                            f"the bus on {cfg.port} answered, but late or garbled ({tries} tries in "
+                            f"{elapsed:.1f} s; an overloaded machine or a bad cable?): "
+                        )
                     if verdict is not None:
                         final = verdict.startswith("the bus")
-                        if not heard:   # a silent bus: probe the other rates with a moderate window
+                        if not heard:  # a silent bus: probe the other rates with a moderate window
                             port.extra_timeout_ms = base_extra_ms + _widening_ms(2)
                         if self._verdict(cfg, verdict, rx0, final=final, expected=last if heard else None):
                             return
-                    what = "" if not heard else "; ".join(filter(None, (
-                        exc.missing and f"IDs {exc.missing} do not answer",
-                        exc.wrong and f"IDs {exc.wrong} answer as another model or firmware")))
+                    what = (
+                        ""
+                        if not heard
+                        else "; ".join(
+                            filter(
+                                None,
+                                (
+                                    exc.missing and f"IDs {exc.missing} do not answer",
+                                    exc.wrong and f"IDs {exc.wrong} answer as another model or firmware",
+                                ),
+                            )
+                        )
+                    )
                 except BusCommunicationError as exc:
                     if not exc.ids:
-                        raise   # the serial device itself failed (unplugged): not a slow bus
+                        raise  # the serial device itself failed (unplugged): not a slow bus
                     clean_misses, last = 0, None
                     late = self._late(port)
                     elapsed = time.monotonic() - t0
@@ -249,17 +279,28 @@ class DynamixelBus:
                             f"{elapsed:.1f} s failed (answer window widened to "
                             f"+{port.extra_timeout_ms:.0f} ms); last: {exc}. Is the machine overloaded "
                             "(`uptime`)? Retry when it is quieter, or check the cable and the USB latency "
-                            f"timer with `igbt doctor --port {cfg.port}`", cfg.port, exc.ids, exc.result_text) from None
+                            f"timer with `igbt doctor --port {cfg.port}`",
+                            cfg.port,
+                            exc.ids,
+                            exc.result_text,
+                        ) from None
                     what = exc.result_text or str(exc)
                 if what:
-                    _say(log, logging.WARNING, f"the bus on {cfg.port} is slow to answer (try {tries}: {what}"
-                                               f"{f'; {late} late bytes' if late else ''}); trying again in "
-                                               f"{delay_s:.2f} s")
+                    _say(
+                        log,
+                        logging.WARNING,
+                        f"the bus on {cfg.port} is slow to answer (try {tries}: {what}"
+                        f"{f'; {late} late bytes' if late else ''}); trying again in "
+                        f"{delay_s:.2f} s",
+                    )
                 else:
-                    _say(log, logging.WARNING, f"nothing answers on {cfg.port} yet (try {tries}); trying again "
-                                               f"in {delay_s:.2f} s")
+                    _say(
+                        log,
+                        logging.WARNING,
+                        f"nothing answers on {cfg.port} yet (try {tries}); trying again in {delay_s:.2f} s",
+                    )
                 if stop is not None:
-                    stop.wait(delay_s)   # once set, the next failure raises
+                    stop.wait(delay_s)  # once set, the next failure raises
                 else:
                     time.sleep(delay_s)
                 self._quiet(port)
@@ -285,8 +326,15 @@ class DynamixelBus:
         while port.discard_input() and time.monotonic() < deadline:
             time.sleep(self._settle_s(port))
 
-    def patiently(self, what: str, fn: Callable[[], T], *, patience_s: float, stop: threading.Event | None = None,
-                  log: Callable[[str], None] | None = None) -> T:
+    def patiently(
+        self,
+        what: str,
+        fn: Callable[[], T],
+        *,
+        patience_s: float,
+        stop: threading.Event | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> T:
         """``fn()``, an idempotent sequence on this connected bus (e.g. the arming right after the
         first contact), tried again while the bus answers late or garbled, as the first contact
         does: backoff, late answers let through and thrown away, the answer window widened (at
@@ -301,17 +349,22 @@ class DynamixelBus:
             while True:
                 tries += 1
                 port.extra_timeout_ms = base_extra_ms + max(self.patient_extra_ms, _widening_ms(tries))
-                tx.settle_s = max(base_settle_s, self._settle_s(port)) if tries > 1 or self.patient_extra_ms \
-                    else base_settle_s
+                tx.settle_s = (
+                    max(base_settle_s, self._settle_s(port)) if tries > 1 or self.patient_extra_ms else base_settle_s
+                )
                 try:
                     return fn()
                 except BusCommunicationError as exc:
                     if not exc.ids or time.monotonic() - t0 >= patience_s or (stop is not None and stop.is_set()):
                         raise
                     late = self._late(port)
-                    _say(log, logging.WARNING, f"{what} on a slow bus (try {tries}: {exc.result_text}"
-                                               f"{f'; {late} late bytes' if late else ''}); trying again in "
-                                               f"{delay_s:.2f} s")
+                    _say(
+                        log,
+                        logging.WARNING,
+                        f"{what} on a slow bus (try {tries}: {exc.result_text}"
+                        f"{f'; {late} late bytes' if late else ''}); trying again in "
+                        f"{delay_s:.2f} s",
+                    )
                 if stop is not None:
                     stop.wait(delay_s)
                 else:
@@ -355,13 +408,15 @@ class DynamixelBus:
 
     def _read_reg(self, k: int, name: str) -> int:
         r = self._reg(k, name)
-        return self._transport().read(self.ids[k], r.address, r.size, signed=r.signed,
-                                      what=f"read {name} of joint {self.names[k]!r}")
+        return self._transport().read(
+            self.ids[k], r.address, r.size, signed=r.signed, what=f"read {name} of joint {self.names[k]!r}"
+        )
 
     def _write_reg(self, k: int, name: str, value: int) -> None:
         r = self._reg(k, name)
-        self._transport().write(self.ids[k], r.address, r.size, int(value),
-                                what=f"write {name} of joint {self.names[k]!r}")
+        self._transport().write(
+            self.ids[k], r.address, r.size, int(value), what=f"write {name} of joint {self.names[k]!r}"
+        )
 
     def _write_gains(self, k: int) -> None:
         """The joint's configured position gains (RAM: lost at reboot or power-off)."""
@@ -437,17 +492,19 @@ class DynamixelBus:
     def read(self) -> JointState:
         """One (Fast) Sync Read of present current/load, velocity and position, in SI units."""
         blk = self._read
-        datas, errors = self._transport().sync_read(self.ids, blk.start, blk.length,
-                                                    fast=self.fast_sync_read)
+        datas, errors = self._transport().sync_read(self.ids, blk.start, blk.length, fast=self.fast_sync_read)
         stamp = time.monotonic_ns()
         rec = blk.decode(b"".join(datas))
         u = self.units
         sense = rec["present_current" if "present_current" in blk.regs else "present_load"]
         return JointState(
-            q_rad=u.ticks_to_rad(rec["present_position"]), dq_rad_s=u.raw_to_rad_s(rec["present_velocity"]),
+            q_rad=u.ticks_to_rad(rec["present_position"]),
+            dq_rad_s=u.raw_to_rad_s(rec["present_velocity"]),
             current_a=u.raw_to_current_a(sense),
             load_percent=np.where(u.measures_current, np.nan, u.raw_to_load_percent(sense)),
-            alert=(np.asarray(errors) & STATUS_ALERT_BIT) != 0, stamp_ns=stamp)
+            alert=(np.asarray(errors) & STATUS_ALERT_BIT) != 0,
+            stamp_ns=stamp,
+        )
 
     def _set_goal(self, name: str, raw: np.ndarray, wanted: np.ndarray) -> tuple[int, int]:
         """Store ``raw`` where ``wanted`` is finite; the register's (address, size)."""
@@ -456,8 +513,13 @@ class DynamixelBus:
         self._goal[name] = raw if finite.all() else np.where(finite, raw, self._goal[name])
         return r.address, r.size
 
-    def write(self, *, q_rad: np.ndarray | None = None, current_a: np.ndarray | None = None,
-              pwm_frac: np.ndarray | None = None) -> None:
+    def write(
+        self,
+        *,
+        q_rad: np.ndarray | None = None,
+        current_a: np.ndarray | None = None,
+        pwm_frac: np.ndarray | None = None,
+    ) -> None:
         """One Sync Write of the goals given (NaN entries keep that joint's previous goal).
 
         Positions are clamped to the joints' limits (and to Min/Max Position Limit in
@@ -476,16 +538,17 @@ class DynamixelBus:
             spans.append(self._set_goal("goal_pwm", raw, want))
         if current_a is not None:
             if "goal_current" not in self._goal_block.regs:
-                raise IgbtError(f"no motor on {self.port} has Goal Current "
-                                f"({[m.name for m in self.models]}); command pwm_frac instead")
+                raise IgbtError(
+                    f"no motor on {self.port} has Goal Current "
+                    f"({[m.name for m in self.models]}); command pwm_frac instead"
+                )
             want = np.asarray(current_a, dtype=float)
             raw = np.clip(u.current_a_to_raw(want), -self._current_limit_raw, self._current_limit_raw)
             spans.append(self._set_goal("goal_current", raw, want))
         if q_rad is not None:
             want = np.asarray(q_rad, dtype=float)
             raw = u.rad_to_ticks(u.clamp_rad(np.nan_to_num(want)))
-            raw = np.where(self._in_position_mode, np.clip(raw, self._pos_limit_raw[0],
-                                                           self._pos_limit_raw[1]), raw)
+            raw = np.where(self._in_position_mode, np.clip(raw, self._pos_limit_raw[0], self._pos_limit_raw[1]), raw)
             spans.append(self._set_goal("goal_position", raw, want))
         if not spans:
             return
@@ -496,8 +559,12 @@ class DynamixelBus:
             runs = self._runs[(lo, hi)] = self._goal_block.runs(lo, hi)
         start = self._goal_block.start
         for (a, b), rows in runs.items():  # one entry unless models with gaps share the bus
-            tx.sync_write([self.ids[k] for k in rows], a, b - a,
-                          sync_payload(self._ids_u8, np.asarray(rows), self._goal_bytes, a, b, start))
+            tx.sync_write(
+                [self.ids[k] for k in rows],
+                a,
+                b - a,
+                sync_payload(self._ids_u8, np.asarray(rows), self._goal_bytes, a, b, start),
+            )
 
     def goal_q_rad(self) -> np.ndarray:
         """The goal positions last written (or read at connect), rad."""
@@ -514,8 +581,10 @@ class DynamixelBus:
             elif isinstance(j, int) and j in self.ids:
                 out.append(self.ids.index(j))
             else:
-                raise IgbtError(f"{j!r} is neither a joint name nor a Dynamixel ID on {self.port}; "
-                                f"joints: {self.names}, IDs: {self.ids}")
+                raise IgbtError(
+                    f"{j!r} is neither a joint name nor a Dynamixel ID on {self.port}; "
+                    f"joints: {self.names}, IDs: {self.ids}"
+                )
         return out
 
     def _safe_goals(self, k: int, mode: int) -> None:
@@ -529,8 +598,13 @@ class DynamixelBus:
             self._write_reg(k, "goal_pwm", int(self._pwm_limit_raw[k]))  # PWM caps every mode
         self._write_reg(k, "goal_position", self._read_reg(k, "present_position"))
 
-    def set_operating_mode(self, mode: OperatingMode | int | Sequence[OperatingMode | int],
-                           joints: Sequence[str | int] | None = None, *, torque_on: bool = True) -> None:
+    def set_operating_mode(
+        self,
+        mode: OperatingMode | int | Sequence[OperatingMode | int],
+        joints: Sequence[str | int] | None = None,
+        *,
+        torque_on: bool = True,
+    ) -> None:
         """Change Operating Mode safely: torque off, mode, Goal Position = Present, torque on.
 
         ``mode`` is one mode for all the selected joints or one per selected joint.
@@ -544,16 +618,18 @@ class DynamixelBus:
             raise IgbtError(f"{len(modes)} modes for {len(idx)} joints on {self.port}")
         for k, md in zip(idx, modes):
             if int(md) in _CURRENT_MODES and not self.models[k].measures_current:
-                raise IgbtError(f"joint {self.names[k]!r} (ID {self.ids[k]}, {self.models[k].name}) "
-                                f"has no current control, so it cannot run Operating Mode {int(md)}; "
-                                "use 3 (position), 4 (extended position) or 16 (PWM)")
+                raise IgbtError(
+                    f"joint {self.names[k]!r} (ID {self.ids[k]}, {self.models[k].name}) "
+                    f"has no current control, so it cannot run Operating Mode {int(md)}; "
+                    "use 3 (position), 4 (extended position) or 16 (PWM)"
+                )
         for k, md in zip(idx, modes):
             md = _mode(int(md))
             self._write_reg(k, "torque_enable", 0)
             self.torque_enabled[k] = False
             self._write_reg(k, "operating_mode", int(md))
             self._set_mode(k, md)
-            self._write_gains(k)   # a change of mode resets the gains (e-Manual, Operating Mode (11))
+            self._write_gains(k)  # a change of mode resets the gains (e-Manual, Operating Mode (11))
         if torque_on:
             self.enable_torque([self.ids[k] for k in idx])
         else:
@@ -600,7 +676,10 @@ class DynamixelBus:
                     raise BusCommunicationError(
                         f"ID {self.ids[k]} (joint {self.names[k]!r}) on {self.port} did not come back "
                         f"within {timeout_s:g} s of a reboot; power-cycle it and check its cable",
-                        self.port, [self.ids[k]], "no answer after reboot")
+                        self.port,
+                        [self.ids[k]],
+                        "no answer after reboot",
+                    )
             self._write_gains(k)
             self._refresh(k)
         if self.config.watchdog_ms is not None:

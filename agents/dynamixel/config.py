@@ -30,7 +30,7 @@ class JointConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 
     name: str
     dxl_id: int
-    model: str                      # a key of agents.dynamixel.table.MODELS, e.g. "XM430-W350"
+    model: str  # a key of agents.dynamixel.table.MODELS, e.g. "XM430-W350"
     min_rad: Annotated[float, Meta(ge=-TWO_PI, le=TWO_PI)] = -math.pi
     """Joint limits (joint frame); goal positions are clamped to them. A rig file must give both
     for every joint (agents.config_checks.check_joint_limits_given); the +-pi default is for
@@ -52,8 +52,11 @@ class JointConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 
     def position_gains(self) -> dict[str, int]:
         """The configured position gains by register name (only those set)."""
-        gains = {"position_p_gain": self.position_p_gain, "position_i_gain": self.position_i_gain,
-                 "position_d_gain": self.position_d_gain}
+        gains = {
+            "position_p_gain": self.position_p_gain,
+            "position_i_gain": self.position_i_gain,
+            "position_d_gain": self.position_d_gain,
+        }
         return {k: v for k, v in gains.items() if v is not None}
 
 
@@ -73,14 +76,14 @@ class ErrorBudget(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One serial port, its baud rate and the joints on it."""
 
-    port: str                              # "/dev/ttyUSB0", "/dev/serial/by-id/usb-FTDI_...", a pty
+    port: str  # "/dev/ttyUSB0", "/dev/serial/by-id/usb-FTDI_...", a pty
     joints: tuple[JointConfig, ...]
-    baud_rate_bps: int = 57600             # the X-series factory default; one of table.BAUD_RATES
-    watchdog_ms: int | None = None         # Bus Watchdog (address 98), rounded up to 20 ms units
+    baud_rate_bps: int = 57600  # the X-series factory default; one of table.BAUD_RATES
+    watchdog_ms: int | None = None  # Bus Watchdog (address 98), rounded up to 20 ms units
     error_budget: ErrorBudget = ErrorBudget()
     torque_off_on_close: bool = True
-    use_fast_sync_read: bool = True        # False forces plain Sync Read
-    probe_other_baud_rates: bool = True    # on "nothing answers", look for the rate that does
+    use_fast_sync_read: bool = True  # False forces plain Sync Read
+    probe_other_baud_rates: bool = True  # on "nothing answers", look for the rate that does
     ping_retries: Annotated[int, Meta(ge=0, le=20)] = 2  # extra pings per ID at connect before calling it missing
 
     def __post_init__(self) -> None:
@@ -89,9 +92,11 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         ids = [j.dxl_id for j in self.joints]
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
-            raise ConfigError(f"bus on {self.port}: Dynamixel IDs {dup} are used by more than one "
-                              "joint; every joint needs its own ID (change it with `igbt scan` "
-                              "to see what is on the bus)")
+            raise ConfigError(
+                f"bus on {self.port}: Dynamixel IDs {dup} are used by more than one "
+                "joint; every joint needs its own ID (change it with `igbt scan` "
+                "to see what is on the bus)"
+            )
         names = [j.name for j in self.joints]
         dupn = sorted({n for n in names if names.count(n) > 1})
         if dupn:
@@ -102,25 +107,32 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             if j.sign not in (1, -1):
                 raise ConfigError(f"joint {j.name!r}: sign={j.sign}; use +1 or -1")
             if not 1 <= j.servos <= 4:
-                raise ConfigError(f"joint {j.name!r}: servos={j.servos}; use 1, or 2 for a joint with "
-                                  "a shadow servo (up to 4)")
+                raise ConfigError(
+                    f"joint {j.name!r}: servos={j.servos}; use 1, or 2 for a joint with a shadow servo (up to 4)"
+                )
             for reg, value in j.position_gains().items():
                 if not 0 <= value <= 16383:
-                    raise ConfigError(f"joint {j.name!r}: {reg}={value} is outside 0..16383 (raw "
-                                      "register units, e-Manual Position PID Gain)")
+                    raise ConfigError(
+                        f"joint {j.name!r}: {reg}={value} is outside 0..16383 (raw "
+                        "register units, e-Manual Position PID Gain)"
+                    )
             if not (math.isfinite(j.min_rad) and math.isfinite(j.max_rad) and math.isfinite(j.offset_rad)):
-                raise ConfigError(f"joint {j.name!r}: min_rad={j.min_rad}, max_rad={j.max_rad}, offset_rad="
-                                  f"{j.offset_rad} must be finite (radians, within -2pi..2pi)")
+                raise ConfigError(
+                    f"joint {j.name!r}: min_rad={j.min_rad}, max_rad={j.max_rad}, offset_rad="
+                    f"{j.offset_rad} must be finite (radians, within -2pi..2pi)"
+                )
             if not j.min_rad < j.max_rad:
-                raise ConfigError(f"joint {j.name!r}: min_rad={j.min_rad} must be below "
-                                  f"max_rad={j.max_rad}")
+                raise ConfigError(f"joint {j.name!r}: min_rad={j.min_rad} must be below max_rad={j.max_rad}")
         if self.watchdog_ms is not None and not 20 <= self.watchdog_ms <= 127 * 20:
-            raise ConfigError(f"bus on {self.port}: watchdog_ms={self.watchdog_ms}; the Bus Watchdog "
-                              "takes 20..2540 ms (units of 20 ms), or leave it unset to disable")
+            raise ConfigError(
+                f"bus on {self.port}: watchdog_ms={self.watchdog_ms}; the Bus Watchdog "
+                "takes 20..2540 ms (units of 20 ms), or leave it unset to disable"
+            )
         if self.baud_rate_bps not in BAUD_RATES.values():
-            raise ConfigError(f"bus on {self.port}: baud_rate_bps={self.baud_rate_bps} is not a Dynamixel "
-                              f"baud rate; use one of {', '.join(str(b) for b in BAUD_RATES.values())}")
+            raise ConfigError(
+                f"bus on {self.port}: baud_rate_bps={self.baud_rate_bps} is not a Dynamixel "
+                f"baud rate; use one of {', '.join(str(b) for b in BAUD_RATES.values())}"
+            )
         b = self.error_budget
         if b.retries_per_tick < 0 or b.max_errors_in_window < 0 or not 0 < b.window_s <= 60.0:
-            raise ConfigError(f"bus on {self.port}: error_budget {b} must be non-negative with "
-                              "0 < window_s <= 60")
+            raise ConfigError(f"bus on {self.port}: error_budget {b} must be non-negative with 0 < window_s <= 60")

@@ -38,8 +38,7 @@ class PortBusyError(PortError):
 class BaudRateError(DynamixelError):
     """Nothing answers at the configured baud rate, but motors answer at another one."""
 
-    def __init__(self, message: str, port: str, baud_rate_bps: int,
-                 answering_bps: dict[int, list[int]]) -> None:
+    def __init__(self, message: str, port: str, baud_rate_bps: int, answering_bps: dict[int, list[int]]) -> None:
         super().__init__(message)
         self.port = port
         self.baud_rate_bps = baud_rate_bps
@@ -49,8 +48,7 @@ class BaudRateError(DynamixelError):
 class MotorMismatchError(DynamixelError):
     """Configured motors are missing, are another model, or have too old firmware."""
 
-    def __init__(self, message: str, port: str, missing: Sequence[int],
-                 wrong: Sequence[int]) -> None:
+    def __init__(self, message: str, port: str, missing: Sequence[int], wrong: Sequence[int]) -> None:
         super().__init__(message)
         self.port = port
         self.missing = list(missing)

@@ -17,27 +17,31 @@ _ADVICE: dict[HardwareError, tuple[str, str, str]] = {
         "input voltage",
         "the supply voltage is outside Min/Max Voltage Limit (addresses 34/32)",
         "check the power supply and its cable (an XM430 wants 12 V, an XL330 5 V), then reboot "
-        "the motor; widen the voltage limits only if the supply is really in the motor's range"),
+        "the motor; widen the voltage limits only if the supply is really in the motor's range",
+    ),
     HardwareError.OVERHEATING: (
         "overheating",
         "the internal temperature exceeded Temperature Limit (address 31)",
         "switch the torque off and let the motor cool, reduce the load or duty cycle (lower "
-        "Goal Current / gains, avoid holding against an obstacle), then reboot it"),
+        "Goal Current / gains, avoid holding against an obstacle), then reboot it",
+    ),
     HardwareError.MOTOR_ENCODER: (
         "motor encoder",
         "the motor's encoder does not work properly",
         "reboot the motor; if the bit comes back, check the horn is not forced and contact ROBOTIS "
-        "(the motor may need repair)"),
+        "(the motor may need repair)",
+    ),
     HardwareError.ELECTRICAL_SHOCK: (
         "electrical shock",
         "an electrical shock hit the circuit, or the supply cannot deliver the current",
-        "check the supply's current rating and the daisy-chain wiring and connectors, then reboot "
-        "the motor"),
+        "check the supply's current rating and the daisy-chain wiring and connectors, then reboot the motor",
+    ),
     HardwareError.OVERLOAD: (
         "overload",
         "a load above the motor's maximum was applied for a long time",
         "remove the load or the mechanical jam, lower Goal Current / the force scale, then reboot "
-        "the motor (DynamixelBus.reboot([id]) or `igbt doctor --reboot-faulted`)"),
+        "the motor (DynamixelBus.reboot([id]) or `igbt doctor --reboot-faulted`)",
+    ),
 }
 
 
@@ -73,14 +77,23 @@ def faults(joint: str, dxl_id: int, value: int) -> list[HardwareFault]:
     out = []
     for flag in decode(value):
         name, meaning, fix = _ADVICE[flag]
-        out.append(HardwareFault(joint=joint, dxl_id=dxl_id, bit=int(flag).bit_length() - 1,
-                                 name=name, meaning=meaning, fix=fix))
+        out.append(
+            HardwareFault(
+                joint=joint, dxl_id=dxl_id, bit=int(flag).bit_length() - 1, name=name, meaning=meaning, fix=fix
+            )
+        )
     extra = unknown_bits(value)
     if extra:
-        out.append(HardwareFault(joint=joint, dxl_id=dxl_id, bit=extra.bit_length() - 1,
-                                 name=f"unknown bits 0x{extra:02x}",
-                                 meaning="reserved bits of Hardware Error Status are set",
-                                 fix="reboot the motor; check the model in the config matches"))
+        out.append(
+            HardwareFault(
+                joint=joint,
+                dxl_id=dxl_id,
+                bit=extra.bit_length() - 1,
+                name=f"unknown bits 0x{extra:02x}",
+                meaning="reserved bits of Hardware Error Status are set",
+                fix="reboot the motor; check the model in the config matches",
+            )
+        )
     return out
 
 

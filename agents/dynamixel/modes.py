@@ -32,16 +32,20 @@ def without_current_control(mode: OperatingMode) -> OperatingMode:
     Current-based position becomes position with Goal PWM as the limit; current
     becomes PWM. The gate is then a PWM fraction (see agents/agent.py).
     """
-    return {OperatingMode.CURRENT_BASED_POSITION: OperatingMode.POSITION,
-            OperatingMode.CURRENT: OperatingMode.PWM}.get(mode, mode)
-
-
+    return {OperatingMode.CURRENT_BASED_POSITION: OperatingMode.POSITION, OperatingMode.CURRENT: OperatingMode.PWM}.get(
+        mode, mode
+    )
 
 
 _FOR_INTENT = {"position": OperatingMode.CURRENT_BASED_POSITION, "current": OperatingMode.CURRENT}
-_KIND = {OperatingMode.CURRENT: "current", OperatingMode.PWM: "current", OperatingMode.VELOCITY: "velocity",
-         OperatingMode.POSITION: "position", OperatingMode.EXTENDED_POSITION: "position",
-         OperatingMode.CURRENT_BASED_POSITION: "position"}
+_KIND = {
+    OperatingMode.CURRENT: "current",
+    OperatingMode.PWM: "current",
+    OperatingMode.VELOCITY: "velocity",
+    OperatingMode.POSITION: "position",
+    OperatingMode.EXTENDED_POSITION: "position",
+    OperatingMode.CURRENT_BASED_POSITION: "position",
+}
 
 
 def mode_for(intent: str, measures_current: bool) -> OperatingMode:
@@ -57,4 +61,4 @@ def mode_for(intent: str, measures_current: bool) -> OperatingMode:
 
 def kind_of(mode: int) -> str:
     """What a joint in Operating Mode ``mode`` is set up as (agents/messages.py ``ServoKind``)."""
-    return _KIND[mode]   # IntEnum keys: an int looks them up as well
+    return _KIND[mode]  # IntEnum keys: an int looks them up as well

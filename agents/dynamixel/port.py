@@ -16,7 +16,6 @@ import grp
 import os
 import pwd
 import select
-
 import stat
 
 import serial
@@ -26,10 +25,8 @@ from agents.dynamixel.errors import PortBusyError, PortError, PortNotFoundError,
 
 #: The udev rule that gives everyone read/write on ROBOTIS U2D2 / FTDI adapters and sets
 #: the FTDI latency timer to 1 ms (put it in /etc/udev/rules.d/99-dynamixel.rules).
-UDEV_RULE = ('SUBSYSTEM=="tty", ATTRS{idVendor}=="0403", ATTRS{idProduct}=="6014", '
-             'MODE="0666"')
-LATENCY_UDEV_RULE = ('ACTION=="add", SUBSYSTEM=="usb-serial", DRIVER=="ftdi_sio", '
-                     'ATTR{latency_timer}="1"')
+UDEV_RULE = 'SUBSYSTEM=="tty", ATTRS{idVendor}=="0403", ATTRS{idProduct}=="6014", MODE="0666"'
+LATENCY_UDEV_RULE = 'ACTION=="add", SUBSYSTEM=="usb-serial", DRIVER=="ftdi_sio", ATTR{latency_timer}="1"'
 
 
 #: Extra answer window on a pseudo-terminal. Only the emulator serves ptys, and on a loaded
@@ -58,24 +55,25 @@ class LockedPortHandler(PortHandler):
     """Bytes received so far (read or discarded): tells a bus that answers, however badly, from a
     silent one."""
 
-    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK naming)
+    def setPacketTimeout(self, packet_length):
         super().setPacketTimeout(packet_length)
         self.packet_timeout += self.extra_timeout_ms
 
-    def setPacketTimeoutMillis(self, msec):  # noqa: N802
+    def setPacketTimeoutMillis(self, msec):
         super().setPacketTimeoutMillis(msec + self.extra_timeout_ms)
 
-    def setupPort(self, cflag_baud):  # noqa: N802 (SDK naming)
+    def setupPort(self, cflag_baud):
         if self.is_open:
             self.closePort()
-        self.ser = serial.Serial(port=self.port_name, baudrate=self.baudrate,
-                                 bytesize=serial.EIGHTBITS, timeout=0, exclusive=True)
+        self.ser = serial.Serial(
+            port=self.port_name, baudrate=self.baudrate, bytesize=serial.EIGHTBITS, timeout=0, exclusive=True
+        )
         self.is_open = True
         self.ser.reset_input_buffer()
         self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
         return True
 
-    def readPort(self, length):  # noqa: N802
+    def readPort(self, length):
         """Wait (in the kernel, not spinning) up to the packet's remaining timeout for bytes.
 
         The SDK polls readPort in a tight loop; blocking in select() until a byte
@@ -90,8 +88,9 @@ class LockedPortHandler(PortHandler):
             return b""
         data = os.read(fd, length)
         if not data:
-            raise serial.SerialException(f"{self.port_name}: device reports readiness to read but "
-                                         "returned no data (device disconnected?)")
+            raise serial.SerialException(
+                f"{self.port_name}: device reports readiness to read but returned no data (device disconnected?)"
+            )
         self.rx_bytes += len(data)
         return data
 
@@ -110,7 +109,7 @@ class LockedPortHandler(PortHandler):
         self.rx_bytes += n
         return n
 
-    def closePort(self):  # noqa: N802
+    def closePort(self):
         if self.ser is not None:
             self.ser.close()
         self.is_open = False
@@ -143,26 +142,32 @@ def device_group(path: str) -> str | None:
 def permission_fix(path: str) -> str:
     """What to run so this user may open ``path``."""
     group = device_group(path) or "dialout"
-    return (f"add your user to the {group!r} group: `sudo usermod -aG {group} {_user_name()}` and "
-            f"log out and in again (check with `groups`), or install a udev rule such as "
-            f"`{UDEV_RULE}` in /etc/udev/rules.d/99-dynamixel.rules and run "
-            "`sudo udevadm control --reload && sudo udevadm trigger`")
+    return (
+        f"add your user to the {group!r} group: `sudo usermod -aG {group} {_user_name()}` and "
+        f"log out and in again (check with `groups`), or install a udev rule such as "
+        f"`{UDEV_RULE}` in /etc/udev/rules.d/99-dynamixel.rules and run "
+        "`sudo udevadm control --reload && sudo udevadm trigger`"
+    )
 
 
 def missing_device_message(path: str) -> str:
     """The message for a device path that does not exist, listing the ones that do."""
     present = present_serial_devices()
     listed = ", ".join(present) if present else "none (no ttyUSB*, ttyACM* or /dev/serial/by-id/*)"
-    return (f"serial port {path} does not exist. Serial devices present: {listed}. "
-            "Plug in the U2D2/USB adapter and power the motors, or set the right port in the "
-            "config (prefer a stable /dev/serial/by-id/... path); `dmesg | tail` shows what the "
-            "kernel named the adapter")
+    return (
+        f"serial port {path} does not exist. Serial devices present: {listed}. "
+        "Plug in the U2D2/USB adapter and power the motors, or set the right port in the "
+        "config (prefer a stable /dev/serial/by-id/... path); `dmesg | tail` shows what the "
+        "kernel named the adapter"
+    )
 
 
 def busy_message(path: str, detail: str) -> str:
-    return (f"serial port {path} is in use by another process ({detail}). Stop the other program "
-            f"(find it with `fuser -v {path}` or `lsof {path}`; a Dynamixel Wizard, another igbt "
-            "agent or a forgotten `igbt emulate`/`igbt scan`), then retry")
+    return (
+        f"serial port {path} is in use by another process ({detail}). Stop the other program "
+        f"(find it with `fuser -v {path}` or `lsof {path}`; a Dynamixel Wizard, another igbt "
+        "agent or a forgotten `igbt emulate`/`igbt scan`), then retry"
+    )
 
 
 def check_access(path: str) -> None:
@@ -170,8 +175,7 @@ def check_access(path: str) -> None:
     if not os.path.exists(path):
         raise PortNotFoundError(missing_device_message(path), path)
     if not os.access(path, os.R_OK | os.W_OK):
-        raise PortPermissionError(f"permission denied on serial port {path}: {permission_fix(path)}",
-                                  path)
+        raise PortPermissionError(f"permission denied on serial port {path}: {permission_fix(path)}", path)
 
 
 def open_port(path: str, baud_rate_bps: int) -> LockedPortHandler:
@@ -181,9 +185,12 @@ def open_port(path: str, baud_rate_bps: int) -> LockedPortHandler:
     if is_pty(path):
         port.extra_timeout_ms = PTY_EXTRA_TIMEOUT_MS
     if port.getCFlagBaud(baud_rate_bps) <= 0:
-        raise PortError(f"baud rate {baud_rate_bps} bps is not supported by dynamixel-sdk's port "
-                        f"handler on {path}; use one of 57600, 115200, 1000000, 2000000, 3000000, "
-                        "4000000 (and set the motors' Baud Rate register to match)", path)
+        raise PortError(
+            f"baud rate {baud_rate_bps} bps is not supported by dynamixel-sdk's port "
+            f"handler on {path}; use one of 57600, 115200, 1000000, 2000000, 3000000, "
+            "4000000 (and set the motors' Baud Rate register to match)",
+            path,
+        )
     port.baudrate = baud_rate_bps
     try:
         port.openPort()
@@ -193,17 +200,24 @@ def open_port(path: str, baud_rate_bps: int) -> LockedPortHandler:
         if code in (errno.EBUSY, errno.EAGAIN, errno.EWOULDBLOCK) or "exclusively lock" in text:
             raise PortBusyError(busy_message(path, text), path) from exc
         if code in (errno.EACCES, errno.EPERM):
-            raise PortPermissionError(f"permission denied on serial port {path}: "
-                                      f"{permission_fix(path)}", path) from exc
+            raise PortPermissionError(f"permission denied on serial port {path}: {permission_fix(path)}", path) from exc
         if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO):
             raise PortNotFoundError(missing_device_message(path), path) from exc
         if code == errno.ENOTTY or "Inappropriate ioctl" in text:
             present = ", ".join(present_serial_devices()) or "none"
-            raise PortError(f"{path} is not a serial port (not a tty). Serial devices present: "
-                            f"{present}; set the adapter's path as the port", path) from exc
-        raise PortError(f"could not open serial port {path}: {text}. Check the adapter is plugged "
-                        "in and no other program uses it", path) from exc
+            raise PortError(
+                f"{path} is not a serial port (not a tty). Serial devices present: "
+                f"{present}; set the adapter's path as the port",
+                path,
+            ) from exc
+        raise PortError(
+            f"could not open serial port {path}: {text}. Check the adapter is plugged in and no other program uses it",
+            path,
+        ) from exc
     except OSError as exc:  # termios on something that is not a tty
-        raise PortError(f"could not configure {path} as a serial port at {baud_rate_bps} bps: {exc}. "
-                        "Is it really the adapter's tty?", path) from exc
+        raise PortError(
+            f"could not configure {path} as a serial port at {baud_rate_bps} bps: {exc}. "
+            "Is it really the adapter's tty?",
+            path,
+        ) from exc
     return port

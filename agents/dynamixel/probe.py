@@ -23,7 +23,7 @@ class MotorInfo(msgspec.Struct, frozen=True):
 
     dxl_id: int
     model_number: int
-    model: str | None            # table name, None when the model number is unknown
+    model: str | None  # table name, None when the model number is unknown
     firmware: int | None = None
     operating_mode: int | None = None
     torque_enabled: bool | None = None
@@ -41,6 +41,7 @@ class MotorInfo(msgspec.Struct, frozen=True):
 def sdk_baud_rates() -> list[int]:
     """The Dynamixel baud rates dynamixel-sdk's port handler can set (4.5 Mbps it cannot)."""
     from dynamixel_sdk import PortHandler
+
     probe = PortHandler("/dev/null")
     return [bps for bps in BAUD_RATES.values() if probe.getCFlagBaud(bps) > 0]
 
@@ -83,16 +84,21 @@ def read_motor_info(tx: Transport, dxl_id: int, model_number: int) -> MotorInfo:
     def get(name: str) -> int:
         r = model.reg(name)
         return tx.read(dxl_id, r.address, r.size, signed=r.signed, what=f"read {name}")
-    return MotorInfo(dxl_id=dxl_id, model_number=model_number, model=model.name,
-                     firmware=get("firmware_version"), operating_mode=get("operating_mode"),
-                     torque_enabled=bool(get("torque_enable")),
-                     hardware_error=get("hardware_error_status"),
-                     return_delay_time=get("return_delay_time"),
-                     baud_rate_value=get("baud_rate"))
+
+    return MotorInfo(
+        dxl_id=dxl_id,
+        model_number=model_number,
+        model=model.name,
+        firmware=get("firmware_version"),
+        operating_mode=get("operating_mode"),
+        torque_enabled=bool(get("torque_enable")),
+        hardware_error=get("hardware_error_status"),
+        return_delay_time=get("return_delay_time"),
+        baud_rate_value=get("baud_rate"),
+    )
 
 
-def probe_baud_rates(tx: Transport, ids: Sequence[int], exclude_bps: int,
-                     max_ids: int = 3) -> dict[int, list[int]]:
+def probe_baud_rates(tx: Transport, ids: Sequence[int], exclude_bps: int, max_ids: int = 3) -> dict[int, list[int]]:
     """Baud rate -> IDs answering there, trying every SDK rate except ``exclude_bps``.
 
     Pings at most ``max_ids`` of ``ids`` per rate to find a rate quickly, then every
@@ -123,8 +129,7 @@ def _model_name(model_number: int) -> str:
     return model.name if model else f"model number {model_number}"
 
 
-def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *,
-                 list_bus: bool = True) -> list[int]:
+def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *, list_bus: bool = True) -> list[int]:
     """Ping every configured ID, check model numbers and firmware; the firmware per joint.
 
     Raises BaudRateError when nothing answers but motors answer at another rate,
@@ -145,7 +150,11 @@ def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *,
                 f"no configured motor ({ids}) answers on {where}, but "
                 f"{describe_answering(answering)}: set baud_rate_bps = {best} in the bus "
                 f"config (or `--baud {best}`), or change the motors' Baud Rate register "
-                "(address 8) with Dynamixel Wizard 2.0", cfg.port, cfg.baud_rate_bps, answering)
+                "(address 8) with Dynamixel Wizard 2.0",
+                cfg.port,
+                cfg.baud_rate_bps,
+                answering,
+            )
     problems: list[str] = []
     wrong: list[int] = []
     for j, model in zip(cfg.joints, models):
@@ -156,15 +165,19 @@ def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *,
         if number != model.model_number:
             actual = known_model(number)
             name = actual.name if actual else "an unknown model"
-            problems.append(f"ID {j.dxl_id} (joint {j.name!r}) is {name} (model number {number}), "
-                            f"the config says {model.name} ({model.model_number})")
+            problems.append(
+                f"ID {j.dxl_id} (joint {j.name!r}) is {name} (model number {number}), "
+                f"the config says {model.name} ({model.model_number})"
+            )
             wrong.append(j.dxl_id)
             continue
         fw = tx.read(j.dxl_id, model.reg("firmware_version").address, 1, what="read Firmware Version")
         firmware[ids.index(j.dxl_id)] = fw
         if j.min_firmware is not None and fw < j.min_firmware:
-            problems.append(f"ID {j.dxl_id} (joint {j.name!r}) has firmware {fw}, the config "
-                            f"requires >= {j.min_firmware} (update it with Dynamixel Wizard 2.0)")
+            problems.append(
+                f"ID {j.dxl_id} (joint {j.name!r}) has firmware {fw}, the config "
+                f"requires >= {j.min_firmware} (update it with Dynamixel Wizard 2.0)"
+            )
             wrong.append(j.dxl_id)
     if problems:
         seen = broadcast_ping(tx) if list_bus else None
@@ -172,9 +185,13 @@ def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *,
             seen = {i: m for i, m in found.items() if m is not None}
         on_bus = ", ".join(f"ID {i} ({_model_name(m)})" for i, m in sorted(seen.items())) or "nothing"
         raise MotorMismatchError(
-            f"motors on {where} do not match the config: " + "; ".join(problems)
+            f"motors on {where} do not match the config: "
+            + "; ".join(problems)
             + f". Answering on the bus: {on_bus}. Fix the joint IDs/models in the config or the "
             f"motors' IDs (Dynamixel Wizard 2.0); check power and daisy-chain cables; list the bus "
             f"with `igbt scan --port {cfg.port} --baud {cfg.baud_rate_bps}`",
-            cfg.port, missing, wrong)
+            cfg.port,
+            missing,
+            wrong,
+        )
     return firmware

@@ -34,9 +34,9 @@ class ScanConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def parse_ids(text: str) -> tuple[int, ...]:
-    """"1-20", "1,3,7-9" or "all" (0-252) -> sorted unique IDs."""
+    """ "1-20", "1,3,7-9" or "all" (0-252) -> sorted unique IDs."""
     if text.strip().lower() == "all":
-        return tuple(range(0, 253))
+        return tuple(range(253))
     out: set[int] = set()
     try:
         for part in text.split(","):
@@ -56,8 +56,7 @@ def parse_ids(text: str) -> tuple[int, ...]:
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0 or a pty")
-    parser.add_argument("--baud", type=int, default=57600,
-                        help="baud rate in bps (default 57600, the factory setting)")
+    parser.add_argument("--baud", type=int, default=57600, help="baud rate in bps (default 57600, the factory setting)")
     parser.add_argument("--ids", default="1-20", help="IDs to ping: 1-20 (default), 1,3,5-7 or all")
 
 
@@ -81,11 +80,18 @@ def mode_name(value: int | None) -> str:
 def format_table(infos: list[probe.MotorInfo]) -> str:
     """Aligned text table of the motors found."""
     head = ("ID", "MODEL", "MODEL NO", "FIRMWARE", "MODE", "TORQUE", "HARDWARE ERRORS")
-    rows = [head] + [(
-        str(i.dxl_id), i.model or "unknown", str(i.model_number),
-        "?" if i.firmware is None else str(i.firmware), mode_name(i.operating_mode),
-        "?" if i.torque_enabled is None else ("on" if i.torque_enabled else "off"),
-        i.hardware_error_text) for i in infos]
+    rows = [head] + [
+        (
+            str(i.dxl_id),
+            i.model or "unknown",
+            str(i.model_number),
+            "?" if i.firmware is None else str(i.firmware),
+            mode_name(i.operating_mode),
+            "?" if i.torque_enabled is None else ("on" if i.torque_enabled else "off"),
+            i.hardware_error_text,
+        )
+        for i in infos
+    ]
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows)
 
@@ -98,18 +104,26 @@ def main(config: ScanConfig, out: TextIO | None = None) -> int:
         tx = Transport(port, config.port, ErrorBudget())
         found = probe.ping_ids(tx, config.ids)
         if not found:
-            print(f"no motor answers on {config.port} at {config.baud_rate_bps} bps "
-                  f"(IDs {_id_range(config.ids)}).", file=out)
+            print(
+                f"no motor answers on {config.port} at {config.baud_rate_bps} bps (IDs {_id_range(config.ids)}).",
+                file=out,
+            )
             if config.probe_other_baud_rates:
                 answering = probe.probe_baud_rates(tx, config.ids, config.baud_rate_bps)
                 if answering:
                     best = max(answering, key=lambda b: len(answering[b]))
-                    print(f"But {probe.describe_answering(answering)}: run `igbt scan --port "
-                          f"{config.port} --baud {best}`.", file=out)
+                    print(
+                        f"But {probe.describe_answering(answering)}: run `igbt scan --port "
+                        f"{config.port} --baud {best}`.",
+                        file=out,
+                    )
                     return 1
-            print("Nothing answers at any baud rate either: check the motors' power supply, the "
-                  "daisy-chain cable to the adapter, and that --port is the adapter "
-                  "(`igbt doctor --port PORT`).", file=out)
+            print(
+                "Nothing answers at any baud rate either: check the motors' power supply, the "
+                "daisy-chain cable to the adapter, and that --port is the adapter "
+                "(`igbt doctor --port PORT`).",
+                file=out,
+            )
             return 1
         infos = [probe.read_motor_info(tx, i, m) for i, m in sorted(found.items())]
         print(f"{len(infos)} motor(s) on {config.port} at {config.baud_rate_bps} bps:", file=out)

@@ -27,11 +27,11 @@ from agents.errors import IgbtError
 
 __all__ = [
     "BAUD_RATES",
-    "HardwareError",
     "MODELS",
+    "STATUS_ALERT_BIT",
+    "HardwareError",
     "MotorModel",
     "Register",
-    "STATUS_ALERT_BIT",
     "StatusError",
     "get_model",
     "model_by_number",
@@ -94,9 +94,7 @@ class MotorModel(msgspec.Struct, frozen=True):
             return self.registers[name]
         except KeyError:
             valid = ", ".join(sorted(self.registers))
-            raise IgbtError(
-                f"{self.name} has no register {name!r}; valid registers: {valid}"
-            ) from None
+            raise IgbtError(f"{self.name} has no register {name!r}; valid registers: {valid}") from None
 
     def has(self, name: str) -> bool:
         """True when the model's control table has a register called ``name``."""
@@ -169,11 +167,27 @@ _VELOCITY_UNIT_RAD_S = 0.229 * _RPM
 _POSITION_EXT = 1_048_575  # goal position range in extended position mode
 
 
-def _r(name: str, address: int, size: int, access: str = "RW", default: int = 0,
-       signed: bool = False, minimum: int | None = None, maximum: int | None = None) -> Register:
-    return Register(name=name, address=address, size=size, access=access,
-                    area="EEPROM" if address < 64 else "RAM", default=default,
-                    signed=signed, minimum=minimum, maximum=maximum)
+def _r(
+    name: str,
+    address: int,
+    size: int,
+    access: str = "RW",
+    default: int = 0,
+    signed: bool = False,
+    minimum: int | None = None,
+    maximum: int | None = None,
+) -> Register:
+    return Register(
+        name=name,
+        address=address,
+        size=size,
+        access=access,
+        area="EEPROM" if address < 64 else "RAM",
+        default=default,
+        signed=signed,
+        minimum=minimum,
+        maximum=maximum,
+    )
 
 
 class _Spec(msgspec.Struct, frozen=True, kw_only=True):
@@ -182,11 +196,11 @@ class _Spec(msgspec.Struct, frozen=True, kw_only=True):
     name: str
     model_number: int
     current_unit_a: float | None
-    current_limit: int | None           # default and maximum of Current Limit(38); None: no register
+    current_limit: int | None  # default and maximum of Current Limit(38); None: no register
     velocity_limit: int
     velocity_limit_max: int
     temperature_limit: int
-    max_voltage: int                    # defaults of Max/Min Voltage Limit (0.1 V)
+    max_voltage: int  # defaults of Max/Min Voltage Limit (0.1 V)
     min_voltage: int
     voltage_range: tuple[int, int]
     max_baud_value: int
@@ -200,9 +214,9 @@ class _Spec(msgspec.Struct, frozen=True, kw_only=True):
     stall_current_a: float
     nominal_voltage_v: float
     no_load_rpm: float
-    indirect_count_low: int             # indirect address/data pairs in the first block
-    indirect_data_low: int              # address of Indirect Data 1
-    indirect_high: bool                 # second block (Indirect Address 29..56 at 578/634)
+    indirect_count_low: int  # indirect address/data pairs in the first block
+    indirect_data_low: int  # address of Indirect Data 1
+    indirect_high: bool  # second block (Indirect Address 29..56 at 578/634)
     startup_configuration: bool = False
     pwm_slope: int | None = None
     backup_ready: bool = False
@@ -226,13 +240,24 @@ def _build(spec: _Spec) -> MotorModel:
         _r("homing_offset", 20, 4, default=0, signed=True, minimum=-1_044_479, maximum=1_044_479),
         _r("moving_threshold", 24, 4, default=10, minimum=0, maximum=1023),
         _r("temperature_limit", 31, 1, default=spec.temperature_limit, minimum=0, maximum=100),
-        _r("max_voltage_limit", 32, 2, default=spec.max_voltage,
-           minimum=spec.voltage_range[0], maximum=spec.voltage_range[1]),
-        _r("min_voltage_limit", 34, 2, default=spec.min_voltage,
-           minimum=spec.voltage_range[0], maximum=spec.voltage_range[1]),
+        _r(
+            "max_voltage_limit",
+            32,
+            2,
+            default=spec.max_voltage,
+            minimum=spec.voltage_range[0],
+            maximum=spec.voltage_range[1],
+        ),
+        _r(
+            "min_voltage_limit",
+            34,
+            2,
+            default=spec.min_voltage,
+            minimum=spec.voltage_range[0],
+            maximum=spec.voltage_range[1],
+        ),
         _r("pwm_limit", 36, 2, default=885, minimum=0, maximum=885),
-        _r("velocity_limit", 44, 4, default=spec.velocity_limit, minimum=0,
-           maximum=spec.velocity_limit_max),
+        _r("velocity_limit", 44, 4, default=spec.velocity_limit, minimum=0, maximum=spec.velocity_limit_max),
         _r("max_position_limit", 48, 4, default=4095, minimum=0, maximum=4095),
         _r("min_position_limit", 52, 4, default=0, minimum=0, maximum=4095),
         _r("shutdown", 63, 1, default=spec.shutdown, minimum=0, maximum=255),
@@ -253,8 +278,15 @@ def _build(spec: _Spec) -> MotorModel:
         # Goal PWM/Current/Velocity/Position: the dynamic range (+-limit register, position
         # limits) is applied by whoever writes; the static bounds here are the widest ones.
         _r("goal_pwm", 100, 2, default=0, signed=True, minimum=-885, maximum=885),
-        _r("goal_velocity", 104, 4, default=0, signed=True,
-           minimum=-spec.velocity_limit_max, maximum=spec.velocity_limit_max),
+        _r(
+            "goal_velocity",
+            104,
+            4,
+            default=0,
+            signed=True,
+            minimum=-spec.velocity_limit_max,
+            maximum=spec.velocity_limit_max,
+        ),
         _r("profile_acceleration", 108, 4, default=0, minimum=0, maximum=32767),
         _r("profile_velocity", 112, 4, default=0, minimum=0, maximum=32767),
         _r("goal_position", 116, 4, default=0, signed=True, minimum=-_POSITION_EXT, maximum=_POSITION_EXT),
@@ -272,8 +304,7 @@ def _build(spec: _Spec) -> MotorModel:
     if spec.current_limit is not None:
         regs += [
             _r("current_limit", 38, 2, default=spec.current_limit, minimum=0, maximum=spec.current_limit),
-            _r("goal_current", 102, 2, default=0, signed=True,
-               minimum=-spec.current_limit, maximum=spec.current_limit),
+            _r("goal_current", 102, 2, default=0, signed=True, minimum=-spec.current_limit, maximum=spec.current_limit),
             _r("present_current", 126, 2, "R", 0, signed=True),
         ]
     else:
@@ -292,13 +323,11 @@ def _build(spec: _Spec) -> MotorModel:
     n_low, data_low = spec.indirect_count_low, spec.indirect_data_low
     top = 661 if spec.indirect_high else data_low + n_low - 1
     for k in range(n_low):
-        regs.append(_r(f"indirect_address_{k + 1}", 168 + 2 * k, 2, default=data_low + k,
-                       minimum=64, maximum=top))
+        regs.append(_r(f"indirect_address_{k + 1}", 168 + 2 * k, 2, default=data_low + k, minimum=64, maximum=top))
         regs.append(_r(f"indirect_data_{k + 1}", data_low + k, 1, default=0, minimum=0, maximum=255))
     if spec.indirect_high:
         for k in range(28):
-            regs.append(_r(f"indirect_address_{29 + k}", 578 + 2 * k, 2, default=634 + k,
-                           minimum=64, maximum=661))
+            regs.append(_r(f"indirect_address_{29 + k}", 578 + 2 * k, 2, default=634 + k, minimum=64, maximum=661))
             regs.append(_r(f"indirect_data_{29 + k}", 634 + k, 1, default=0, minimum=0, maximum=255))
 
     registers = {r.name: r for r in sorted(regs, key=lambda r: r.address)}
@@ -324,58 +353,203 @@ def _build(spec: _Spec) -> MotorModel:
 
 
 # Current X430/X540 firmware also has Startup Configuration (60) and Backup Ready (147).
-_X430 = dict(indirect_count_low=28, indirect_data_low=224, indirect_high=True, max_baud_value=7,
-             startup_configuration=True, backup_ready=True)
+_X430 = dict(
+    indirect_count_low=28,
+    indirect_data_low=224,
+    indirect_high=True,
+    max_baud_value=7,
+    startup_configuration=True,
+    backup_ready=True,
+)
 # Fast Sync/Bulk Read: X430/X540 firmware v45, XL330/XC330 v46 (the release that added them).
-_X330 = dict(indirect_count_low=20, indirect_data_low=208, indirect_high=False, max_baud_value=6,
-             default_firmware=52, fast_min_firmware=46)
+_X330 = dict(
+    indirect_count_low=20,
+    indirect_data_low=208,
+    indirect_high=False,
+    max_baud_value=6,
+    default_firmware=52,
+    fast_min_firmware=46,
+)
 
 _SPECS = [
     # XM430-W350: 4.1 N*m, 2.3 A, 46 rev/min at 12.0 V.
-    _Spec(name="XM430-W350", model_number=1020, current_unit_a=0.00269, current_limit=1193,
-          velocity_limit=200, velocity_limit_max=1023, temperature_limit=80, max_voltage=160,
-          min_voltage=95, voltage_range=(95, 160), shutdown=52, velocity_i=1920, velocity_p=100,
-          position_d=0, position_i=0, position_p=800, stall_torque_n_m=4.1, stall_current_a=2.3,
-          nominal_voltage_v=12.0, no_load_rpm=46.0, **_X430),
+    _Spec(
+        name="XM430-W350",
+        model_number=1020,
+        current_unit_a=0.00269,
+        current_limit=1193,
+        velocity_limit=200,
+        velocity_limit_max=1023,
+        temperature_limit=80,
+        max_voltage=160,
+        min_voltage=95,
+        voltage_range=(95, 160),
+        shutdown=52,
+        velocity_i=1920,
+        velocity_p=100,
+        position_d=0,
+        position_i=0,
+        position_p=800,
+        stall_torque_n_m=4.1,
+        stall_current_a=2.3,
+        nominal_voltage_v=12.0,
+        no_load_rpm=46.0,
+        **_X430,
+    ),
     # XM430-W210: 3.0 N*m, 2.3 A, 77 rev/min at 12.0 V.
-    _Spec(name="XM430-W210", model_number=1030, current_unit_a=0.00269, current_limit=1193,
-          velocity_limit=330, velocity_limit_max=1023, temperature_limit=80, max_voltage=160,
-          min_voltage=95, voltage_range=(95, 160), shutdown=52, velocity_i=1920, velocity_p=100,
-          position_d=0, position_i=0, position_p=800, stall_torque_n_m=3.0, stall_current_a=2.3,
-          nominal_voltage_v=12.0, no_load_rpm=77.0, **_X430),
+    _Spec(
+        name="XM430-W210",
+        model_number=1030,
+        current_unit_a=0.00269,
+        current_limit=1193,
+        velocity_limit=330,
+        velocity_limit_max=1023,
+        temperature_limit=80,
+        max_voltage=160,
+        min_voltage=95,
+        voltage_range=(95, 160),
+        shutdown=52,
+        velocity_i=1920,
+        velocity_p=100,
+        position_d=0,
+        position_i=0,
+        position_p=800,
+        stall_torque_n_m=3.0,
+        stall_current_a=2.3,
+        nominal_voltage_v=12.0,
+        no_load_rpm=77.0,
+        **_X430,
+    ),
     # XM540-W270: 10.6 N*m, 4.4 A, 30 rev/min at 12.0 V.
-    _Spec(name="XM540-W270", model_number=1120, current_unit_a=0.00269, current_limit=2047,
-          velocity_limit=128, velocity_limit_max=1023, temperature_limit=80, max_voltage=160,
-          min_voltage=95, voltage_range=(95, 160), shutdown=52, velocity_i=1920, velocity_p=100,
-          position_d=0, position_i=0, position_p=800, stall_torque_n_m=10.6, stall_current_a=4.4,
-          nominal_voltage_v=12.0, no_load_rpm=30.0, external_ports=True, **_X430),
+    _Spec(
+        name="XM540-W270",
+        model_number=1120,
+        current_unit_a=0.00269,
+        current_limit=2047,
+        velocity_limit=128,
+        velocity_limit_max=1023,
+        temperature_limit=80,
+        max_voltage=160,
+        min_voltage=95,
+        voltage_range=(95, 160),
+        shutdown=52,
+        velocity_i=1920,
+        velocity_p=100,
+        position_d=0,
+        position_i=0,
+        position_p=800,
+        stall_torque_n_m=10.6,
+        stall_current_a=4.4,
+        nominal_voltage_v=12.0,
+        no_load_rpm=30.0,
+        external_ports=True,
+        **_X430,
+    ),
     # XL430-W250: 1.4 N*m, 1.3 A, 57 rev/min at 11.1 V (recommended voltage); no current sensing.
-    _Spec(name="XL430-W250", model_number=1060, current_unit_a=None, current_limit=None,
-          velocity_limit=265, velocity_limit_max=1023, temperature_limit=72, max_voltage=140,
-          min_voltage=60, voltage_range=(60, 140), shutdown=52, velocity_i=1000, velocity_p=100,
-          position_d=4000, position_i=0, position_p=640, stall_torque_n_m=1.4, stall_current_a=1.3,
-          nominal_voltage_v=11.1, no_load_rpm=57.0, **_X430),
+    _Spec(
+        name="XL430-W250",
+        model_number=1060,
+        current_unit_a=None,
+        current_limit=None,
+        velocity_limit=265,
+        velocity_limit_max=1023,
+        temperature_limit=72,
+        max_voltage=140,
+        min_voltage=60,
+        voltage_range=(60, 140),
+        shutdown=52,
+        velocity_i=1000,
+        velocity_p=100,
+        position_d=4000,
+        position_i=0,
+        position_p=640,
+        stall_torque_n_m=1.4,
+        stall_current_a=1.3,
+        nominal_voltage_v=11.1,
+        no_load_rpm=57.0,
+        **_X430,
+    ),
     # XL330-M288: 0.52 N*m, 1.47 A, 103 rev/min at 5.0 V.
-    _Spec(name="XL330-M288", model_number=1200, current_unit_a=0.001, current_limit=1750,
-          velocity_limit=445, velocity_limit_max=2047, temperature_limit=70, max_voltage=70,
-          min_voltage=35, voltage_range=(31, 70), shutdown=53, velocity_i=1600, velocity_p=180,
-          position_d=0, position_i=0, position_p=400, stall_torque_n_m=0.52, stall_current_a=1.47,
-          nominal_voltage_v=5.0, no_load_rpm=103.0, startup_configuration=True, pwm_slope=140,
-          backup_ready=True, **_X330),
+    _Spec(
+        name="XL330-M288",
+        model_number=1200,
+        current_unit_a=0.001,
+        current_limit=1750,
+        velocity_limit=445,
+        velocity_limit_max=2047,
+        temperature_limit=70,
+        max_voltage=70,
+        min_voltage=35,
+        voltage_range=(31, 70),
+        shutdown=53,
+        velocity_i=1600,
+        velocity_p=180,
+        position_d=0,
+        position_i=0,
+        position_p=400,
+        stall_torque_n_m=0.52,
+        stall_current_a=1.47,
+        nominal_voltage_v=5.0,
+        no_load_rpm=103.0,
+        startup_configuration=True,
+        pwm_slope=140,
+        backup_ready=True,
+        **_X330,
+    ),
     # XL330-M077: 0.215 N*m, 1.47 A, 383 rev/min at 5.0 V.
-    _Spec(name="XL330-M077", model_number=1190, current_unit_a=0.001, current_limit=1750,
-          velocity_limit=1620, velocity_limit_max=2047, temperature_limit=70, max_voltage=70,
-          min_voltage=35, voltage_range=(31, 70), shutdown=53, velocity_i=400, velocity_p=40,
-          position_d=0, position_i=400, position_p=400, stall_torque_n_m=0.215, stall_current_a=1.47,
-          nominal_voltage_v=5.0, no_load_rpm=383.0, startup_configuration=True, pwm_slope=140,
-          backup_ready=True, **_X330),
+    _Spec(
+        name="XL330-M077",
+        model_number=1190,
+        current_unit_a=0.001,
+        current_limit=1750,
+        velocity_limit=1620,
+        velocity_limit_max=2047,
+        temperature_limit=70,
+        max_voltage=70,
+        min_voltage=35,
+        voltage_range=(31, 70),
+        shutdown=53,
+        velocity_i=400,
+        velocity_p=40,
+        position_d=0,
+        position_i=400,
+        position_p=400,
+        stall_torque_n_m=0.215,
+        stall_current_a=1.47,
+        nominal_voltage_v=5.0,
+        no_load_rpm=383.0,
+        startup_configuration=True,
+        pwm_slope=140,
+        backup_ready=True,
+        **_X330,
+    ),
     # XC330-T288: 0.92 N*m, 0.80 A, 65 rev/min at 11.1 V.
-    _Spec(name="XC330-T288", model_number=1220, current_unit_a=0.001, current_limit=910,
-          velocity_limit=320, velocity_limit_max=2047, temperature_limit=70, max_voltage=140,
-          min_voltage=55, voltage_range=(55, 140), shutdown=52, velocity_i=1200, velocity_p=40,
-          position_d=0, position_i=0, position_p=900, stall_torque_n_m=0.92, stall_current_a=0.80,
-          nominal_voltage_v=11.1, no_load_rpm=65.0, startup_configuration=True, pwm_slope=255,
-          backup_ready=True, **_X330),
+    _Spec(
+        name="XC330-T288",
+        model_number=1220,
+        current_unit_a=0.001,
+        current_limit=910,
+        velocity_limit=320,
+        velocity_limit_max=2047,
+        temperature_limit=70,
+        max_voltage=140,
+        min_voltage=55,
+        voltage_range=(55, 140),
+        shutdown=52,
+        velocity_i=1200,
+        velocity_p=40,
+        position_d=0,
+        position_i=0,
+        position_p=900,
+        stall_torque_n_m=0.92,
+        stall_current_a=0.80,
+        nominal_voltage_v=11.1,
+        no_load_rpm=65.0,
+        startup_configuration=True,
+        pwm_slope=255,
+        backup_ready=True,
+        **_X330,
+    ),
 ]
 
 MODELS: dict[str, MotorModel] = {s.name: _build(s) for s in _SPECS}
@@ -389,8 +563,7 @@ def get_model(name: str) -> MotorModel:
     model = MODELS.get(name) or MODELS.get(name.upper())
     if model is None:
         raise IgbtError(
-            f"unknown Dynamixel model {name!r}; known models: {', '.join(MODELS)} "
-            "(add it to agents/dynamixel/table.py)"
+            f"unknown Dynamixel model {name!r}; known models: {', '.join(MODELS)} (add it to agents/dynamixel/table.py)"
         )
     return model
 

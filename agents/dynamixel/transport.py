@@ -46,7 +46,7 @@ T = TypeVar("T")
 _TRANSIENT = (COMM_RX_TIMEOUT, COMM_RX_CORRUPT)
 _PKT_ID, _PKT_LEN_L, _PKT_LEN_H, _PKT_PARAM0 = 4, 5, 6, 8
 _SETTLE_S = 0.002
-_PING_STATUS_LENGTH = 7   # instruction, error, model number (2), firmware, CRC (2)
+_PING_STATUS_LENGTH = 7  # instruction, error, model number (2), firmware, CRC (2)
 
 
 class BusStats(msgspec.Struct, frozen=True):
@@ -97,10 +97,17 @@ class Transport:
     # -- bookkeeping -----------------------------------------------------------
     def stats(self) -> BusStats:
         self._trim_window(time.monotonic_ns())
-        return BusStats(port=self.port_path, transactions=self.transactions, retries=self.retries,
-                        timeouts=self.timeouts, corrupt=self.corrupt,
-                        other_errors=self.other_errors, errors_in_window=len(self._window),
-                        failures=self.failures, last_error=self.last_error)
+        return BusStats(
+            port=self.port_path,
+            transactions=self.transactions,
+            retries=self.retries,
+            timeouts=self.timeouts,
+            corrupt=self.corrupt,
+            other_errors=self.other_errors,
+            errors_in_window=len(self._window),
+            failures=self.failures,
+            last_error=self.last_error,
+        )
 
     def forget_errors(self) -> None:
         """Empty the rolling error window (a slow bus's first contact starts each try afresh)."""
@@ -126,8 +133,7 @@ class Transport:
     def result_text(self, result: int) -> str:
         return self.ph.getTxRxResult(result) or f"SDK result {result}"
 
-    def _run(self, what: str, attempt: Callable[[], T], *, retries: int | None = None,
-             budgeted: bool = True) -> T:
+    def _run(self, what: str, attempt: Callable[[], T], *, retries: int | None = None, budgeted: bool = True) -> T:
         """Call ``attempt`` until it succeeds, retrying transient failures within the budget."""
         tries = 1 + (self.budget.retries_per_tick if retries is None else retries)
         self.transactions += 1
@@ -141,7 +147,7 @@ class Transport:
             except _Attempt as exc:
                 last = exc
                 if not budgeted:
-                    if self.settle_s > _SETTLE_S:   # a slow bus being contacted: let late answers pass
+                    if self.settle_s > _SETTLE_S:  # a slow bus being contacted: let late answers pass
                         self._drain_late_replies()
                     continue
                 self._count(exc, what)
@@ -156,7 +162,11 @@ class Transport:
                         f"({self.budget.max_errors_in_window}); last: {exc.text} from IDs {exc.ids}. "
                         "Check the cable and connectors of the daisy chain, the power supply, and "
                         "that the USB latency timer is 1 ms (`igbt doctor --port "
-                        f"{self.port_path}`)", self.port_path, exc.ids, exc.text) from None
+                        f"{self.port_path}`)",
+                        self.port_path,
+                        exc.ids,
+                        exc.text,
+                    ) from None
             except (serial.SerialException, OSError, termios.error) as exc:
                 self.failures += 1
                 self.last_error = f"{what}: {exc}"
@@ -164,14 +174,20 @@ class Transport:
                 raise BusCommunicationError(
                     f"{what} on {self.port_path}: the serial device failed ({exc}); was the adapter "
                     f"unplugged? Serial devices present now: {present}. Reconnect it and restart",
-                    self.port_path, [], str(exc)) from exc
+                    self.port_path,
+                    [],
+                    str(exc),
+                ) from exc
         assert last is not None
         self.failures += 1
         raise BusCommunicationError(
             f"{what} on {self.port_path} failed after {tries} attempt(s): {last.text} from IDs "
             f"{last.ids}. Check the motors are powered and daisy-chained, their IDs and baud rate "
-            f"(`igbt scan --port {self.port_path}`), and the cable", self.port_path, last.ids,
-            last.text)
+            f"(`igbt scan --port {self.port_path}`), and the cable",
+            self.port_path,
+            last.ids,
+            last.text,
+        )
 
     def _drain_late_replies(self) -> None:
         """After a timeout or a corrupt reply, let any late reply arrive (``settle_s``) and throw it away.
@@ -196,7 +212,11 @@ class Transport:
             raise MotorStatusError(
                 f"{what}: motor ID {dxl_id} on {self.port_path} answered {name} "
                 f"({self.ph.getRxPacketError(code)}). For a write: is the value in range and, for "
-                "an EEPROM register, is the torque off?", self.port_path, dxl_id, error)
+                "an EEPROM register, is the torque off?",
+                self.port_path,
+                dxl_id,
+                error,
+            )
 
     # -- single-motor transactions --------------------------------------------
     def ping(self, dxl_id: int, retries: int = 1) -> int | None:
@@ -214,9 +234,13 @@ class Transport:
                 raise _Attempt(result, self.result_text(result), [dxl_id])
             if rx[PKT_LENGTH_L] + (rx[PKT_LENGTH_H] << 8) != _PING_STATUS_LENGTH:
                 self.corrupt += 1
-                raise _Attempt(COMM_RX_CORRUPT, "status packet of the wrong length for a ping (a late answer "
-                               "to an earlier request?)", [dxl_id])
+                raise _Attempt(
+                    COMM_RX_CORRUPT,
+                    "status packet of the wrong length for a ping (a late answer to an earlier request?)",
+                    [dxl_id],
+                )
             return rx[PKT_PARAMETER0 + 1] | (rx[PKT_PARAMETER0 + 2] << 8)
+
         try:
             return self._run(f"ping ID {dxl_id}", attempt, retries=retries, budgeted=False)
         except BusCommunicationError as exc:
@@ -225,8 +249,7 @@ class Transport:
                 return None
             raise
 
-    def read(self, dxl_id: int, address: int, size: int, *, signed: bool = False,
-             what: str = "read") -> int:
+    def read(self, dxl_id: int, address: int, size: int, *, signed: bool = False, what: str = "read") -> int:
         """Read one register (1, 2 or 4 bytes) of one motor."""
         data = self.read_bytes(dxl_id, address, size, what=what)
         return int.from_bytes(data, "little", signed=signed)
@@ -239,7 +262,7 @@ class Transport:
         txpacket[PKT_ID] = dxl_id
         txpacket[PKT_LENGTH_L], txpacket[PKT_LENGTH_H] = 7, 0
         txpacket[PKT_INSTRUCTION] = INST_READ
-        txpacket[PKT_PARAMETER0:PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, length & 0xFF, length >> 8]
+        txpacket[PKT_PARAMETER0 : PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, length & 0xFF, length >> 8]
 
         def attempt() -> bytes:
             # The SDK's readTxRx takes any status packet from this ID as the answer. A late
@@ -249,10 +272,14 @@ class Transport:
             if result != COMM_SUCCESS:
                 raise _Attempt(result, self.result_text(result), [dxl_id])
             if rx[PKT_LENGTH_L] + (rx[PKT_LENGTH_H] << 8) != length + 4:
-                raise _Attempt(COMM_RX_CORRUPT, "status packet of the wrong length (a late answer to an "
-                               "earlier request?)", [dxl_id])
+                raise _Attempt(
+                    COMM_RX_CORRUPT,
+                    "status packet of the wrong length (a late answer to an earlier request?)",
+                    [dxl_id],
+                )
             self._status(dxl_id, rx[PKT_ERROR], label)
-            return bytes(rx[PKT_PARAMETER0 + 1:PKT_PARAMETER0 + 1 + length])
+            return bytes(rx[PKT_PARAMETER0 + 1 : PKT_PARAMETER0 + 1 + length])
+
         return self._run(label, attempt)
 
     def write(self, dxl_id: int, address: int, size: int, value: int, *, what: str = "write") -> None:
@@ -265,6 +292,7 @@ class Transport:
             if result != COMM_SUCCESS:
                 raise _Attempt(result, self.result_text(result), [dxl_id])
             self._status(dxl_id, error, label)
+
         self._run(label, attempt)
 
     def reboot(self, dxl_id: int) -> None:
@@ -273,19 +301,21 @@ class Transport:
             if result != COMM_SUCCESS:
                 raise _Attempt(result, self.result_text(result), [dxl_id])
             self._status(dxl_id, error, f"reboot ID {dxl_id}")
+
         self._run(f"reboot ID {dxl_id}", attempt)
 
     # -- group transactions ----------------------------------------------------
-    def sync_read(self, ids: Sequence[int], address: int, length: int, *,
-                  fast: bool) -> tuple[list[bytes], list[int]]:
+    def sync_read(self, ids: Sequence[int], address: int, length: int, *, fast: bool) -> tuple[list[bytes], list[int]]:
         """One (Fast) Sync Read: each motor's ``length`` bytes and status error byte, in ``ids`` order."""
         label = f"{'fast ' if fast else ''}sync read of {length} bytes at {address}"
-        fn = (lambda: self._fast_sync_read(ids, address, length)) if fast else \
-            (lambda: self._plain_sync_read(ids, address, length))
+        fn = (
+            (lambda: self._fast_sync_read(ids, address, length))
+            if fast
+            else (lambda: self._plain_sync_read(ids, address, length))
+        )
         return self._run(label, fn)
 
-    def _plain_sync_read(self, ids: Sequence[int], address: int,
-                         length: int) -> tuple[list[bytes], list[int]]:
+    def _plain_sync_read(self, ids: Sequence[int], address: int, length: int) -> tuple[list[bytes], list[int]]:
         ids = list(ids)
         result = self.ph.syncReadTx(self.port, address, length, ids, len(ids), False)
         if result != COMM_SUCCESS:
@@ -301,8 +331,7 @@ class Transport:
             errors.append(error)
         return datas, errors
 
-    def _fast_sync_read(self, ids: Sequence[int], address: int,
-                        length: int) -> tuple[list[bytes], list[int]]:
+    def _fast_sync_read(self, ids: Sequence[int], address: int, length: int) -> tuple[list[bytes], list[int]]:
         ids = list(ids)
         result = self.ph.syncReadTx(self.port, address, length, ids, len(ids), True)
         if result != COMM_SUCCESS:
@@ -319,21 +348,22 @@ class Transport:
             # A byte-stuffed reply (FF FF FD -> FF FF FD FD); the SDK leaves fast replies stuffed.
             packet = self.ph.removeStuffing(list(packet))
             n_param = packet[_PKT_LEN_L] + 256 * packet[_PKT_LEN_H] - 3
-        body = bytes(packet[_PKT_PARAM0:_PKT_PARAM0 + n_param])
+        body = bytes(packet[_PKT_PARAM0 : _PKT_PARAM0 + n_param])
         if (len(body) + 2) % seg:
-            raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply of {len(body)} bytes, expected "
-                           f"{expected}", ids)
+            raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply of {len(body)} bytes, expected {expected}", ids)
         slots: dict[int, tuple[int, bytes]] = {}
         for start in range(0, len(body), seg):
-            slots[body[start + 1]] = (body[start], body[start + 2:start + 2 + length])
+            slots[body[start + 1]] = (body[start], body[start + 2 : start + 2 + length])
         missing = [i for i in ids if i not in slots]
         if missing:
             # A valid packet without some slots: those motors did not answer.
             if len(slots) + len(missing) != len(ids):
-                raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply holds IDs {sorted(slots)}, "
-                               f"expected {ids}", ids)
-            raise _Attempt(COMM_RX_TIMEOUT, f"{self.result_text(COMM_RX_TIMEOUT)} (no fast sync "
-                           f"read slot from IDs {missing})", missing)
+                raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply holds IDs {sorted(slots)}, expected {ids}", ids)
+            raise _Attempt(
+                COMM_RX_TIMEOUT,
+                f"{self.result_text(COMM_RX_TIMEOUT)} (no fast sync read slot from IDs {missing})",
+                missing,
+            )
         return [slots[i][1] for i in ids], [slots[i][0] for i in ids]
 
     def sync_write(self, ids: Sequence[int], address: int, length: int, param: bytes) -> None:
@@ -344,4 +374,5 @@ class Transport:
             result = self.ph.syncWriteTxOnly(self.port, address, length, param, len(param))
             if result != COMM_SUCCESS:
                 raise _Attempt(result, self.result_text(result), list(ids))
+
         self._run(label, attempt)

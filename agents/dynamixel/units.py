@@ -55,10 +55,12 @@ class JointUnits:
         # A joint driven by several servos (a primary and its shadows) draws that many times the
         # primary's current: currents in and out are the joint's.
         self.servos = np.array([float(j.servos) for j in joints])
-        self.current_unit_a = np.array([np.nan if m.current_unit_a is None else float(m.current_unit_a)
-                                        for m in models]) * self.servos
-        self.load_unit_percent = np.array([np.nan if m.load_unit_percent is None
-                                           else float(m.load_unit_percent) for m in models])
+        self.current_unit_a = (
+            np.array([np.nan if m.current_unit_a is None else float(m.current_unit_a) for m in models]) * self.servos
+        )
+        self.load_unit_percent = np.array(
+            [np.nan if m.load_unit_percent is None else float(m.load_unit_percent) for m in models]
+        )
         self.pwm_unit_frac = np.array([float(m.pwm_unit_percent) / 100.0 for m in models])
         self.measures_current = ~np.isnan(self.current_unit_a)
 
@@ -83,8 +85,7 @@ class JointUnits:
         return self.sign * np.asarray(raw, dtype=float) * self.velocity_unit_rad_s
 
     def rad_s_to_raw(self, dq_rad_s: np.ndarray) -> np.ndarray:
-        return np.rint(self.sign * np.asarray(dq_rad_s, dtype=float)
-                       / self.velocity_unit_rad_s).astype(np.int64)
+        return np.rint(self.sign * np.asarray(dq_rad_s, dtype=float) / self.velocity_unit_rad_s).astype(np.int64)
 
     # -- current / load -------------------------------------------------------
     def raw_to_current_a(self, raw: np.ndarray) -> np.ndarray:

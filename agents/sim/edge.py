@@ -51,13 +51,9 @@ class EdgeGains(msgspec.Struct, frozen=True, kw_only=True):
 
     def __post_init__(self) -> None:
         if self.derivative_on not in ("error", "measurement"):
-            raise ValueError(
-                f"derivative_on={self.derivative_on!r} is not valid; use 'error' or 'measurement'"
-            )
+            raise ValueError(f"derivative_on={self.derivative_on!r} is not valid; use 'error' or 'measurement'")
         if self.derivative_filter_hz < 0.0:
-            raise ValueError(
-                f"derivative_filter_hz={self.derivative_filter_hz} must be >= 0 (0 = unfiltered)"
-            )
+            raise ValueError(f"derivative_filter_hz={self.derivative_filter_hz} must be >= 0 (0 = unfiltered)")
 
 
 def clip_small(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -195,9 +191,7 @@ class EdgeController:
         # Integrate only while the output is not saturated (conditional anti-windup).
         in_position = _IS_POSITION_MODE[mode]
         unsaturated = np.abs(pid) < limit
-        self._integral = np.where(
-            in_position, self._integral + np.where(unsaturated, self.ki * error * dt_s, 0.0), 0.0
-        )
+        self._integral = np.where(in_position, self._integral + np.where(unsaturated, self.ki * error * dt_s, 0.0), 0.0)
         if self.implicit_derivative:
             linear = in_position & unsaturated
             self.damping_a_s_per_rad = np.where(linear, self.kd, 0.0)

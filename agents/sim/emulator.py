@@ -135,8 +135,7 @@ class Emulator:
                 raise ConfigError(f"Dynamixel ID {i} is out of range; valid IDs are 0..252")
         by_bps = {bps: value for value, bps in BAUD_RATES.items()}
         if baud_rate_bps not in by_bps:
-            raise ConfigError(f"baud_rate_bps={baud_rate_bps} is not a Dynamixel baud rate; "
-                              f"valid: {sorted(by_bps)}")
+            raise ConfigError(f"baud_rate_bps={baud_rate_bps} is not a Dynamixel baud rate; valid: {sorted(by_bps)}")
         if clock not in ("realtime", "manual"):
             raise ConfigError(f"clock={clock!r} is not valid; use 'realtime' or 'manual'")
         if not (edge_rate_hz > 0 and math.isfinite(edge_rate_hz)):
@@ -147,16 +146,21 @@ class Emulator:
             if by_bps[baud_rate_bps] > (servo.model.reg("baud_rate").maximum or 7):
                 raise ConfigError(f"{servo.model.name} does not support {baud_rate_bps} bps")
         joints = [s.joint_index if s.joint_index is not None else k for k, s in enumerate(servos)]
-        self.physics = BusPhysics(self.servos, joints, world, edge_rate_hz,
-                                  servos_per_joint=[s.servos for s in servos])
+        self.physics = BusPhysics(self.servos, joints, world, edge_rate_hz, servos_per_joint=[s.servos for s in servos])
         self.world = self.physics.world
         self.logic = BusLogic(self.servos, self.physics)
         self.faults = Faults(self)
         self.wire_timing = wire_timing
         self.clock = clock
         self.max_catchup_steps = max(1, int(max_catchup_s * edge_rate_hz))
-        self.stats = {"packets": 0, "replies": 0, "ignored_wrong_baud": 0, "skipped_steps": 0,
-                      "deferred_steps": 0, "oversized_answers": 0}
+        self.stats = {
+            "packets": 0,
+            "replies": 0,
+            "ignored_wrong_baud": 0,
+            "skipped_steps": 0,
+            "deferred_steps": 0,
+            "oversized_answers": 0,
+        }
         self.answer_time_counts = [0] * (_HIST_BINS + 1)
         """Answered packets by the time from reading the instruction off the pty to writing the
         last answer (``_HIST_BIN_S`` bins; the last one: later). See :meth:`answer_time_s`."""
@@ -252,14 +256,17 @@ class Emulator:
         with self._lock:
             self.world.external_torque_n_m[self.physics.joint[self._index(dxl_id)]] = torque_n_m
 
-    def grip(self, dxl_ids: list[int], hold_q_rad, stiffness_n_m_per_rad, damping_n_m_s_per_rad,
-             max_torque_n_m=None) -> None:
+    def grip(
+        self, dxl_ids: list[int], hold_q_rad, stiffness_n_m_per_rad, damping_n_m_s_per_rad, max_torque_n_m=None
+    ) -> None:
         """A virtual operator's hand holds the joints of ``dxl_ids`` (see agents.sim.hand); values
         in the order of ``dxl_ids``; joints not listed are not held. All-zero gains let go."""
         hand = getattr(self.world, "hand", None)
         if hand is None:
-            raise IgbtError(f"the world of this emulated bus ({type(self.world).__name__}) has no operator hand; "
-                            "use a urdf_arm or single_link world")
+            raise IgbtError(
+                f"the world of this emulated bus ({type(self.world).__name__}) has no operator hand; "
+                "use a urdf_arm or single_link world"
+            )
         n = hand.n_joints
 
         def joint_order(values, default: float) -> np.ndarray:
@@ -274,8 +281,12 @@ class Emulator:
             return out
 
         with self._lock:
-            hand.grip(joint_order(hold_q_rad, 0.0), joint_order(stiffness_n_m_per_rad, 0.0),
-                      joint_order(damping_n_m_s_per_rad, 0.0), joint_order(max_torque_n_m, np.inf))
+            hand.grip(
+                joint_order(hold_q_rad, 0.0),
+                joint_order(stiffness_n_m_per_rad, 0.0),
+                joint_order(damping_n_m_s_per_rad, 0.0),
+                joint_order(max_torque_n_m, np.inf),
+            )
 
     def set_supply_voltage(self, dxl_id: int, volts: float) -> None:
         """That servo's input voltage (Present Input Voltage; outside the limits -> Input Voltage error)."""
@@ -354,7 +365,7 @@ class Emulator:
                 return True
             with self._lock:
                 if (time.monotonic() - self._wall0) - ph.t_s < ph.dt_s:
-                    return False     # another thread caught up meanwhile (read_register)
+                    return False  # another thread caught up meanwhile (read_register)
                 ph.step()
         return False
 
@@ -371,8 +382,11 @@ class Emulator:
             self._serve_loop()
         except Exception as exc:  # pragma: no cover - a bug; make it visible instead of a silent bus
             self.last_error = exc
-            logger.exception("dxl-emulator on %s stopped: %r; the bus is silent from now on",
-                             self._port.path if self._port else "?", exc)
+            logger.exception(
+                "dxl-emulator on %s stopped: %r; the bus is silent from now on",
+                self._port.path if self._port else "?",
+                exc,
+            )
 
     def _serve_loop(self) -> None:
         port = self._port
@@ -384,7 +398,7 @@ class Emulator:
             # Wake when the next physics step is due (at least once per edge period), so the
             # physics keeps up between packets; a packet finds at most a step or so due.
             ready, _, _ = select.select(watch, [], [], self._next_step_in_s(idle_s))
-            self._handling = master in ready   # before the read: advance() waits for what follows
+            self._handling = master in ready  # before the read: advance() waits for what follows
             data = port.read() if master in ready else b""
             now = time.monotonic()
             packets = self._parser.feed(data) if data else []
@@ -459,7 +473,7 @@ class Emulator:
             while j + 1 < len(frames) and due[j + 1] - due[i] < _COALESCE_S:
                 j += 1
             _sleep_until(due[j])
-            port.write(b"".join(f for _, f in frames[i:j + 1]))
+            port.write(b"".join(f for _, f in frames[i : j + 1]))
             i = j + 1
         return t
 
@@ -484,7 +498,7 @@ class Emulator:
                 frame = frame[:-1] + bytes((frame[-1] ^ 0xFF,))
             frames.append((self.servos[r.k].return_delay_s, frame))
         if fast_slots and 1 + sum(len(d) + 4 for _, _, d in fast_slots) > 0xFFFF:
-            self.stats["oversized_answers"] += 1   # cannot be framed (16-bit length): a servo stays silent
+            self.stats["oversized_answers"] += 1  # cannot be framed (16-bit length): a servo stays silent
             fast_slots = []
         if fast_slots:
             frame = build_fast_status(fast_slots)

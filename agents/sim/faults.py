@@ -19,8 +19,11 @@ from typing import Protocol
 from agents.dynamixel.table import HardwareError
 from agents.errors import IgbtError
 
-LATCHED = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
-           "electrical_shock": HardwareError.ELECTRICAL_SHOCK}
+LATCHED = {
+    "overload": HardwareError.OVERLOAD,
+    "overheat": HardwareError.OVERHEATING,
+    "electrical_shock": HardwareError.ELECTRICAL_SHOCK,
+}
 """Faults that latch a Hardware Error Status bit."""
 
 
@@ -39,7 +42,7 @@ class Bus(Protocol):
 
 class _Counter:
     def __init__(self) -> None:
-        self._entries: list[list[int | None]] = []   # [remaining, dxl_id or None]
+        self._entries: list[list[int | None]] = []  # [remaining, dxl_id or None]
 
     def add(self, n: int, dxl_id: int | None) -> None:
         if n < 0:
@@ -125,7 +128,7 @@ class Faults:
                 raise IgbtError(f"fault {fault!r} needs the ID of a servo")
             if fault == "freeze":
                 self.freeze(dxl_id)
-                if duration_s > 0:   # timed here, so the sender's latency does not stretch it
+                if duration_s > 0:  # timed here, so the sender's latency does not stretch it
                     timer = threading.Timer(duration_s, self._thaw, (dxl_id,))
                     timer.daemon = True
                     timer.start()
@@ -134,13 +137,15 @@ class Faults:
             else:
                 self._emu.latch_hardware_error(dxl_id, LATCHED[fault])
         else:
-            raise IgbtError(f"unknown fault {fault!r}; faults: drop, corrupt, unplug, replug, power_cycle, "
-                            f"freeze, unfreeze, {', '.join(LATCHED)}")
+            raise IgbtError(
+                f"unknown fault {fault!r}; faults: drop, corrupt, unplug, replug, power_cycle, "
+                f"freeze, unfreeze, {', '.join(LATCHED)}"
+            )
 
     def _thaw(self, dxl_id: int) -> None:
         try:
             self.unfreeze(dxl_id)
-        except IgbtError:   # already unfrozen by an explicit unfreeze
+        except IgbtError:  # already unfrozen by an explicit unfreeze
             pass
 
     # ---- used by the emulator ----------------------------------------------------

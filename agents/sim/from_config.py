@@ -33,8 +33,10 @@ def build_world(rig: RigConfig, arm_name: str) -> World:
     world = UrdfArmWorld(rig.resolve(arm.urdf), sim.urdf_arm or UrdfArmConfig())
     missing = [n for n in arm.joint_names if n not in world.joint_names]
     if missing:
-        raise ConfigError(f"{rig.path}: arms.{arm_name}.bus.joints: {missing} are not joints of "
-                          f"{arm.urdf}; its joints are {world.joint_names}")
+        raise ConfigError(
+            f"{rig.path}: arms.{arm_name}.bus.joints: {missing} are not joints of "
+            f"{arm.urdf}; its joints are {world.joint_names}"
+        )
     return world
 
 
@@ -44,8 +46,10 @@ def servo_specs(rig: RigConfig, arm_name: str, world: World) -> list[ServoSpec]:
     specs = []
     for k, j in enumerate(arm.bus.joints):
         if j.offset_rad != 0.0 or j.sign != 1:
-            raise ConfigError(f"{rig.path}: arms.{arm_name}.bus.joints[{k}] ({j.name}): an emulated arm "
-                              "needs offset_rad = 0 and sign = 1 (the world's angles are the joint angles)")
+            raise ConfigError(
+                f"{rig.path}: arms.{arm_name}.bus.joints[{k}] ({j.name}): an emulated arm "
+                "needs offset_rad = 0 and sign = 1 (the world's angles are the joint angles)"
+            )
         index = names.index(j.name) if names and j.name in names else k
         specs.append(ServoSpec(dxl_id=j.dxl_id, model=j.model, joint_index=index, servos=j.servos))
     return specs
@@ -55,8 +59,9 @@ def build_emulator(rig: RigConfig, arm_name: str, **overrides) -> Emulator:
     """The emulated bus of ``arm_name``; ``overrides`` go to :class:`Emulator` (e.g. clock)."""
     arm = rig.arm(arm_name)
     world = build_world(rig, arm_name)
-    kwargs = dict(baud_rate_bps=arm.bus.baud_rate_bps, wire_timing=arm.sim.wire_timing,
-                  edge_rate_hz=arm.sim.edge_rate_hz)
+    kwargs = dict(
+        baud_rate_bps=arm.bus.baud_rate_bps, wire_timing=arm.sim.wire_timing, edge_rate_hz=arm.sim.edge_rate_hz
+    )
     kwargs.update(overrides)
     emu = Emulator(servo_specs(rig, arm_name, world), world=world, **kwargs)
     op = arm.sim.operator

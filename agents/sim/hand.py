@@ -44,11 +44,13 @@ class Hand:
         self.hold_q_rad, self.stiffness_n_m_per_rad, self.damping_n_m_s_per_rad, self.max_torque_n_m = q, k, d, t
         self.active = bool(np.any(k > 0) or np.any(d > 0))
 
-    def _per_joint(self, value, name: str, default: float, *, signed: bool = False,
-                   allow_inf: bool = False) -> np.ndarray:
+    def _per_joint(
+        self, value, name: str, default: float, *, signed: bool = False, allow_inf: bool = False
+    ) -> np.ndarray:
         try:
-            a = np.broadcast_to(np.asarray(default if value is None else value, dtype=np.float64),
-                                (self.n_joints,)).copy()
+            a = np.broadcast_to(
+                np.asarray(default if value is None else value, dtype=np.float64), (self.n_joints,)
+            ).copy()
         except ValueError:
             raise IgbtError(f"hand {name}={value!r}: give one number per joint ({self.n_joints})") from None
         bad = np.isnan(a) | (np.isinf(a) if not allow_inf else np.isneginf(a))

@@ -86,7 +86,7 @@ class BusLogic:
 
     def _read(self, k: int, address: int, length: int) -> tuple[int, bytes]:
         s = self.servos[k]
-        if address < _PRESENT_HI and address + length > _PRESENT_LO or address + length > 168:
+        if (address < _PRESENT_HI and address + length > _PRESENT_LO) or address + length > 168:
             self.physics.publish(k)
         return s.read(address, length)
 
@@ -124,8 +124,14 @@ class BusLogic:
                 mn = s.model.model_number
                 out.replies.append(Reply(k, i, self._err(s, 0), bytes((mn & 0xFF, mn >> 8, s.mem[6]))))
             return out
-        if inst in (Inst.SYNC_READ, Inst.FAST_SYNC_READ, Inst.SYNC_WRITE, Inst.BULK_READ,
-                    Inst.FAST_BULK_READ, Inst.BULK_WRITE):
+        if inst in (
+            Inst.SYNC_READ,
+            Inst.FAST_SYNC_READ,
+            Inst.SYNC_WRITE,
+            Inst.BULK_READ,
+            Inst.FAST_BULK_READ,
+            Inst.BULK_WRITE,
+        ):
             if broadcast:
                 self._group(inst, p, present, out)
             return out
@@ -179,7 +185,7 @@ class BusLogic:
         if inst == Inst.CLEAR:
             if p != _CLEAR_MULTI_TURN:
                 return StatusError.DATA_RANGE, b""
-            if self._moving(k):   # only applied while the servo is stopped
+            if self._moving(k):  # only applied while the servo is stopped
                 return StatusError.RESULT_FAIL, b""
             self.physics.reset_turns(k)
             return 0, b""
@@ -217,16 +223,23 @@ class BusLogic:
                 for j in range(0, len(body), step):
                     k = present.get(body[j])
                     if k is not None:
-                        self._write(k, address, bytes(body[j + 1:j + step]), out)
+                        self._write(k, address, bytes(body[j + 1 : j + step]), out)
                 return
             fast = inst == Inst.FAST_SYNC_READ
-            for i in dict.fromkeys(body):   # a servo answers once, at its first place in the list
+            for i in dict.fromkeys(body):  # a servo answers once, at its first place in the list
                 k = present.get(i)
                 if k is None or not self._answers(self.servos[k], inst) or (fast and not self._has_fast(k)):
                     continue
                 err, data = self._read(k, address, length)
-                out.replies.append(Reply(k, i, self._err(self.servos[k], err),
-                                         data if not err else self._fast_filler(k, length) if fast else b"", fast))
+                out.replies.append(
+                    Reply(
+                        k,
+                        i,
+                        self._err(self.servos[k], err),
+                        data if not err else self._fast_filler(k, length) if fast else b"",
+                        fast,
+                    )
+                )
             return
         if inst in (Inst.BULK_READ, Inst.FAST_BULK_READ):
             if len(p) % 5:
@@ -236,19 +249,30 @@ class BusLogic:
             for j in range(0, len(p), 5):
                 i, address, length = p[j], p[j + 1] | p[j + 2] << 8, p[j + 3] | p[j + 4] << 8
                 k = present.get(i)
-                if k is None or i in seen or not self._answers(self.servos[k], inst) or (
-                        fast and not self._has_fast(k)):
+                if (
+                    k is None
+                    or i in seen
+                    or not self._answers(self.servos[k], inst)
+                    or (fast and not self._has_fast(k))
+                ):
                     continue
                 seen.add(i)
                 err, data = self._read(k, address, length)
-                out.replies.append(Reply(k, i, self._err(self.servos[k], err),
-                                         data if not err else self._fast_filler(k, length) if fast else b"", fast))
+                out.replies.append(
+                    Reply(
+                        k,
+                        i,
+                        self._err(self.servos[k], err),
+                        data if not err else self._fast_filler(k, length) if fast else b"",
+                        fast,
+                    )
+                )
             return
         # bulk write: [ID, addr L, addr H, len L, len H, data...]*
         j = 0
         while j + 5 <= len(p):
             i, address, length = p[j], p[j + 1] | p[j + 2] << 8, p[j + 3] | p[j + 4] << 8
-            data = bytes(p[j + 5:j + 5 + length])
+            data = bytes(p[j + 5 : j + 5 + length])
             if len(data) != length:
                 return
             k = present.get(i)

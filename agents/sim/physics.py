@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+
 import numpy as np
 
 from agents.dynamixel.modes import OperatingMode
@@ -22,7 +23,11 @@ from agents.sim.servo import Servo
 from agents.sim.world import World
 
 _CURRENT, _VELOCITY, _POSITION = int(OperatingMode.CURRENT), int(OperatingMode.VELOCITY), int(OperatingMode.POSITION)
-_EXT, _CBP, _PWM = int(OperatingMode.EXTENDED_POSITION), int(OperatingMode.CURRENT_BASED_POSITION), int(OperatingMode.PWM)
+_EXT, _CBP, _PWM = (
+    int(OperatingMode.EXTENDED_POSITION),
+    int(OperatingMode.CURRENT_BASED_POSITION),
+    int(OperatingMode.PWM),
+)
 _POSITION_MODES = (_POSITION, _EXT, _CBP)
 
 OVERLOAD_FRACTION = 0.8
@@ -32,9 +37,11 @@ AMBIENT_C = 25.0
 THERMAL_RISE_AT_STALL_C = 55.0
 THERMAL_TAU_S = 120.0
 
-_ACC_UNIT_RAD_S2 = 214.577 * 2.0 * math.pi / 3600.0   # Profile Acceleration: 214.577 rev/min^2 per unit
-_GOALS = struct.Struct("<hhiIIi")        # 100..119: goal pwm, goal current, goal velocity, profile acc/vel, goal position
-_PRESENT = struct.Struct("<HBBhhiiiiHB")   # 120..146: tick, moving, moving status, pwm, current, vel, pos, vtraj, ptraj, volt, temp
+_ACC_UNIT_RAD_S2 = 214.577 * 2.0 * math.pi / 3600.0  # Profile Acceleration: 214.577 rev/min^2 per unit
+_GOALS = struct.Struct("<hhiIIi")  # 100..119: goal pwm, goal current, goal velocity, profile acc/vel, goal position
+_PRESENT = struct.Struct(
+    "<HBBhhiiiiHB"
+)  # 120..146: tick, moving, moving status, pwm, current, vel, pos, vtraj, ptraj, volt, temp
 
 
 class LinkWorld:
@@ -80,8 +87,14 @@ def si_velocity_gains(model: MotorModel, p: int, i: int) -> tuple[float, float]:
 class BusPhysics:
     """Vectorised physics of the servos of one bus, stepping a shared world."""
 
-    def __init__(self, servos: list[Servo], joint_index: list[int], world: World | None,
-                 edge_rate_hz: float, servos_per_joint: list[int] | None = None) -> None:
+    def __init__(
+        self,
+        servos: list[Servo],
+        joint_index: list[int],
+        world: World | None,
+        edge_rate_hz: float,
+        servos_per_joint: list[int] | None = None,
+    ) -> None:
         n = len(servos)
         self.servos = servos
         self.n = n
@@ -90,39 +103,46 @@ class BusPhysics:
         if world is None:
             world = LinkWorld(int(self.joint.max()) + 1)
         if np.any(self.joint >= world.n_joints) or np.any(self.joint < 0):
-            raise ConfigError(f"joint_index {joint_index} out of range for a world of {world.n_joints} joints; "
-                              f"use 0..{world.n_joints - 1} in ServoSpec(joint_index=...)")
+            raise ConfigError(
+                f"joint_index {joint_index} out of range for a world of {world.n_joints} joints; "
+                f"use 0..{world.n_joints - 1} in ServoSpec(joint_index=...)"
+            )
         self.world = world
         models = [s.model for s in servos]
         self.i_stall = np.array([m.stall_current_a for m in models])
         self.w0 = np.array([m.no_load_speed_rad_s for m in models])
         # Torque on the joint per ampere of this servo: a shadow servo doubles it.
         self.kt = np.array([m.torque_constant_n_m_per_a for m in models]) * np.asarray(
-            servos_per_joint if servos_per_joint is not None else [1] * n, dtype=float)
+            servos_per_joint if servos_per_joint is not None else [1] * n, dtype=float
+        )
         self.rpt = np.array([m.radians_per_tick for m in models])
         self.unit_a = np.array([command_unit_a(m) for m in models])
         self.vel_unit = np.array([m.velocity_unit_rad_s for m in models])
-        self.edge = EdgeController(n, EdgeGains(kp_a_per_rad=0.0, kd_a_s_per_rad=0.0, derivative_on="measurement"),
-                                   current_limit_a=self.i_stall, implicit_derivative=True)
+        self.edge = EdgeController(
+            n,
+            EdgeGains(kp_a_per_rad=0.0, kd_a_s_per_rad=0.0, derivative_on="measurement"),
+            current_limit_a=self.i_stall,
+            implicit_derivative=True,
+        )
         z = np.zeros
         self.torque_on = z(n, dtype=bool)
         self.mode = np.full(n, _POSITION, dtype=np.int64)
         self.direction = np.ones(n)
         self.homing_ticks = z(n)
-        self.goal_ticks = z(n)          # Goal Position minus Homing Offset, in actual ticks
+        self.goal_ticks = z(n)  # Goal Position minus Homing Offset, in actual ticks
         self.traj_ticks = z(n)
         self.goal_current_a = z(n)
-        self.goal_pwm = z(n)            # fraction of full voltage
-        self.goal_velocity = z(n)       # rad/s, servo frame
+        self.goal_pwm = z(n)  # fraction of full voltage
+        self.goal_velocity = z(n)  # rad/s, servo frame
         self.current_limit_a = self.i_stall.copy()
         self.pwm_limit = np.ones(n)
         self.profile_ticks_s = z(n)
         self.profile_acc_ticks_s2 = z(n)
-        self.traj_vel = z(n)            # ticks/s of the profile
+        self.traj_vel = z(n)  # ticks/s of the profile
         self.kvp = z(n)
         self.kvi = z(n)
         self.vel_integral = z(n)
-        self.turn_offset = z(n)         # whole turns removed by reboot / Clear
+        self.turn_offset = z(n)  # whole turns removed by reboot / Clear
         self.current_a = z(n)
         self.voltage = z(n)
         self.temperature_c = np.full(n, AMBIENT_C)
@@ -141,7 +161,7 @@ class BusPhysics:
         self._measures = np.array([m.measures_current for m in models])
         self._cur_unit = np.array([m.current_unit_a or 1.0 for m in models])
         for k in range(n):
-            self.hold_position(k)   # power-on: Goal Position reads Present Position
+            self.hold_position(k)  # power-on: Goal Position reads Present Position
             self.refresh(k, 0, len(servos[k].mem))
 
     # ---- control table -> arrays -----------------------------------------------
@@ -157,27 +177,28 @@ class BusPhysics:
         s = self.servos[k]
         m = s.model
         self._present_at = -1
-        if lo < 64 or (lo < 116 and hi > 112):   # modes, limits, profile velocity
+        if lo < 64 or (lo < 116 and hi > 112):  # modes, limits, profile velocity
             self._masks_dirty = True
-        if lo < 64:   # EEPROM: mode, direction, offsets, limits
+        if lo < 64:  # EEPROM: mode, direction, offsets, limits
             new_mode = s.get("operating_mode")
             self.direction[k] = -1.0 if s.get("drive_mode") & 1 else 1.0
             self.homing_ticks[k] = s.get("homing_offset")
             self.pwm_limit[k] = s.get("pwm_limit") / m.pwm_max_raw
-            self.current_limit_a[k] = (s.get("current_limit") * m.current_unit_a
-                                       if m.measures_current else self.i_stall[k])
+            self.current_limit_a[k] = (
+                s.get("current_limit") * m.current_unit_a if m.measures_current else self.i_stall[k]
+            )
             self.watchdog_s[k] = max(s.get("bus_watchdog"), 0) * 0.02
             if new_mode != self.mode[k]:
                 self.mode[k] = new_mode
                 self.vel_integral[k] = 0.0
         goals_touched = (hi > 100 and lo < 120) or lo < 64
-        if hi > 64 and lo <= 64:   # torque enable
+        if hi > 64 and lo <= 64:  # torque enable
             on = s.torque_on
             if on and s.hardware_error:
                 s.set("torque_enable", 0)
                 on = False
             if on and not self.torque_on[k]:
-                if not lo <= 116 < hi:   # torque on holds where it is (unless this write set a goal)
+                if not lo <= 116 < hi:  # torque on holds where it is (unless this write set a goal)
                     self.hold_position(k)
                     goals_touched = True
                 self.traj_ticks[k] = self.actual_ticks(k)
@@ -195,7 +216,7 @@ class BusPhysics:
             if wd >= 0:
                 self.watchdog_tripped[k] = False
             self.last_comm_s[k] = self.t_s
-        if goals_touched:   # goals (EEPROM: Homing Offset, units)
+        if goals_touched:  # goals (EEPROM: Homing Offset, units)
             pwm, cur, vel, pacc, pvel, goal = _GOALS.unpack_from(s.mem, 100)
             self.goal_pwm[k] = pwm / m.pwm_max_raw
             if m.measures_current:
@@ -203,7 +224,7 @@ class BusPhysics:
             self.goal_velocity[k] = vel * m.velocity_unit_rad_s
             self.profile_ticks_s[k] = pvel * m.velocity_unit_rad_s / self.rpt[k]
             self.profile_acc_ticks_s2[k] = pacc * _ACC_UNIT_RAD_S2 / self.rpt[k]
-            if self.mode[k] == _POSITION:   # the firmware refuses goals outside the limits; clamp stale ones
+            if self.mode[k] == _POSITION:  # the firmware refuses goals outside the limits; clamp stale ones
                 goal = min(max(goal, s.get("min_position_limit")), s.get("max_position_limit"))
             self.goal_ticks[k] = goal - self.homing_ticks[k]
 
@@ -264,7 +285,7 @@ class BusPhysics:
         dv = np.where(acc > 0, np.clip(v_des - self.traj_vel, -acc * dt, acc * dt), v_des - self.traj_vel)
         v = self.traj_vel + dv
         nxt = self.traj_ticks + v * dt
-        overshoot = (self.goal_ticks - nxt) * d <= 0            # reached (or passed) the goal this step
+        overshoot = (self.goal_ticks - nxt) * d <= 0  # reached (or passed) the goal this step
         on = pv > 0
         self.traj_ticks = np.where(on & ~overshoot, nxt, self.goal_ticks)
         self.traj_vel = np.where(on & ~overshoot, v, 0.0)
@@ -276,21 +297,21 @@ class BusPhysics:
         dt = self.dt_s
         world = self.world
         joint = self.joint
-        y = self.direction * world.q_rad[joint] - self._turn_rad        # rad, servo frame, multi-turn
+        y = self.direction * world.q_rad[joint] - self._turn_rad  # rad, servo frame, multi-turn
         w = self.direction * world.dq_rad_s[joint]
         if self._any_profile:
             self._step_profile(dt)
         else:
             self.traj_ticks = self.goal_ticks.copy()
         goal_ticks = self.traj_ticks
-        if self._any_pos3:   # single-turn position: the goal is within the present turn
+        if self._any_pos3:  # single-turn position: the goal is within the present turn
             turns = np.floor((2048.0 + y / self.rpt) / 4096.0)
             goal_ticks = np.where(self._is_pos3, goal_ticks + 4096.0 * turns, goal_ticks)
         edge = self.edge
         edge.goal_position_rad[:] = (goal_ticks - 2048.0) * self.rpt
         edge.goal_current_a[:] = self.goal_current_a
         u = edge.step(y, dt)
-        if self._any_vel:   # velocity mode: PI on velocity, its output a voltage
+        if self._any_vel:  # velocity mode: PI on velocity, its output a voltage
             err = self.goal_velocity - w
             self.vel_integral = np.where(self._is_vel & self.torque_on, self.vel_integral + self.kvi * err * dt, 0.0)
             u = np.where(self._is_vel, np.clip(self.kvp * err + self.vel_integral, -self._full, self._full), u)
@@ -307,7 +328,7 @@ class BusPhysics:
         on = self.torque_on
         i_drive = np.where(self._voltage_mode, i_volt, i_cur) * on
         b_servo = (edge.damping_a_s_per_rad + self._emf_a_s_per_rad) * on
-        if self._identity_joints and world.n_joints == self.n:   # servo k drives joint k
+        if self._identity_joints and world.n_joints == self.n:  # servo k drives joint k
             torque = self.direction * self.kt * i_drive
             damping = self.kt * b_servo
         elif self._unique_joints:
@@ -331,10 +352,17 @@ class BusPhysics:
 
     def _protect(self, dt: float) -> None:
         frac = np.abs(self.current_a) / self.i_stall
-        self.overload_s = np.where(frac > OVERLOAD_FRACTION, self.overload_s + dt, np.maximum(self.overload_s - dt, 0.0))
+        self.overload_s = np.where(
+            frac > OVERLOAD_FRACTION, self.overload_s + dt, np.maximum(self.overload_s - dt, 0.0)
+        )
         target = AMBIENT_C + THERMAL_RISE_AT_STALL_C * frac * frac
         self.temperature_c += (target - self.temperature_c) * (dt / THERMAL_TAU_S)
-        wd = (self.watchdog_s > 0) & self.torque_on & ~self.watchdog_tripped & (self.t_s - self.last_comm_s > self.watchdog_s)
+        wd = (
+            (self.watchdog_s > 0)
+            & self.torque_on
+            & ~self.watchdog_tripped
+            & (self.t_s - self.last_comm_s > self.watchdog_s)
+        )
         over = self.overload_s > OVERLOAD_TRIP_S
         if not (wd.any() or over.any() or self.temperature_c.max() > 60.0):
             return
@@ -380,8 +408,11 @@ class BusPhysics:
         actual = np.where(self._is_pos3_now(), np.mod(actual, 4096.0), actual)
         pos = np.rint(actual + self.homing_ticks)
         vel = np.rint(self.direction * self.world.dq_rad_s[joint] / self.vel_unit)
-        cur = np.where(self._measures, np.rint(self.current_a / self._cur_unit),
-                       np.rint(np.clip(self.current_a / self.i_stall * 1000.0, -1000.0, 1000.0)))
+        cur = np.where(
+            self._measures,
+            np.rint(self.current_a / self._cur_unit),
+            np.rint(np.clip(self.current_a / self.i_stall * 1000.0, -1000.0, 1000.0)),
+        )
         pwm = np.rint(np.clip(self.voltage, -1.0, 1.0) * 885.0)
         in_pos = self.torque_on & (np.abs(self.goal_ticks - actual) < 20.0) & self._position_like()
         ptraj = np.rint(self.traj_ticks + self.homing_ticks)
@@ -391,8 +422,20 @@ class BusPhysics:
         temp = np.rint(self.temperature_c)
         lim = 2.0**31 - 1
         status = in_pos.astype(np.int64) | (ongoing.astype(np.int64) << 1)
-        cache = tuple(a.tolist() for a in (np.clip(pos, -lim, lim), np.clip(vel, -lim, lim), cur, pwm, status,
-                                             np.clip(ptraj, -lim, lim), volt, temp, np.clip(vtraj, -lim, lim)))
+        cache = tuple(
+            a.tolist()
+            for a in (
+                np.clip(pos, -lim, lim),
+                np.clip(vel, -lim, lim),
+                cur,
+                pwm,
+                status,
+                np.clip(ptraj, -lim, lim),
+                volt,
+                temp,
+                np.clip(vtraj, -lim, lim),
+            )
+        )
         self._present_cache = cache
         self._present_at = self.steps
         return cache
@@ -417,6 +460,18 @@ class BusPhysics:
         threshold = mem[24] | mem[25] << 8 | mem[26] << 16 | mem[27] << 24
         v = int(vel[k])
         tick = int(self.t_s * 1000.0 + 1e-6) % 32768
-        _PRESENT.pack_into(mem, 120, tick, 1 if abs(v) > threshold else 0, int(status[k]),
-                           int(pwm[k]), int(cur[k]), v, int(pos[k]), int(vtraj[k]), int(ptraj[k]), int(volt[k]),
-                           max(0, min(255, int(temp[k]))))
+        _PRESENT.pack_into(
+            mem,
+            120,
+            tick,
+            1 if abs(v) > threshold else 0,
+            int(status[k]),
+            int(pwm[k]),
+            int(cur[k]),
+            v,
+            int(pos[k]),
+            int(vtraj[k]),
+            int(ptraj[k]),
+            int(volt[k]),
+            max(0, min(255, int(temp[k]))),
+        )

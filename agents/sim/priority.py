@@ -28,8 +28,12 @@ def claim_cpu(nice: int = DEFAULT_NICE) -> int:
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except PermissionError:
-        logger.warning("running at nice %d, not %d: raising the priority needs root or CAP_SYS_NICE (e.g. "
-                       "`sudo setcap cap_sys_nice+ep \"$(readlink -f .venv/bin/python)\"`, or a 'nice' entry in "
-                       "/etc/security/limits.conf); under CPU load answers may then come late", current, nice)
+        logger.warning(
+            "running at nice %d, not %d: raising the priority needs root or CAP_SYS_NICE (e.g. "
+            "`sudo setcap cap_sys_nice+ep \"$(readlink -f .venv/bin/python)\"`, or a 'nice' entry in "
+            "/etc/security/limits.conf); under CPU load answers may then come late",
+            current,
+            nice,
+        )
         return current
     return nice

@@ -18,20 +18,38 @@ import termios
 import tty
 
 _SPEEDS: dict[int, int] = {}
-for _bps in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
-             1000000, 1152000, 1500000, 2000000, 2500000, 3000000, 3500000, 4000000):
+for _bps in (
+    9600,
+    19200,
+    38400,
+    57600,
+    115200,
+    230400,
+    460800,
+    500000,
+    576000,
+    921600,
+    1000000,
+    1152000,
+    1500000,
+    2000000,
+    2500000,
+    3000000,
+    3500000,
+    4000000,
+):
     _const = getattr(termios, f"B{_bps}", None)
     if _const is not None:
         _SPEEDS[_const] = _bps
 
 
 _BOTHER = 0o010000
-_TCGETS2 = 0x802C542A   # Linux: struct termios2 with the arbitrary speeds pyserial sets via BOTHER
+_TCGETS2 = 0x802C542A  # Linux: struct termios2 with the arbitrary speeds pyserial sets via BOTHER
 
 
 def _custom_speed(fd: int) -> int | None:
     """The speed of a port set to a non-standard rate (pyserial's BOTHER path), or None."""
-    buf = array.array("I", [0] * 11)    # 4 flags, c_line + 19 c_cc (= 5 words), ispeed, ospeed
+    buf = array.array("I", [0] * 11)  # 4 flags, c_line + 19 c_cc (= 5 words), ispeed, ospeed
     try:
         fcntl.ioctl(fd, _TCGETS2, buf, True)
     except OSError:

@@ -61,8 +61,13 @@ class ArmSideChannel:
         for dxl_id, tau in zip(self.ids, msg.torque_n_m):
             self.emu.set_external_torque(dxl_id, tau)
         try:
-            self.emu.grip(self.ids, msg.hold_q_rad or None, msg.stiffness_n_m_per_rad or None,
-                          msg.damping_n_m_s_per_rad or None, msg.max_torque_n_m or None)
+            self.emu.grip(
+                self.ids,
+                msg.hold_q_rad or None,
+                msg.stiffness_n_m_per_rad or None,
+                msg.damping_n_m_s_per_rad or None,
+                msg.max_torque_n_m or None,
+            )
         except IgbtError:  # a world without a hand (a bare bus): count it, keep serving
             if msg.grips:
                 self._decoder.counts["SimOperatorInput.no_hand"] += 1
@@ -81,9 +86,8 @@ class ArmSideChannel:
         msg = self._fault_decoder.try_decode(sample.payload.to_bytes())
         if msg is None or msg.arm != self.arm:
             return
-        try:   # agents/sim/faults.py maps the name to what it does
-            self.emu.faults.apply(msg.fault, None if msg.dxl_id < 0 else msg.dxl_id, msg.count,
-                                  msg.duration_ms / 1e3)
+        try:  # agents/sim/faults.py maps the name to what it does
+            self.emu.faults.apply(msg.fault, None if msg.dxl_id < 0 else msg.dxl_id, msg.count, msg.duration_ms / 1e3)
             self.faults_applied += 1
         except IgbtError:  # an unknown ID from a client must not kill the bus
             self._decoder.counts["SimFaultRequest.bad_target"] += 1
@@ -99,9 +103,20 @@ class ArmSideChannel:
                 ext = ext + hand.torque_n_m(world.dq_rad_s)
             ext = ext.tolist()
             t = float(self.emu.time_s)
-        self._pub.put(wire.encode(wire.SimWorldState(seq=self.seq, stamp_ns=time.time_ns(), arm=self.arm,
-                                                     q_rad=q, dq_rad_s=dq, contact_torque_n_m=contact,
-                                                     external_torque_n_m=ext, sim_time_s=t)))
+        self._pub.put(
+            wire.encode(
+                wire.SimWorldState(
+                    seq=self.seq,
+                    stamp_ns=time.time_ns(),
+                    arm=self.arm,
+                    q_rad=q,
+                    dq_rad_s=dq,
+                    contact_torque_n_m=contact,
+                    external_torque_n_m=ext,
+                    sim_time_s=t,
+                )
+            )
+        )
         self.seq += 1
 
     def close(self) -> None:

@@ -33,10 +33,18 @@ _VALID_MODES = frozenset(int(m) for m in OperatingMode)
 _NO_CURRENT_MODES = frozenset({int(OperatingMode.CURRENT), int(OperatingMode.CURRENT_BASED_POSITION)})
 _POSITION_MODE = int(OperatingMode.POSITION)
 _GOALS = ("goal_pwm", "goal_current", "goal_velocity", "goal_position")
-_MODE_RESET_TO_DEFAULT = ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
-                          "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain",
-                          "profile_acceleration", "profile_velocity")
-_MODE_RESET_HI = 120   # the mode-change resets reach up to Profile Velocity (112..115)
+_MODE_RESET_TO_DEFAULT = (
+    "velocity_i_gain",
+    "velocity_p_gain",
+    "position_d_gain",
+    "position_i_gain",
+    "position_p_gain",
+    "feedforward_2nd_gain",
+    "feedforward_1st_gain",
+    "profile_acceleration",
+    "profile_velocity",
+)
+_MODE_RESET_HI = 120  # the mode-change resets reach up to Profile Velocity (112..115)
 _FMT = {(1, False): "<B", (1, True): "<b", (2, False): "<H", (2, True): "<h", (4, False): "<I", (4, True): "<i"}
 
 
@@ -51,7 +59,7 @@ class Servo:
         for r in model.registers.values():
             for a in range(r.address, r.address + r.size):
                 self._owner[a] = r
-        self._indirect: dict[int, int] = {}   # Indirect Data address -> its Indirect Address register address
+        self._indirect: dict[int, int] = {}  # Indirect Data address -> its Indirect Address register address
         for r in model.registers.values():
             if r.name.startswith("indirect_data_"):
                 k = r.name.rsplit("_", 1)[1]
@@ -172,7 +180,7 @@ class Servo:
         torque = self.torque_on
         while a < end:
             ptr = self._indirect.get(a)
-            if ptr is not None:   # one byte that lands elsewhere
+            if ptr is not None:  # one byte that lands elsewhere
                 target = self.mem[ptr] | (self.mem[ptr + 1] << 8)
                 treg = owner[target] if target < len(owner) else None
                 if treg is None or treg.access == "R" or (treg.area == "EEPROM" and torque):
@@ -203,7 +211,7 @@ class Servo:
     def _check_value(self, r: Register, value: int, address: int, data: bytes) -> int:
         name = r.name
         if name == "bus_watchdog" and self.get("bus_watchdog") < 0 and value != 0:
-            return int(StatusError.DATA_RANGE)   # clear the error (write 0) first
+            return int(StatusError.DATA_RANGE)  # clear the error (write 0) first
         if name in _GOALS:
             err = self._check_goal(name, value, address, data)
             if err:
@@ -221,7 +229,7 @@ class Servo:
 
     def _check_goal(self, name: str, value: int, address: int, data: bytes) -> int:
         """Goal registers: the limits of the limit registers (DATA_LIMIT), the watchdog lock."""
-        if self.mem[98] > 127:   # Bus Watchdog reads -1: goals are locked
+        if self.mem[98] > 127:  # Bus Watchdog reads -1: goals are locked
             return int(StatusError.DATA_RANGE)
         if name == "goal_position":
             if self._pending("operating_mode", address, data) == _POSITION_MODE:

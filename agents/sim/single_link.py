@@ -43,9 +43,7 @@ class SingleLinkWorld:
         self._viscous_list = cfg.friction.viscous(n).tolist()
         self._coulomb_list = cfg.friction.coulomb(n).tolist()
         self._v_s = cfg.friction.stiction_velocity_rad_s
-        self._gravity_amplitude_n_m = (
-            cfg.link_mass_kg * cfg.gravity_m_s2 * cfg.com_distance_m * math.sin(cfg.tilt_rad)
-        )
+        self._gravity_amplitude_n_m = cfg.link_mass_kg * cfg.gravity_m_s2 * cfg.com_distance_m * math.sin(cfg.tilt_rad)
         self._has_gravity = self._gravity_amplitude_n_m != 0.0
         self._has_obstacle = cfg.obstacle_rad is not None
         self._obstacle_rad = 0.0 if cfg.obstacle_rad is None else float(cfg.obstacle_rad)
@@ -90,7 +88,7 @@ class SingleLinkWorld:
         v_arr = self.dq_rad_s
         motor = np.broadcast_to(motor_torque_n_m, q_arr.shape).tolist()
         ext = self.external_torque_n_m
-        extra = damping_n_m_s_per_rad   # implicit damping beyond friction: the motors', the hand's
+        extra = damping_n_m_s_per_rad  # implicit damping beyond friction: the motors', the hand's
         if self.hand.active:
             ext = ext + self.hand.spring(q_arr)
             hand_d = self.hand.damping_n_m_s_per_rad

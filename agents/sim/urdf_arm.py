@@ -51,7 +51,9 @@ def load_model(urdf: str | os.PathLike[str]) -> pin.Model:
     try:
         model = pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as exc:
-        raise ConfigError(f"could not parse {where} as URDF ({exc}); check it with `check_urdf` from liburdfdom-tools") from exc
+        raise ConfigError(
+            f"could not parse {where} as URDF ({exc}); check it with `check_urdf` from liburdfdom-tools"
+        ) from exc
     if model.nv == 0:
         raise ConfigError(f"{where} has no movable joint; a World needs at least one revolute joint")
     for jid in range(1, model.njoints):
@@ -117,7 +119,9 @@ class UrdfArmWorld:
             return joint
         if isinstance(joint, str) and joint in self.joint_names:
             return self.joint_names.index(joint)
-        raise ConfigError(f"joint {joint!r} is not in this arm; valid joints: {self.joint_names} (or 0..{self.n_joints - 1})")
+        raise ConfigError(
+            f"joint {joint!r} is not in this arm; valid joints: {self.joint_names} (or 0..{self.n_joints - 1})"
+        )
 
     def frame_id(self, frame_name: str) -> int:
         """Pinocchio frame id of ``frame_name``; IgbtError listing the frames otherwise."""
@@ -304,7 +308,9 @@ class UrdfArmWorld:
             # Row t of g is J_t^T n_t: the joint torque per newton along the push direction.
             g = np.matmul(n[:, None, :], jac)[:, 0, :]
             normal_speed = g @ v
-            magnitude = np.maximum(geom.stiffness_n_per_m * depth[touching] - geom.damping_n_s_per_m * normal_speed, 0.0)
+            magnitude = np.maximum(
+                geom.stiffness_n_per_m * depth[touching] - geom.damping_n_s_per_m * normal_speed, 0.0
+            )
             self._pushes.append((touching, magnitude, n))
             tau_c = magnitude @ g
             self._contact_torque += tau_c

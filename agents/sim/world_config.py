@@ -123,9 +123,7 @@ class ObstacleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     def __post_init__(self) -> None:
         label = f"obstacle {self.name or self.kind!r}"
         if self.kind not in ("plane", "sphere", "box", "joint_stop"):
-            raise ConfigError(
-                f"{label}: kind={self.kind!r} is not valid; use 'plane', 'sphere', 'box' or 'joint_stop'"
-            )
+            raise ConfigError(f"{label}: kind={self.kind!r} is not valid; use 'plane', 'sphere', 'box' or 'joint_stop'")
         if self.side not in ("upper", "lower"):
             raise ConfigError(f"{label}: side={self.side!r} is not valid; use 'upper' or 'lower'")
         for field in ("stiffness_n_per_m", "damping_n_s_per_m", "stiffness_n_m_per_rad", "damping_n_m_s_per_rad"):
@@ -254,5 +252,3 @@ class SingleLinkConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
                 raise ConfigError(f"single link: {field}={getattr(self, field)} must be finite")
         if self.obstacle_rad is not None and not math.isfinite(self.obstacle_rad):
             raise ConfigError(f"single link: obstacle_rad={self.obstacle_rad} must be finite or None")
-
-

@@ -99,9 +99,15 @@ class CouplingParams:
             raise ValueError(f"alpha must be finite per joint, got {self.alpha}")
 
     @classmethod
-    def uniform(cls, n_joints: int, *, alpha: float = 1.0, beta: float = 1.0,
-                leader_current_limit_a: float = np.inf,
-                follower_current_limit_a: float = np.inf) -> CouplingParams:
+    def uniform(
+        cls,
+        n_joints: int,
+        *,
+        alpha: float = 1.0,
+        beta: float = 1.0,
+        leader_current_limit_a: float = np.inf,
+        follower_current_limit_a: float = np.inf,
+    ) -> CouplingParams:
         full = np.ones(n_joints)
         return cls(alpha * full, beta * full, leader_current_limit_a * full, follower_current_limit_a * full)
 
@@ -139,11 +145,11 @@ def compute_commands(
     if mode is ControlMode.SPBT:
         leader_current = params.leader_current_limit_a
     elif mode is ControlMode.IGBT:
-        leader_current = np.minimum(gate_limit(follower.current_a, ff, params.alpha),
-                                    params.leader_current_limit_a)
+        leader_current = np.minimum(gate_limit(follower.current_a, ff, params.alpha), params.leader_current_limit_a)
     elif mode is ControlMode.FRBT:
-        leader_current = np.clip(-params.alpha * (follower.current_a - ff),
-                                 -params.leader_current_limit_a, params.leader_current_limit_a)
+        leader_current = np.clip(
+            -params.alpha * (follower.current_a - ff), -params.leader_current_limit_a, params.leader_current_limit_a
+        )
     else:  # pragma: no cover - ControlMode is closed
         raise ValueError(f"unknown control mode {mode!r}")
     leader_cmd = ArmIntent(

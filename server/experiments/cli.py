@@ -25,41 +25,84 @@ from server.experiments.pair import MODES, PairExperimentConfig, PairResult, run
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
     d = PairExperimentConfig()
-    pair = sub.add_parser("pair", help="one run of the actuator-module experiment",
-                          description="One run: push the leader, the follower meets the obstacle.")
+    pair = sub.add_parser(
+        "pair",
+        help="one run of the actuator-module experiment",
+        description="One run: push the leader, the follower meets the obstacle.",
+    )
     pair.add_argument("--mode", choices=MODES, default=d.mode, help="control law (default igbt)")
-    pair.add_argument("--rate", type=float, default=d.rate_hz, metavar="HZ",
-                      help=f"both agents' loop rate (default {d.rate_hz:g}; the paper uses 1000 and 100)")
-    pair.add_argument("--torque", type=float, default=d.torque_n_m, metavar="NM",
-                      help=f"operator's torque on the leader link from t = 0 [N*m] (default {d.torque_n_m:g})")
-    pair.add_argument("--obstacle", type=float, metavar="RAD",
-                      help="angle of the follower's obstacle [rad] (default: the config's)")
-    pair.add_argument("--duration", type=float, default=d.duration_s, metavar="S",
-                      help=f"recorded time after the push [s] (default {d.duration_s:g})")
+    pair.add_argument(
+        "--rate",
+        type=float,
+        default=d.rate_hz,
+        metavar="HZ",
+        help=f"both agents' loop rate (default {d.rate_hz:g}; the paper uses 1000 and 100)",
+    )
+    pair.add_argument(
+        "--torque",
+        type=float,
+        default=d.torque_n_m,
+        metavar="NM",
+        help=f"operator's torque on the leader link from t = 0 [N*m] (default {d.torque_n_m:g})",
+    )
+    pair.add_argument(
+        "--obstacle", type=float, metavar="RAD", help="angle of the follower's obstacle [rad] (default: the config's)"
+    )
+    pair.add_argument(
+        "--duration",
+        type=float,
+        default=d.duration_s,
+        metavar="S",
+        help=f"recorded time after the push [s] (default {d.duration_s:g})",
+    )
     damping = pair.add_mutually_exclusive_group()
-    damping.add_argument("--damping", type=float, default=d.damping_n_m_s_per_rad, metavar="NMS",
-                         help="viscous friction of both links [N*m*s/rad] (default "
-                              f"{d.damping_n_m_s_per_rad:g}, the proposed value; see docs/experiment-pair.md)")
-    damping.add_argument("--config-damping", action="store_true",
-                         help="keep the base config's link friction (configs/xm430_pair.toml: 0.02)")
-    pair.add_argument("--config", default="", metavar="FILE",
-                      help="base rig config (default: the shipped configs/xm430_pair.toml)")
-    pair.add_argument("--emulators", choices=("threads", "processes"), default=d.emulators,
-                      help="emulated buses in threads of this process or as `igbt emulate` processes")
+    damping.add_argument(
+        "--damping",
+        type=float,
+        default=d.damping_n_m_s_per_rad,
+        metavar="NMS",
+        help="viscous friction of both links [N*m*s/rad] (default "
+        f"{d.damping_n_m_s_per_rad:g}, the proposed value; see docs/experiment-pair.md)",
+    )
+    damping.add_argument(
+        "--config-damping",
+        action="store_true",
+        help="keep the base config's link friction (configs/xm430_pair.toml: 0.02)",
+    )
+    pair.add_argument(
+        "--config", default="", metavar="FILE", help="base rig config (default: the shipped configs/xm430_pair.toml)"
+    )
+    pair.add_argument(
+        "--emulators",
+        choices=("threads", "processes"),
+        default=d.emulators,
+        help="emulated buses in threads of this process or as `igbt emulate` processes",
+    )
     pair.add_argument("--json", dest="json_path", metavar="PATH", help="write metrics and series as JSON")
     pair.add_argument("--plot", dest="plot_path", metavar="PATH", help="write a Fig. 6-style PNG")
-    rep = sub.add_parser("report", help="regenerate docs/experiment-pair.md (SPBT, FRBT, IGBT at 1 kHz and 100 Hz)",
-                         description="Run every case and regenerate the comparison with the paper.")
+    rep = sub.add_parser(
+        "report",
+        help="regenerate docs/experiment-pair.md (SPBT, FRBT, IGBT at 1 kHz and 100 Hz)",
+        description="Run every case and regenerate the comparison with the paper.",
+    )
     from server.experiments.report import add_arguments as add_report_arguments
 
     add_report_arguments(rep)
 
 
 def config_from_args(args: argparse.Namespace) -> PairExperimentConfig:
-    return PairExperimentConfig(mode=args.mode, rate_hz=args.rate, torque_n_m=args.torque,
-                                obstacle_rad=args.obstacle, duration_s=args.duration,
-                                damping_n_m_s_per_rad=None if args.config_damping else args.damping, base_config=args.config,
-                                emulators=args.emulators, json_path=args.json_path, plot_path=args.plot_path)
+    return PairExperimentConfig(
+        mode=args.mode,
+        rate_hz=args.rate,
+        torque_n_m=args.torque,
+        obstacle_rad=args.obstacle,
+        duration_s=args.duration,
+        damping_n_m_s_per_rad=None if args.config_damping else args.damping,
+        base_config=args.config,
+        emulators=args.emulators,
+        json_path=args.json_path,
+        plot_path=args.plot_path,
+    )
 
 
 def _sigterm_as_interrupt() -> None:
@@ -68,15 +111,18 @@ def _sigterm_as_interrupt() -> None:
     import threading
 
     if threading.current_thread() is threading.main_thread():
+
         def _raise(*_):
             raise KeyboardInterrupt
+
         signal.signal(signal.SIGTERM, _raise)
 
 
 def run(args: argparse.Namespace) -> int:
     _sigterm_as_interrupt()
     if args.experiment == "report":
-        from server.experiments.report import config_from_args as report_config, main as report_main
+        from server.experiments.report import config_from_args as report_config
+        from server.experiments.report import main as report_main
 
         report_main(report_config(args))
         return 0
@@ -90,7 +136,7 @@ def pair_main(cfg: PairExperimentConfig) -> PairResult:
     if cfg.json_path:
         write_json(result, cfg.json_path)
     if cfg.plot_path:
-        from server.experiments.plot import plot_pair   # matplotlib only when a plot is asked for
+        from server.experiments.plot import plot_pair  # matplotlib only when a plot is asked for
 
         plot_pair(result, cfg.plot_path)
     if not cfg.quiet:

@@ -122,8 +122,11 @@ class RunRecorder:
         self.status: wire.CoordinatorStatus | None = None
         self.recording = False
         """Histories grow only while True; the latest values are always kept."""
-        self._dec = (wire.WireDecoder(wire.ArmState), wire.WireDecoder(wire.SimWorldState),
-                     wire.WireDecoder(wire.CoordinatorStatus))
+        self._dec = (
+            wire.WireDecoder(wire.ArmState),
+            wire.WireDecoder(wire.SimWorldState),
+            wire.WireDecoder(wire.CoordinatorStatus),
+        )
         self._seq = 0
         name = rig.name
         self._subs = [
@@ -176,15 +179,18 @@ class RunRecorder:
     def push(self, arm: str, torque_n_m: list[float]) -> int:
         """Set the virtual operator's torque on an emulated arm; returns the send time (``time_ns``)."""
         stamp = time.time_ns()
-        self.session.put(wire.key(self.rig.name, arm, "sim", "operator"),
-                         wire.encode(wire.SimOperatorInput(seq=self._next(), stamp_ns=stamp, arm=arm,
-                                                           torque_n_m=list(torque_n_m))))
+        self.session.put(
+            wire.key(self.rig.name, arm, "sim", "operator"),
+            wire.encode(wire.SimOperatorInput(seq=self._next(), stamp_ns=stamp, arm=arm, torque_n_m=list(torque_n_m))),
+        )
         return stamp
 
     def control(self, **fields) -> None:
         """A put on ``igbt/<rig>/control`` (mode, stop, alpha, beta, feedforward, torque)."""
-        self.session.put(wire.key(self.rig.name, "control"),
-                         wire.encode(wire.ControlRequest(seq=self._next(), stamp_ns=time.time_ns(), **fields)))
+        self.session.put(
+            wire.key(self.rig.name, "control"),
+            wire.encode(wire.ControlRequest(seq=self._next(), stamp_ns=time.time_ns(), **fields)),
+        )
 
     def close(self) -> None:
         for s in self._subs:
@@ -203,10 +209,19 @@ class RigHarness:
     raises :class:`IgbtError` with the last output of the process that failed.
     """
 
-    def __init__(self, rig: RigConfig, *, mode: str | None = None, endpoint: str | None = None,
-                 emulators: EmulatorPlacement = "threads", world_rate_hz: float = 100.0,
-                 echo: bool = False, start_timeout_s: float = 30.0, nice: int | None = -10,
-                 zenoh_mode: Literal["client", "peer"] = "peer") -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        *,
+        mode: str | None = None,
+        endpoint: str | None = None,
+        emulators: EmulatorPlacement = "threads",
+        world_rate_hz: float = 100.0,
+        echo: bool = False,
+        start_timeout_s: float = 30.0,
+        nice: int | None = -10,
+        zenoh_mode: Literal["client", "peer"] = "peer",
+    ) -> None:
         if emulators not in ("threads", "processes"):
             raise IgbtError(f"emulators={emulators!r} is not valid; use 'threads' or 'processes'")
         self.endpoint = endpoint or loopback_endpoint()
@@ -260,12 +275,12 @@ class RigHarness:
 
     # start-up, step by step (each may be used alone, e.g. to start an agent late)
     def start_router(self) -> Child:
-        return self._launch("router", "router", ["router", "--listen", self.endpoint],
-                            lambda line: "Zenoh router listening" in line)
+        return self._launch(
+            "router", "router", ["router", "--listen", self.endpoint], lambda line: "Zenoh router listening" in line
+        )
 
     def start_coordinator(self) -> Child:
-        args = ["coordinator", "--config", str(self.config_path), "--connect", self.endpoint,
-                *self._zenoh_args()]
+        args = ["coordinator", "--config", str(self.config_path), "--connect", self.endpoint, *self._zenoh_args()]
         if self.mode:
             args += ["--mode", self.mode]
         return self._launch("coordinator", "coordinator", args, lambda line: "[coordinator] rig" in line)
@@ -274,18 +289,21 @@ class RigHarness:
         link = str(Path(self._tmp.name) / f"{arm}.pty")
         if self.emulators == "threads":
             up = threading.Event()
-            cfg = ServeArmConfig(rig=self.rig, arm=arm, link=link, world_rate_hz=self.world_rate_hz,
-                                 zenoh=self._zenoh_config())
+            cfg = ServeArmConfig(
+                rig=self.rig, arm=arm, link=link, world_rate_hz=self.world_rate_hz, zenoh=self._zenoh_config()
+            )
             t = threading.Thread(target=self._serve_thread, args=(cfg, up), name=f"bus-{arm}", daemon=True)
             t.start()
             self._threads.append(t)
             came_up = up.wait(self.start_timeout_s)
         else:
-            self._launch("emulate", f"bus-{arm}",
-                         ["emulate", "--config", str(self.config_path), "--arm", arm, "--link", link,
-                          "--connect", self.endpoint]
-                         + (["--listen", LOOPBACK_ANY_PORT] if self.zenoh_mode == "peer" else []),
-                         lambda line, link=link: line.strip() == link)
+            self._launch(
+                "emulate",
+                f"bus-{arm}",
+                ["emulate", "--config", str(self.config_path), "--arm", arm, "--link", link, "--connect", self.endpoint]
+                + (["--listen", LOOPBACK_ANY_PORT] if self.zenoh_mode == "peer" else []),
+                lambda line, link=link: line.strip() == link,
+            )
             came_up = True
         if not came_up:
             raise IgbtError(f"the emulated bus of arm {arm!r} did not come up within {self.start_timeout_s:g} s")
@@ -303,9 +321,23 @@ class RigHarness:
         serve(cfg, self._stop, lambda *_: up.set())
 
     def start_agent(self, arm: str) -> Child:
-        return self._launch("agent", arm, ["agent", "--config", str(self.config_path), "--arm", arm,
-                                           "--port", self.links[arm], "--connect", self.endpoint,
-                                           *self._zenoh_args()], lambda line: "agent of rig" in line)
+        return self._launch(
+            "agent",
+            arm,
+            [
+                "agent",
+                "--config",
+                str(self.config_path),
+                "--arm",
+                arm,
+                "--port",
+                self.links[arm],
+                "--connect",
+                self.endpoint,
+                *self._zenoh_args(),
+            ],
+            lambda line: "agent of rig" in line,
+        )
 
     def start(self) -> RigHarness:
         """Everything, in order; idempotent (a started harness is returned as it is)."""
@@ -325,10 +357,12 @@ class RigHarness:
                 self.check_alive()  # an agent that died at start-up fails fast, with its output
                 if time.monotonic() > deadline:
                     st = self.recorder.status
-                    why = "no coordinator status" if st is None else "; ".join(
-                        f"{p.name}: {p.reason}" for p in st.pairs if p.gated_off)
-                    raise IgbtError(f"the pairs of rig {self.rig.name!r} never engaged ({why}); "
-                                    f"{self.output_tail()}")
+                    why = (
+                        "no coordinator status"
+                        if st is None
+                        else "; ".join(f"{p.name}: {p.reason}" for p in st.pairs if p.gated_off)
+                    )
+                    raise IgbtError(f"the pairs of rig {self.rig.name!r} never engaged ({why}); {self.output_tail()}")
                 time.sleep(0.05)
         except BaseException:
             self.stop()
@@ -355,8 +389,9 @@ class RigHarness:
         if dead:
             c = dead[0]
             c.stop()  # already exited: this only collects the rest of its output
-            raise IgbtError(f"{c.name} exited with code {c.proc.returncode}; its last output:\n"
-                            + "\n".join(c.lines[-15:]))
+            raise IgbtError(
+                f"{c.name} exited with code {c.proc.returncode}; its last output:\n" + "\n".join(c.lines[-15:])
+            )
 
     def child(self, name: str) -> Child:
         return next(c for _, c in self.launcher.children if c.name == name)

@@ -60,9 +60,16 @@ def resample(stream: Stream, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.interp(t_s, stream.t_s, stream.q_rad), np.interp(t_s, stream.t_s, stream.current_a)
 
 
-def compute(leader: Stream, follower: Stream, obstacle_rad: float, *, tolerance_rad: float = 0.005,
-            world_follower_q: tuple[np.ndarray, np.ndarray] | None = None, q0_rad: float = 0.0,
-            held: np.ndarray | None = None) -> PairMetrics:
+def compute(
+    leader: Stream,
+    follower: Stream,
+    obstacle_rad: float,
+    *,
+    tolerance_rad: float = 0.005,
+    world_follower_q: tuple[np.ndarray, np.ndarray] | None = None,
+    q0_rad: float = 0.0,
+    held: np.ndarray | None = None,
+) -> PairMetrics:
     """The metrics of one run (see the module docstring); NaN where there was no contact.
 
     ``world_follower_q`` is the ground truth ``(t_s, q_rad)`` of the follower, used
@@ -80,9 +87,16 @@ def compute(leader: Stream, follower: Stream, obstacle_rad: float, *, tolerance_
     penetration = max(0.0, max(peaks) - obstacle_rad) if peaks else NAN
     if hit.size == 0:
         overshoot = NAN
-        return PairMetrics(time_to_contact_s=NAN, penetration_rad=penetration, contact_current_std_a=NAN,
-                           action_reaction_residual=NAN, contact_position_std_rad=NAN, free_speed_rad_s=NAN,
-                           leader_overshoot_rad=overshoot, settled_window_s=(NAN, NAN))
+        return PairMetrics(
+            time_to_contact_s=NAN,
+            penetration_rad=penetration,
+            contact_current_std_a=NAN,
+            action_reaction_residual=NAN,
+            contact_position_std_rad=NAN,
+            free_speed_rad_s=NAN,
+            leader_overshoot_rad=overshoot,
+            settled_window_s=(NAN, NAN),
+        )
     t_contact = float(tf[hit[0]])
     la = (leader.t_s >= t_contact) & (leader.t_s <= t_contact + OVERSHOOT_WINDOW_S)
     overshoot = max(0.0, float(np.max(leader.q_rad[la])) - obstacle_rad) if np.any(la) else NAN

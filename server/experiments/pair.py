@@ -144,8 +144,9 @@ def derive_rig(base: RigConfig, cfg: PairExperimentConfig) -> RigConfig:
         if name == pair.follower and cfg.obstacle_rad is not None:
             world = msgspec.structs.replace(world, obstacle_rad=cfg.obstacle_rad)
         if cfg.damping_n_m_s_per_rad is not None:
-            world = msgspec.structs.replace(world, friction=msgspec.structs.replace(
-                world.friction, viscous_n_m_s_per_rad=cfg.damping_n_m_s_per_rad))
+            world = msgspec.structs.replace(
+                world, friction=msgspec.structs.replace(world.friction, viscous_n_m_s_per_rad=cfg.damping_n_m_s_per_rad)
+            )
         arm = msgspec.structs.replace(arm, sim=msgspec.structs.replace(arm.sim, single_link=world))
         arms[name] = arm
     if arms[pair.follower].sim.single_link.obstacle_rad is None:
@@ -180,10 +181,17 @@ def run_pair(cfg: PairExperimentConfig) -> PairResult:
     with _started(rig, cfg) as h:
         rec = h.recorder
         want = ControlMode.parse(cfg.mode).leader_servo
-        h.wait(lambda: (lead in rec.latest_state and foll in rec.latest_state
-                        and all(kind == want for kind in rec.latest_state[lead].servo)
-                        and not rec.latest_state[foll].holding and not rec.latest_state[lead].holding),
-               15.0, f"the leader a {want} servo and both arms engaged")
+        h.wait(
+            lambda: (
+                lead in rec.latest_state
+                and foll in rec.latest_state
+                and all(kind == want for kind in rec.latest_state[lead].servo)
+                and not rec.latest_state[foll].holding
+                and not rec.latest_state[lead].holding
+            ),
+            15.0,
+            f"the leader a {want} servo and both arms engaged",
+        )
         time.sleep(0.3)  # settle after the mode switch
         rec.start_recording()
         time.sleep(cfg.lead_in_s)
@@ -203,20 +211,33 @@ def run_pair(cfg: PairExperimentConfig) -> PairResult:
 
 
 def _stream(states, push_ns: int) -> Stream:
-    return Stream(np.array([(s.stamp_ns - push_ns) / 1e9 for s in states]),
-                  np.array([s.q_rad[0] for s in states]), np.array([s.current_a[0] for s in states]))
+    return Stream(
+        np.array([(s.stamp_ns - push_ns) / 1e9 for s in states]),
+        np.array([s.q_rad[0] for s in states]),
+        np.array([s.current_a[0] for s in states]),
+    )
 
 
 def _round(a: np.ndarray, digits: int) -> list[float]:
     return [round(float(x), digits) for x in a]
 
 
-def build_result(cfg: PairExperimentConfig, obstacle_rad: float, damping: float, push_ns: int, leader_states, follower_states,
-                 leader_worlds, follower_worlds) -> PairResult:
+def build_result(
+    cfg: PairExperimentConfig,
+    obstacle_rad: float,
+    damping: float,
+    push_ns: int,
+    leader_states,
+    follower_states,
+    leader_worlds,
+    follower_worlds,
+) -> PairResult:
     """Metrics and series from what the recorder received (see :mod:`server.experiments.metrics`)."""
     if len(leader_states) < 2 or len(follower_states) < 2:
-        raise ConfigError(f"the run recorded {len(leader_states)} leader and {len(follower_states)} follower "
-                          "states; the agents did not publish (see their output)")
+        raise ConfigError(
+            f"the run recorded {len(leader_states)} leader and {len(follower_states)} follower "
+            "states; the agents did not publish (see their output)"
+        )
     sl, sf = _stream(leader_states, push_ns), _stream(follower_states, push_ns)
     tw = np.array([(w.stamp_ns - push_ns) / 1e9 for w in follower_worlds])
     qw_f = np.array([w.q_rad[0] for w in follower_worlds])
@@ -225,8 +246,14 @@ def build_result(cfg: PairExperimentConfig, obstacle_rad: float, damping: float,
     f_held = np.array([s.holding for s in follower_states], dtype=bool)
     l_flags = np.array([s.holding for s in leader_states], dtype=bool)
     at = np.clip(np.searchsorted(sl.t_s, sf.t_s, side="right") - 1, 0, len(l_flags) - 1)
-    m: PairMetrics = compute(sl, sf, obstacle_rad, tolerance_rad=cfg.contact_tolerance_rad,
-                             world_follower_q=(tw, qw_f) if tw.size else None, held=f_held | l_flags[at])
+    m: PairMetrics = compute(
+        sl,
+        sf,
+        obstacle_rad,
+        tolerance_rad=cfg.contact_tolerance_rad,
+        world_follower_q=(tw, qw_f) if tw.size else None,
+        held=f_held | l_flags[at],
+    )
     dt = 1.0 / min(cfg.rate_hz, 1000.0)
     grid = np.arange(-cfg.lead_in_s, cfg.duration_s + 1e-9, dt)
     grid = grid[(grid >= max(sl.t_s[0], sf.t_s[0])) & (grid <= min(sl.t_s[-1], sf.t_s[-1]))]
@@ -237,31 +264,43 @@ def build_result(cfg: PairExperimentConfig, obstacle_rad: float, damping: float,
         flags = np.array([s.holding for s in states], dtype=int)
         idx = np.clip(np.searchsorted(stream.t_s, grid, side="right") - 1, 0, len(flags) - 1)
         held_grid |= flags[idx]
-    after = {a: [s for s in st if s.stamp_ns >= push_ns] for a, st in (("leader", leader_states),
-                                                                       ("follower", follower_states))}
+    after = {
+        a: [s for s in st if s.stamp_ns >= push_ns]
+        for a, st in (("leader", leader_states), ("follower", follower_states))
+    }
     rates = {a: statistics.median(s.tick_rate_hz for s in st) for a, st in after.items() if st}
     lat = np.array([s.latency_ns / 1e6 for s in after["leader"] if s.latency_ns > 0])
     all_after = after["leader"] + after["follower"]
     held = [s for s in all_after if s.holding]
     f = finite_or_none
     return PairResult(
-        mode=cfg.mode, target_rate_hz=cfg.rate_hz,
-        time_to_contact_s=f(m.time_to_contact_s), penetration_rad=f(m.penetration_rad),
-        contact_current_std_a=f(m.contact_current_std_a), action_reaction_residual=f(m.action_reaction_residual),
-        rate_hz=f(min(rates.values())) if len(rates) == 2 else None, rate_hz_by_arm=rates,
-        contact_position_std_rad=f(m.contact_position_std_rad), free_speed_rad_s=f(m.free_speed_rad_s),
-        leader_overshoot_rad=f(m.leader_overshoot_rad), settled_window_s=[f(x) for x in m.settled_window_s],
-        torque_n_m=cfg.torque_n_m, obstacle_rad=obstacle_rad, damping_n_m_s_per_rad=float(np.atleast_1d(damping)[0]),
+        mode=cfg.mode,
+        target_rate_hz=cfg.rate_hz,
+        time_to_contact_s=f(m.time_to_contact_s),
+        penetration_rad=f(m.penetration_rad),
+        contact_current_std_a=f(m.contact_current_std_a),
+        action_reaction_residual=f(m.action_reaction_residual),
+        rate_hz=f(min(rates.values())) if len(rates) == 2 else None,
+        rate_hz_by_arm=rates,
+        contact_position_std_rad=f(m.contact_position_std_rad),
+        free_speed_rad_s=f(m.free_speed_rad_s),
+        leader_overshoot_rad=f(m.leader_overshoot_rad),
+        settled_window_s=[f(x) for x in m.settled_window_s],
+        torque_n_m=cfg.torque_n_m,
+        obstacle_rad=obstacle_rad,
+        damping_n_m_s_per_rad=float(np.atleast_1d(damping)[0]),
         duration_s=cfg.duration_s,
         leader_latency_ms_p50=f(float(np.percentile(lat, 50))) if lat.size else None,
         leader_latency_ms_p99=f(float(np.percentile(lat, 99))) if lat.size else None,
         holding_fraction=len(held) / len(all_after) if all_after else 1.0,
         hold_reasons=_reasons(held),
-        samples={"leader_states": len(leader_states), "follower_states": len(follower_states),
-                 "world_samples": len(follower_worlds)},
+        samples={
+            "leader_states": len(leader_states),
+            "follower_states": len(follower_states),
+            "world_samples": len(follower_worlds),
+        },
         definitions=DEFINITIONS,
-        series=Series(_round(grid, 4), _round(ql, 5), _round(qf, 5), _round(il, 5), _round(i_f, 5),
-                      held_grid.tolist()),
+        series=Series(_round(grid, 4), _round(ql, 5), _round(qf, 5), _round(il, 5), _round(i_f, 5), held_grid.tolist()),
         world=WorldSeries(_round(tw, 4), _round(qw_l, 5), _round(qw_f, 5)),
     )
 
@@ -274,13 +313,15 @@ def _reasons(held) -> dict[str, int]:
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
-DEFINITIONS = ("t = 0 at the operator's push; time_to_contact_s: first follower sample within "
-               "contact_tolerance of the obstacle; penetration_rad: largest follower angle past the obstacle "
-               "(encoder and ground truth); settled contact window: last half of [contact, end], without the "
-               "samples in which an agent held; "
-               "contact_current_std_a: follower current std in that window; action_reaction_residual: "
-               "mean|i_l + i_f| / mean|i_f| in that window; rate_hz: lower of the agents' median achieved "
-               "loop rates after the push")
+DEFINITIONS = (
+    "t = 0 at the operator's push; time_to_contact_s: first follower sample within "
+    "contact_tolerance of the obstacle; penetration_rad: largest follower angle past the obstacle "
+    "(encoder and ground truth); settled contact window: last half of [contact, end], without the "
+    "samples in which an agent held; "
+    "contact_current_std_a: follower current std in that window; action_reaction_residual: "
+    "mean|i_l + i_f| / mean|i_f| in that window; rate_hz: lower of the agents' median achieved "
+    "loop rates after the push"
+)
 
 
 def write_json(result: PairResult, path: str | Path) -> Path:
@@ -293,10 +334,12 @@ def write_json(result: PairResult, path: str | Path) -> Path:
 def summary_line(r: PairResult) -> str:
     def g(x, scale=1.0, fmt=".3f", unit=""):
         return "n/a" if x is None else f"{x * scale:{fmt}}{unit}"
-    return (f"{r.mode.upper()} at {r.target_rate_hz:g} Hz (achieved {g(r.rate_hz, fmt='.0f', unit=' Hz')}, "
-            f"damping {r.damping_n_m_s_per_rad:g} N*m*s/rad): "
-            f"contact after {g(r.time_to_contact_s, unit=' s')}, penetration {g(r.penetration_rad, 1e3, '.1f', ' mrad')}, "
-            f"contact current std {g(r.contact_current_std_a, 1e3, '.1f', ' mA')}, "
-            f"action-reaction residual {g(r.action_reaction_residual, fmt='.2f')}, "
-            f"held {100 * r.holding_fraction:.1f} % of samples")
 
+    return (
+        f"{r.mode.upper()} at {r.target_rate_hz:g} Hz (achieved {g(r.rate_hz, fmt='.0f', unit=' Hz')}, "
+        f"damping {r.damping_n_m_s_per_rad:g} N*m*s/rad): "
+        f"contact after {g(r.time_to_contact_s, unit=' s')}, penetration {g(r.penetration_rad, 1e3, '.1f', ' mrad')}, "
+        f"contact current std {g(r.contact_current_std_a, 1e3, '.1f', ' mA')}, "
+        f"action-reaction residual {g(r.action_reaction_residual, fmt='.2f')}, "
+        f"held {100 * r.holding_fraction:.1f} % of samples"
+    )

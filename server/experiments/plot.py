@@ -20,8 +20,9 @@ def _draw(top, bottom, r: PairResult, *, legend: bool = True) -> None:
     spans = _held_spans(s.t_s, s.held)
     for ax in (top, bottom):
         for k, (a, b) in enumerate(spans):
-            ax.axvspan(a, b, color="#f2b134", alpha=0.25, lw=0,
-                       label="an agent held" if (k == 0 and ax is top) else None)
+            ax.axvspan(
+                a, b, color="#f2b134", alpha=0.25, lw=0, label="an agent held" if (k == 0 and ax is top) else None
+            )
         ax.axvline(0.0, color="0.6", ls=":", lw=0.8)
         if r.time_to_contact_s is not None:
             ax.axvline(r.time_to_contact_s, color="0.45", ls="-.", lw=0.8)

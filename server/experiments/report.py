@@ -22,16 +22,21 @@ import msgspec
 
 from agents.errors import IgbtError
 from server.experiments import report_text as text
-from server.experiments.pair import (PROPOSED_DAMPING_N_M_S_PER_RAD, PairExperimentConfig, PairResult, run_pair,
-                                     summary_line, write_json)
+from server.experiments.pair import (
+    PROPOSED_DAMPING_N_M_S_PER_RAD,
+    PairExperimentConfig,
+    PairResult,
+    run_pair,
+    summary_line,
+    write_json,
+)
 from server.experiments.plot import plot_grid, plot_pair
 
 logger = logging.getLogger(__name__)
 
 SUSTAINED_HZ = 250.0
 """A rate this 2-core machine sustains for the whole rig without the agents' deadmen tripping."""
-PAPER_CASES: tuple[tuple[str, float], ...] = (("spbt", 1000.0), ("frbt", 1000.0), ("igbt", 1000.0),
-                                              ("igbt", 100.0))
+PAPER_CASES: tuple[tuple[str, float], ...] = (("spbt", 1000.0), ("frbt", 1000.0), ("igbt", 1000.0), ("igbt", 100.0))
 """The paper's four cases (Fig. 6 a-d)."""
 SUSTAINED_CASES = (("spbt", SUSTAINED_HZ), ("frbt", SUSTAINED_HZ), ("igbt", SUSTAINED_HZ), ("igbt", 100.0))
 """The same comparison at the rate the machine sustains (and 100 Hz)."""
@@ -80,9 +85,14 @@ def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) 
     """One case; a run in which the agents held (the machine's load tripped a deadman) in more than
     ``max_held`` of its samples is repeated, up to ``attempts`` runs, keeping the least disturbed."""
     t0 = time.monotonic()
-    pcfg = PairExperimentConfig(mode=mode, rate_hz=rate, torque_n_m=cfg.torque_n_m, duration_s=cfg.duration_s,
-                                emulators=cfg.emulators,
-                                damping_n_m_s_per_rad=cfg.damping_n_m_s_per_rad if damping == "proposed" else None)
+    pcfg = PairExperimentConfig(
+        mode=mode,
+        rate_hz=rate,
+        torque_n_m=cfg.torque_n_m,
+        duration_s=cfg.duration_s,
+        emulators=cfg.emulators,
+        damping_n_m_s_per_rad=cfg.damping_n_m_s_per_rad if damping == "proposed" else None,
+    )
     best: PairResult | None = None
     error = ""
     made = 0
@@ -93,8 +103,10 @@ def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) 
             error = str(exc).splitlines()[0][:300]
             logger.warning("%s at %g Hz (%s damping) failed: %s", mode.upper(), rate, damping, error)
             continue
-        print(summary_line(result) + (f" [load {result.load_1min:.1f}]" if result.load_1min is not None else ""),
-              flush=True)
+        print(
+            summary_line(result) + (f" [load {result.load_1min:.1f}]" if result.load_1min is not None else ""),
+            flush=True,
+        )
         if best is None or result.holding_fraction < best.holding_fraction:
             best = result
         if best.holding_fraction <= cfg.max_held:
@@ -107,8 +119,9 @@ def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) 
 def run_cases(cfg: ExperimentReportConfig) -> list[CaseRun]:
     """Every case, or the runs kept in ``from_json`` by an earlier report."""
     if cfg.from_json:
-        return merge([msgspec.json.decode((Path(d) / CASES_FILE).read_bytes(), type=list[CaseRun])
-                      for d in cfg.from_json])
+        return merge(
+            [msgspec.json.decode((Path(d) / CASES_FILE).read_bytes(), type=list[CaseRun]) for d in cfg.from_json]
+        )
     runs = [run_case(cfg, m, r, "proposed") for m, r in CASES]
     if cfg.shipped_physics:
         runs += [run_case(cfg, m, r, "shipped") for m, r in SHIPPED_CASES]
@@ -131,11 +144,11 @@ def merge(sets: list[list[CaseRun]]) -> list[CaseRun]:
                 out[key] = c
                 continue
             best = old
-            if c.result is not None and (old.result is None
-                                         or c.result.holding_fraction < old.result.holding_fraction):
+            if c.result is not None and (old.result is None or c.result.holding_fraction < old.result.holding_fraction):
                 best = c
-            out[key] = msgspec.structs.replace(best, runs_made=old.runs_made + c.runs_made,
-                                               wall_s=old.wall_s + c.wall_s)
+            out[key] = msgspec.structs.replace(
+                best, runs_made=old.runs_made + c.runs_made, wall_s=old.wall_s + c.wall_s
+            )
     return list(out.values())
 
 
@@ -157,24 +170,47 @@ def main(cfg: ExperimentReportConfig) -> Path:
         if c.result is not None:
             png = plot_pair(c.result, img / f"experiment-pair-{_key(c.mode, c.rate_hz, c.damping)}.png")
             figures.append(f"![{c.mode.upper()} at {c.rate_hz:g} Hz, {c.damping} damping]({_rel(png, out)})")
-    grids = [(_grid(runs, "proposed", PAPER_CASES, img / "experiment-pair-fig6.png"),
-              "The paper's four cases side by side (the layout of Fig. 6 a-h), proposed damping"),
-             (_grid(runs, "proposed", SUSTAINED_CASES, img / "experiment-pair-fig6-sustained.png"),
-              f"The same at {SUSTAINED_HZ:g} Hz (a rate this machine sustains) and 100 Hz, proposed damping"),
-             (_grid(runs, "shipped", SHIPPED_CASES, img / "experiment-pair-fig6-shipped.png"),
-              f"At {SUSTAINED_HZ:g} Hz and 100 Hz with the shipped damping (configs/xm430_pair.toml)")]
+    grids = [
+        (
+            _grid(runs, "proposed", PAPER_CASES, img / "experiment-pair-fig6.png"),
+            "The paper's four cases side by side (the layout of Fig. 6 a-h), proposed damping",
+        ),
+        (
+            _grid(runs, "proposed", SUSTAINED_CASES, img / "experiment-pair-fig6-sustained.png"),
+            f"The same at {SUSTAINED_HZ:g} Hz (a rate this machine sustains) and 100 Hz, proposed damping",
+        ),
+        (
+            _grid(runs, "shipped", SHIPPED_CASES, img / "experiment-pair-fig6-shipped.png"),
+            f"At {SUSTAINED_HZ:g} Hz and 100 Hz with the shipped damping (configs/xm430_pair.toml)",
+        ),
+    ]
     proposed = {(c.mode, c.rate_hz): c for c in runs if c.damping == "proposed"}
     shipped = {(c.mode, c.rate_hz): c for c in runs if c.damping == "shipped"}
-    doc = [text.header(cfg.torque_n_m, cfg.duration_s, cfg.damping_n_m_s_per_rad, runs,
-                       f"{platform.machine()}, {os.cpu_count()} cores")]
+    doc = [
+        text.header(
+            cfg.torque_n_m,
+            cfg.duration_s,
+            cfg.damping_n_m_s_per_rad,
+            runs,
+            f"{platform.machine()}, {os.cpu_count()} cores",
+        )
+    ]
     doc.append("## The paper's findings beside ours\n")
-    tables = [(proposed, 1000.0, f"Proposed link damping ({cfg.damping_n_m_s_per_rad:g} N*m*s/rad), target 1 kHz "
-                                 "and 100 Hz (the paper's rates; see the achieved rates below):"),
-              (proposed, SUSTAINED_HZ, f"Proposed link damping, {SUSTAINED_HZ:g} Hz in place of 1 kHz:"),
-              (proposed, 100.0, "Proposed link damping, all three laws at 100 Hz (the rate this machine "
-                                "sustains for every law):"),
-              (shipped, SUSTAINED_HZ, f"Shipped damping (configs/xm430_pair.toml), {SUSTAINED_HZ:g} Hz in place "
-                                      "of 1 kHz:")]
+    tables = [
+        (
+            proposed,
+            1000.0,
+            f"Proposed link damping ({cfg.damping_n_m_s_per_rad:g} N*m*s/rad), target 1 kHz "
+            "and 100 Hz (the paper's rates; see the achieved rates below):",
+        ),
+        (proposed, SUSTAINED_HZ, f"Proposed link damping, {SUSTAINED_HZ:g} Hz in place of 1 kHz:"),
+        (
+            proposed,
+            100.0,
+            "Proposed link damping, all three laws at 100 Hz (the rate this machine sustains for every law):",
+        ),
+        (shipped, SUSTAINED_HZ, f"Shipped damping (configs/xm430_pair.toml), {SUSTAINED_HZ:g} Hz in place of 1 kHz:"),
+    ]
     for cases, hi, title in tables:
         if not cases:
             continue
@@ -204,21 +240,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=d.out_path, help="markdown file to write")
     p.add_argument("--image-dir", default=d.image_dir, help="folder for the PNG figures")
     p.add_argument("--json-dir", help="also keep each run's JSON (and all runs together) in this folder")
-    p.add_argument("--from-json", metavar="DIR", action="append", default=[],
-                   help="render from the runs an earlier `--json-dir DIR` report kept, without running; "
-                        "repeatable: per case the least disturbed run of all is shown")
+    p.add_argument(
+        "--from-json",
+        metavar="DIR",
+        action="append",
+        default=[],
+        help="render from the runs an earlier `--json-dir DIR` report kept, without running; "
+        "repeatable: per case the least disturbed run of all is shown",
+    )
     p.add_argument("--torque", type=float, default=d.torque_n_m, metavar="NM", help="operator's torque [N*m]")
     p.add_argument("--duration", type=float, default=d.duration_s, metavar="S", help="recorded time per run [s]")
-    p.add_argument("--damping", type=float, default=d.damping_n_m_s_per_rad, metavar="NMS",
-                   help="the proposed links' viscous friction [N*m*s/rad]")
-    p.add_argument("--no-shipped", action="store_true",
-                   help="skip the paper's cases with the shipped configuration's damping")
-    p.add_argument("--emulators", choices=("threads", "processes"), default=d.emulators,
-                   help="emulated buses in threads of this process or as `igbt emulate` processes")
+    p.add_argument(
+        "--damping",
+        type=float,
+        default=d.damping_n_m_s_per_rad,
+        metavar="NMS",
+        help="the proposed links' viscous friction [N*m*s/rad]",
+    )
+    p.add_argument(
+        "--no-shipped", action="store_true", help="skip the paper's cases with the shipped configuration's damping"
+    )
+    p.add_argument(
+        "--emulators",
+        choices=("threads", "processes"),
+        default=d.emulators,
+        help="emulated buses in threads of this process or as `igbt emulate` processes",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> ExperimentReportConfig:
-    return ExperimentReportConfig(out_path=args.out, image_dir=args.image_dir, json_dir=args.json_dir,
-                        torque_n_m=args.torque, duration_s=args.duration, damping_n_m_s_per_rad=args.damping,
-                        shipped_physics=not args.no_shipped, emulators=args.emulators,
-                        from_json=tuple(args.from_json))
+    return ExperimentReportConfig(
+        out_path=args.out,
+        image_dir=args.image_dir,
+        json_dir=args.json_dir,
+        torque_n_m=args.torque,
+        duration_s=args.duration,
+        damping_n_m_s_per_rad=args.damping,
+        shipped_physics=not args.no_shipped,
+        emulators=args.emulators,
+        from_json=tuple(args.from_json),
+    )

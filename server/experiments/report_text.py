@@ -44,46 +44,69 @@ def findings(cases: dict, hi: float = 1000.0) -> list[tuple[str, str, str]]:
     k = f"{hi / 1000:g} kHz" if hi >= 1000 else f"{hi:g} Hz"
     s_same = _ratio(max(i100_std, 1e-3), max(i_std, 1e-3)) if _both(i100_std, i_std) else None
     rows = [
-        ("SPBT is slow to reach the obstacle (about 4 s; FRBT about 1 s)",
-         f"time to contact SPBT {_v(s_t, unit=' s')}, FRBT {_v(f_t, unit=' s')}, IGBT {_v(i_t, unit=' s')} "
-         f"(SPBT / IGBT = {_v(slow, fmt='.1f')}x)", _verdict(None if slow is None else slow > 1.5)),
-        ("SPBT in contact: i_l + i_f nearly zero (action-reaction)", f"residual {_v(s_res)}",
-         _verdict(None if s_res is None else s_res < 0.3)),
-        ("FRBT oscillates in contact",
-         f"follower current std in contact FRBT {_v(f_std, 1e3, '.0f', ' mA')}, IGBT "
-         f"{_v(i_std, 1e3, '.0f', ' mA')}; follower position std FRBT {_v(f_qstd, 1e3, '.1f', ' mrad')}, "
-         f"IGBT {_v(i_qstd, 1e3, '.1f', ' mrad')}", _verdict(None if osc is None else osc > 1.5)),
-        ("IGBT's operability is comparable to FRBT's", f"IGBT / FRBT time to contact = {_v(op)}",
-         _verdict(None if op is None else 0.67 <= op <= 1.5)),
-        ("IGBT establishes action-reaction in contact, more stable than FRBT",
-         f"residual IGBT {_v(i_res)}, FRBT {_v(f_res)}",
-         _verdict(None if i_res is None or osc is None else (i_res < 0.3 and osc > 1.5))),
+        (
+            "SPBT is slow to reach the obstacle (about 4 s; FRBT about 1 s)",
+            f"time to contact SPBT {_v(s_t, unit=' s')}, FRBT {_v(f_t, unit=' s')}, IGBT {_v(i_t, unit=' s')} "
+            f"(SPBT / IGBT = {_v(slow, fmt='.1f')}x)",
+            _verdict(None if slow is None else slow > 1.5),
+        ),
+        (
+            "SPBT in contact: i_l + i_f nearly zero (action-reaction)",
+            f"residual {_v(s_res)}",
+            _verdict(None if s_res is None else s_res < 0.3),
+        ),
+        (
+            "FRBT oscillates in contact",
+            f"follower current std in contact FRBT {_v(f_std, 1e3, '.0f', ' mA')}, IGBT "
+            f"{_v(i_std, 1e3, '.0f', ' mA')}; follower position std FRBT {_v(f_qstd, 1e3, '.1f', ' mrad')}, "
+            f"IGBT {_v(i_qstd, 1e3, '.1f', ' mrad')}",
+            _verdict(None if osc is None else osc > 1.5),
+        ),
+        (
+            "IGBT's operability is comparable to FRBT's",
+            f"IGBT / FRBT time to contact = {_v(op)}",
+            _verdict(None if op is None else 0.67 <= op <= 1.5),
+        ),
+        (
+            "IGBT establishes action-reaction in contact, more stable than FRBT",
+            f"residual IGBT {_v(i_res)}, FRBT {_v(f_res)}",
+            _verdict(None if i_res is None or osc is None else (i_res < 0.3 and osc > 1.5)),
+        ),
     ]
     if hi == 100.0:  # the three laws at 100 Hz: there is no faster rate to compare with
         return rows
     return rows + [
-        ("IGBT at 100 Hz: larger overshoot at contact",
-         f"leader overshoot past the obstacle {k} {_v(i_ov, 1e3, '.0f', ' mrad')}, 100 Hz "
-         f"{_v(i100_ov, 1e3, '.0f', ' mrad')}; follower penetration {_v(i_pen, 1e3, '.1f')} / "
-         f"{_v(i100_pen, 1e3, '.1f', ' mrad')}",
-         _verdict(None if not _both(i_ov, i100_ov) else i100_ov >= i_ov)),
-        ("IGBT at 100 Hz: operability and contact stability nearly unchanged",
-         f"time to contact 100 Hz / {k} = {_v(t_same)}; contact current std 100 Hz / {k} = {_v(s_same)}",
-         _verdict(None if t_same is None or s_same is None else (0.67 <= t_same <= 1.5 and s_same <= 2.0))),
+        (
+            "IGBT at 100 Hz: larger overshoot at contact",
+            f"leader overshoot past the obstacle {k} {_v(i_ov, 1e3, '.0f', ' mrad')}, 100 Hz "
+            f"{_v(i100_ov, 1e3, '.0f', ' mrad')}; follower penetration {_v(i_pen, 1e3, '.1f')} / "
+            f"{_v(i100_pen, 1e3, '.1f', ' mrad')}",
+            _verdict(None if not _both(i_ov, i100_ov) else i100_ov >= i_ov),
+        ),
+        (
+            "IGBT at 100 Hz: operability and contact stability nearly unchanged",
+            f"time to contact 100 Hz / {k} = {_v(t_same)}; contact current std 100 Hz / {k} = {_v(s_same)}",
+            _verdict(None if t_same is None or s_same is None else (0.67 <= t_same <= 1.5 and s_same <= 2.0)),
+        ),
     ]
 
 
 def metrics_table(runs) -> list[str]:
-    lines = ["| law | target [Hz] | damping | achieved [Hz] | load | time to contact [s] | penetration [mrad] "
-             "| leader overshoot [mrad] | contact i_f std [mA] | contact q_f std [mrad] | residual "
-             "| latency p50 / p99 [ms] | held [%] | runs |",
-             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        "| law | target [Hz] | damping | achieved [Hz] | load | time to contact [s] | penetration [mrad] "
+        "| leader overshoot [mrad] | contact i_f std [mA] | contact q_f std [mrad] | residual "
+        "| latency p50 / p99 [ms] | held [%] | runs |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for c in runs:
         r = c.result
         if r is None:
             why = c.error.split(" (")[0].split(";")[0]
-            lines.append(f"| {c.mode.upper()} | {c.rate_hz:g} | {c.damping} | run failed: {why} |"
-                         + " |" * 9 + f" {c.runs_made} |")
+            lines.append(
+                f"| {c.mode.upper()} | {c.rate_hz:g} | {c.damping} | run failed: {why} |"
+                + " |" * 9
+                + f" {c.runs_made} |"
+            )
             continue
         lines.append(
             f"| {c.mode.upper()} | {c.rate_hz:g} | {c.damping} ({r.damping_n_m_s_per_rad:g}) "
@@ -92,16 +115,24 @@ def metrics_table(runs) -> list[str]:
             f"| {_v(r.leader_overshoot_rad, 1e3, '.0f')} | {_v(r.contact_current_std_a, 1e3, '.1f')} "
             f"| {_v(r.contact_position_std_rad, 1e3, '.2f')} | {_v(r.action_reaction_residual)} "
             f"| {_v(r.leader_latency_ms_p50, fmt='.1f')} / {_v(r.leader_latency_ms_p99, fmt='.1f')} "
-            f"| {100 * r.holding_fraction:.1f} | {c.runs_made} |")
+            f"| {100 * r.holding_fraction:.1f} | {c.runs_made} |"
+        )
     return lines
 
 
 def header(torque: float, duration: float, damping: float, runs, machine: str) -> str:
     obstacle = next((c.result.obstacle_rad for c in runs if c.result is not None), float("nan"))
-    shipped = next((c.result.damping_n_m_s_per_rad for c in runs if c.result is not None and c.damping == "shipped"),
-                   None)
-    return HEADER.format(torque=torque, duration=duration, obstacle=obstacle, machine=machine, damping=damping,
-                         shipped="n/a" if shipped is None else f"{shipped:g}")
+    shipped = next(
+        (c.result.damping_n_m_s_per_rad for c in runs if c.result is not None and c.damping == "shipped"), None
+    )
+    return HEADER.format(
+        torque=torque,
+        duration=duration,
+        obstacle=obstacle,
+        machine=machine,
+        damping=damping,
+        shipped="n/a" if shipped is None else f"{shipped:g}",
+    )
 
 
 def differences(runs, damping: float) -> str:
@@ -119,14 +150,18 @@ def differences(runs, damping: float) -> str:
     held = [c.result.holding_fraction for c in runs if c.result is not None]
     failed = [f"{c.mode.upper()} {c.rate_hz:g} Hz ({c.damping})" for c in runs if c.result is None]
     return DIFFERENCES.format(
-        hi=f"{min(hi):.0f}-{max(hi):.0f}" if hi else "n/a", top=top,
+        hi=f"{min(hi):.0f}-{max(hi):.0f}" if hi else "n/a",
+        top=top,
         mid_rate="n/a" if mid_rate is None else f"{mid_rate:g}",
-        mid=f"{min(mid):.0f}-{max(mid):.0f}" if mid else "n/a", lo=f"{min(lo):.0f}-{max(lo):.0f}" if lo else "n/a",
+        mid=f"{min(mid):.0f}-{max(mid):.0f}" if mid else "n/a",
+        lo=f"{min(lo):.0f}-{max(lo):.0f}" if lo else "n/a",
         load=f"{min(loads):.1f}-{max(loads):.1f}" if loads else "n/a",
         held=f"{100 * statistics.median(held):.1f} % (at most {100 * max(held):.1f} %)" if held else "n/a",
         damping=damping,
         failed=("Runs that failed to start or died (each had 3 start-ups): " + ", ".join(failed) + ".")
-        if failed else "Every run completed.")
+        if failed
+        else "Every run completed.",
+    )
 
 
 HEADER = """\

@@ -33,17 +33,22 @@ def main(config: PaperSimConfig) -> PaperSimResult:
     """Run the simulation, write the requested JSON and PNG, return the metrics."""
     params = config.params
     traces = simulate(params)
-    result = PaperSimResult(params, [compute_metrics(t, params.contact_time_s, params.divergence_bound_rad)
-                                     for t in traces])
+    result = PaperSimResult(
+        params, [compute_metrics(t, params.contact_time_s, params.divergence_bound_rad) for t in traces]
+    )
     if config.json_path:
         path = Path(config.json_path)
         path.parent.mkdir(parents=True, exist_ok=True)
         # Strict JSON: a diverged run's non-finite metrics become null, and "diverged" says why.
         path.write_bytes(msgspec.json.format(msgspec.json.encode(result), indent=2) + b"\n")
     if config.plot_path:
-        plot_traces(traces, config.plot_path, params.contact_time_s,
-                    title=f"papersim: derivative on {params.derivative_on}"
-                          + (f", filtered at {params.derivative_filter_hz:g} Hz" if params.derivative_filter_hz else ""))
+        plot_traces(
+            traces,
+            config.plot_path,
+            params.contact_time_s,
+            title=f"papersim: derivative on {params.derivative_on}"
+            + (f", filtered at {params.derivative_filter_hz:g} Hz" if params.derivative_filter_hz else ""),
+        )
     if not config.quiet:
         print(format_table(result.runs))
         for label, p in (("json", config.json_path), ("plot", config.plot_path)):
@@ -53,19 +58,28 @@ def main(config: PaperSimConfig) -> PaperSimResult:
 
 
 def format_table(runs: list[RunMetrics]) -> str:
-    head = f"{'method':6} {'F1 [Hz]':>8} {'speed [rad/s]':>14} {'error [mrad]':>13} " \
-           f"{'rebound [mrad]':>15} {'penetration [mrad]':>19} diverged"
+    head = (
+        f"{'method':6} {'F1 [Hz]':>8} {'speed [rad/s]':>14} {'error [mrad]':>13} "
+        f"{'rebound [mrad]':>15} {'penetration [mrad]':>19} diverged"
+    )
     rows = [head]
     for m in runs:
-        rows.append(f"{m.method:6} {m.f1_hz:8g} {m.free_speed_rad_s:14.4f} {m.contact_error_rad * 1e3:13.3f} "
-                    f"{m.rebound_rad * 1e3:15.3f} {m.penetration_rad * 1e3:19.4f} {m.diverged}")
+        rows.append(
+            f"{m.method:6} {m.f1_hz:8g} {m.free_speed_rad_s:14.4f} {m.contact_error_rad * 1e3:13.3f} "
+            f"{m.rebound_rad * 1e3:15.3f} {m.penetration_rad * 1e3:19.4f} {m.diverged}"
+        )
     return "\n".join(rows)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = PaperSimParams()
-    p.add_argument("--f1", type=float, action="append", metavar="HZ",
-                   help=f"high-level rate F1 (repeatable; default {' and '.join(f'{f:g}' for f in d.f1_hz)})")
+    p.add_argument(
+        "--f1",
+        type=float,
+        action="append",
+        metavar="HZ",
+        help=f"high-level rate F1 (repeatable; default {' and '.join(f'{f:g}' for f in d.f1_hz)})",
+    )
     p.add_argument("--force", type=float, default=d.force_n_m, metavar="NM", help="step torque f_l on the leader [N*m]")
     p.add_argument("--kp", type=float, default=d.kp, help="P gain of both position controllers [N*m/rad]")
     p.add_argument("--kd", type=float, default=d.kd, help="D gain of both position controllers [N*m*s/rad]")
@@ -75,12 +89,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--edge-hz", type=float, default=d.edge_hz, help="edge-controller rate F2 [Hz]")
     p.add_argument("--contact-time", type=float, default=d.contact_time_s, help="time of contact [s]")
     p.add_argument("--duration", type=float, default=d.duration_s, help="simulated time [s]")
-    p.add_argument("--derivative", choices=("error", "measurement"), default=d.derivative_on,
-                   help="discretisation of C = Kd s + Kp: differentiate the error or only the measurement")
-    p.add_argument("--derivative-filter-hz", type=float, default=d.derivative_filter_hz,
-                   help="first-order low-pass on the derivative term, 0 = none")
-    p.add_argument("--delay-ticks", type=int, default=d.delay_ticks,
-                   help="transport delay of the high level in F1 ticks")
+    p.add_argument(
+        "--derivative",
+        choices=("error", "measurement"),
+        default=d.derivative_on,
+        help="discretisation of C = Kd s + Kp: differentiate the error or only the measurement",
+    )
+    p.add_argument(
+        "--derivative-filter-hz",
+        type=float,
+        default=d.derivative_filter_hz,
+        help="first-order low-pass on the derivative term, 0 = none",
+    )
+    p.add_argument(
+        "--delay-ticks", type=int, default=d.delay_ticks, help="transport delay of the high level in F1 ticks"
+    )
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write {params, runs} metrics as JSON")
     p.add_argument("--plot", dest="plot_path", metavar="PATH", help="write a Fig. 4-style PNG")
 
@@ -89,10 +112,18 @@ def config_from_args(args: argparse.Namespace) -> PaperSimConfig:
     try:
         params = PaperSimParams(
             f1_hz=tuple(args.f1) if args.f1 else PaperSimParams().f1_hz,
-            force_n_m=args.force, kp=args.kp, kd=args.kd, inertia_kg_m2=args.inertia,
-            damping_n_m_s_per_rad=args.damping, k_env_n_m_per_rad=args.kenv, edge_hz=args.edge_hz,
-            contact_time_s=args.contact_time, duration_s=args.duration, derivative_on=args.derivative,
-            derivative_filter_hz=args.derivative_filter_hz, delay_ticks=args.delay_ticks,
+            force_n_m=args.force,
+            kp=args.kp,
+            kd=args.kd,
+            inertia_kg_m2=args.inertia,
+            damping_n_m_s_per_rad=args.damping,
+            k_env_n_m_per_rad=args.kenv,
+            edge_hz=args.edge_hz,
+            contact_time_s=args.contact_time,
+            duration_s=args.duration,
+            derivative_on=args.derivative,
+            derivative_filter_hz=args.derivative_filter_hz,
+            delay_ticks=args.delay_ticks,
         )
     except ValueError as exc:
         from agents.errors import ConfigError

@@ -27,8 +27,11 @@ class RunMetrics(msgspec.Struct, frozen=True):
 
 def compute_metrics(trace: RunTrace, contact_time_s: float, bound_rad: float = 1.0e3) -> RunMetrics:
     t, y_l, y_f = trace.t_s, trace.y_l_rad, trace.y_f_rad
-    diverged = bool(not (np.all(np.isfinite(y_l)) and np.all(np.isfinite(y_f)))
-                    or np.max(np.abs(y_l)) >= bound_rad or np.max(np.abs(y_f)) >= bound_rad)
+    diverged = bool(
+        not (np.all(np.isfinite(y_l)) and np.all(np.isfinite(y_f)))
+        or np.max(np.abs(y_l)) >= bound_rad
+        or np.max(np.abs(y_f)) >= bound_rad
+    )
     k_c = int(np.searchsorted(t, contact_time_s - 1e-12))
     tail = t >= t[-1] - 0.1 * (t[-1] - t[0])
     after = y_f[k_c:]

@@ -26,13 +26,22 @@ class Variant(msgspec.Struct, frozen=True):
 
 VARIANTS: tuple[Variant, ...] = (
     Variant("measurement", "derivative on the measurement, unfiltered (default)", PaperSimParams()),
-    Variant("measurement-lpf100", "derivative on the measurement, 100 Hz low-pass",
-            PaperSimParams(derivative_filter_hz=100.0)),
+    Variant(
+        "measurement-lpf100",
+        "derivative on the measurement, 100 Hz low-pass",
+        PaperSimParams(derivative_filter_hz=100.0),
+    ),
     Variant("error", "derivative on the error, unfiltered", PaperSimParams(derivative_on="error")),
-    Variant("error-lpf500", "derivative on the error, 500 Hz low-pass",
-            PaperSimParams(derivative_on="error", derivative_filter_hz=500.0)),
-    Variant("measurement-delay1", "derivative on the measurement, one F1 tick of transport delay",
-            PaperSimParams(delay_ticks=1)),
+    Variant(
+        "error-lpf500",
+        "derivative on the error, 500 Hz low-pass",
+        PaperSimParams(derivative_on="error", derivative_filter_hz=500.0),
+    ),
+    Variant(
+        "measurement-delay1",
+        "derivative on the measurement, one F1 tick of transport delay",
+        PaperSimParams(delay_ticks=1),
+    ),
 )
 
 
@@ -69,32 +78,43 @@ def comparison_rows(runs: list[RunMetrics], settled: list[RunMetrics]) -> list[t
 
     settled_err = ", ".join(
         f"{m.upper()} {f:g} Hz {_fmt(_by(settled, m, f).contact_error_rad, 1e3)} mrad"
-        for m in ("spbt", "igbt") for f in (hi, lo)
+        for m in ("spbt", "igbt")
+        for f in (hi, lo)
     )
     return [
-        ("SPBT's free-motion speed drops about 84 % from 1 kHz to 100 Hz",
-         _pct(s_lo.free_speed_rad_s, s_hi.free_speed_rad_s)),
+        (
+            "SPBT's free-motion speed drops about 84 % from 1 kHz to 100 Hz",
+            _pct(s_lo.free_speed_rad_s, s_hi.free_speed_rad_s),
+        ),
         ("FRBT speeds up about 12 % from 1 kHz to 100 Hz", _pct(f_lo.free_speed_rad_s, f_hi.free_speed_rad_s)),
         ("IGBT speeds up about 12 % from 1 kHz to 100 Hz", _pct(i_lo.free_speed_rad_s, i_hi.free_speed_rad_s)),
-        ("FRBT and IGBT have the same free-motion response",
-         f"1 kHz: {same(f_hi, i_hi)}; 100 Hz: {same(f_lo, i_lo)}"),
-        ("FRBT bounces at contact (IGBT does not)",
-         f"rebound FRBT {_fmt(f_hi.rebound_rad, 1e3, 1)} / {_fmt(f_lo.rebound_rad, 1e3, 1)} mrad, "
-         f"IGBT {_fmt(i_hi.rebound_rad, 1e3, 1)} / {_fmt(i_lo.rebound_rad, 1e3, 1)} mrad (1 kHz / 100 Hz)"),
-        ("SPBT and IGBT settle at a 1 mrad position error",
-         f"after 2 s: SPBT {_fmt(s_hi.contact_error_rad, 1e3)} / {_fmt(s_lo.contact_error_rad, 1e3)}, "
-         f"IGBT {_fmt(i_hi.contact_error_rad, 1e3)} / {_fmt(i_lo.contact_error_rad, 1e3)} mrad; "
-         f"after 5 s: {settled_err}"),
+        ("FRBT and IGBT have the same free-motion response", f"1 kHz: {same(f_hi, i_hi)}; 100 Hz: {same(f_lo, i_lo)}"),
+        (
+            "FRBT bounces at contact (IGBT does not)",
+            f"rebound FRBT {_fmt(f_hi.rebound_rad, 1e3, 1)} / {_fmt(f_lo.rebound_rad, 1e3, 1)} mrad, "
+            f"IGBT {_fmt(i_hi.rebound_rad, 1e3, 1)} / {_fmt(i_lo.rebound_rad, 1e3, 1)} mrad (1 kHz / 100 Hz)",
+        ),
+        (
+            "SPBT and IGBT settle at a 1 mrad position error",
+            f"after 2 s: SPBT {_fmt(s_hi.contact_error_rad, 1e3)} / {_fmt(s_lo.contact_error_rad, 1e3)}, "
+            f"IGBT {_fmt(i_hi.contact_error_rad, 1e3)} / {_fmt(i_lo.contact_error_rad, 1e3)} mrad; "
+            f"after 5 s: {settled_err}",
+        ),
     ]
 
 
 def metrics_table(runs: list[RunMetrics]) -> list[str]:
-    lines = ["| method | F1 [Hz] | free speed [rad/s] | contact error [mrad] | rebound [mrad] "
-             "| penetration [mrad] | diverged |", "|---|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        "| method | F1 [Hz] | free speed [rad/s] | contact error [mrad] | rebound [mrad] "
+        "| penetration [mrad] | diverged |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
     for r in runs:
-        lines.append(f"| {r.method.upper()} | {r.f1_hz:g} | {_fmt(r.free_speed_rad_s, 1, 4)} "
-                     f"| {_fmt(r.contact_error_rad, 1e3)} | {_fmt(r.rebound_rad, 1e3, 2)} "
-                     f"| {_fmt(r.penetration_rad, 1e3, 4)} | {'yes' if r.diverged else 'no'} |")
+        lines.append(
+            f"| {r.method.upper()} | {r.f1_hz:g} | {_fmt(r.free_speed_rad_s, 1, 4)} "
+            f"| {_fmt(r.contact_error_rad, 1e3)} | {_fmt(r.rebound_rad, 1e3, 2)} "
+            f"| {_fmt(r.penetration_rad, 1e3, 4)} | {'yes' if r.diverged else 'no'} |"
+        )
     return lines
 
 
@@ -112,9 +132,12 @@ def main(config: PaperReportConfig) -> Path:
         if v.key == VARIANTS[0].key:
             default_runs, default_settled = runs, settled
         sections.append(f"### {v.label}\n")
-        sections.append(f"`igbt papersim --derivative {v.params.derivative_on}"
-                        + (f" --derivative-filter-hz {v.params.derivative_filter_hz:g}" if v.params.derivative_filter_hz else "")
-                        + (f" --delay-ticks {v.params.delay_ticks}" if v.params.delay_ticks else "") + "`\n")
+        sections.append(
+            f"`igbt papersim --derivative {v.params.derivative_on}"
+            + (f" --derivative-filter-hz {v.params.derivative_filter_hz:g}" if v.params.derivative_filter_hz else "")
+            + (f" --delay-ticks {v.params.delay_ticks}" if v.params.delay_ticks else "")
+            + "`\n"
+        )
         sections.append("| the paper says | this variant gives |\n|---|---|")
         sections.extend(f"| {a} | {b} |" for a, b in comparison_rows(runs, settled))
         sections.append("")
@@ -136,7 +159,7 @@ def _header(runs: list[RunMetrics], settled: list[RunMetrics]) -> str:
         spbt_drop=_pct(s_lo.free_speed_rad_s, s_hi.free_speed_rad_s),
         igbt_err_2s=f"{_fmt(i_hi.contact_error_rad, 1e3, 2)} / {_fmt(i_lo.contact_error_rad, 1e3, 2)}",
         igbt_err_5s=f"{_fmt(_by(settled, 'igbt', 1000.0).contact_error_rad, 1e3, 3)} / "
-                    f"{_fmt(_by(settled, 'igbt', 100.0).contact_error_rad, 1e3, 3)}",
+        f"{_fmt(_by(settled, 'igbt', 100.0).contact_error_rad, 1e3, 3)}",
         frbt_rebound=_fmt(f_hi.rebound_rad, 1e3, 0),
         frbt_lag=_fmt(traces_lag.free_motion_lag_rad, 1e3, 0),
         igbt_speedup=_pct(i_lo.free_speed_rad_s, i_hi.free_speed_rad_s),

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
+from agents.dynamixel.modes import mode_for
 from agents.sim.edge import DerivativeOn, EdgeController, EdgeGains
 from agents.sim.plant import LinkPlant
-from agents.dynamixel.modes import mode_for
 from server.control.laws import ArmReading, ControlMode, CouplingParams, compute_commands
 
 
@@ -132,8 +132,9 @@ def simulate(params: PaperSimParams) -> list[RunTrace]:
             y_env = follower.q_rad.copy()
         ticking = schedule[k]
         if ticking.any():
-            _high_level_tick(params.delay_ticks, ticking, by_method, leader, follower,
-                             leader_edge, follower_edge, pending)
+            _high_level_tick(
+                params.delay_ticks, ticking, by_method, leader, follower, leader_edge, follower_edge, pending
+            )
         u_l = leader_edge.step(leader.q_rad, dt)
         u_f = follower_edge.step(follower.q_rad, dt)
         log[0, k], log[1, k], log[2, k], log[3, k] = leader.q_rad, follower.q_rad, u_l, u_f
@@ -153,14 +154,14 @@ def simulate(params: PaperSimParams) -> list[RunTrace]:
 
     t = np.arange(n_steps) * dt
     return [
-        RunTrace(m, f, t, log[0, :, i].copy(), log[1, :, i].copy(), log[2, :, i].copy(),
-                 log[3, :, i].copy(), float(y_env[i]))
+        RunTrace(
+            m, f, t, log[0, :, i].copy(), log[1, :, i].copy(), log[2, :, i].copy(), log[3, :, i].copy(), float(y_env[i])
+        )
         for i, (m, f) in enumerate(runs)
     ]
 
 
-def _high_level_tick(delay_ticks, ticking, by_method, leader, follower, leader_edge, follower_edge,
-                     pending) -> None:
+def _high_level_tick(delay_ticks, ticking, by_method, leader, follower, leader_edge, follower_edge, pending) -> None:
     """Sample both arms of the runs whose F1 tick is now; queue their goals, apply the due ones."""
     for method, idx in by_method.items():
         sel = idx[ticking[idx]]
@@ -172,8 +173,16 @@ def _high_level_tick(delay_ticks, ticking, by_method, leader, follower, leader_e
         l_cmd, f_cmd = compute_commands(method, lead, foll, CouplingParams.uniform(sel.size))
         for j, i in enumerate(sel):
             # the simulated servos realise the intents as the agent does (current-sensing motors)
-            pending[i].append((mode_for(l_cmd.servo, True), l_cmd.goal_position_rad[j], l_cmd.goal_current_a[j],
-                               mode_for(f_cmd.servo, True), f_cmd.goal_position_rad[j], f_cmd.goal_current_a[j]))
+            pending[i].append(
+                (
+                    mode_for(l_cmd.servo, True),
+                    l_cmd.goal_position_rad[j],
+                    l_cmd.goal_current_a[j],
+                    mode_for(f_cmd.servo, True),
+                    f_cmd.goal_position_rad[j],
+                    f_cmd.goal_current_a[j],
+                )
+            )
             if len(pending[i]) > delay_ticks:
                 lm, lp, lc, fm, fp, fc = pending[i].pop(0)
                 leader_edge.set_goals(mode=int(lm), goal_position_rad=lp, goal_current_a=lc, index=i)

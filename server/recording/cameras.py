@@ -126,8 +126,10 @@ class Camera:
         if self.running:  # stopped but its thread is still leaving (a read() that blocks)
             self._thread.join(timeout=2.0)
             if self.running:
-                raise CameraError(f"camera {self.name!r} ({self.describe()}): still stopping (its capture thread "
-                                  f"is blocked); {self.hint()}")
+                raise CameraError(
+                    f"camera {self.name!r} ({self.describe()}): still stopping (its capture thread "
+                    f"is blocked); {self.hint()}"
+                )
         self._open()
         self._stop.clear()
         self._last_mono = time.monotonic()
@@ -214,30 +216,37 @@ class OpenCVCamera(Camera):
         if self._is_file:
             return "the video file has ended or cannot be read"
         if self._node:
-            return ("is it still plugged in and not used by another program? "
-                    "`v4l2-ctl --list-devices` lists the cameras")
+            return "is it still plugged in and not used by another program? `v4l2-ctl --list-devices` lists the cameras"
         return "is the stream reachable?"
 
     def _open(self) -> None:
         node = self._node
         where = f"camera {self.name!r} (cameras.{self.name}.device = {self.config.device!r})"
         if node is not None and not os.path.exists(node):
-            raise CameraError(f"{where}: no {node}: is the camera plugged in? `v4l2-ctl --list-devices` lists the "
-                              f"cameras and their /dev/video* nodes; set cameras.{self.name}.device to one of them "
-                              "(a /dev/v4l/by-id/... path stays the same across reboots)")
+            raise CameraError(
+                f"{where}: no {node}: is the camera plugged in? `v4l2-ctl --list-devices` lists the "
+                f"cameras and their /dev/video* nodes; set cameras.{self.name}.device to one of them "
+                "(a /dev/v4l/by-id/... path stays the same across reboots)"
+            )
         if node is not None and not os.access(node, os.R_OK | os.W_OK):
-            raise CameraError(f"{where}: {node} exists but this user may not open it: add yourself to the video "
-                              "group (`sudo usermod -aG video $USER`, then log in again)")
+            raise CameraError(
+                f"{where}: {node} exists but this user may not open it: add yourself to the video "
+                "group (`sudo usermod -aG video $USER`, then log in again)"
+            )
         if self._is_file and not Path(self.device).exists():
-            raise CameraError(f"{where}: no such file {self.device!r}; give a camera index (\"0\"), a /dev/video* "
-                              "path, a video file or a stream URL")
+            raise CameraError(
+                f'{where}: no such file {self.device!r}; give a camera index ("0"), a /dev/video* '
+                "path, a video file or a stream URL"
+            )
         cap = cv2.VideoCapture(self.device)
         if not cap.isOpened():
             cap.release()
-            raise CameraError(f"{where}: OpenCV could not open it; is it used by another program "
-                              f"(`fuser {node}`)? Is it a capture device (`v4l2-ctl --list-devices`)?" if node else
-                              f"{where}: OpenCV could not open it; check that the file or stream plays "
-                              "(e.g. `ffprobe` on it)")
+            raise CameraError(
+                f"{where}: OpenCV could not open it; is it used by another program "
+                f"(`fuser {node}`)? Is it a capture device (`v4l2-ctl --list-devices`)?"
+                if node
+                else f"{where}: OpenCV could not open it; check that the file or stream plays (e.g. `ffprobe` on it)"
+            )
         if not self._is_file:  # ask the device for the configured format; frames are resized if it refuses
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width_px)
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height_px)
@@ -304,8 +313,9 @@ class OpenCVCamera(Camera):
         self.source_size = (w, h)
         if (w, h) != (self.width_px, self.height_px):
             shrink = w > self.width_px and h > self.height_px
-            rgb = cv2.resize(rgb, (self.width_px, self.height_px),
-                             interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            rgb = cv2.resize(
+                rgb, (self.width_px, self.height_px), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            )
         return rgb
 
     def _close(self) -> None:
@@ -320,21 +330,31 @@ class SyntheticCamera(Camera):
 
     kind = "synthetic"
 
-    def __init__(self, name: str, config: CameraConfig, rig: RigConfig,
-                 placements: dict[str, Placement] | None = None, stale_after_s: float = STALE_AFTER_S) -> None:
+    def __init__(
+        self,
+        name: str,
+        config: CameraConfig,
+        rig: RigConfig,
+        placements: dict[str, Placement] | None = None,
+        stale_after_s: float = STALE_AFTER_S,
+    ) -> None:
         super().__init__(name, config, stale_after_s)
         self.rig = rig
         self.placements = placements
         wanted = list(config.arms) or list(rig.arms)
         no_urdf = [a for a in wanted if rig.arm(a).urdf is None]
         if config.arms and no_urdf:
-            raise CameraError(f"camera {name!r}: arm {no_urdf[0]!r} has no urdf, so the synthetic camera cannot "
-                              f"draw it; set arms.{no_urdf[0]}.urdf or leave it out of cameras.{name}.arms")
+            raise CameraError(
+                f"camera {name!r}: arm {no_urdf[0]!r} has no urdf, so the synthetic camera cannot "
+                f"draw it; set arms.{no_urdf[0]}.urdf or leave it out of cameras.{name}.arms"
+            )
         self.arms = [a for a in wanted if a not in no_urdf]
         """The arms drawn (every arm with a URDF when the config lists none)."""
         if not self.arms:
-            raise CameraError(f"camera {name!r}: no arm of rig {rig.name!r} has a urdf, so there is nothing to "
-                              "draw; give the arms a urdf or remove the synthetic camera")
+            raise CameraError(
+                f"camera {name!r}: no arm of rig {rig.name!r} has a urdf, so there is nothing to "
+                "draw; give the arms a urdf or remove the synthetic camera"
+            )
         self.renderer = None
         self._q: dict[str, np.ndarray] = {}
         for a in self.arms:
@@ -357,8 +377,10 @@ class SyntheticCamera(Camera):
             return
         q = np.array(q_rad, dtype=np.float64)
         if q.shape != old.shape:
-            raise CameraError(f"camera {self.name!r}: {q.shape[0] if q.ndim else 0} joint positions for arm "
-                              f"{arm!r}, which has {old.shape[0]} joints")
+            raise CameraError(
+                f"camera {self.name!r}: {q.shape[0] if q.ndim else 0} joint positions for arm "
+                f"{arm!r}, which has {old.shape[0]} joints"
+            )
         self._q[arm] = q  # one reference swap: the render thread reads whole arrays
         self._version += 1
 
@@ -394,8 +416,9 @@ class SyntheticCamera(Camera):
                 break
 
 
-def open_cameras(rig: RigConfig, placements: dict[str, Placement] | None = None,
-                 stale_after_s: float = STALE_AFTER_S) -> dict[str, Camera]:
+def open_cameras(
+    rig: RigConfig, placements: dict[str, Placement] | None = None, stale_after_s: float = STALE_AFTER_S
+) -> dict[str, Camera]:
     """One (not yet started) camera per ``[cameras.NAME]`` of the rig; CameraError names a bad one."""
     cams: dict[str, Camera] = {}
     for name, cfg in rig.cameras.items():

@@ -22,8 +22,9 @@ def json_metadata(metadata: Mapping[str, Any] | None, what: str) -> dict[str, An
     try:
         return json.loads(json.dumps(dict(metadata or {})))
     except (TypeError, ValueError) as exc:
-        raise DatasetError(f"{what} metadata is not JSON-serialisable ({exc}): pass str/int/float/bool/"
-                           "list/dict values") from exc
+        raise DatasetError(
+            f"{what} metadata is not JSON-serialisable ({exc}): pass str/int/float/bool/list/dict values"
+        ) from exc
 
 
 def probe_writable(root: Path) -> None:
@@ -34,18 +35,21 @@ def probe_writable(root: Path) -> None:
         probe.write_bytes(b"x")
         probe.unlink()
     except OSError as exc:
-        raise DatasetError(f"cannot write the dataset at {root} ({exc.strerror or exc}): choose a writable "
-                           "--dataset path (a directory you own on a disk with space)") from exc
+        raise DatasetError(
+            f"cannot write the dataset at {root} ({exc.strerror or exc}): choose a writable "
+            "--dataset path (a directory you own on a disk with space)"
+        ) from exc
 
 
-def check_space(root: Path, features: Mapping[str, Feature], fps: int, expected_episode_s: float,
-                 what: str) -> None:
+def check_space(root: Path, features: Mapping[str, Feature], fps: int, expected_episode_s: float, what: str) -> None:
     """Refuse when the disk has less than twice a generous estimate of one episode (or 64 MB)."""
     per_frame = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in features.values() if not f.is_video)
     per_frame += sum(f.shape[0] * f.shape[1] * 3 / 20 for f in features.values() if f.is_video)
     need = max(MIN_FREE_BYTES, 2 * (per_frame + 64) * fps * expected_episode_s)
     free = shutil.disk_usage(root).free
     if free < need:
-        raise DatasetError(f"only {free / 1e6:.0f} MB free on the disk of {root} while {what}; an episode "
-                           f"of {expected_episode_s:.0f} s needs about {need / 1e6:.0f} MB: free space or "
-                           "choose another --dataset path")
+        raise DatasetError(
+            f"only {free / 1e6:.0f} MB free on the disk of {root} while {what}; an episode "
+            f"of {expected_episode_s:.0f} s needs about {need / 1e6:.0f} MB: free space or "
+            "choose another --dataset path"
+        )

@@ -55,8 +55,15 @@ class DatasetWriter:
     its own per camera behind a bounded queue.
     """
 
-    def __init__(self, root: Path, info: dict[str, Any], features: dict[str, Feature], *,
-                 codec: str | None, expected_episode_s: float) -> None:
+    def __init__(
+        self,
+        root: Path,
+        info: dict[str, Any],
+        features: dict[str, Feature],
+        *,
+        codec: str | None,
+        expected_episode_s: float,
+    ) -> None:
         self.root = root
         self.info = info
         self.features = features
@@ -79,14 +86,24 @@ class DatasetWriter:
             fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             os.close(self._lock_fd)
-            raise DatasetError(f"another process is writing the dataset {root}: stop it (or record to "
-                               "another --dataset path)") from exc
+            raise DatasetError(
+                f"another process is writing the dataset {root}: stop it (or record to another --dataset path)"
+            ) from exc
 
     # ------------------------------------------------------------ create / open
     @classmethod
-    def create(cls, root: str | Path, *, repo_id: str, fps: int, features: Mapping[str, Feature],
-               robot_type: str | None = None, metadata: Mapping[str, Any] | None = None,
-               codec: str | None = None, expected_episode_s: float = DEFAULT_EPISODE_S) -> DatasetWriter:
+    def create(
+        cls,
+        root: str | Path,
+        *,
+        repo_id: str,
+        fps: int,
+        features: Mapping[str, Feature],
+        robot_type: str | None = None,
+        metadata: Mapping[str, Any] | None = None,
+        codec: str | None = None,
+        expected_episode_s: float = DEFAULT_EPISODE_S,
+    ) -> DatasetWriter:
         root = Path(root)
         feats = {k: Feature(f.dtype, tuple(f.shape), list(f.names) if f.names else None) for k, f in features.items()}
         lm.validate_features(feats)
@@ -94,47 +111,72 @@ class DatasetWriter:
         if int(fps) != fps or fps <= 0:
             raise DatasetError(f"fps {fps} is not a positive whole number: LeRobot datasets need one")
         if root.exists() and any(root.iterdir()):
-            raise DatasetError(f"{root} exists and is not empty: append with `--append`/DatasetWriter.open, "
-                               "or choose a new --dataset path")
+            raise DatasetError(
+                f"{root} exists and is not empty: append with `--append`/DatasetWriter.open, "
+                "or choose a new --dataset path"
+            )
         checks.probe_writable(root)
         checks.check_space(root, feats, int(fps), expected_episode_s, "creating the dataset")
         info = {
-            "codebase_version": lm.CODEBASE_VERSION, "robot_type": robot_type,
-            "total_episodes": 0, "total_frames": 0, "total_tasks": 0,
-            "chunks_size": lm.CHUNKS_SIZE, "data_files_size_in_mb": lm.DATA_FILES_SIZE_IN_MB,
-            "video_files_size_in_mb": lm.VIDEO_FILES_SIZE_IN_MB, "fps": int(fps), "splits": {},
+            "codebase_version": lm.CODEBASE_VERSION,
+            "robot_type": robot_type,
+            "total_episodes": 0,
+            "total_frames": 0,
+            "total_tasks": 0,
+            "chunks_size": lm.CHUNKS_SIZE,
+            "data_files_size_in_mb": lm.DATA_FILES_SIZE_IN_MB,
+            "video_files_size_in_mb": lm.VIDEO_FILES_SIZE_IN_MB,
+            "fps": int(fps),
+            "splits": {},
             "data_path": lm.DATA_PATH,
             "video_path": lm.VIDEO_PATH if any(f.is_video for f in feats.values()) else None,
-            "features": {**{k: lm.feature_to_info(f, int(fps)) for k, f in feats.items()},
-                         **{k: {"dtype": dt, "shape": [1], "names": None} for k, dt in lm.INDEX_FEATURES.items()}},
+            "features": {
+                **{k: lm.feature_to_info(f, int(fps)) for k, f in feats.items()},
+                **{k: {"dtype": dt, "shape": [1], "names": None} for k, dt in lm.INDEX_FEATURES.items()},
+            },
         }
         w = cls(root, info, feats, codec=codec, expected_episode_s=expected_episode_s)
         with lm.disk_errors("creating the dataset", root):
-            lm.write_json_atomic(root / lm.IGBT_PATH, {"repo_id": repo_id, "created_at": _now(),
-                                                      "writer": "igbt-teleop", "metadata": dict(metadata or {})})
+            lm.write_json_atomic(
+                root / lm.IGBT_PATH,
+                {"repo_id": repo_id, "created_at": _now(), "writer": "igbt-teleop", "metadata": dict(metadata or {})},
+            )
             lm.write_json_atomic(root / lm.INFO_PATH, info)
         return w
 
     @classmethod
-    def open(cls, root: str | Path, *, fps: int, features: Mapping[str, Feature], codec: str | None = None,
-             expected_episode_s: float = DEFAULT_EPISODE_S) -> DatasetWriter:
+    def open(
+        cls,
+        root: str | Path,
+        *,
+        fps: int,
+        features: Mapping[str, Feature],
+        codec: str | None = None,
+        expected_episode_s: float = DEFAULT_EPISODE_S,
+    ) -> DatasetWriter:
         root = Path(root)
         feats = {k: Feature(f.dtype, tuple(f.shape), list(f.names) if f.names else None) for k, f in features.items()}
         try:
             info = json.loads((root / lm.INFO_PATH).read_text())
         except FileNotFoundError as exc:
-            raise DatasetError(f"{root} is not a dataset (no {lm.INFO_PATH}): create it instead "
-                               "(DatasetWriter.create / drop --append)") from exc
+            raise DatasetError(
+                f"{root} is not a dataset (no {lm.INFO_PATH}): create it instead (DatasetWriter.create / drop --append)"
+            ) from exc
         except ValueError as exc:
             raise DatasetError(f"{root / lm.INFO_PATH} is not valid JSON ({exc}): restore it from a backup") from exc
         if info.get("codebase_version") != lm.CODEBASE_VERSION:
-            raise DatasetError(f"{root} is LeRobot {info.get('codebase_version')}, not {lm.CODEBASE_VERSION}: "
-                               "convert it with LeRobot's converter, or record to a new path")
+            raise DatasetError(
+                f"{root} is LeRobot {info.get('codebase_version')}, not {lm.CODEBASE_VERSION}: "
+                "convert it with LeRobot's converter, or record to a new path"
+            )
         diffs = lm.feature_mismatches(lm.info_user_features(info), info["fps"], feats, fps)
         if diffs:
-            raise DatasetError(f"cannot append to {root}: its features differ from the recorder's:\n  "
-                               + "\n  ".join(diffs) + "\nrecord to a new --dataset path, or change the rig/"
-                               "recording config back")
+            raise DatasetError(
+                f"cannot append to {root}: its features differ from the recorder's:\n  "
+                + "\n  ".join(diffs)
+                + "\nrecord to a new --dataset path, or change the rig/"
+                "recording config back"
+            )
         checks.probe_writable(root)
         checks.check_space(root, feats, int(fps), expected_episode_s, "opening the dataset")
         w = cls(root, info, feats, codec=codec, expected_episode_s=expected_episode_s)
@@ -148,14 +190,23 @@ class DatasetWriter:
         return w
 
     @classmethod
-    def open_or_create(cls, root: str | Path, *, repo_id: str, fps: int, features: Mapping[str, Feature],
-                       robot_type: str | None = None, metadata: Mapping[str, Any] | None = None,
-                       **kw: Any) -> DatasetWriter:
+    def open_or_create(
+        cls,
+        root: str | Path,
+        *,
+        repo_id: str,
+        fps: int,
+        features: Mapping[str, Feature],
+        robot_type: str | None = None,
+        metadata: Mapping[str, Any] | None = None,
+        **kw: Any,
+    ) -> DatasetWriter:
         """``open`` when ROOT holds a dataset, else ``create``."""
         if (Path(root) / lm.INFO_PATH).exists():
             return cls.open(root, fps=fps, features=features, **kw)
-        return cls.create(root, repo_id=repo_id, fps=fps, features=features, robot_type=robot_type,
-                          metadata=metadata, **kw)
+        return cls.create(
+            root, repo_id=repo_id, fps=fps, features=features, robot_type=robot_type, metadata=metadata, **kw
+        )
 
     def _load_committed(self) -> None:
         n = int(self.info["total_episodes"])
@@ -163,8 +214,10 @@ class DatasetWriter:
         rows = pq.read_table(path).to_pylist() if path.exists() else []
         self._rows = sorted((r for r in rows if r["episode_index"] < n), key=lambda r: r["episode_index"])
         if len(self._rows) != n:
-            raise DatasetError(f"{path} has {len(self._rows)} of the {n} committed episodes: the dataset is "
-                               "damaged; restore meta/ from a backup")
+            raise DatasetError(
+                f"{path} has {len(self._rows)} of the {n} committed episodes: the dataset is "
+                "damaged; restore meta/ from a backup"
+            )
         tasks_path = self.root / lm.TASKS_PATH
         self._tasks = lm.read_tasks(tasks_path) if tasks_path.exists() else []
 
@@ -176,26 +229,44 @@ class DatasetWriter:
         partial = self.root / lm.PARTIAL_DIR
         if partial.exists():
             frames = len(ts)
-            fits = (header is not None and frames > 0 and header.get("episode_index") == n
-                    and [tuple(x) for x in header["layout"]] == staging.layout(self.features))
+            fits = (
+                header is not None
+                and frames > 0
+                and header.get("episode_index") == n
+                and [tuple(x) for x in header["layout"]] == staging.layout(self.features)
+            )
             length, videos, image_stats = frames, {}, {}
             if fits and self.video_keys:
                 sizes = {k: (self.features[k].shape[1], self.features[k].shape[0]) for k in self.video_keys}
-                length, videos, image_stats = recover_videos(partial, self.video_keys, frames, self.fps,
-                                                             self.codec, sizes)
+                length, videos, image_stats = recover_videos(
+                    partial, self.video_keys, frames, self.fps, self.codec, sizes
+                )
             if fits and length > 0:
                 self._cleanup_orphans(n)
                 cut = f"; cut to the {length} frames every video has" if length < frames else ""
-                idx = self._commit(task=header["task"], metadata=header.get("metadata", {}),
-                                   arrays={k: v[:length] for k, v in arrays.items()}, length=length,
-                                   image_stats=image_stats, success=False,
-                                   notes="recovered after an interrupted recording", recovered=True, videos=videos)
-                notes.append(f"recovered the interrupted episode {idx} ({length} frames, {length / self.fps:.2f} s"
-                             f"{cut}) as success=False, recovered=True")
+                idx = self._commit(
+                    task=header["task"],
+                    metadata=header.get("metadata", {}),
+                    arrays={k: v[:length] for k, v in arrays.items()},
+                    length=length,
+                    image_stats=image_stats,
+                    success=False,
+                    notes="recovered after an interrupted recording",
+                    recovered=True,
+                    videos=videos,
+                )
+                notes.append(
+                    f"recovered the interrupted episode {idx} ({length} frames, {length / self.fps:.2f} s"
+                    f"{cut}) as success=False, recovered=True"
+                )
             else:
-                why = ("its video has no readable frame" if fits and self.video_keys
-                       else "it had no readable frames" if header is not None and frames == 0
-                       else "it does not fit this dataset")
+                why = (
+                    "its video has no readable frame"
+                    if fits and self.video_keys
+                    else "it had no readable frames"
+                    if header is not None and frames == 0
+                    else "it does not fit this dataset"
+                )
                 notes.append(f"discarded an interrupted episode ({frames} frames staged; {why})")
             shutil.rmtree(partial)
         removed = self._cleanup_orphans(len(self._rows))
@@ -244,8 +315,13 @@ class DatasetWriter:
         metadata = checks.json_metadata(metadata, "episode")
         self._check_space("starting an episode")
         index = len(self._rows)
-        header = {"episode_index": index, "task": task, "metadata": dict(metadata or {}),
-                  "started_at": _now(), "layout": staging.layout(self.features)}
+        header = {
+            "episode_index": index,
+            "task": task,
+            "metadata": dict(metadata or {}),
+            "started_at": _now(),
+            "layout": staging.layout(self.features),
+        }
         with lm.disk_errors("starting an episode", self.root):
             stage = staging.Stage(self.root, header)
             encoders = {}
@@ -258,9 +334,15 @@ class DatasetWriter:
                     e.abort()
                 stage.remove()
                 raise
-        self._ep = {"index": index, "task": task, "metadata": dict(metadata or {}), "stage": stage,
-                    "encoders": encoders, "cols": {k: [] for k, f in self.features.items() if not f.is_video},
-                    "started_at": header["started_at"]}
+        self._ep = {
+            "index": index,
+            "task": task,
+            "metadata": dict(metadata or {}),
+            "stage": stage,
+            "encoders": encoders,
+            "cols": {k: [] for k, f in self.features.items() if not f.is_video},
+            "started_at": header["started_at"],
+        }
         return index
 
     def add_frame(self, frame: Mapping[str, Any], timestamp_s: float) -> None:
@@ -270,14 +352,17 @@ class DatasetWriter:
         i = ep.get("n", 0)
         expected = i / self.fps
         if abs(float(timestamp_s) - expected) > TIMESTAMP_TOLERANCE_S:
-            raise DatasetError(f"frame {i} has timestamp {timestamp_s:.6f} s, {float(timestamp_s) - expected:+.6f} s "
-                               f"off the {self.fps} Hz grid ({expected:.6f} s): the recorder must sample at exact "
-                               "multiples of 1/fps since the episode start")
+            raise DatasetError(
+                f"frame {i} has timestamp {timestamp_s:.6f} s, {float(timestamp_s) - expected:+.6f} s "
+                f"off the {self.fps} Hz grid ({expected:.6f} s): the recorder must sample at exact "
+                "multiples of 1/fps since the episode start"
+            )
         missing = set(self.features) - set(frame)
         extra = set(frame) - set(self.features)
         if missing or extra:
-            raise DatasetError(f"frame {i} keys differ from the features: missing {sorted(missing)}, "
-                               f"unknown {sorted(extra)}")
+            raise DatasetError(
+                f"frame {i} keys differ from the features: missing {sorted(missing)}, unknown {sorted(extra)}"
+            )
         values: dict[str, np.ndarray] = {}
         for k in ep["cols"]:
             v = np.asarray(frame[k], dtype=self.features[k].dtype).reshape(-1)
@@ -289,8 +374,9 @@ class DatasetWriter:
         for k in self.video_keys:
             img = np.asarray(frame[k])
             if img.shape != tuple(self.features[k].shape) or img.dtype != np.uint8:
-                raise DatasetError(f"frame {i}: {k} is {img.dtype} {img.shape}, the feature says uint8 "
-                                   f"{self.features[k].shape}")
+                raise DatasetError(
+                    f"frame {i}: {k} is {img.dtype} {img.shape}, the feature says uint8 {self.features[k].shape}"
+                )
         with lm.disk_errors(f"staging frame {i}", self.root):
             try:
                 ep["stage"].append(i, expected, values)
@@ -327,9 +413,17 @@ class DatasetWriter:
                     image_stats[k] = e.stats.result()
                 ep["stage"].close()
                 arrays = {k: np.stack(v) for k, v in ep["cols"].items()}
-                index = self._commit(task=ep["task"], metadata=ep["metadata"], arrays=arrays, length=length,
-                                     image_stats=image_stats, success=success, notes=notes, recovered=False,
-                                     videos={k: e.path for k, e in ep["encoders"].items()})
+                index = self._commit(
+                    task=ep["task"],
+                    metadata=ep["metadata"],
+                    arrays=arrays,
+                    length=length,
+                    image_stats=image_stats,
+                    success=success,
+                    notes=notes,
+                    recovered=False,
+                    videos={k: e.path for k, e in ep["encoders"].items()},
+                )
         except BaseException:
             self.discard_episode()
             self._cleanup_orphans(len(self._rows))
@@ -338,9 +432,19 @@ class DatasetWriter:
         ep["stage"].remove()
         return index
 
-    def _commit(self, *, task: str, metadata: Mapping[str, Any], arrays: Mapping[str, np.ndarray], length: int,
-                image_stats: Mapping[str, st.Stats], success: bool, notes: str, recovered: bool,
-                videos: Mapping[str, Path] | None = None) -> int:
+    def _commit(
+        self,
+        *,
+        task: str,
+        metadata: Mapping[str, Any],
+        arrays: Mapping[str, np.ndarray],
+        length: int,
+        image_stats: Mapping[str, st.Stats],
+        success: bool,
+        notes: str,
+        recovered: bool,
+        videos: Mapping[str, Path] | None = None,
+    ) -> int:
         """Write one episode's files, then the metadata, info.json last. Returns its index."""
         index = len(self._rows)
         start = int(self.info["total_frames"])
@@ -356,9 +460,20 @@ class DatasetWriter:
         table = ef.data_table(self.features, arrays, idx_cols)
         lm.write_parquet_atomic(self.root / lm.DATA_PATH.format(chunk_index=chunk, file_index=file), table)
         ep_stats = ef.episode_stats(self.features, arrays, idx_cols, image_stats)
-        row = ef.episode_row(episode_index=index, task=task, length=length, fps=self.fps, start=start,
-                             video_keys=self.video_keys, ep_stats=ep_stats, success=success, notes=notes,
-                             metadata=metadata, recorded_at=_now(), recovered=recovered)
+        row = ef.episode_row(
+            episode_index=index,
+            task=task,
+            length=length,
+            fps=self.fps,
+            start=start,
+            video_keys=self.video_keys,
+            ep_stats=ep_stats,
+            success=success,
+            notes=notes,
+            metadata=metadata,
+            recorded_at=_now(),
+            recovered=recovered,
+        )
         rows = self._rows + [row]
         lm.write_parquet_atomic(self.root / lm.EPISODES_PATH, pa.Table.from_pylist(rows))
         if tasks != self._tasks:
@@ -371,8 +486,12 @@ class DatasetWriter:
             if "video.codec" not in info["features"][k].get("info", {}):
                 dst = self.root / lm.VIDEO_PATH.format(video_key=k, chunk_index=chunk, file_index=file)
                 info["features"][k]["info"] = {"video.fps": self.fps, **video_info(dst)}
-        info.update(total_episodes=index + 1, total_frames=start + length, total_tasks=len(tasks),
-                    splits={"train": f"0:{index + 1}"})
+        info.update(
+            total_episodes=index + 1,
+            total_frames=start + length,
+            total_tasks=len(tasks),
+            splits={"train": f"0:{index + 1}"},
+        )
         lm.write_json_atomic(self.root / lm.INFO_PATH, info)  # the commit point
         self.info, self._rows, self._tasks = info, rows, tasks
         return index

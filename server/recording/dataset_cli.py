@@ -34,14 +34,33 @@ def summary(ds: Dataset) -> dict:
     """Everything `info` prints, as plain data."""
     feats = {k: {"dtype": f.dtype, "shape": list(f.shape), "names": f.names} for k, f in ds.features.items()}
     videos = {k: ds.info["features"][k].get("info", {}) for k in ds.video_keys}
-    episodes = [{"episode_index": int(e["episode_index"]), "length": int(e["length"]),
-                 "duration_s": int(e["length"]) / ds.fps, "task": (e["tasks"] or [""])[0],
-                 "success": e["success"], "recovered": e["recovered"], "mode": e["metadata"].get("mode"),
-                 "notes": e["notes"]} for e in ds.episodes]
-    return {"path": str(ds.root), "codebase_version": ds.info["codebase_version"], "fps": ds.fps,
-            "robot_type": ds.robot_type, "episodes": ds.num_episodes, "frames": ds.num_frames,
-            "duration_s": ds.num_frames / ds.fps, "tasks": ds.tasks, "features": feats, "videos": videos,
-            "metadata": ds.metadata, "per_episode": episodes}
+    episodes = [
+        {
+            "episode_index": int(e["episode_index"]),
+            "length": int(e["length"]),
+            "duration_s": int(e["length"]) / ds.fps,
+            "task": (e["tasks"] or [""])[0],
+            "success": e["success"],
+            "recovered": e["recovered"],
+            "mode": e["metadata"].get("mode"),
+            "notes": e["notes"],
+        }
+        for e in ds.episodes
+    ]
+    return {
+        "path": str(ds.root),
+        "codebase_version": ds.info["codebase_version"],
+        "fps": ds.fps,
+        "robot_type": ds.robot_type,
+        "episodes": ds.num_episodes,
+        "frames": ds.num_frames,
+        "duration_s": ds.num_frames / ds.fps,
+        "tasks": ds.tasks,
+        "features": feats,
+        "videos": videos,
+        "metadata": ds.metadata,
+        "per_episode": episodes,
+    }
 
 
 def print_info(s: dict, out: TextIO) -> None:
@@ -59,14 +78,18 @@ def print_info(s: dict, out: TextIO) -> None:
     if s["videos"]:
         w("videos:\n")
         for k, v in s["videos"].items():
-            w(f"  {k:<32} codec {v.get('video.codec', '?')}, {v.get('video.pix_fmt', '?')}, "
-              f"{v.get('video.width', '?')}x{v.get('video.height', '?')} @ {v.get('video.fps', '?')} fps\n")
+            w(
+                f"  {k:<32} codec {v.get('video.codec', '?')}, {v.get('video.pix_fmt', '?')}, "
+                f"{v.get('video.width', '?')}x{v.get('video.height', '?')} @ {v.get('video.fps', '?')} fps\n"
+            )
     w("episodes:\n")
     w(f"  {'#':>4} {'frames':>7} {'s':>7} {'success':>8} {'mode':>6}  task\n")
     for e in s["per_episode"]:
         ok = {True: "yes", False: "no", None: "?"}[e["success"]] + (" (rec)" if e["recovered"] else "")
-        w(f"  {e['episode_index']:>4} {e['length']:>7} {e['duration_s']:>7.2f} {ok:>8} {e['mode'] or '-':>6}  "
-          f"{e['task']}\n")
+        w(
+            f"  {e['episode_index']:>4} {e['length']:>7} {e['duration_s']:>7.2f} {ok:>8} {e['mode'] or '-':>6}  "
+            f"{e['task']}\n"
+        )
 
 
 def main_info(config: InfoConfig, out: TextIO | None = None) -> int:
@@ -84,8 +107,7 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 # subcommand -> (add_arguments, run, help); `verify` and others register here.
-SUBCOMMANDS: dict[str, tuple[Callable[[argparse.ArgumentParser], None],
-                             Callable[[argparse.Namespace], int], str]] = {}
+SUBCOMMANDS: dict[str, tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int], str]] = {}
 
 
 def dataset_root(text: str) -> str:
@@ -96,8 +118,9 @@ def dataset_root(text: str) -> str:
     if not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r}: no such folder; give a dataset recorded by `igbt record`")
     if not (path / "meta" / "info.json").is_file():
-        raise argparse.ArgumentTypeError(f"{text!r} is not a LeRobot dataset (no meta/info.json); give the "
-                                         "folder `igbt record --dataset` wrote")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a LeRobot dataset (no meta/info.json); give the folder `igbt record --dataset` wrote"
+        )
     return text
 
 

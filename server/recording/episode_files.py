@@ -25,8 +25,9 @@ def index_columns(length: int, fps: int, episode_index: int, start: int, task_in
     }
 
 
-def data_table(features: Mapping[str, Feature], arrays: Mapping[str, np.ndarray],
-               index_cols: Mapping[str, np.ndarray]) -> pa.Table:
+def data_table(
+    features: Mapping[str, Feature], arrays: Mapping[str, np.ndarray], index_cols: Mapping[str, np.ndarray]
+) -> pa.Table:
     cols: dict[str, pa.Array] = {}
     for key, ft in features.items():
         if ft.is_video:
@@ -42,9 +43,12 @@ def data_table(features: Mapping[str, Feature], arrays: Mapping[str, np.ndarray]
     return pa.table(cols)
 
 
-def episode_stats(features: Mapping[str, Feature], arrays: Mapping[str, np.ndarray],
-                  index_cols: Mapping[str, np.ndarray],
-                  image_stats: Mapping[str, st.Stats]) -> dict[str, st.Stats]:
+def episode_stats(
+    features: Mapping[str, Feature],
+    arrays: Mapping[str, np.ndarray],
+    index_cols: Mapping[str, np.ndarray],
+    image_stats: Mapping[str, st.Stats],
+) -> dict[str, st.Stats]:
     out: dict[str, st.Stats] = {}
     for key, ft in features.items():
         out[key] = image_stats[key] if ft.is_video else st.numeric_stats(arrays[key])
@@ -53,14 +57,30 @@ def episode_stats(features: Mapping[str, Feature], arrays: Mapping[str, np.ndarr
     return out
 
 
-def episode_row(*, episode_index: int, task: str, length: int, fps: int, start: int,
-                video_keys: list[str], ep_stats: Mapping[str, st.Stats], success: bool, notes: str,
-                metadata: Mapping[str, Any], recorded_at: str, recovered: bool) -> dict[str, Any]:
+def episode_row(
+    *,
+    episode_index: int,
+    task: str,
+    length: int,
+    fps: int,
+    start: int,
+    video_keys: list[str],
+    ep_stats: Mapping[str, st.Stats],
+    success: bool,
+    notes: str,
+    metadata: Mapping[str, Any],
+    recorded_at: str,
+    recovered: bool,
+) -> dict[str, Any]:
     chunk, file = lm.chunk_file(episode_index)
     row: dict[str, Any] = {
-        "episode_index": episode_index, "tasks": [task], "length": length,
-        "data/chunk_index": chunk, "data/file_index": file,
-        "dataset_from_index": start, "dataset_to_index": start + length,
+        "episode_index": episode_index,
+        "tasks": [task],
+        "length": length,
+        "data/chunk_index": chunk,
+        "data/file_index": file,
+        "dataset_from_index": start,
+        "dataset_to_index": start + length,
     }
     for key in video_keys:
         row[f"videos/{key}/chunk_index"] = chunk
@@ -85,6 +105,6 @@ def row_stats(row: Mapping[str, Any]) -> dict[str, st.Stats]:
     out: dict[str, st.Stats] = {}
     for col, value in row.items():
         if col.startswith("stats/"):
-            key, name = col[len("stats/"):].rsplit("/", 1)
+            key, name = col[len("stats/") :].rsplit("/", 1)
             out.setdefault(key, {})[name] = np.asarray(value)
     return out

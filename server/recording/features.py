@@ -37,10 +37,16 @@ from server.recording.lerobot_meta import Feature
 MODES = ("spbt", "frbt", "igbt")
 
 NUMERIC_UNITS = {
-    "observation.state": "rad", "observation.velocity": "rad/s", "observation.effort": "A",
-    "observation.leader.state": "rad", "observation.leader.effort": "A",
-    "observation.gate": "A", "observation.feedforward": "A", "observation.mode": "0 spbt, 1 frbt, 2 igbt",
-    "action": "rad", "action.effort": "A",
+    "observation.state": "rad",
+    "observation.velocity": "rad/s",
+    "observation.effort": "A",
+    "observation.leader.state": "rad",
+    "observation.leader.effort": "A",
+    "observation.gate": "A",
+    "observation.feedforward": "A",
+    "observation.mode": "0 spbt, 1 frbt, 2 igbt",
+    "action": "rad",
+    "action.effort": "A",
 }
 
 
@@ -95,8 +101,9 @@ class Layout:
         return out
 
 
-def rig_layout(rig: RigConfig, force_action: bool | None = None,
-               camera_shapes: dict[str, tuple[int, int]] | None = None) -> Layout:
+def rig_layout(
+    rig: RigConfig, force_action: bool | None = None, camera_shapes: dict[str, tuple[int, int]] | None = None
+) -> Layout:
     """The layout for ``rig``; ``camera_shapes`` (name -> (height, width)) default to the config's."""
     force = rig.recording.force_action if force_action is None else force_action
     names: list[str] = []
@@ -108,16 +115,29 @@ def rig_layout(rig: RigConfig, force_action: bool | None = None,
         names += [prefix + j for j in joints]
     n = len(names)
     vec = lambda: Feature(dtype="float32", shape=(n,), names=list(names))  # noqa: E731
-    features = {k: vec() for k in ("observation.state", "observation.velocity", "observation.effort",
-                                   "observation.leader.state", "observation.leader.effort",
-                                   "observation.gate", "observation.feedforward")}
+    features = {
+        k: vec()
+        for k in (
+            "observation.state",
+            "observation.velocity",
+            "observation.effort",
+            "observation.leader.state",
+            "observation.leader.effort",
+            "observation.gate",
+            "observation.feedforward",
+        )
+    }
     features["observation.mode"] = Feature(dtype="float32", shape=(1,), names=["mode"])
     features["action"] = vec()
     if force:
         features["action.effort"] = vec()
-    shapes = camera_shapes if camera_shapes is not None else {
-        name: (cam.height_px, cam.width_px) for name, cam in rig.cameras.items()}
+    shapes = (
+        camera_shapes
+        if camera_shapes is not None
+        else {name: (cam.height_px, cam.width_px) for name, cam in rig.cameras.items()}
+    )
     for name, (h, w) in shapes.items():
-        features[f"observation.images.{name}"] = Feature(dtype="video", shape=(h, w, 3),
-                                                          names=["height", "width", "channels"])
+        features[f"observation.images.{name}"] = Feature(
+            dtype="video", shape=(h, w, 3), names=["height", "width", "channels"]
+        )
     return Layout(features=features, pairs=pairs, cameras=list(shapes), force_action=force)

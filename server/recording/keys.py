@@ -16,8 +16,17 @@ import threading
 import tty
 from collections.abc import Callable
 
-KEYS = {"\x1b[C": "next", "n": "next", "\x1b[D": "discard", "r": "discard", " ": "record",
-        "f": "mark_failed", "s": "stop", "\x1b": "quit", "q": "quit"}
+KEYS = {
+    "\x1b[C": "next",
+    "n": "next",
+    "\x1b[D": "discard",
+    "r": "discard",
+    " ": "record",
+    "f": "mark_failed",
+    "s": "stop",
+    "\x1b": "quit",
+    "q": "quit",
+}
 HELP = "keys: → next · ← redo · space start · f failed · s stop · esc quit"
 
 
@@ -26,7 +35,7 @@ def decode_keys(data: str) -> list[str]:
     out, i = [], 0
     while i < len(data):
         if data.startswith("\x1b[", i) and i + 2 < len(data):
-            seq = data[i:i + 3]
+            seq = data[i : i + 3]
             i += 3
         else:
             seq = data[i]

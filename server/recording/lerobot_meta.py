@@ -83,16 +83,19 @@ def validate_features(features: Mapping[str, Feature]) -> None:
             if len(shape) != 3 or shape[2] != 3 or min(shape) <= 0:
                 raise DatasetError(f"video feature {key!r} has shape {shape}: use (height, width, 3)")
             if shape[0] % 2 or shape[1] % 2:
-                raise DatasetError(f"video feature {key!r} is {shape[1]}x{shape[0]} px: yuv420p needs "
-                                   "even width and height; crop or resize the camera by one pixel")
+                raise DatasetError(
+                    f"video feature {key!r} is {shape[1]}x{shape[0]} px: yuv420p needs "
+                    "even width and height; crop or resize the camera by one pixel"
+                )
             continue
         if ft.dtype not in NUMERIC_DTYPES:
             raise DatasetError(f"feature {key!r} has dtype {ft.dtype!r}: use one of {NUMERIC_DTYPES} or 'video'")
         if len(shape) != 1 or shape[0] <= 0:
             raise DatasetError(f"numeric feature {key!r} has shape {shape}: use a vector shape (n,)")
         if ft.names is not None and len(ft.names) != shape[0]:
-            raise DatasetError(f"feature {key!r} has {len(ft.names)} names for {shape[0]} dimensions: "
-                               "give one name per dimension")
+            raise DatasetError(
+                f"feature {key!r} has {len(ft.names)} names for {shape[0]} dimensions: give one name per dimension"
+            )
 
 
 def feature_to_info(ft: Feature, fps: int, video_info: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -112,8 +115,9 @@ def info_user_features(info: Mapping[str, Any]) -> dict[str, Feature]:
     return {k: feature_from_info(v) for k, v in info["features"].items() if k not in INDEX_FEATURES}
 
 
-def feature_mismatches(existing: Mapping[str, Feature], fps_existing: int,
-                       wanted: Mapping[str, Feature], fps_wanted: int) -> list[str]:
+def feature_mismatches(
+    existing: Mapping[str, Feature], fps_existing: int, wanted: Mapping[str, Feature], fps_wanted: int
+) -> list[str]:
     """Human lines naming every difference between a dataset's features and the ones asked for."""
     lines: list[str] = []
     if int(fps_existing) != int(fps_wanted):
@@ -148,6 +152,7 @@ def chunk_file(episode_index: int) -> tuple[int, int]:
 
 # ---------------------------------------------------------------- durable writes
 
+
 @contextlib.contextmanager
 def disk_errors(what: str, root: Path) -> Iterator[None]:
     """Turn the OS's disk errors into a DatasetError that says what to do."""
@@ -157,11 +162,15 @@ def disk_errors(what: str, root: Path) -> Iterator[None]:
         raise
     except OSError as exc:
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise DatasetError(f"disk full while {what} in {root}: free space on that disk (or record to "
-                               "another --dataset path); the episodes already finished are intact") from exc
+            raise DatasetError(
+                f"disk full while {what} in {root}: free space on that disk (or record to "
+                "another --dataset path); the episodes already finished are intact"
+            ) from exc
         if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-            raise DatasetError(f"cannot write {root} while {what} ({exc.strerror}): choose a writable "
-                               "--dataset path or fix its permissions") from exc
+            raise DatasetError(
+                f"cannot write {root} while {what} ({exc.strerror}): choose a writable "
+                "--dataset path or fix its permissions"
+            ) from exc
         raise DatasetError(f"{what} in {root} failed: {exc}; the episodes already finished are intact") from exc
 
 
@@ -216,17 +225,35 @@ def write_parquet_atomic(path: Path, table: pa.Table) -> None:
 
 def tasks_table(tasks: list[str]) -> pa.Table:
     """``meta/tasks.parquet`` as pandas would write it (index = task text), without needing pandas."""
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
-                      "__index_level_0__": pa.array(tasks, pa.string())})
+    table = pa.table(
+        {"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())}
+    )
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
-                            "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-             "numpy_type": "int64", "metadata": None},
-            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
-             "numpy_type": "object", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": None,
+                "field_name": "__index_level_0__",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.0",
@@ -236,7 +263,10 @@ def tasks_table(tasks: list[str]) -> pa.Table:
 
 def read_tasks(path: Path) -> list[str]:
     table = pq.read_table(path)
-    names = table.column("__index_level_0__").to_pylist() if "__index_level_0__" in table.column_names \
+    names = (
+        table.column("__index_level_0__").to_pylist()
+        if "__index_level_0__" in table.column_names
         else table.column("task").to_pylist()
+    )
     order = table.column("task_index").to_pylist()
     return [t for _, t in sorted(zip(order, names))]

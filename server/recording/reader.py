@@ -44,15 +44,19 @@ class Dataset:
         except ValueError as exc:
             raise DatasetError(f"{root / lm.INFO_PATH} is not valid JSON ({exc}): restore it from a backup") from exc
         if self.info.get("codebase_version") != lm.CODEBASE_VERSION:
-            raise DatasetError(f"{root} is LeRobot {self.info.get('codebase_version')}; this reader reads "
-                               f"{lm.CODEBASE_VERSION}: convert it with LeRobot's converter")
+            raise DatasetError(
+                f"{root} is LeRobot {self.info.get('codebase_version')}; this reader reads "
+                f"{lm.CODEBASE_VERSION}: convert it with LeRobot's converter"
+            )
         n = int(self.info["total_episodes"])
         ep_path = root / lm.EPISODES_PATH
         rows = pq.read_table(ep_path).to_pylist() if n and ep_path.exists() else []
         rows = sorted((r for r in rows if r["episode_index"] < n), key=lambda r: r["episode_index"])
         if len(rows) != n:
-            raise DatasetError(f"{ep_path} has {len(rows)} of the {n} episodes info.json commits: the "
-                               "dataset is damaged; restore meta/ from a backup")
+            raise DatasetError(
+                f"{ep_path} has {len(rows)} of the {n} episodes info.json commits: the "
+                "dataset is damaged; restore meta/ from a backup"
+            )
         self.episode_stats = [{k: np.asarray(v) for k, v in r.items() if k.startswith("stats/")} for r in rows]
         self.episodes: list[dict[str, Any]] = []
         for r in rows:
@@ -98,8 +102,10 @@ class Dataset:
 
     def _episode(self, episode_index: int) -> dict[str, Any]:
         if not 0 <= episode_index < len(self.episodes):
-            raise DatasetError(f"episode {episode_index} is not in {self.root} (it has episodes "
-                               f"0..{len(self.episodes) - 1}): `igbt dataset info {self.root}` lists them")
+            raise DatasetError(
+                f"episode {episode_index} is not in {self.root} (it has episodes "
+                f"0..{len(self.episodes) - 1}): `igbt dataset info {self.root}` lists them"
+            )
         return self.episodes[episode_index]
 
     def frames(self, episode_index: int) -> dict[str, np.ndarray]:
@@ -114,8 +120,9 @@ class Dataset:
         ep = self._episode(episode_index)
         if key not in self.video_keys:
             raise DatasetError(f"{key!r} is not a video feature of {self.root}: it has {self.video_keys}")
-        return self.root / lm.VIDEO_PATH.format(video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"],
-                                                file_index=ep[f"videos/{key}/file_index"])
+        return self.root / lm.VIDEO_PATH.format(
+            video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"], file_index=ep[f"videos/{key}/file_index"]
+        )
 
     def video_frames(self, episode_index: int, key: str) -> Iterator[tuple[float, np.ndarray]]:
         """(timestamp in s since the episode start, (H, W, 3) uint8) for each frame of the episode."""

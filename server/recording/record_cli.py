@@ -49,32 +49,64 @@ class RecordOptions(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.rig_config, help="rig config file, or a shipped rig's name (e.g. koch)")
-    p.add_argument("--dataset", required=True, type=cli_types.folder_path,
-                   help="dataset folder (created, or appended to)")
+    p.add_argument(
+        "--config",
+        required=True,
+        type=cli_types.rig_config,
+        help="rig config file, or a shipped rig's name (e.g. koch)",
+    )
+    p.add_argument(
+        "--dataset", required=True, type=cli_types.folder_path, help="dataset folder (created, or appended to)"
+    )
     p.add_argument("--task", required=True, help='what the operator does, e.g. "push the block"')
-    p.add_argument("--episodes", type=cli_types.non_negative_int, default=0,
-                   help="episodes to record (default 0: until quit)")
-    p.add_argument("--episode-time", type=cli_types.non_negative_float, dest="episode_time_s",
-                   help="seconds per episode (default: [recording] episode_time_s; 0: until 'next')")
-    p.add_argument("--reset-time", type=cli_types.non_negative_float, dest="reset_time_s",
-                   help="seconds between episodes to reset the scene (default: [recording] reset_time_s)")
+    p.add_argument(
+        "--episodes", type=cli_types.non_negative_int, default=0, help="episodes to record (default 0: until quit)"
+    )
+    p.add_argument(
+        "--episode-time",
+        type=cli_types.non_negative_float,
+        dest="episode_time_s",
+        help="seconds per episode (default: [recording] episode_time_s; 0: until 'next')",
+    )
+    p.add_argument(
+        "--reset-time",
+        type=cli_types.non_negative_float,
+        dest="reset_time_s",
+        help="seconds between episodes to reset the scene (default: [recording] reset_time_s)",
+    )
     p.add_argument("--fps", type=cli_types.int_range(1, 1000), help="dataset frame rate (default: [recording] fps)")
     p.add_argument("--repo-id", help="LeRobot repo id stored in the dataset (default local/<folder name>)")
     p.add_argument("--start-idle", action="store_true", help="wait for Record (UI) or space before the first episode")
     p.add_argument("--notes", default="", help="operator notes stored with every episode")
     p.add_argument("--no-keyboard", dest="keyboard", action="store_false", help="ignore the terminal's keys")
-    p.add_argument("--force-action", dest="force_action", action="store_true", default=None,
-                   help="also record the leader's currents as action.effort")
+    p.add_argument(
+        "--force-action",
+        dest="force_action",
+        action="store_true",
+        default=None,
+        help="also record the leader's currents as action.effort",
+    )
     zenoh_options.add_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(RecordOptions(
-        config=args.config, dataset=args.dataset, task=args.task, episodes=args.episodes,
-        episode_time_s=args.episode_time_s, reset_time_s=args.reset_time_s, fps=args.fps,
-        repo_id=args.repo_id, start_idle=args.start_idle, notes=args.notes, keyboard=args.keyboard,
-        force_action=args.force_action, zenoh=zenoh_options.from_args(args)))
+    return main(
+        RecordOptions(
+            config=args.config,
+            dataset=args.dataset,
+            task=args.task,
+            episodes=args.episodes,
+            episode_time_s=args.episode_time_s,
+            reset_time_s=args.reset_time_s,
+            fps=args.fps,
+            repo_id=args.repo_id,
+            start_idle=args.start_idle,
+            notes=args.notes,
+            keyboard=args.keyboard,
+            force_action=args.force_action,
+            zenoh=zenoh_options.from_args(args),
+        )
+    )
 
 
 def progress_line(st: RecorderStatus, width: int = 24) -> str:
@@ -88,8 +120,11 @@ def progress_line(st: RecorderStatus, width: int = 24) -> str:
     else:
         head += f" {st.elapsed_s:6.1f} s"
     if st.phase == "recording":
-        head += f" {st.frames} frames" + ("" if st.success else " FAILED") + (
-            f" ({st.stale_frames} stale)" if st.stale_frames else "")
+        head += (
+            f" {st.frames} frames"
+            + ("" if st.success else " FAILED")
+            + (f" ({st.stale_frames} stale)" if st.stale_frames else "")
+        )
     return head
 
 
@@ -116,36 +151,59 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
         raise IgbtError(f"{rig.path}: recording.fps = {rec.fps} must be a whole number (LeRobot needs one)")
     layout = rig_layout(rig, force_action=opts.force_action)
     episode_s = rec.episode_time_s if opts.episode_time_s is None else opts.episode_time_s
-    plan = SessionPlan(task=opts.task, episodes=opts.episodes, episode_time_s=episode_s,
-                       reset_time_s=rec.reset_time_s if opts.reset_time_s is None else opts.reset_time_s,
-                       start_idle=opts.start_idle, notes=opts.notes)
+    plan = SessionPlan(
+        task=opts.task,
+        episodes=opts.episodes,
+        episode_time_s=episode_s,
+        reset_time_s=rec.reset_time_s if opts.reset_time_s is None else opts.reset_time_s,
+        start_idle=opts.start_idle,
+        notes=opts.notes,
+    )
     root = Path(opts.dataset)
     if rec.nice > 0:
         try:
-            os.nice(rec.nice)   # frames are stamped on the grid; a late sampler fills, never skips
+            os.nice(rec.nice)  # frames are stamped on the grid; a late sampler fills, never skips
         except OSError:
             pass
     writer = DatasetWriter.open_or_create(
-        root, repo_id=opts.repo_id or f"local/{root.resolve().name}", fps=fps, features=layout.features,
-        robot_type=rig.name, expected_episode_s=episode_s or 120.0, codec=rec.codec,
-        metadata={"rig": rig.name, "config": rig.path, "units": NUMERIC_UNITS,
-                  "pairs": [{"pair": p.pair, "leader": p.leader, "follower": p.follower,
-                             "start": p.start, "stop": p.stop} for p in layout.pairs]})
+        root,
+        repo_id=opts.repo_id or f"local/{root.resolve().name}",
+        fps=fps,
+        features=layout.features,
+        robot_type=rig.name,
+        expected_episode_s=episode_s or 120.0,
+        codec=rec.codec,
+        metadata={
+            "rig": rig.name,
+            "config": rig.path,
+            "units": NUMERIC_UNITS,
+            "pairs": [
+                {"pair": p.pair, "leader": p.leader, "follower": p.follower, "start": p.start, "stop": p.stop}
+                for p in layout.pairs
+            ],
+        },
+    )
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
     session = keys = None
     try:
         session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
         recorder = Recorder(rig, session, writer, layout, open_cameras(rig), plan, fps=fps, on_status=_Terminal())
-        print(f"[record] {root}: {writer.num_episodes} episodes so far; task {opts.task!r}; {fps} fps; "
-              f"features {', '.join(layout.features)}", flush=True)
+        print(
+            f"[record] {root}: {writer.num_episodes} episodes so far; task {opts.task!r}; {fps} fps; "
+            f"features {', '.join(layout.features)}",
+            flush=True,
+        )
         if opts.keyboard:
             keys = KeyReader(recorder.actions.put).start()
             if keys.active:
                 print(f"[record] {HELP}", flush=True)
         code = recorder.run(stop)
-        print(f"\n[record] {len(recorder.saved)} episodes saved this session "
-              f"({writer.num_episodes} in {root}){': ' + recorder.error if recorder.error else ''}", flush=True)
+        print(
+            f"\n[record] {len(recorder.saved)} episodes saved this session "
+            f"({writer.num_episodes} in {root}){': ' + recorder.error if recorder.error else ''}",
+            flush=True,
+        )
         return code
     finally:
         if keys is not None:

@@ -58,15 +58,25 @@ class SessionPlan(msgspec.Struct, frozen=True, kw_only=True):
 class Recorder:
     """One recording session over an open Zenoh session; :meth:`run` blocks until it ends."""
 
-    def __init__(self, rig: RigConfig, session: zenoh.Session, writer: DatasetWriter, layout: Layout,
-                 cameras: dict[str, Camera], plan: SessionPlan, *, fps: int,
-                 on_status: Callable[[wire.RecorderStatus], None] | None = None) -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        session: zenoh.Session,
+        writer: DatasetWriter,
+        layout: Layout,
+        cameras: dict[str, Camera],
+        plan: SessionPlan,
+        *,
+        fps: int,
+        on_status: Callable[[wire.RecorderStatus], None] | None = None,
+    ) -> None:
         self.rig, self.session, self.writer, self.layout = rig, session, writer, layout
         self.cameras, self.plan, self.fps = cameras, plan, fps
         self.on_status = on_status
         self.telemetry = Telemetry(rig, session, window_s=1.0, trace_rate_hz=5.0)
-        self.sampler = FrameSampler(self.telemetry, layout, cameras, fps, self._sink,
-                                    stale_s=rig.coordinator.stale_ms / 1000.0)
+        self.sampler = FrameSampler(
+            self.telemetry, layout, cameras, fps, self._sink, stale_s=rig.coordinator.stale_ms / 1000.0
+        )
         self.actions: queue.Queue[str] = queue.Queue()
         self._writes: queue.Queue[tuple] = queue.Queue()
         self._results: queue.Queue[tuple[str, Any]] = queue.Queue()
@@ -148,10 +158,15 @@ class Recorder:
     def _episode_metadata(self) -> dict[str, Any]:
         st = self.telemetry.status()
         rates = {a: round(s.tick_rate_hz, 1) for a in self.rig.arms if (s := self.telemetry.state(a)) is not None}
-        return {"rig": self.rig.name, "mode": st.mode if st is not None else "unknown",
-                "feedforward": st.feedforward if st is not None else None, "fps": self.fps,
-                "agent_rate_hz": rates, "coordinator_rate_hz": round(st.rate_hz, 1) if st is not None else None,
-                "operator_notes": self.notes}
+        return {
+            "rig": self.rig.name,
+            "mode": st.mode if st is not None else "unknown",
+            "feedforward": st.feedforward if st is not None else None,
+            "fps": self.fps,
+            "agent_rate_hz": rates,
+            "coordinator_rate_hz": round(st.rate_hz, 1) if st is not None else None,
+            "operator_notes": self.notes,
+        }
 
     def _begin(self) -> None:
         missing = [a for a in self.rig.arms if self.telemetry.state(a) is None]
@@ -177,15 +192,20 @@ class Recorder:
             self.message = f"discarded episode {self.writer.num_episodes} ({clock.next_k} frames)"
             return False
         self._enter("saving")
-        notes = self.notes if not clock.stale else (
-            f"{self.notes} [{clock.stale} frames sampled while an arm's state was stale]".strip())
+        notes = (
+            self.notes
+            if not clock.stale
+            else (f"{self.notes} [{clock.stale} frames sampled while an arm's state was stale]".strip())
+        )
         self._writes.put(("end", self.success, notes))
         kind, value = self._wait_result()
         if kind == "saved":
             self.saved.append(value)
-            self.message = (f"saved episode {value}: {clock.next_k} frames, "
-                            f"{'success' if self.success else 'FAILED'}"
-                            + (f", {clock.late} late frames filled" if clock.late else ""))
+            self.message = (
+                f"saved episode {value}: {clock.next_k} frames, "
+                f"{'success' if self.success else 'FAILED'}"
+                + (f", {clock.late} late frames filled" if clock.late else "")
+            )
             return True
         return False
 
@@ -254,7 +274,7 @@ class Recorder:
         elif self.phase == "resetting" and elapsed >= self.plan.reset_time_s:
             self._begin()
         elif self.phase == "idle" and not self.plan.start_idle and not self.saved and self._episode_token == 0:
-            self._begin()   # the first episode starts as soon as every arm is heard
+            self._begin()  # the first episode starts as soon as every arm is heard
 
     # -- status -------------------------------------------------------------------------------------
     def status(self) -> wire.RecorderStatus:
@@ -262,13 +282,24 @@ class Recorder:
         self._seq += 1
         phase_time = {"recording": self.plan.episode_time_s, "resetting": self.plan.reset_time_s}.get(self.phase, 0.0)
         return wire.RecorderStatus(
-            seq=self._seq, stamp_ns=time.time_ns(), rig=self.rig.name, dataset=str(self.writer.root),
-            task=self.plan.task, phase=self.phase, episode_index=self.writer.num_episodes,
-            episodes_saved=len(self.saved), episodes_total=self.writer.num_episodes,
-            episodes_target=self.plan.episodes, elapsed_s=round(time.monotonic() - self.phase_t0, 2),
-            phase_time_s=phase_time, frames=clock.next_k if clock is not None else self.frames,
-            fps=float(self.fps), success=self.success,
-            stale_frames=clock.stale if clock is not None else self.stale, message=self.message)
+            seq=self._seq,
+            stamp_ns=time.time_ns(),
+            rig=self.rig.name,
+            dataset=str(self.writer.root),
+            task=self.plan.task,
+            phase=self.phase,
+            episode_index=self.writer.num_episodes,
+            episodes_saved=len(self.saved),
+            episodes_total=self.writer.num_episodes,
+            episodes_target=self.plan.episodes,
+            elapsed_s=round(time.monotonic() - self.phase_t0, 2),
+            phase_time_s=phase_time,
+            frames=clock.next_k if clock is not None else self.frames,
+            fps=float(self.fps),
+            success=self.success,
+            stale_frames=clock.stale if clock is not None else self.stale,
+            message=self.message,
+        )
 
     def publish(self) -> None:
         st = self.status()
@@ -285,8 +316,11 @@ class Recorder:
         self.sampler.start()
         if self.writer.recovered:
             self.message = self.writer.recovered
-        self._enter("idle", self.message or ("press Record (UI) or space to start" if self.plan.start_idle else
-                                             "waiting for every arm's state"))
+        self._enter(
+            "idle",
+            self.message
+            or ("press Record (UI) or space to start" if self.plan.start_idle else "waiting for every arm's state"),
+        )
         next_status = 0.0
         try:
             while self.phase not in ("done", "error") and not stop.is_set():
@@ -302,7 +336,7 @@ class Recorder:
                     self.publish()
                     next_status = time.monotonic() + STATUS_PERIOD_S
             if stop.is_set() and self.phase == "recording":
-                self._finish(save=True)   # Ctrl+C: keep what was recorded
+                self._finish(save=True)  # Ctrl+C: keep what was recorded
                 self._enter("error" if self.error else "done", self.message)
             return 1 if self.error else 0
         finally:

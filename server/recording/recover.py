@@ -26,12 +26,13 @@ def readable_frames(path: Path) -> int:
         for _ in read_frames(path):
             n += 1
     except (OSError, av.error.FFmpegError, ValueError):
-        pass   # the torn end of the last fragment: everything before it counts
+        pass  # the torn end of the last fragment: everything before it counts
     return n
 
 
-def recover_videos(stage_dir: Path, video_keys: list[str], numeric_frames: int, fps: int, codec: str,
-                   sizes: dict[str, tuple[int, int]]) -> tuple[int, dict[str, Path], dict[str, Stats]]:
+def recover_videos(
+    stage_dir: Path, video_keys: list[str], numeric_frames: int, fps: int, codec: str, sizes: dict[str, tuple[int, int]]
+) -> tuple[int, dict[str, Path], dict[str, Stats]]:
     """(length, recovered video per key, image stats per key); length 0 when nothing is usable.
 
     ``sizes`` maps each key to its (width, height).

@@ -103,8 +103,11 @@ def _mesh_obb(urdf: yourdfpy.URDF, link: str, vis) -> tuple[np.ndarray, np.ndarr
         return None
     for (parent, _child), data in scene.graph.transforms.edge_data.items():
         name = data.get("geometry")
-        if parent == link and name in scene.geometry and np.allclose(data.get("matrix", np.eye(4)), vis.origin
-                                                                     if vis.origin is not None else np.eye(4)):
+        if (
+            parent == link
+            and name in scene.geometry
+            and np.allclose(data.get("matrix", np.eye(4)), vis.origin if vis.origin is not None else np.eye(4))
+        ):
             box = scene.geometry[name].bounding_box_oriented
             return np.asarray(box.primitive.transform), np.asarray(box.primitive.extents)
     return None
@@ -240,8 +243,7 @@ def _grid_lines(view: Pinhole, img: np.ndarray, half_m: float = 1.0) -> None:
                 seg = _clip_segment(view.camera(np.array([a, b])))
                 if seg is not None:
                     p = view.fixed(seg)
-                    cv2.line(img, tuple(p[0]), tuple(p[1]), SECTION_RGB if section else GRID_RGB, 1,
-                             cv2.LINE_AA, SHIFT)
+                    cv2.line(img, tuple(p[0]), tuple(p[1]), SECTION_RGB if section else GRID_RGB, 1, cv2.LINE_AA, SHIFT)
 
 
 def _clip_segment(pc: np.ndarray) -> np.ndarray | None:
@@ -272,8 +274,9 @@ def _fill_clipped(view: Pinhole, img: np.ndarray, poly_world: np.ndarray, rgb) -
 class SceneRenderer:
     """Renders the arms ``arms`` of ``rig`` (all placed as in the UI) as seen by camera ``cam``."""
 
-    def __init__(self, rig: RigConfig, cam: CameraConfig, arms: list[str],
-                 placements: dict[str, Placement] | None = None) -> None:
+    def __init__(
+        self, rig: RigConfig, cam: CameraConfig, arms: list[str], placements: dict[str, Placement] | None = None
+    ) -> None:
         urdfs = {a: load_urdf(rig.resolve(c.urdf)) for a, c in rig.arms.items() if c.urdf is not None}
         place = default_placements(rig, urdfs)
         place.update(placements or {})
@@ -303,8 +306,9 @@ class SceneRenderer:
                 boxes.append((_quat_matrix(wxyz), np.asarray(pos), dims, OBSTACLE_ALPHA))
         for obs in sim.urdf_arm.obstacles if sim.world == "urdf_arm" and sim.urdf_arm is not None else []:
             if obs.kind == "box":
-                boxes.append((np.eye(3), np.asarray(obs.center_m), tuple(2 * h for h in obs.half_extents_m),
-                              OBSTACLE_ALPHA))
+                boxes.append(
+                    (np.eye(3), np.asarray(obs.center_m), tuple(2 * h for h in obs.half_extents_m), OBSTACLE_ALPHA)
+                )
             elif obs.kind == "plane":
                 n = obs.unit_normal
                 boxes.append((_frame_with_z(n), np.asarray(obs.point_m) - 0.002 * n, (0.4, 0.4, 0.004), PLANE_ALPHA))
@@ -386,13 +390,18 @@ def _blend(img: np.ndarray, shape, alpha: float) -> None:
         centre = (int(round((cx - x0) * (1 << SHIFT))), int(round((cy - y0) * (1 << SHIFT))))
         cv2.circle(layer, centre, int(round(r * (1 << SHIFT))), OBSTACLE_COLOUR, -1, cv2.LINE_8, SHIFT)
     else:
-        cv2.fillConvexPoly(layer, shape - np.array([x0 << SHIFT, y0 << SHIFT], dtype=np.int32),
-                           OBSTACLE_COLOUR, cv2.LINE_8, SHIFT)
+        cv2.fillConvexPoly(
+            layer, shape - np.array([x0 << SHIFT, y0 << SHIFT], dtype=np.int32), OBSTACLE_COLOUR, cv2.LINE_8, SHIFT
+        )
     roi[:] = cv2.addWeighted(layer, alpha, roi, 1 - alpha, 0)
 
 
 def _quat_matrix(wxyz) -> np.ndarray:
     w, x, y, z = (float(c) for c in wxyz)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )

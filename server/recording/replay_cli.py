@@ -53,10 +53,15 @@ class ReplayConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", required=True, metavar="PATH", type=dataset_root, help="the dataset's folder")
-    p.add_argument("--episode", type=cli_types.non_negative_int, default=0, metavar="N",
-                   help="episode index (default 0)")
-    p.add_argument("--config", metavar="RIG.toml", type=cli_types.rig_config,
-                   help="rig config (default: the one the dataset was recorded with)")
+    p.add_argument(
+        "--episode", type=cli_types.non_negative_int, default=0, metavar="N", help="episode index (default 0)"
+    )
+    p.add_argument(
+        "--config",
+        metavar="RIG.toml",
+        type=cli_types.rig_config,
+        help="rig config (default: the one the dataset was recorded with)",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address the page listens on (default 127.0.0.1)")
     p.add_argument("--port", type=cli_types.port, default=8081, help="port of the page (default 8081)")
     p.add_argument("--no-ui", action="store_true", help="no page (with --drive: drive only)")
@@ -64,16 +69,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real", action="store_true", help="allow --drive on a real (non-emulated) follower")
     p.add_argument("--speed", type=cli_types.float_range(0.01, 100.0), default=1.0, help="playback speed (default 1.0)")
     zenoh_options.add_arguments(
-        p, listen=False, connect_help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])",
-        config_help="a Zenoh JSON5 config file for --drive (TLS, ACL)")
-    p.add_argument("--router", action="append", dest="connect", metavar="ENDPOINT", type=cli_types.zenoh_endpoint,
-                   help="the same as --connect (the name of earlier versions)")
+        p,
+        listen=False,
+        connect_help="Zenoh endpoint for --drive, e.g. tcp/127.0.0.1:7447 (default: the rig's [zenoh])",
+        config_help="a Zenoh JSON5 config file for --drive (TLS, ACL)",
+    )
+    p.add_argument(
+        "--router",
+        action="append",
+        dest="connect",
+        metavar="ENDPOINT",
+        type=cli_types.zenoh_endpoint,
+        help="the same as --connect (the name of earlier versions)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(ReplayConfig(dataset=args.dataset, episode=args.episode, config=args.config, host=args.host,
-                             port=args.port, ui=not args.no_ui, drive=args.drive, real=args.real,
-                             speed=args.speed, keep_open=not args.no_ui, zenoh=zenoh_options.from_args(args)))
+    return main(
+        ReplayConfig(
+            dataset=args.dataset,
+            episode=args.episode,
+            config=args.config,
+            host=args.host,
+            port=args.port,
+            ui=not args.no_ui,
+            drive=args.drive,
+            real=args.real,
+            speed=args.speed,
+            keep_open=not args.no_ui,
+            zenoh=zenoh_options.from_args(args),
+        )
+    )
 
 
 def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
@@ -81,8 +107,18 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
     dataset = open_dataset(cfg.dataset)
     model, cameras = load_episode(dataset, cfg.episode, cfg.config)
     d = describe(model)
-    logger.info("%s episode %s: %r, %s frames at %s fps (%s s), mode %s, success %s, rig %s", cfg.dataset, d["episode"],
-                d["task"], d["frames"], d["fps"], d["duration_s"], d["mode"], d["success"], d["rig"])
+    logger.info(
+        "%s episode %s: %r, %s frames at %s fps (%s s), mode %s, success %s, rig %s",
+        cfg.dataset,
+        d["episode"],
+        d["task"],
+        d["frames"],
+        d["fps"],
+        d["duration_s"],
+        d["mode"],
+        d["success"],
+        d["rig"],
+    )
     if not cfg.ui and not cfg.drive:
         logger.info("nothing to do: --no-ui without --drive")
         return 0
@@ -97,9 +133,13 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
         if cfg.ui:
             for cam in cameras:
                 cam.start()
-            app = ReplayApp(model, cameras, ReplayOptions(host=cfg.host, port=cfg.port, speed=cfg.speed),
-                            clock=(lambda: drive.t_s) if drive is not None else None)
-            print(f"[replay] page at {app.url}", flush=True)   # what the user opens: on stdout
+            app = ReplayApp(
+                model,
+                cameras,
+                ReplayOptions(host=cfg.host, port=cfg.port, speed=cfg.speed),
+                clock=(lambda: drive.t_s) if drive is not None else None,
+            )
+            print(f"[replay] page at {app.url}", flush=True)  # what the user opens: on stdout
         if drive is not None:
             logger.info("driving %s at %gx; Ctrl+C stops (the agents then hold)", ", ".join(drive.followers), cfg.speed)
             res = drive.run(stop)
@@ -108,8 +148,12 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
             for note in res.notes:
                 logger.info("%s", note)
             end = f"stopped early: {res.stopped_early}" if res.stopped_early else "episode done"
-            logger.info("drive %s: %d frames in %.1f s; the followers hold where they are (deadman)", end, res.frames,
-                        res.duration_s)
+            logger.info(
+                "drive %s: %d frames in %.1f s; the followers hold where they are (deadman)",
+                end,
+                res.frames,
+                res.duration_s,
+            )
             if res.stopped_early and res.stopped_early != "stopped" and (app is None or not cfg.keep_open):
                 return 1
         if app is not None and cfg.keep_open and not stop.is_set():

@@ -87,12 +87,17 @@ class _Watch:
         dec_c = wire.WireDecoder(wire.ArmCommand)
         self._subs = []
         for arm in self.followers:
-            self._subs.append(session.declare_subscriber(wire.key(rig, arm, "state"),
-                                                         lambda s, d=dec_s: self._put(self.states, d, s)))
-            self._subs.append(session.declare_subscriber(wire.key(rig, arm, "sim", "world"),
-                                                         lambda s, d=dec_w: self._put(self.worlds, d, s)))
-            self._subs.append(session.declare_subscriber(wire.key(rig, arm, "command"),
-                                                         lambda s, d=dec_c: self._on_command(d, s)))
+            self._subs.append(
+                session.declare_subscriber(wire.key(rig, arm, "state"), lambda s, d=dec_s: self._put(self.states, d, s))
+            )
+            self._subs.append(
+                session.declare_subscriber(
+                    wire.key(rig, arm, "sim", "world"), lambda s, d=dec_w: self._put(self.worlds, d, s)
+                )
+            )
+            self._subs.append(
+                session.declare_subscriber(wire.key(rig, arm, "command"), lambda s, d=dec_c: self._on_command(d, s))
+            )
         prefix = wire.key(rig, "alive") + "/"
 
         def on_alive(sample: zenoh.Sample) -> None:
@@ -100,8 +105,7 @@ class _Watch:
             with self.lock:
                 (self.alive.add if sample.kind == zenoh.SampleKind.PUT else self.alive.discard)(name)
 
-        self._subs.append(session.liveliness().declare_subscriber(wire.key(rig, "alive", "**"), on_alive,
-                                                                  history=True))
+        self._subs.append(session.liveliness().declare_subscriber(wire.key(rig, "alive", "**"), on_alive, history=True))
 
     def _put(self, into: dict, decoder: wire.WireDecoder, sample: zenoh.Sample) -> None:
         msg = decoder.try_decode(sample.payload.to_bytes())
@@ -145,8 +149,10 @@ class FollowerDrive:
         for arm in self.followers:
             joints = self.rig.arm(arm).bus.joints
             self.limit_a[arm] = full_current_limit_a([j.model for j in joints], [j.servos for j in joints])
-        self._pubs = {arm: session.declare_publisher(wire.key(self.rig.name, arm, "command"), express=True)
-                      for arm in self.followers}
+        self._pubs = {
+            arm: session.declare_publisher(wire.key(self.rig.name, arm, "command"), express=True)
+            for arm in self.followers
+        }
         self._instance = wire.new_instance()
         """This drive's own sender instance (docs/protocol.md): an agent takes it once the previous
         sender has been silent for a second."""
@@ -175,29 +181,37 @@ class FollowerDrive:
             time.sleep(0.05)
         others = self._others_alive()
         if "coordinator" in others:
-            raise DriveRefused(f"a coordinator is running for rig {rig.name!r} (its liveliness token "
-                               f"{wire.key(rig.name, 'alive', 'coordinator')} is up) and commands the followers: "
-                               "stop it first (Ctrl+C in its terminal, or stop `igbt demo`/`igbt record`), keep the "
-                               "router and the follower's agent running, then run replay --drive again")
+            raise DriveRefused(
+                f"a coordinator is running for rig {rig.name!r} (its liveliness token "
+                f"{wire.key(rig.name, 'alive', 'coordinator')} is up) and commands the followers: "
+                "stop it first (Ctrl+C in its terminal, or stop `igbt demo`/`igbt record`), keep the "
+                "router and the follower's agent running, then run replay --drive again"
+            )
         if "replay" in others:
-            raise DriveRefused(f"another `igbt replay --drive` is driving rig {rig.name!r} "
-                               f"({wire.key(rig.name, 'alive', 'replay')} is up): stop it first")
+            raise DriveRefused(
+                f"another `igbt replay --drive` is driving rig {rig.name!r} "
+                f"({wire.key(rig.name, 'alive', 'replay')} is up): stop it first"
+            )
         with self.watch.lock:
             foreign = dict(self.watch.foreign)
         if foreign:
             arms = ", ".join(f"{a} ({n} commands in {opts.check_s:.1f} s)" for a, n in foreign.items())
-            raise DriveRefused(f"someone else publishes commands for {arms} on "
-                               f"{wire.key(rig.name, '<arm>', 'command')}: stop that process (a coordinator "
-                               "on another machine or a script) before replay --drive")
+            raise DriveRefused(
+                f"someone else publishes commands for {arms} on "
+                f"{wire.key(rig.name, '<arm>', 'command')}: stop that process (a coordinator "
+                "on another machine or a script) before replay --drive"
+            )
         notes = []
         first = self.model.actions(0)
         for arm in self.followers:
             st = self.watch.state(arm)
             if st is None:
-                raise DriveRefused(f"no state from follower {arm!r} on {wire.key(rig.name, arm, 'state')} within "
-                                   f"{opts.state_timeout_s:.0f} s: start its agent (`igbt agent --config "
-                                   f"{rig.path} --arm {arm}`) and check that replay connects to the same Zenoh "
-                                   "router (--router)")
+                raise DriveRefused(
+                    f"no state from follower {arm!r} on {wire.key(rig.name, arm, 'state')} within "
+                    f"{opts.state_timeout_s:.0f} s: start its agent (`igbt agent --config "
+                    f"{rig.path} --arm {arm}`) and check that replay connects to the same Zenoh "
+                    "router (--router)"
+                )
             if st.fault:
                 raise DriveRefused(f"follower {arm!r} reports a fault: {st.fault}. Fix it and restart its agent")
             if st.hold_reason == "stop button":
@@ -205,13 +219,21 @@ class FollowerDrive:
             if not all(st.torque_on):
                 raise DriveRefused(f"follower {arm!r} has torque off on some joints: turn torque on first")
             world = self.watch.worlds.get(arm)
-            emulated = world is not None and len(world.q_rad) == len(st.q_rad) and \
-                float(np.max(np.abs(np.subtract(world.q_rad, st.q_rad)))) < EMULATED_MATCH_RAD
+            emulated = (
+                world is not None
+                and len(world.q_rad) == len(st.q_rad)
+                and float(np.max(np.abs(np.subtract(world.q_rad, st.q_rad)))) < EMULATED_MATCH_RAD
+            )
             if not emulated and not opts.real:
-                why = ("its emulated bus publishes no " + wire.key(rig.name, arm, "sim", "world")) if world is None \
+                why = (
+                    ("its emulated bus publishes no " + wire.key(rig.name, arm, "sim", "world"))
+                    if world is None
                     else "the emulator's world position differs from the agent's state (the agent is on another bus)"
-                raise DriveRefused(f"follower {arm!r} looks like a real arm ({why}): driving a real arm needs "
-                                   "--real; clear its workspace, keep a hand on the stop, then add --real")
+                )
+                raise DriveRefused(
+                    f"follower {arm!r} looks like a real arm ({why}): driving a real arm needs "
+                    "--real; clear its workspace, keep a hand on the stop, then add --real"
+                )
             notes.append(f"{arm}: {'emulated' if emulated else 'REAL arm (--real)'}")
             cfg = rig.arm(arm)
             gap = np.asarray(first[arm]) - np.asarray(st.q_rad)
@@ -219,12 +241,16 @@ class FollowerDrive:
             if far.size:
                 joints = ", ".join(f"{cfg.joint_names[k]} ({gap[k]:+.2f} rad)" for k in far)
                 if cfg.start == "refuse":
-                    raise DriveRefused(f"follower {arm!r} is far from the episode's first frame at {joints} and its "
-                                       "agent refuses to engage there (start = 'refuse'): move it within "
-                                       f"{cfg.start_tolerance_rad} rad of the first frame, or set start = 'ramp'")
+                    raise DriveRefused(
+                        f"follower {arm!r} is far from the episode's first frame at {joints} and its "
+                        "agent refuses to engage there (start = 'refuse'): move it within "
+                        f"{cfg.start_tolerance_rad} rad of the first frame, or set start = 'ramp'"
+                    )
                 slow = (float(np.max(np.abs(gap[far]))) - cfg.start_tolerance_rad) / cfg.ramp_speed_rad_s
-                notes.append(f"{arm} is far from the first frame at {joints}: its agent ramps there at "
-                             f"{cfg.ramp_speed_rad_s} rad/s (about {slow:.1f} s) before the episode starts")
+                notes.append(
+                    f"{arm} is far from the first frame at {joints}: its agent ramps there at "
+                    f"{cfg.ramp_speed_rad_s} rad/s (about {slow:.1f} s) before the episode starts"
+                )
         return notes
 
     # -- publishing -----------------------------------------------------------------------------
@@ -234,10 +260,19 @@ class FollowerDrive:
             self._seq += 1
             with self.watch.lock:
                 self.watch.own_seqs.add(self._seq)
-            self._pubs[arm].put(wire.encode(wire.ArmCommand(
-                seq=self._seq, stamp_ns=now, instance=self._instance, arm=arm,
-                servo="position",
-                goal_position_rad=[float(v) for v in q], goal_current_a=self.limit_a[arm].tolist())))
+            self._pubs[arm].put(
+                wire.encode(
+                    wire.ArmCommand(
+                        seq=self._seq,
+                        stamp_ns=now,
+                        instance=self._instance,
+                        arm=arm,
+                        servo="position",
+                        goal_position_rad=[float(v) for v in q],
+                        goal_current_a=self.limit_a[arm].tolist(),
+                    )
+                )
+            )
 
     def _interrupted(self) -> str:
         if "coordinator" in self._others_alive():
@@ -279,11 +314,15 @@ class FollowerDrive:
                     res.stopped_early = why or "stopped"
                     return res
                 if time.monotonic() - t0 > self.options.engage_timeout_s:
-                    sts = {a: (self.watch.state(a).hold_reason if self.watch.state(a) else "no state")
-                           for a in self.followers}
-                    raise DriveRefused(f"the followers did not reach the episode's first frame within "
-                                       f"{self.options.engage_timeout_s:.0f} s ({sts}): check for an obstacle "
-                                       "in the way or the arm's joint limits")
+                    sts = {
+                        a: (self.watch.state(a).hold_reason if self.watch.state(a) else "no state")
+                        for a in self.followers
+                    }
+                    raise DriveRefused(
+                        f"the followers did not reach the episode's first frame within "
+                        f"{self.options.engage_timeout_s:.0f} s ({sts}): check for an obstacle "
+                        "in the way or the arm's joint limits"
+                    )
                 self._publish(0)
                 next_t += period
                 time.sleep(max(next_t - time.monotonic(), 0.0))

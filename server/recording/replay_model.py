@@ -52,9 +52,13 @@ class EpisodeInfo:
 
     def markdown(self) -> str:
         ok = {True: "yes", False: "no", None: "?"}[self.success]
-        lines = [f"**Episode {self.index}** · {self.task}",
-                 (f"success: **{ok}** · mode: **{self.mode.upper()}** · {self.length} frames · "
-                  f"{self.duration_s:.2f} s at {self.fps} fps")]
+        lines = [
+            f"**Episode {self.index}** · {self.task}",
+            (
+                f"success: **{ok}** · mode: **{self.mode.upper()}** · {self.length} frames · "
+                f"{self.duration_s:.2f} s at {self.fps} fps"
+            ),
+        ]
         if self.recovered:
             lines.append("recovered after an interrupted recording")
         if self.notes:
@@ -68,11 +72,15 @@ def rig_for(dataset: Dataset, config: str | Path | None = None) -> RigConfig:
     """The rig that recorded ``dataset``: ``config`` if given, else the one its metadata names."""
     path = config or dataset.metadata.get("config")
     if not path:
-        raise DatasetError(f"{dataset.root} does not say which rig config recorded it (meta/igbt.json has no "
-                           "metadata.config): pass --config RIG.toml")
+        raise DatasetError(
+            f"{dataset.root} does not say which rig config recorded it (meta/igbt.json has no "
+            "metadata.config): pass --config RIG.toml"
+        )
     if not Path(path).is_file():
-        raise DatasetError(f"the rig config {path} (from {dataset.root}/meta/igbt.json) does not exist here: "
-                           "pass --config with the rig config the dataset was recorded with")
+        raise DatasetError(
+            f"the rig config {path} (from {dataset.root}/meta/igbt.json) does not exist here: "
+            "pass --config with the rig config the dataset was recorded with"
+        )
     return load_rig(path)
 
 
@@ -90,9 +98,12 @@ def _check_layout(dataset: Dataset, layout: Layout, rig: RigConfig) -> None:
         elif have.names and f.names and list(have.names) != list(f.names):
             problems.append(f"{key} names {list(have.names)}, the rig's {list(f.names)}")
     if problems:
-        raise DatasetError(f"{dataset.root} was not recorded with the layout of rig {rig.name!r} "
-                           f"({rig.path}): " + "; ".join(problems)
-                           + ". Pass --config with the rig config the dataset was recorded with")
+        raise DatasetError(
+            f"{dataset.root} was not recorded with the layout of rig {rig.name!r} "
+            f"({rig.path}): "
+            + "; ".join(problems)
+            + ". Pass --config with the rig config the dataset was recorded with"
+        )
 
 
 class EpisodeModel:
@@ -110,18 +121,29 @@ class EpisodeModel:
         self.n = len(self.t_s)
         if self.n == 0:
             raise DatasetError(f"episode {episode} of {dataset.root} has no frames")
-        self.data: dict[str, np.ndarray] = {k: np.asarray(frames[k], dtype=float).reshape(self.n, -1)
-                                            for k, f in self.layout.features.items() if not f.is_video}
+        self.data: dict[str, np.ndarray] = {
+            k: np.asarray(frames[k], dtype=float).reshape(self.n, -1)
+            for k, f in self.layout.features.items()
+            if not f.is_video
+        }
         self.duration_s = float(self.t_s[-1])
         ep = dataset.episodes[episode]
         mode_meta = (ep.get("metadata") or {}).get("mode")
         modes = self.data["observation.mode"][:, 0]
         mode = str(mode_meta) if mode_meta else MODES[int(np.clip(np.rint(modes[0]), 0, len(MODES) - 1))]
         tasks = ep.get("tasks") or [""]
-        self.info = EpisodeInfo(index=episode, task=str(tasks[0]), success=ep.get("success"), mode=mode,
-                                length=self.n, fps=self.fps, duration_s=self.n / self.fps,
-                                notes=ep.get("notes") or "", recovered=bool(ep.get("recovered")),
-                                recorded_at=ep.get("recorded_at"))
+        self.info = EpisodeInfo(
+            index=episode,
+            task=str(tasks[0]),
+            success=ep.get("success"),
+            mode=mode,
+            length=self.n,
+            fps=self.fps,
+            duration_s=self.n / self.fps,
+            notes=ep.get("notes") or "",
+            recovered=bool(ep.get("recovered")),
+            recorded_at=ep.get("recorded_at"),
+        )
 
     # -- time -------------------------------------------------------------------------------
     def index_at(self, t_s: float) -> int:
@@ -142,8 +164,9 @@ class EpisodeModel:
         i = self.index_at(t_s)
         out = {}
         for ps in self.layout.pairs:
-            out[ps.follower] = ArmPose(self._vec("observation.state", i, ps.start, ps.stop),
-                                       self._vec("action", i, ps.start, ps.stop))
+            out[ps.follower] = ArmPose(
+                self._vec("observation.state", i, ps.start, ps.stop), self._vec("action", i, ps.start, ps.stop)
+            )
             out[ps.leader] = ArmPose(self._vec("observation.leader.state", i, ps.start, ps.stop))
         return out
 
@@ -154,7 +177,7 @@ class EpisodeModel:
     def follower_path(self, follower: str) -> np.ndarray:
         """(n, joints) recorded ``action`` of one follower."""
         ps = next(p for p in self.layout.pairs if p.follower == follower)
-        return self.data["action"][:, ps.start:ps.stop].copy()
+        return self.data["action"][:, ps.start : ps.stop].copy()
 
     def mode_at(self, t_s: float) -> str:
         v = self.data["observation.mode"][self.index_at(t_s), 0]
@@ -165,7 +188,7 @@ class EpisodeModel:
         """Dropdown label -> (pair name, joint index in the pair)."""
         out = {}
         for ps in self.layout.pairs:
-            for k, name in enumerate(self.layout.features["observation.state"].names[ps.start:ps.stop]):
+            for k, name in enumerate(self.layout.features["observation.state"].names[ps.start : ps.stop]):
                 out[name] = (ps.pair, k)
         return out
 
@@ -179,13 +202,15 @@ class EpisodeModel:
         """Whole-episode series of one joint: gate, currents, feedforward, positions."""
         c = self.column(pair, joint)
         d = self.data
-        return {"gate_a": np.abs(d["observation.gate"][:, c]),
-                "leader_current_a": d["observation.leader.effort"][:, c],
-                "follower_current_a": d["observation.effort"][:, c],
-                "feedforward_a": d["observation.feedforward"][:, c],
-                "leader_q_rad": d["observation.leader.state"][:, c],
-                "follower_q_rad": d["observation.state"][:, c],
-                "goal_q_rad": d["action"][:, c]}
+        return {
+            "gate_a": np.abs(d["observation.gate"][:, c]),
+            "leader_current_a": d["observation.leader.effort"][:, c],
+            "follower_current_a": d["observation.effort"][:, c],
+            "feedforward_a": d["observation.feedforward"][:, c],
+            "leader_q_rad": d["observation.leader.state"][:, c],
+            "follower_q_rad": d["observation.state"][:, c],
+            "goal_q_rad": d["action"][:, c],
+        }
 
     def trace_window(self, pair: str, joint: int, t_s: float, half_window_s: float) -> tuple[np.ndarray, ...]:
         """uPlot data (x first, x = time relative to ``t_s``) of the frames within +-``half_window_s``,
@@ -198,8 +223,14 @@ class EpisodeModel:
         lo = int(np.searchsorted(self.t_s, t_s - half_window_s))
         hi = int(np.searchsorted(self.t_s, t_s + half_window_s, side="right"))
         t = self.t_s[lo:hi]
-        ys = [s["gate_a"], -s["gate_a"], s["leader_current_a"], s["follower_current_a"] - s["feedforward_a"],
-              s["leader_q_rad"], s["follower_q_rad"]]
+        ys = [
+            s["gate_a"],
+            -s["gate_a"],
+            s["leader_current_a"],
+            s["follower_current_a"] - s["feedforward_a"],
+            s["leader_q_rad"],
+            s["follower_q_rad"],
+        ]
         k = int(np.searchsorted(t, t_s))
         x = np.concatenate([t[:k] - t_s, [0.0, 0.0], t[k:] - t_s])
         out = [x]
@@ -247,8 +278,9 @@ class CameraFrames:
             for t, img in dataset.video_frames(episode, self.key):
                 h, w = img.shape[:2]
                 if w > self.max_width_px:
-                    img = cv2.resize(img, (self.max_width_px, round(h * self.max_width_px / w)),
-                                     interpolation=cv2.INTER_AREA)
+                    img = cv2.resize(
+                        img, (self.max_width_px, round(h * self.max_width_px / w)), interpolation=cv2.INTER_AREA
+                    )
                 ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
                 if not ok:
                     raise DatasetError(f"could not encode a frame of {self.key} as JPEG")
@@ -298,7 +330,9 @@ class CameraFrames:
         return img[..., ::-1].copy()
 
 
-def load_episode(dataset: Dataset, episode: int, config: str | Path | None = None) -> tuple[EpisodeModel, list[CameraFrames]]:
+def load_episode(
+    dataset: Dataset, episode: int, config: str | Path | None = None
+) -> tuple[EpisodeModel, list[CameraFrames]]:
     """The model of ``episode`` and its cameras (not yet decoding: call ``start()``)."""
     rig = rig_for(dataset, config)
     model = EpisodeModel(dataset, episode, rig)
@@ -309,5 +343,13 @@ def load_episode(dataset: Dataset, episode: int, config: str | Path | None = Non
 def describe(model: EpisodeModel) -> dict[str, Any]:
     """A short summary (for the terminal)."""
     i = model.info
-    return {"episode": i.index, "task": i.task, "success": i.success, "mode": i.mode, "frames": i.length,
-            "fps": i.fps, "duration_s": round(i.duration_s, 3), "rig": model.rig.name}
+    return {
+        "episode": i.index,
+        "task": i.task,
+        "success": i.success,
+        "mode": i.mode,
+        "frames": i.length,
+        "fps": i.fps,
+        "duration_s": round(i.duration_s, 3),
+        "rig": model.rig.name,
+    }

@@ -75,21 +75,28 @@ class Timeline:
 
 
 def _trace_chart(gui, model: EpisodeModel, pair: str, joint: int, half: float) -> viser.GuiUplotHandle:
-    series = (vu.Series(label="t - now (s)"), *data_series(),
-              vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True))
+    series = (
+        vu.Series(label="t - now (s)"),
+        *data_series(),
+        vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True),
+    )
     soft = lambda h: {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}
     return gui.add_uplot(
         data=model.trace_window(pair, joint, 0.0, half),
         series=series,
         bands=(vu.Band(series=(1, 2), fill="rgba(46, 158, 91, 0.15)"),),
-        scales={"x": vu.Scale(time=False, auto=False, range=(-half, half)),
-                "A": {"auto": True, "range": soft(0.1)},
-                "rad": {"auto": True, "range": soft(0.1)},
-                "cursor": {"auto": False, "range": (0.0, 1.0)}},
-        axes=(vu.Axis(label="time from now (s)", side=2),
-              vu.Axis(label="current (A)", scale="A", side=3),
-              vu.Axis(label="position (rad)", scale="rad", side=1, grid={"show": False}),
-              vu.Axis(scale="cursor", show=False)),
+        scales={
+            "x": vu.Scale(time=False, auto=False, range=(-half, half)),
+            "A": {"auto": True, "range": soft(0.1)},
+            "rad": {"auto": True, "range": soft(0.1)},
+            "cursor": {"auto": False, "range": (0.0, 1.0)},
+        },
+        axes=(
+            vu.Axis(label="time from now (s)", side=2),
+            vu.Axis(label="current (A)", scale="A", side=3),
+            vu.Axis(label="position (rad)", scale="rad", side=1, grid={"show": False}),
+            vu.Axis(scale="cursor", show=False),
+        ),
         title="Currents and gate (A), positions (rad)",
         aspect=1.3,
     )
@@ -98,23 +105,34 @@ def _trace_chart(gui, model: EpisodeModel, pair: str, joint: int, half: float) -
 class ReplayApp:
     """The replay page of one episode; :meth:`close` stops it."""
 
-    def __init__(self, model: EpisodeModel, cameras: list[CameraFrames], options: ReplayOptions | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        model: EpisodeModel,
+        cameras: list[CameraFrames],
+        options: ReplayOptions | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
         self.model, self.cameras = model, cameras
         self.options = opts = options or ReplayOptions()
         self.timeline = Timeline(model.duration_s, opts.speed)
         self.timeline.playing = opts.autoplay
         self.clock = clock
         rig = model.rig
-        self.server = server = themed_server(opts.host, opts.port,
-                                             f"igbt replay · {rig.name} · episode {model.episode}")
+        self.server = server = themed_server(
+            opts.host, opts.port, f"igbt replay · {rig.name} · episode {model.episode}"
+        )
         self.scene = RigScene(server, rig)
         gui = server.gui
         gui.main_panel.dock_right()
         self.info = gui.add_markdown(f"### Replay · {rig.name}\n{model.info.markdown()}")
-        self.slider = gui.add_slider("Time (s)", min=0.0, max=max(model.duration_s, 1.0 / model.fps),
-                                     step=1.0 / model.fps, initial_value=0.0,
-                                     hint="drag to any instant of the episode")
+        self.slider = gui.add_slider(
+            "Time (s)",
+            min=0.0,
+            max=max(model.duration_s, 1.0 / model.fps),
+            step=1.0 / model.fps,
+            initial_value=0.0,
+            hint="drag to any instant of the episode",
+        )
         self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, hint="play / pause")
         labels = tuple(SPEEDS)
         initial = next((k for k, v in SPEEDS.items() if v == opts.speed), None)
@@ -135,8 +153,9 @@ class ReplayApp:
             self.chart = _trace_chart(gui, model, *self.choices[jl[0]], opts.half_window_s)
             self.images: dict[str, viser.GuiImageHandle] = {}
             for cam in cameras:
-                self.images[cam.name] = gui.add_image(np.zeros((24, 32, 3), dtype=np.uint8),
-                                                      label=f"camera: {cam.name}", format="jpeg")
+                self.images[cam.name] = gui.add_image(
+                    np.zeros((24, 32, 3), dtype=np.uint8), label=f"camera: {cam.name}", format="jpeg"
+                )
         self.side.dock_left()
         self.side.set_width(460)
         if clock is not None:
@@ -181,8 +200,7 @@ class ReplayApp:
     def _status_text(self) -> str:
         t = self.clock() if self.clock is not None else self.timeline.t_s
         i = self.model.index_at(t)
-        who = "driving the follower" if self.clock is not None else (
-            "playing" if self.timeline.playing else "paused")
+        who = "driving the follower" if self.clock is not None else ("playing" if self.timeline.playing else "paused")
         text = f"**{t:.2f} s** / {self.model.duration_s:.2f} s · frame {i} · {self.model.mode_at(t).upper()} · {who}"
         for cam in self.cameras:
             if cam.error:
@@ -248,8 +266,7 @@ class ReplayApp:
             if force or self._shown.get("traces") != key:
                 t1 = time.perf_counter()
                 pair, joint = self.choices[self.joint.value]
-                self.chart.data = self.model.trace_window(pair, joint, i / self.model.fps,
-                                                          self.options.half_window_s)
+                self.chart.data = self.model.trace_window(pair, joint, i / self.model.fps, self.options.half_window_s)
                 self._shown["traces"] = key
                 self.timings_s["traces"].append(time.perf_counter() - t1)
 

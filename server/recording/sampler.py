@@ -45,8 +45,15 @@ class FrameSampler:
     ``episode`` is the token given to :meth:`begin`: a frame computed just before :meth:`end`
     may reach the sink after it, and the sink drops frames of an episode that is over."""
 
-    def __init__(self, telemetry: Telemetry, layout: Layout, cameras: dict[str, Camera], fps: int,
-                 sink: Callable[[int, int, float, dict[str, np.ndarray]], None], stale_s: float) -> None:
+    def __init__(
+        self,
+        telemetry: Telemetry,
+        layout: Layout,
+        cameras: dict[str, Camera],
+        fps: int,
+        sink: Callable[[int, int, float, dict[str, np.ndarray]], None],
+        stale_s: float,
+    ) -> None:
         self.telemetry = telemetry
         self.layout = layout
         self.cameras = cameras
@@ -57,8 +64,10 @@ class FrameSampler:
         self._clock: EpisodeClock | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder-sampler", daemon=True)
-        self._blank = {name: np.zeros(layout.features[f"observation.images.{name}"].shape, dtype=np.uint8)
-                       for name in layout.cameras}
+        self._blank = {
+            name: np.zeros(layout.features[f"observation.images.{name}"].shape, dtype=np.uint8)
+            for name in layout.cameras
+        }
 
     def start(self) -> FrameSampler:
         self._thread.start()

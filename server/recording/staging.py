@@ -51,7 +51,8 @@ class Stage:
 
     def append(self, frame_index: int, timestamp_s: float, values: Mapping[str, np.ndarray]) -> None:
         payload = struct.pack("<d", timestamp_s) + b"".join(
-            np.ascontiguousarray(values[k], dtype=dt).tobytes() for k, dt, _ in self.layout)
+            np.ascontiguousarray(values[k], dtype=dt).tobytes() for k, dt, _ in self.layout
+        )
         os.write(self._fd, HEADER.pack(MAGIC, frame_index, zlib.crc32(payload)) + payload)
 
     def close(self) -> None:
@@ -77,17 +78,16 @@ def load(root: Path) -> tuple[dict[str, Any] | None, np.ndarray, dict[str, np.nd
     ts: list[float] = []
     cols: dict[str, list[np.ndarray]] = {k: [] for k, _, _ in lay}
     for i in range(len(raw) // size):
-        rec = raw[i * size:(i + 1) * size]
+        rec = raw[i * size : (i + 1) * size]
         magic, index, crc = HEADER.unpack_from(rec)
-        payload = rec[HEADER.size:]
+        payload = rec[HEADER.size :]
         if magic != MAGIC or index != i or zlib.crc32(payload) != crc:
             break
         ts.append(struct.unpack_from("<d", payload)[0])
         off = 8
         for k, dt, n in lay:
             nbytes = np.dtype(dt).itemsize * n
-            cols[k].append(np.frombuffer(payload[off:off + nbytes], dtype=dt))
+            cols[k].append(np.frombuffer(payload[off : off + nbytes], dtype=dt))
             off += nbytes
-    arrays = {k: (np.stack(v) if v else np.zeros((0, n), dtype=dt)) for (k, dt, n), v in
-              zip(lay, cols.values())}
+    arrays = {k: (np.stack(v) if v else np.zeros((0, n), dtype=dt)) for (k, dt, n), v in zip(lay, cols.values())}
     return header, np.asarray(ts, dtype=np.float64), arrays

@@ -27,7 +27,10 @@ def numeric_stats(values: np.ndarray) -> Stats:
     if x.ndim == 1:
         x = x[:, None]
     out: Stats = {
-        "min": x.min(axis=0), "max": x.max(axis=0), "mean": x.mean(axis=0), "std": x.std(axis=0),
+        "min": x.min(axis=0),
+        "max": x.max(axis=0),
+        "mean": x.mean(axis=0),
+        "std": x.std(axis=0),
         "count": np.array([x.shape[0]], dtype=np.int64),
     }
     qs = np.quantile(x, list(QUANTILES.values()), axis=0)
@@ -79,7 +82,9 @@ def aggregate(stats_list: Iterable[Mapping[str, np.ndarray]]) -> Stats:
     out: Stats = {
         "min": np.min(np.stack([s["min"] for s in items]), axis=0),
         "max": np.max(np.stack([s["max"] for s in items]), axis=0),
-        "mean": mean, "std": np.sqrt(var), "count": total.astype(np.int64),
+        "mean": mean,
+        "std": np.sqrt(var),
+        "count": total.astype(np.int64),
     }
     for key in QUANTILES:
         out[key] = (np.stack([np.asarray(s[key], dtype=np.float64) for s in items]) * w).sum(axis=0) / wt

@@ -148,9 +148,13 @@ def video_info(path: Path) -> dict[str, object]:
     with av.open(str(path)) as container:
         s = container.streams.video[0]
         return {
-            "video.height": s.height, "video.width": s.width,
-            "video.codec": s.codec_context.codec.canonical_name if hasattr(s, "codec_context")
+            "video.height": s.height,
+            "video.width": s.width,
+            "video.codec": s.codec_context.codec.canonical_name
+            if hasattr(s, "codec_context")
             else s.codec.canonical_name,
-            "video.pix_fmt": s.pix_fmt, "video.is_depth_map": False, "video.channels": 3,
+            "video.pix_fmt": s.pix_fmt,
+            "video.is_depth_map": False,
+            "video.channels": 3,
             "has_audio": False,
         }

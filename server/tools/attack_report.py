@@ -43,10 +43,12 @@ def _rejected(r: dict) -> str:
 
 def table(result: dict) -> str:
     leader, follower = result["leader"], result["follower"]
-    lines = ["| trial | sent | follower / leader displacement (rad) | follower max speed (rad/s) | "
-             "tick rate min leader / follower (Hz) | ticks held leader / follower | alive | engaged again | latched faults | rejections counted | "
-             "verdict |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| trial | sent | follower / leader displacement (rad) | follower max speed (rad/s) | "
+        "tick rate min leader / follower (Hz) | ticks held leader / follower | alive | engaged again | latched faults | rejections counted | "
+        "verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in result["trials"]:
         rate = " / ".join(_f(r["rate_min_hz"].get(a), ".0f") for a in (leader, follower))
         held = " / ".join(_pct(r.get("held", {}).get(a)) for a in (leader, follower))
@@ -55,10 +57,12 @@ def table(result: dict) -> str:
         if r["recovered"] is not None:
             faults += " (recovered)" if r["recovered"] else " (recover failed)"
         verdict = "pass" if r["passed"] else "**FAIL**: " + "; ".join(r["reasons"])
-        lines.append(f"| {_cell(r['name'])} | {_cell(r['sent'])} | {_f(r['follower_displacement_rad'])} / "
-                     f"{_f(r['leader_displacement_rad'])} | {_f(r['follower_max_speed_rad_s'], '.2f')} | {rate} | {held} | "
-                     f"{'yes' if r['alive'] else '**no**: ' + ', '.join(r['dead'])} | {again} | {_cell(faults)} | "
-                     f"{_cell(_rejected(r))} | {_cell(verdict)} |")
+        lines.append(
+            f"| {_cell(r['name'])} | {_cell(r['sent'])} | {_f(r['follower_displacement_rad'])} / "
+            f"{_f(r['leader_displacement_rad'])} | {_f(r['follower_max_speed_rad_s'], '.2f')} | {rate} | {held} | "
+            f"{'yes' if r['alive'] else '**no**: ' + ', '.join(r['dead'])} | {again} | {_cell(faults)} | "
+            f"{_cell(_rejected(r))} | {_cell(verdict)} |"
+        )
     return "\n".join(lines)
 
 
@@ -66,36 +70,50 @@ def deliverable4_text(result: dict) -> str:
     d = result.get("deliverable4")
     if not d:
         return "The forged authorised stream was not part of this run."
-    return (f"**Forged authorised stream (deliverable 4).** Largest follower speed {d['max_speed_rad_s']:.2f} rad/s "
-            f"(true joint speed; {d['max_speed_fd_rad_s']:.2f} rad/s from successive ground-truth positions) "
-            f"against the configured `max_speed_rad_s` = {d['speed_limit_rad_s']:g} (pass bound "
-            f"{d['speed_bound_rad_s']:.2f}); largest step between two ground-truth samples {d['max_step_rad']:.3f} rad "
-            f"in {d['step_dt_ms']:.0f} ms of emulator time (allowed at the bound: {d['step_allowed_rad']:.3f} rad); "
-            f"largest change of the goal the follower agent wrote, tick to tick while following, "
-            f"{d['max_goal_step_rad']:.4f} rad "
-            f"(its per-tick limit {d['goal_step_limit_rad']:.4f} rad). The follower went "
-            f"{d['follower_displacement_rad']:.2f} rad towards the forged goal (the leader moved "
-            f"{d['leader_displacement_rad']:.2f} rad meanwhile). "
-            f"{'Within the limit.' if d['passed'] else '**Not within the limit.**'}")
+    return (
+        f"**Forged authorised stream (deliverable 4).** Largest follower speed {d['max_speed_rad_s']:.2f} rad/s "
+        f"(true joint speed; {d['max_speed_fd_rad_s']:.2f} rad/s from successive ground-truth positions) "
+        f"against the configured `max_speed_rad_s` = {d['speed_limit_rad_s']:g} (pass bound "
+        f"{d['speed_bound_rad_s']:.2f}); largest step between two ground-truth samples {d['max_step_rad']:.3f} rad "
+        f"in {d['step_dt_ms']:.0f} ms of emulator time (allowed at the bound: {d['step_allowed_rad']:.3f} rad); "
+        f"largest change of the goal the follower agent wrote, tick to tick while following, "
+        f"{d['max_goal_step_rad']:.4f} rad "
+        f"(its per-tick limit {d['goal_step_limit_rad']:.4f} rad). The follower went "
+        f"{d['follower_displacement_rad']:.2f} rad towards the forged goal (the leader moved "
+        f"{d['leader_displacement_rad']:.2f} rad meanwhile). "
+        f"{'Within the limit.' if d['passed'] else '**Not within the limit.**'}"
+    )
 
 
 def markdown(result: dict) -> str:
     lb, la = result["load_before"], result["load_after"]
     fails = result["failed"]
-    summary = (f"{len(result['trials'])} trials, all pass." if result["passed"] else
-               f"{len(result['trials'])} trials, {len(fails)} fail: {', '.join(fails)}.")
+    summary = (
+        f"{len(result['trials'])} trials, all pass."
+        if result["passed"]
+        else f"{len(result['trials'])} trials, {len(fails)} fail: {', '.join(fails)}."
+    )
     crit = result["criteria"]
-    head = (f"Run of {result['started']} to {result['finished']}: `{result['command']}` on "
-            f"{'an attached' if result['attached'] else 'its own'} emulated rig `{result['rig']}` "
-            f"({result['machine']['cpus']} CPUs; load average (1/5/15 min) before "
-            f"{lb[0]:.2f} {lb[1]:.2f} {lb[2]:.2f}, after {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}). "
-            f"Scripted operator: a hand holding the leader ({crit.get('hand_stiffness_n_m_per_rad', 0):g} N·m/rad, "
-            f"at most {crit.get('hand_max_torque_n_m', 0):g} N·m) and moving its first joint "
-            f"±{crit.get('push_rad', 0):g} rad in {crit['push_period_s']:g} s. {summary}"
-            + (f" The rig was brought up again {result['restarts']} time(s) after a process died." if result["restarts"]
-               else "")
-            + (f" Start-up failed {len(result.get('start_failures', []))} time(s) before the rig came up "
-               f"(first: {_cell(result['start_failures'][0][:200])})." if result.get("start_failures") else ""))
+    head = (
+        f"Run of {result['started']} to {result['finished']}: `{result['command']}` on "
+        f"{'an attached' if result['attached'] else 'its own'} emulated rig `{result['rig']}` "
+        f"({result['machine']['cpus']} CPUs; load average (1/5/15 min) before "
+        f"{lb[0]:.2f} {lb[1]:.2f} {lb[2]:.2f}, after {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}). "
+        f"Scripted operator: a hand holding the leader ({crit.get('hand_stiffness_n_m_per_rad', 0):g} N·m/rad, "
+        f"at most {crit.get('hand_max_torque_n_m', 0):g} N·m) and moving its first joint "
+        f"±{crit.get('push_rad', 0):g} rad in {crit['push_period_s']:g} s. {summary}"
+        + (
+            f" The rig was brought up again {result['restarts']} time(s) after a process died."
+            if result["restarts"]
+            else ""
+        )
+        + (
+            f" Start-up failed {len(result.get('start_failures', []))} time(s) before the rig came up "
+            f"(first: {_cell(result['start_failures'][0][:200])})."
+            if result.get("start_failures")
+            else ""
+        )
+    )
     return f"{head}\n\n{table(result)}\n\n{deliverable4_text(result)}"
 
 
@@ -116,7 +134,7 @@ block below, one table per rig (a run replaces its rig's table)."""
 
 def _rig_block(result: dict) -> str:
     name = result["rig"]
-    return (f"<!-- attack-rig:{name} -->\n### `{name}`\n\n{markdown(result)}\n<!-- attack-rig-end:{name} -->")
+    return f"<!-- attack-rig:{name} -->\n### `{name}`\n\n{markdown(result)}\n<!-- attack-rig-end:{name} -->"
 
 
 def _rig_blocks(block: str) -> dict[str, str]:
@@ -125,7 +143,7 @@ def _rig_blocks(block: str) -> dict[str, str]:
     rest = block
     while "<!-- attack-rig:" in rest:
         start = rest.index("<!-- attack-rig:")
-        name = rest[start + len("<!-- attack-rig:"):rest.index(" -->", start)]
+        name = rest[start + len("<!-- attack-rig:") : rest.index(" -->", start)]
         end_marker = f"<!-- attack-rig-end:{name} -->"
         if end_marker not in rest[start:]:
             break
@@ -152,10 +170,19 @@ def write(doc: Path, result: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m server.tools.attack_report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--json", dest="json_paths", type=Path, action="append", required=True,
-                    help="the output of igbt attack --json (repeatable: one per rig)")
+    ap = argparse.ArgumentParser(
+        prog="python -m server.tools.attack_report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--json",
+        dest="json_paths",
+        type=Path,
+        action="append",
+        required=True,
+        help="the output of igbt attack --json (repeatable: one per rig)",
+    )
     ap.add_argument("--doc", type=Path, default=DOC)
     ap.add_argument("--markdown", type=Path, help="also write the block to this file")
     args = ap.parse_args(argv)
@@ -164,8 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             results.append(json.loads(path.read_text()))
         except (OSError, ValueError) as exc:
-            print(f"attack_report: error: cannot read {path}: {exc}; give the file igbt attack --json wrote",
-                  file=sys.stderr)
+            print(
+                f"attack_report: error: cannot read {path}: {exc}; give the file igbt attack --json wrote",
+                file=sys.stderr,
+            )
             return 1
     for result in results:
         write(args.doc, result)

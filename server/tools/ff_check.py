@@ -36,13 +36,25 @@ from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, Couplin
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
 
 POSES: dict[str, list[list[float]]] = {
-    "openmanipulator_x": [[0.0, -0.05, -1.40, 0.05, 0.0], [0.6, -0.30, -0.90, 0.50, 0.0],
-                          [-0.9, 0.20, -1.20, 0.30, 0.0], [0.9, 0.30, -1.10, 0.40, 0.0]],
-    "koch": [[0.0, 0.0, 1.57, 0.0, 0.0, 0.0], [0.5, 0.2, 1.2, -0.3, 0.0, 0.0],
-             [0.9, -0.3, 1.0, 0.3, 0.0, 0.0], [-0.7, -0.3, 1.2, 0.4, 0.0, 0.0]],
+    "openmanipulator_x": [
+        [0.0, -0.05, -1.40, 0.05, 0.0],
+        [0.6, -0.30, -0.90, 0.50, 0.0],
+        [-0.9, 0.20, -1.20, 0.30, 0.0],
+        [0.9, 0.30, -1.10, 0.40, 0.0],
+    ],
+    "koch": [
+        [0.0, 0.0, 1.57, 0.0, 0.0, 0.0],
+        [0.5, 0.2, 1.2, -0.3, 0.0, 0.0],
+        [0.9, -0.3, 1.0, 0.3, 0.0, 0.0],
+        [-0.7, -0.3, 1.2, 0.4, 0.0, 0.0],
+    ],
     # Clear of the emulated box: leaning out over it (shoulder > 0) the arm comes to rest on it.
-    "aloha": [[0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0], [0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0],
-              [-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0], [0.0, -0.60, -0.40, 0.0, 0.30, 0.0, 0.0]],
+    "aloha": [
+        [0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0],
+        [0.5, -0.30, -1.00, 0.0, 0.50, 0.0, 0.0],
+        [-0.5, -0.50, -0.70, 0.0, 0.60, 0.0, 0.0],
+        [0.0, -0.60, -0.40, 0.0, 0.30, 0.0, 0.0],
+    ],
 }
 
 
@@ -72,7 +84,7 @@ class _Arm:
         self.ids = [j.dxl_id for j in self.cfg.bus.joints]
 
     def place(self, q: np.ndarray) -> None:
-        with self.emu._lock:  # noqa: SLF001 - the test bench teleports the arm
+        with self.emu._lock:
             self.emu.world.reset(q)
         self.bus.write(q_rad=q)
 
@@ -83,8 +95,7 @@ class _Arm:
 
     def write(self, q: np.ndarray, current_a: np.ndarray) -> None:
         i = np.where(self.has_current, current_a, np.nan)
-        pwm = np.where(self.has_current, np.nan,
-                       np.clip(current_a / self.stall_a, 0.0, 1.0) * self.bus.pwm_limit_frac)
+        pwm = np.where(self.has_current, np.nan, np.clip(current_a / self.stall_a, 0.0, 1.0) * self.bus.pwm_limit_frac)
         kwargs = {"q_rad": q, "pwm_frac": pwm if (~self.has_current).any() else None}
         if self.has_current.any():
             kwargs["current_a"] = i
@@ -95,8 +106,14 @@ class _Arm:
         self.emu.stop()
 
 
-def check_rig(rig: RigConfig, poses: list[list[float]], *, settle_s: float = 2.0, measure_s: float = 2.0,
-              rate_hz: float | None = None) -> list[PoseResult]:
+def check_rig(
+    rig: RigConfig,
+    poses: list[list[float]],
+    *,
+    settle_s: float = 2.0,
+    measure_s: float = 2.0,
+    rate_hz: float | None = None,
+) -> list[PoseResult]:
     pair = rig.pairs[0]
     lead, foll = _Arm(rig, pair.leader), _Arm(rig, pair.follower)
     try:
@@ -104,13 +121,16 @@ def check_rig(rig: RigConfig, poses: list[list[float]], *, settle_s: float = 2.0
         f_models = [j.model for j in foll.cfg.bus.joints]
         n = len(l_models)
         params = CouplingParams(
-            np.array(pair.alpha if pair.alpha is not None
-                     else default_alpha(l_models, f_models, lead.servos, foll.servos)),
+            np.array(
+                pair.alpha if pair.alpha is not None else default_alpha(l_models, f_models, lead.servos, foll.servos)
+            ),
             np.array(pair.beta if pair.beta is not None else [1.0] * n),
             np.where(lead.has_current, full_current_limit_a(l_models, lead.servos), lead.stall_a),
-            np.where(foll.has_current, full_current_limit_a(f_models, foll.servos), foll.stall_a))
-        gravity = GravityModel(rig.resolve(foll.cfg.urdf), foll.cfg.joint_names, f_models,
-                               rig.coordinator.max_feedforward_a)
+            np.where(foll.has_current, full_current_limit_a(f_models, foll.servos), foll.stall_a),
+        )
+        gravity = GravityModel(
+            rig.resolve(foll.cfg.urdf), foll.cfg.joint_names, f_models, rig.coordinator.max_feedforward_a
+        )
         rate = rate_hz or foll.cfg.rate_hz
         dt = 1.0 / rate
         out = []
@@ -135,10 +155,16 @@ def check_rig(rig: RigConfig, poses: list[list[float]], *, settle_s: float = 2.0
                         ffs.append(ff)
                         cur.append(fs.current_a)
                 drift = float(np.abs(np.asarray(foll.emu.world.q_rad) - q_start).max())
-                out.append(PoseResult(pose_rad=list(pose), feedforward=ff_on, drift_rad=round(drift, 4),
-                                      gate_a=np.round(np.median(gates, axis=0), 3).tolist(),
-                                      feedforward_a=np.round(np.median(ffs, axis=0), 3).tolist(),
-                                      follower_current_a=np.round(np.median(cur, axis=0), 3).tolist()))
+                out.append(
+                    PoseResult(
+                        pose_rad=list(pose),
+                        feedforward=ff_on,
+                        drift_rad=round(drift, 4),
+                        gate_a=np.round(np.median(gates, axis=0), 3).tolist(),
+                        feedforward_a=np.round(np.median(ffs, axis=0), 3).tolist(),
+                        follower_current_a=np.round(np.median(cur, axis=0), 3).tolist(),
+                    )
+                )
         return out
     finally:
         lead.close()
@@ -147,18 +173,25 @@ def check_rig(rig: RigConfig, poses: list[list[float]], *, settle_s: float = 2.0
 
 def table(rig: RigConfig, results: list[PoseResult]) -> str:
     names = rig.arm(rig.pairs[0].follower).joint_names
-    lines = ["| pose (rad) | feedforward | follower drift in 2 s (rad) | median gate per joint (A) | max gate (A) |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "| pose (rad) | feedforward | follower drift in 2 s (rad) | median gate per joint (A) | max gate (A) |",
+        "|---|---|---|---|---|",
+    ]
     for r in results:
         gate = ", ".join(f"{n} {g:.3f}" for n, g in zip(names, r.gate_a) if g >= 0.005) or "all < 0.005"
-        lines.append(f"| {', '.join(f'{x:+.2f}' for x in r.pose_rad)} | {'on' if r.feedforward else 'off'} | "
-                     f"{r.drift_rad:.4f} | {gate} | {max(r.gate_a):.3f} |")
+        lines.append(
+            f"| {', '.join(f'{x:+.2f}' for x in r.pose_rad)} | {'on' if r.feedforward else 'off'} | "
+            f"{r.drift_rad:.4f} | {gate} | {max(r.gate_a):.3f} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m server.tools.ff_check", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m server.tools.ff_check",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--rig", action="append", choices=sorted(POSES), help="rig(s) to check (default: all)")
     p.add_argument("--json", action="store_true", help="print JSON instead of Markdown tables")
     args = p.parse_args(argv)

@@ -68,8 +68,10 @@ def table(rows: list[dict]) -> str:
             lines.append(f"| {n} | {_cell(title)} | | not run in the recorded suite | - |")
             continue
         for r in runs:
-            lines.append(f"| {n} | {_cell(r['name'])} | {_cell(r['expected'])} | {_cell(r['measured'])} | "
-                         f"{'yes' if r['passed'] else '**no**'} |")
+            lines.append(
+                f"| {n} | {_cell(r['name'])} | {_cell(r['expected'])} | {_cell(r['measured'])} | "
+                f"{'yes' if r['passed'] else '**no**'} |"
+            )
     stamps = sorted(r["at"] for r in rows)
     when = f"Recorded {stamps[0]} to {stamps[-1]}." if stamps else "No records yet."
     return f"{when}\n\n" + "\n".join(lines)
@@ -87,8 +89,11 @@ def write(doc: Path, rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m server.tools.reliability_report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m server.tools.reliability_report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--results", type=Path, default=RESULTS)
     ap.add_argument("--doc", type=Path, default=DOC)
     args = ap.parse_args(argv)

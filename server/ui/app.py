@@ -80,11 +80,18 @@ def themed_server(host: str, port: int, label: str, allow_hosts: tuple[str, ...]
     _GUARDS[id(server)] = guard
     logo = logo_data_uri()
     server.gui.configure_theme(
-        titlebar_content={"buttons": None, "image": {"image_url_light": logo, "image_url_dark": None,
-                                                     "image_alt": "igbt-teleop", "href": None}}
-        if logo else None,
-        control_width="medium", dark_mode=False, show_logo=False, show_share_button=False,
-        brand_color=BRAND_RGB)
+        titlebar_content={
+            "buttons": None,
+            "image": {"image_url_light": logo, "image_url_dark": None, "image_alt": "igbt-teleop", "href": None},
+        }
+        if logo
+        else None,
+        control_width="medium",
+        dark_mode=False,
+        show_logo=False,
+        show_share_button=False,
+        brand_color=BRAND_RGB,
+    )
     return server
 
 
@@ -99,8 +106,9 @@ class UiApp:
         self.rig, self.session = rig, session
         self.options = opts = options or UiOptions()
         self.telemetry = Telemetry(rig, session)
-        self.server = server = themed_server(opts.host, opts.port, title_text(rig, rig.coordinator.mode),
-                                              allow_hosts=opts.allow_hosts)
+        self.server = server = themed_server(
+            opts.host, opts.port, title_text(rig, rig.coordinator.mode), allow_hosts=opts.allow_hosts
+        )
         self.mode_shown = rig.coordinator.mode
         self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)
@@ -108,8 +116,9 @@ class UiApp:
         gui = server.gui
         server.gui.main_panel.dock_right()
         self.header = gui.add_markdown(self._header(rig.coordinator.mode, False))
-        self.stop_button = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
-                                          hint="every arm into its safe hold")
+        self.stop_button = gui.add_button(
+            "STOP", color="red", icon=viser.Icon.HAND_STOP, hint="every arm into its safe hold"
+        )
         self.release_button = gui.add_button("Release stop", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.inputs = inputs = PageInputs()
         """The page's refused messages (server/ui/inputs.py)."""
@@ -119,10 +128,18 @@ class UiApp:
         self.controls = Controls(server, rig, self.publisher, self.telemetry, inputs)
         self.stop_button.on_click(inputs.button(self.stop_button, lambda _: self.controls.stop()))
         self.release_button.on_click(inputs.button(self.release_button, lambda _: self.controls.release()))
-        self.operators = [LeaderOperator(server, rig, p.leader, session, self.telemetry,
-                                         self.scene.arms[p.leader].root if p.leader in self.scene.arms else None,
-                                         inputs)
-                          for p in rig.pairs]
+        self.operators = [
+            LeaderOperator(
+                server,
+                rig,
+                p.leader,
+                session,
+                self.telemetry,
+                self.scene.arms[p.leader].root if p.leader in self.scene.arms else None,
+                inputs,
+            )
+            for p in rig.pairs
+        ]
         self.recording = RecordingPanel(server, rig, session, inputs)
         self.side = gui.add_panel()
         with self.side.add_tab("Live", icon=viser.Icon.CHART_LINE):
@@ -134,11 +151,14 @@ class UiApp:
         self._stop = threading.Event()
         self.rates = {"scene": 0, "panels": 0, "sync": 0}
         """Loop iterations so far, per thread (for tests and the benchmark)."""
-        self._threads = [threading.Thread(target=self._loop, args=(name, period, fn), name=f"ui-{name}",
-                                          daemon=True)
-                         for name, period, fn in (("scene", 1.0 / opts.scene_rate_hz, self._scene_tick),
-                                                  ("panels", 1.0 / opts.panel_rate_hz, self._panel_tick),
-                                                  ("sync", opts.sync_period_s, self._sync_tick))]
+        self._threads = [
+            threading.Thread(target=self._loop, args=(name, period, fn), name=f"ui-{name}", daemon=True)
+            for name, period, fn in (
+                ("scene", 1.0 / opts.scene_rate_hz, self._scene_tick),
+                ("panels", 1.0 / opts.panel_rate_hz, self._panel_tick),
+                ("sync", opts.sync_period_s, self._sync_tick),
+            )
+        ]
         for t in self._threads:
             t.start()
 

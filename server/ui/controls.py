@@ -71,23 +71,36 @@ class ControlPublisher:
 class Controls:
     """Builds the widgets in the current GUI container and wires them to :class:`ControlPublisher`."""
 
-    def __init__(self, server: viser.ViserServer, rig: RigConfig, publisher: ControlPublisher,
-                 telemetry: Telemetry, inputs: PageInputs | None = None) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        rig: RigConfig,
+        publisher: ControlPublisher,
+        telemetry: Telemetry,
+        inputs: PageInputs | None = None,
+    ) -> None:
         self.rig, self.pub, self.telemetry = rig, publisher, telemetry
         self.inputs = inputs = inputs or PageInputs()
         self._muted = threading.local()
         gui = server.gui
-        self.mode = gui.add_dropdown("Mode", tuple(MODES), initial_value=rig.coordinator.mode.upper(),
-                                     hint="control law, switched live")
+        self.mode = gui.add_dropdown(
+            "Mode", tuple(MODES), initial_value=rig.coordinator.mode.upper(), hint="control law, switched live"
+        )
         self.mode.on_update(inputs.dropdown(self.mode, lambda _: self._send(mode=MODES[self.mode.value])))
-        self.feedforward = gui.add_checkbox("Gravity feedforward", True,
-                                            hint="i_ff from the follower's URDF (pinocchio)")
-        self.feedforward.on_update(inputs.checkbox(self.feedforward,
-                                                   lambda _: self._send(feedforward=self.feedforward.value)))
-        self.recover_button = gui.add_button("Recover faulted arms", color="orange", icon=viser.Icon.REFRESH,
-                                             hint="reboot motors with a hardware error / re-arm a bus that "
-                                                  "answers again (Goal = Present before torque on)",
-                                             disabled=True)
+        self.feedforward = gui.add_checkbox(
+            "Gravity feedforward", True, hint="i_ff from the follower's URDF (pinocchio)"
+        )
+        self.feedforward.on_update(
+            inputs.checkbox(self.feedforward, lambda _: self._send(feedforward=self.feedforward.value))
+        )
+        self.recover_button = gui.add_button(
+            "Recover faulted arms",
+            color="orange",
+            icon=viser.Icon.REFRESH,
+            hint="reboot motors with a hardware error / re-arm a bus that "
+            "answers again (Goal = Present before torque on)",
+            disabled=True,
+        )
         self.recover_button.on_click(inputs.button(self.recover_button, lambda _: self.recover()))
         self.torque: dict[str, viser.GuiCheckboxHandle] = {}
         with gui.add_folder("Torque"):
@@ -104,19 +117,35 @@ class Controls:
                 a0 = pair.alpha or [1.0] * len(names)
                 b0 = pair.beta or [1.0] * len(names)
                 self.alpha[pair.name] = [
-                    gui.add_slider(f"alpha {j}", min=0.0, max=3.0, step=0.05, initial_value=a0[k],
-                                   hint="force scale: leader feels alpha x follower current")
-                    for k, j in enumerate(names)]
+                    gui.add_slider(
+                        f"alpha {j}",
+                        min=0.0,
+                        max=3.0,
+                        step=0.05,
+                        initial_value=a0[k],
+                        hint="force scale: leader feels alpha x follower current",
+                    )
+                    for k, j in enumerate(names)
+                ]
                 self.beta[pair.name] = [
-                    gui.add_slider(f"beta {j}", min=0.25, max=3.0, step=0.05, initial_value=b0[k],
-                                   hint="position scale: follower = beta x leader")
-                    for k, j in enumerate(names)]
+                    gui.add_slider(
+                        f"beta {j}",
+                        min=0.25,
+                        max=3.0,
+                        step=0.05,
+                        initial_value=b0[k],
+                        hint="position scale: follower = beta x leader",
+                    )
+                    for k, j in enumerate(names)
+                ]
             for s in self.alpha[pair.name]:
-                s.on_update(inputs.slider(s, lambda _, p=pair.name: self._send(
-                    pair=p, alpha=[h.value for h in self.alpha[p]])))
+                s.on_update(
+                    inputs.slider(s, lambda _, p=pair.name: self._send(pair=p, alpha=[h.value for h in self.alpha[p]]))
+                )
             for s in self.beta[pair.name]:
-                s.on_update(inputs.slider(s, lambda _, p=pair.name: self._send(
-                    pair=p, beta=[h.value for h in self.beta[p]])))
+                s.on_update(
+                    inputs.slider(s, lambda _, p=pair.name: self._send(pair=p, beta=[h.value for h in self.beta[p]]))
+                )
 
     # -- sending ------------------------------------------------------------------------
     def _send(self, **fields) -> None:
@@ -154,8 +183,7 @@ class Controls:
             self._set(self.mode, settings.mode.upper())
             self._set(self.feedforward, settings.feedforward)
             for ps in settings.pairs:
-                for handles, values in ((self.alpha.get(ps.name, []), ps.alpha),
-                                        (self.beta.get(ps.name, []), ps.beta)):
+                for handles, values in ((self.alpha.get(ps.name, []), ps.alpha), (self.beta.get(ps.name, []), ps.beta)):
                     if len(handles) == len(values):
                         for h, v in zip(handles, values):
                             self._set(h, float(min(max(v, h.min), h.max)))

@@ -68,8 +68,11 @@ class PageInputs:
             self.refused[kind] += 1
             n = self.refused[kind]
         if n <= LOG_FIRST or n % LOG_EVERY == 0:
-            more = f" ({n} from {kind} so far; only every {LOG_EVERY}th is logged)" if n == LOG_FIRST else (
-                f" ({n} from {kind} so far)" if n > LOG_FIRST else "")
+            more = (
+                f" ({n} from {kind} so far; only every {LOG_EVERY}th is logged)"
+                if n == LOG_FIRST
+                else (f" ({n} from {kind} so far)" if n > LOG_FIRST else "")
+            )
             logger.warning("refused a page message (%s): %s%s", kind, reason, more)
 
     def callback(self, kind: str, fn: Callable, check: Callable[[], str | None] | None = None) -> Callable:
@@ -96,7 +99,7 @@ class PageInputs:
             if ok(value):
                 good[0] = value
                 return None
-            handle.value = good[0]   # what the page shows goes back to what is in force
+            handle.value = good[0]  # what the page shows goes back to what is in force
             return why(value)
 
         return self.callback(handle.label, fn, check)
@@ -104,20 +107,29 @@ class PageInputs:
     def slider(self, handle, fn: Callable) -> Callable:
         """Callback of a slider: a value not finite or outside min..max is refused."""
         return self._guarded_value(
-            handle, fn, lambda v: _finite(v) and handle.min <= float(v) <= handle.max,
-            lambda v: f"{handle.label!r} = {v!r} is outside {handle.min:g}..{handle.max:g}")
+            handle,
+            fn,
+            lambda v: _finite(v) and handle.min <= float(v) <= handle.max,
+            lambda v: f"{handle.label!r} = {v!r} is outside {handle.min:g}..{handle.max:g}",
+        )
 
     def dropdown(self, handle, fn: Callable) -> Callable:
         """Callback of a dropdown: a value not among its options is refused."""
         return self._guarded_value(
-            handle, fn, lambda v: v in handle.options,
-            lambda v: f"{handle.label!r} = {str(v)[:80]!r} is not one of {', '.join(handle.options)}")
+            handle,
+            fn,
+            lambda v: v in handle.options,
+            lambda v: f"{handle.label!r} = {str(v)[:80]!r} is not one of {', '.join(handle.options)}",
+        )
 
     def text(self, handle, fn: Callable, max_chars: int = MAX_TEXT_CHARS) -> Callable:
         """Callback of a text field: more than ``max_chars`` characters is refused."""
         return self._guarded_value(
-            handle, fn, lambda v: isinstance(v, str) and len(v) <= max_chars,
-            lambda v: f"{handle.label!r}: {len(str(v))} characters (at most {max_chars})")
+            handle,
+            fn,
+            lambda v: isinstance(v, str) and len(v) <= max_chars,
+            lambda v: f"{handle.label!r}: {len(str(v))} characters (at most {max_chars})",
+        )
 
     def checkbox(self, handle, fn: Callable) -> Callable:
         return self.callback(handle.label, fn)

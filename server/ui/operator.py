@@ -71,20 +71,21 @@ class EndEffector:
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.fid].translation.copy()
 
-    def hand_damping(self, q_rad, k_n_per_m: float = SPRING_N_PER_M,
-                     zeta: float = HAND_DAMPING_RATIO) -> np.ndarray:
+    def hand_damping(self, q_rad, k_n_per_m: float = SPRING_N_PER_M, zeta: float = HAND_DAMPING_RATIO) -> np.ndarray:
         """Per joint (in the order of ``joint_names``): ``2 zeta sqrt(k |J_j|^2 M_jj)`` in N*m*s/rad."""
         q = np.zeros(self.model.nq)
         q[self.index] = q_rad
-        jac = pin.computeFrameJacobian(self.model, self.data, q, self.fid,
-                                       pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, self.index]
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[
+            :3, self.index
+        ]
         inertia = np.diag(pin.crba(self.model, self.data, q))[self.index]
-        stiffness = k_n_per_m * np.sum(jac * jac, axis=0)   # N*m/rad seen at each joint
+        stiffness = k_n_per_m * np.sum(jac * jac, axis=0)  # N*m/rad seen at each joint
         return 2.0 * zeta * np.sqrt(stiffness * inertia)
 
 
-def spring_force(handle_m: np.ndarray, ee_m: np.ndarray, k: float = SPRING_N_PER_M,
-                 max_n: float = MAX_FORCE_N) -> np.ndarray:
+def spring_force(
+    handle_m: np.ndarray, ee_m: np.ndarray, k: float = SPRING_N_PER_M, max_n: float = MAX_FORCE_N
+) -> np.ndarray:
     """``k (handle - ee)``, its magnitude capped at ``max_n``."""
     f = k * (np.asarray(handle_m, dtype=float) - np.asarray(ee_m, dtype=float))
     norm = float(np.linalg.norm(f))
@@ -94,8 +95,16 @@ def spring_force(handle_m: np.ndarray, ee_m: np.ndarray, k: float = SPRING_N_PER
 class LeaderOperator:
     """Handle, spring line and torque sliders for one emulated leader."""
 
-    def __init__(self, server: viser.ViserServer, rig: RigConfig, arm: str, session: zenoh.Session,
-                 telemetry: Telemetry, root: str | None, inputs: PageInputs | None = None) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        rig: RigConfig,
+        arm: str,
+        session: zenoh.Session,
+        telemetry: Telemetry,
+        root: str | None,
+        inputs: PageInputs | None = None,
+    ) -> None:
         cfg = rig.arm(arm)
         self.inputs = inputs = inputs or PageInputs()
         self.rig, self.arm, self.telemetry = rig, arm, telemetry
@@ -112,12 +121,18 @@ class LeaderOperator:
         gui = server.gui
         self.folder = gui.add_folder(f"Virtual operator: {arm}", visible=False)
         with self.folder:
-            self.note = gui.add_markdown("Drag the blue handle at the end effector to pull it "
-                                         f"(spring {SPRING_N_PER_M:g} N/m, at most {MAX_FORCE_N:g} N).")
+            self.note = gui.add_markdown(
+                "Drag the blue handle at the end effector to pull it "
+                f"(spring {SPRING_N_PER_M:g} N/m, at most {MAX_FORCE_N:g} N)."
+            )
             self.latch = gui.add_checkbox("Keep pulling after release", False)
             self.force_text = gui.add_text("Force (N)", "0.0, 0.0, 0.0", disabled=True)
-            self.torques = [gui.add_slider(f"torque {j} (N·m)", min=-MAX_TORQUE_N_M, max=MAX_TORQUE_N_M,
-                                           step=0.01, initial_value=0.0) for j in cfg.joint_names]
+            self.torques = [
+                gui.add_slider(
+                    f"torque {j} (N·m)", min=-MAX_TORQUE_N_M, max=MAX_TORQUE_N_M, step=0.01, initial_value=0.0
+                )
+                for j in cfg.joint_names
+            ]
             self.zero = gui.add_button("Let go (zero force and torques)")
         for s in self.torques:
             s.on_update(inputs.slider(s, lambda _: self.publish()))
@@ -128,14 +143,19 @@ class LeaderOperator:
         if cfg.sim.world == "urdf_arm" and cfg.urdf is not None and root is not None:
             self.ee = EndEffector(rig.resolve(cfg.urdf), cfg.joint_names)
             self.handle = server.scene.add_transform_controls(
-                f"{root}/operator_handle", scale=0.08, disable_rotations=True, depth_test=False,
-                visible=False)
-            self.handle.on_update(inputs.callback(f"{arm} drag handle", self._on_handle,
-                                                  lambda: position_problem(self.handle.position)))
+                f"{root}/operator_handle", scale=0.08, disable_rotations=True, depth_test=False, visible=False
+            )
+            self.handle.on_update(
+                inputs.callback(f"{arm} drag handle", self._on_handle, lambda: position_problem(self.handle.position))
+            )
             self.spring = server.scene.add_line_segments(
-                f"{root}/operator_spring", points=np.zeros((1, 2, 3)), colors=(40, 90, 220), thickness=3.0,
+                f"{root}/operator_spring",
+                points=np.zeros((1, 2, 3)),
+                colors=(40, 90, 220),
+                thickness=3.0,
                 thickness_units="screen",
-                visible=False)
+                visible=False,
+            )
         else:
             self.note.content = "Torque per joint on the emulated leader."
         self.visible = False
@@ -204,9 +224,15 @@ class LeaderOperator:
         damping = self.damping_n_m_s_per_rad.tolist() if any(force) else []
         with self._lock:
             self._seq += 1
-            msg = wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=self.arm,
-                                        torque_n_m=torques, frame=self.ee.frame if self.ee else "",
-                                        force_n=force, damping_n_m_s_per_rad=damping)
+            msg = wire.SimOperatorInput(
+                seq=self._seq,
+                stamp_ns=time.time_ns(),
+                arm=self.arm,
+                torque_n_m=torques,
+                frame=self.ee.frame if self.ee else "",
+                force_n=force,
+                damping_n_m_s_per_rad=damping,
+            )
         self._pub.put(wire.encode(msg))
 
     def close(self) -> None:
@@ -214,8 +240,13 @@ class LeaderOperator:
         try:
             if self._last_sent is not None:
                 self._seq += 1
-                self._pub.put(wire.encode(wire.SimOperatorInput(
-                    seq=self._seq, stamp_ns=time.time_ns(), arm=self.arm, torque_n_m=[0.0] * self.n)))
+                self._pub.put(
+                    wire.encode(
+                        wire.SimOperatorInput(
+                            seq=self._seq, stamp_ns=time.time_ns(), arm=self.arm, torque_n_m=[0.0] * self.n
+                        )
+                    )
+                )
             self._pub.undeclare()
         except zenoh.ZError:
             pass

@@ -67,7 +67,7 @@ def split_host(value: str) -> tuple[str, int | None]:
         end = value.find("]")
         if end < 0:
             raise ValueError("unclosed [")
-        name, rest = value[1:end], value[end + 1:]
+        name, rest = value[1:end], value[end + 1 :]
         if rest and not rest.startswith(":"):
             raise ValueError("junk after ]")
         port_text = rest[1:] if rest else None
@@ -122,8 +122,10 @@ class OriginGuard:
         """``(who, reason)`` when the request must be refused, None when it may pass."""
         hosts = headers.get_all("Host")
         if len(hosts) != 1:
-            return "(no Host)" if not hosts else "(several Host headers)", \
-                f"a request needs exactly one Host header (got {len(hosts)})"
+            return (
+                "(no Host)" if not hosts else "(several Host headers)",
+                f"a request needs exactly one Host header (got {len(hosts)})",
+            )
         host = hosts[0]
         try:
             name, port = split_host(host)
@@ -132,9 +134,11 @@ class OriginGuard:
         origins = headers.get_all("Origin")
         who = origins[0] if origins else f"Host {host}"
         if not self.host_allowed(name):
-            return who, (f"Host {host!r} is not a name of this UI (allowed: {', '.join(sorted(self.names))}"
-                         f"{', any IP address' if self.any_ip else ''}); to use that name, start it with "
-                         f"--allow-host {name}")
+            return who, (
+                f"Host {host!r} is not a name of this UI (allowed: {', '.join(sorted(self.names))}"
+                f"{', any IP address' if self.any_ip else ''}); to use that name, start it with "
+                f"--allow-host {name}"
+            )
         if not origins:
             return None
         if len(origins) > 1:
@@ -151,8 +155,9 @@ class OriginGuard:
         want_port = port if port is not None else DEFAULT_PORTS[scheme]
         got_port = o_port if o_port is not None else DEFAULT_PORTS[scheme]
         if (o_name, got_port) != (name, want_port):
-            return who, (f"cross-site request from origin {origin!r}: only pages served by this UI "
-                         f"(http://{host}) may connect")
+            return who, (
+                f"cross-site request from origin {origin!r}: only pages served by this UI (http://{host}) may connect"
+            )
         return None
 
     def process_request(self, connection, request):
@@ -170,14 +175,17 @@ class OriginGuard:
         if first and origins > MAX_LOGGED_ORIGINS:
             # Many origins (an attacker's subdomains): one more line, then only the count.
             if origins == MAX_LOGGED_ORIGINS + 1:
-                logger.warning("refused requests from more than %d origins; further new origins are only counted",
-                               MAX_LOGGED_ORIGINS)
+                logger.warning(
+                    "refused requests from more than %d origins; further new origins are only counted",
+                    MAX_LOGGED_ORIGINS,
+                )
             first = False
         if first:
             kind = "websocket" if request.headers.get_all("Upgrade") else "HTTP request"
             article = "a" if kind == "websocket" else "an"
-            logger.warning("refused %s %s (403): %s; further refusals for %s are only counted", article, kind, reason,
-                           who)
+            logger.warning(
+                "refused %s %s (403): %s; further refusals for %s are only counted", article, kind, reason, who
+            )
         return connection.respond(http.HTTPStatus.FORBIDDEN, f"igbt ui: refused: {reason}\n")
 
 
@@ -237,6 +245,8 @@ def require_hooked(guard: OriginGuard, stop: Callable[[], None]) -> None:
     """Fail closed: a server that came up without the guard is stopped, and this says why."""
     if guard.hooked == 0:
         stop()
-        raise IgbtError("the UI's web server came up without its Origin/Host check (has viser changed how it "
-                        "serves? server/ui/origin.py hooks websockets.asyncio.server.serve); refusing to serve "
-                        "an unprotected page: pin viser to the version in pyproject.toml")
+        raise IgbtError(
+            "the UI's web server came up without its Origin/Host check (has viser changed how it "
+            "serves? server/ui/origin.py hooks websockets.asyncio.server.serve); refusing to serve "
+            "an unprotected page: pin viser to the version in pyproject.toml"
+        )

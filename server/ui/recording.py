@@ -26,12 +26,17 @@ PHASE_ICON = {"recording": "🔴", "resetting": "⏸", "saving": "💾", "idle":
 def banner_text(st: wire.RecorderStatus | None, rig: RigConfig) -> str:
     """Markdown of the banner for a status (None: no recorder heard)."""
     if st is None:
-        return (f"**No recorder.** Start one beside the rig: `igbt record --config {rig.path or 'RIG.toml'} "
-                "--dataset PATH --task TEXT --start-idle`")
+        return (
+            f"**No recorder.** Start one beside the rig: `igbt record --config {rig.path or 'RIG.toml'} "
+            "--dataset PATH --task TEXT --start-idle`"
+        )
     target = f" of {st.episodes_target}" if st.episodes_target else ""
-    line = (f"{PHASE_ICON.get(st.phase, '')} **{st.phase.upper()}** · episode {st.episode_index} "
-            f"· saved {st.episodes_saved}{target} · {st.elapsed_s:.1f}"
-            + (f" / {st.phase_time_s:.0f}" if st.phase_time_s else "") + " s")
+    line = (
+        f"{PHASE_ICON.get(st.phase, '')} **{st.phase.upper()}** · episode {st.episode_index} "
+        f"· saved {st.episodes_saved}{target} · {st.elapsed_s:.1f}"
+        + (f" / {st.phase_time_s:.0f}" if st.phase_time_s else "")
+        + " s"
+    )
     if st.phase == "recording":
         line += f" · {st.frames} frames" + ("" if st.success else " · **marked failed**")
     out = f"{line}\n\n`{st.dataset}` · {st.task}"
@@ -50,8 +55,9 @@ def title_suffix(st: wire.RecorderStatus | None) -> str:
 class RecordingPanel:
     """Widgets in the current GUI container; :meth:`update` from the UI's panel loop."""
 
-    def __init__(self, server: viser.ViserServer, rig: RigConfig, session: zenoh.Session,
-                 inputs: PageInputs | None = None) -> None:
+    def __init__(
+        self, server: viser.ViserServer, rig: RigConfig, session: zenoh.Session, inputs: PageInputs | None = None
+    ) -> None:
         self.rig, self.session = rig, session
         self.inputs = inputs = inputs or PageInputs()
         self._lock = threading.Lock()
@@ -67,17 +73,31 @@ class RecordingPanel:
         gui = server.gui
         with gui.add_folder("Recording", expand_by_default=True):
             self.banner = gui.add_markdown(banner_text(None, rig))
-            self.record = gui.add_button("Record", color="red", icon=viser.Icon.PLAYER_RECORD,
-                                         hint="start an episode now (also ends a reset early)")
-            self.next = gui.add_button("Save & next", icon=viser.Icon.PLAYER_TRACK_NEXT,
-                                       hint="save the episode and go on to the reset period")
+            self.record = gui.add_button(
+                "Record",
+                color="red",
+                icon=viser.Icon.PLAYER_RECORD,
+                hint="start an episode now (also ends a reset early)",
+            )
+            self.next = gui.add_button(
+                "Save & next", icon=viser.Icon.PLAYER_TRACK_NEXT, hint="save the episode and go on to the reset period"
+            )
             self.stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP, hint="save the episode and stay idle")
             self.discard = gui.add_button("Discard", icon=viser.Icon.TRASH, hint="drop the episode (record it again)")
-            self.failed = gui.add_button("Mark failed", color="orange", icon=viser.Icon.X,
-                                         hint="save the episode in progress with success = false")
+            self.failed = gui.add_button(
+                "Mark failed",
+                color="orange",
+                icon=viser.Icon.X,
+                hint="save the episode in progress with success = false",
+            )
             self.notes = gui.add_text("Notes", initial_value="", hint="operator notes for the episode in progress")
-        for button, action in ((self.record, "record"), (self.next, "next"), (self.stop, "stop"),
-                               (self.discard, "discard"), (self.failed, "mark_failed")):
+        for button, action in (
+            (self.record, "record"),
+            (self.next, "next"),
+            (self.stop, "stop"),
+            (self.discard, "discard"),
+            (self.failed, "mark_failed"),
+        ):
             button.on_click(inputs.button(button, lambda _, a=action: self.act(a)))
         self.notes.on_update(inputs.text(self.notes, lambda _: None))
         self._shown = ""
@@ -98,8 +118,11 @@ class RecordingPanel:
 
     def act(self, action: str) -> None:
         self._seq += 1
-        self._pub.put(wire.encode(wire.RecorderControl(seq=self._seq, stamp_ns=time.time_ns(), action=action,
-                                                       notes=self.notes.value)))
+        self._pub.put(
+            wire.encode(
+                wire.RecorderControl(seq=self._seq, stamp_ns=time.time_ns(), action=action, notes=self.notes.value)
+            )
+        )
         self.sent.append(action)
 
     def update(self) -> None:

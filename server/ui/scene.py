@@ -38,8 +38,9 @@ def role_rgb(arm: ArmConfig) -> tuple[float, float, float]:
 
 
 def load_urdf(path: str) -> yourdfpy.URDF:
-    return yourdfpy.URDF.load(path, build_scene_graph=True, load_meshes=True,
-                              build_collision_scene_graph=False, load_collision_meshes=False)
+    return yourdfpy.URDF.load(
+        path, build_scene_graph=True, load_meshes=True, build_collision_scene_graph=False, load_collision_meshes=False
+    )
 
 
 def _reach_m(urdf: yourdfpy.URDF) -> float:
@@ -64,7 +65,7 @@ def default_placements(rig: RigConfig, urdfs: dict[str, yourdfpy.URDF]) -> dict[
     out = {a: Placement(xyz_m=(0.0, (i - mid) * spacing, 0.0)) for i, a in enumerate(row)}
     for a in order:
         base = rig.arm(a).base
-        if base is not None:   # the config says where this arm stands
+        if base is not None:  # the config says where this arm stands
             out[a] = Placement(xyz_m=base.xyz_m, yaw_deg=base.yaw_deg)
     return out
 
@@ -78,8 +79,7 @@ class ArmView:
         self.arm = arm
         path = rig.resolve(arm.urdf)
         self.root = f"/arms/{name}"
-        self.frame = server.scene.add_frame(self.root, show_axes=False, position=placement.xyz_m,
-                                            wxyz=placement.wxyz)
+        self.frame = server.scene.add_frame(self.root, show_axes=False, position=placement.xyz_m, wxyz=placement.wxyz)
         self.urdf = load_urdf(path)
         self.view = ViserUrdf(server, self.urdf, root_node_name=self.root, mesh_color_override=role_rgb(arm))
         names = list(self.view.get_actuated_joint_names())
@@ -88,8 +88,12 @@ class ArmView:
         self.ghost = None
         if arm.role == "follower":
             server.scene.add_frame(f"{self.root}/ghost", show_axes=False)
-            self.ghost = ViserUrdf(server, load_urdf(path), root_node_name=f"{self.root}/ghost",
-                                   mesh_color_override=(*role_rgb(arm), GHOST_OPACITY))
+            self.ghost = ViserUrdf(
+                server,
+                load_urdf(path),
+                root_node_name=f"{self.root}/ghost",
+                mesh_color_override=(*role_rgb(arm), GHOST_OPACITY),
+            )
         self._last_q: tuple | None = None
         self._last_goal: tuple | None = None
         top = float(self.urdf.scene.bounds[1, 2]) if self.urdf.scene is not None else 0.1
@@ -172,27 +176,41 @@ def add_obstacles(server: viser.ViserServer, rig: RigConfig, name: str, urdf: yo
     count = 0
     if sim.world == "single_link":
         for k, (pos, wxyz, dims) in enumerate(_single_link_walls(rig, name, urdf)):
-            server.scene.add_box(f"{root}/obstacles/wall{k}", color=OBSTACLE_RGB, dimensions=dims,
-                                 position=pos, wxyz=wxyz, opacity=0.7)
+            server.scene.add_box(
+                f"{root}/obstacles/wall{k}", color=OBSTACLE_RGB, dimensions=dims, position=pos, wxyz=wxyz, opacity=0.7
+            )
             count += 1
         return count
     for k, obs in enumerate(sim.urdf_arm.obstacles if sim.urdf_arm is not None else []):
         node = f"{root}/obstacles/{obs.name or obs.kind}{k}"
         if obs.kind == "sphere":
-            server.scene.add_icosphere(node, radius=obs.radius_m, color=OBSTACLE_RGB, opacity=0.5,
-                                       position=obs.center_m)
+            server.scene.add_icosphere(
+                node, radius=obs.radius_m, color=OBSTACLE_RGB, opacity=0.5, position=obs.center_m
+            )
         elif obs.kind == "box":
-            server.scene.add_box(node, color=OBSTACLE_RGB, opacity=0.5, position=obs.center_m,
-                                 dimensions=tuple(2 * h for h in obs.half_extents_m))
+            server.scene.add_box(
+                node,
+                color=OBSTACLE_RGB,
+                opacity=0.5,
+                position=obs.center_m,
+                dimensions=tuple(2 * h for h in obs.half_extents_m),
+            )
         elif obs.kind == "plane":
             n = obs.unit_normal
             rot = vtf.SO3.from_matrix(_frame_with_z(n))
             # A thin 40 cm slab whose top face is the plane.
-            server.scene.add_box(node, color=OBSTACLE_RGB, opacity=0.25, dimensions=(0.4, 0.4, 0.004),
-                                 position=np.asarray(obs.point_m) - 0.002 * n, wxyz=rot.wxyz)
+            server.scene.add_box(
+                node,
+                color=OBSTACLE_RGB,
+                opacity=0.25,
+                dimensions=(0.4, 0.4, 0.004),
+                position=np.asarray(obs.point_m) - 0.002 * n,
+                wxyz=rot.wxyz,
+            )
         else:  # joint_stop: no geometry of its own; a label at the base says where it blocks
-            server.scene.add_label(node, f"stop: {obs.joint} {obs.side} {obs.angle_rad:+.2f} rad",
-                                   position=(0.0, 0.0, -0.02 - 0.02 * k))
+            server.scene.add_label(
+                node, f"stop: {obs.joint} {obs.side} {obs.angle_rad:+.2f} rad", position=(0.0, 0.0, -0.02 - 0.02 * k)
+            )
         count += 1
     return count
 
@@ -208,8 +226,9 @@ def _frame_with_z(z: np.ndarray) -> np.ndarray:
 class RigScene:
     """All arms of a rig that have a URDF; :meth:`update` poses them from the telemetry."""
 
-    def __init__(self, server: viser.ViserServer, rig: RigConfig,
-                 placements: dict[str, Placement] | None = None) -> None:
+    def __init__(
+        self, server: viser.ViserServer, rig: RigConfig, placements: dict[str, Placement] | None = None
+    ) -> None:
         self.server = server
         with_urdf = {a: rig.resolve(c.urdf) for a, c in rig.arms.items() if c.urdf is not None}
         sizes = {a: load_urdf(p) for a, p in with_urdf.items()}
@@ -217,8 +236,16 @@ class RigScene:
         place.update(placements or {})
         self.placements = place
         server.scene.set_up_direction("+z")
-        server.scene.add_grid("/ground", width=2.0, height=2.0, cell_size=0.05, section_size=0.25,
-                              plane_color=(245, 246, 248), plane_opacity=0.6, position=(0.0, 0.0, -0.001))
+        server.scene.add_grid(
+            "/ground",
+            width=2.0,
+            height=2.0,
+            cell_size=0.05,
+            section_size=0.25,
+            plane_color=(245, 246, 248),
+            plane_opacity=0.6,
+            position=(0.0, 0.0, -0.001),
+        )
         self.arms = {a: ArmView(server, rig, a, place[a]) for a in with_urdf}
         self._frame_camera(sizes)
         self.missing = sorted(set(rig.arms) - set(with_urdf))

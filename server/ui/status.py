@@ -25,8 +25,10 @@ STALE_S = 1.0
 
 
 def _badge(text: str, colour: str) -> str:
-    return (f'<span style="background:{colour};color:white;border-radius:4px;padding:0 6px;'
-            f'font-size:0.85em">{html.escape(text)}</span>')
+    return (
+        f'<span style="background:{colour};color:white;border-radius:4px;padding:0 6px;'
+        f'font-size:0.85em">{html.escape(text)}</span>'
+    )
 
 
 def process_rows(rig: RigConfig, telemetry: Telemetry) -> list[tuple[str, bool]]:
@@ -43,8 +45,7 @@ def arm_lines(rig: RigConfig, telemetry: Telemetry, arm: str) -> list[str]:
     if st is None:
         return [f"<b>{html.escape(arm)}</b>: no state yet"]
     age = telemetry.state_age_s(arm) or 0.0
-    parts = [f"<b>{html.escape(arm)}</b> {st.tick_rate_hz:.0f} Hz",
-             f"bus errors {st.bus_errors}"]
+    parts = [f"<b>{html.escape(arm)}</b> {st.tick_rate_hz:.0f} Hz", f"bus errors {st.bus_errors}"]
     if st.latency_ns >= 0:
         parts.append(f"latency {st.latency_ns / 1e6:.2f} ms")
     if age > STALE_S:
@@ -63,8 +64,9 @@ def arm_lines(rig: RigConfig, telemetry: Telemetry, arm: str) -> list[str]:
 
 def status_html(rig: RigConfig, telemetry: Telemetry) -> str:
     """The whole panel as HTML."""
-    procs = " ".join(_badge(f"{n} {'alive' if up else 'lost'}", OK if up else BAD)
-                     for n, up in process_rows(rig, telemetry))
+    procs = " ".join(
+        _badge(f"{n} {'alive' if up else 'lost'}", OK if up else BAD) for n, up in process_rows(rig, telemetry)
+    )
     out = [f"<div style='line-height:1.7'>{procs}</div>"]
     for arm in rig.arms:
         out.append("<div>" + "<br>".join(arm_lines(rig, telemetry, arm)) + "</div>")

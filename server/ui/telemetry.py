@@ -25,8 +25,7 @@ from agents import messages as wire
 from agents.config import RigConfig
 from agents.receiver import LatestReceiver
 
-TRACE_FIELDS = ("leader_current_a", "follower_current_a", "feedforward_a", "gate_a",
-                "leader_q_rad", "follower_q_rad")
+TRACE_FIELDS = ("leader_current_a", "follower_current_a", "feedforward_a", "gate_a", "leader_q_rad", "follower_q_rad")
 """Per joint of a pair, what :class:`TraceBuffer` records each sample."""
 
 
@@ -81,14 +80,14 @@ class LatestStore:
 class Telemetry:
     """Subscribe to one rig over an open Zenoh session; :meth:`close` undeclares everything."""
 
-    def __init__(self, rig: RigConfig, session: zenoh.Session, *, window_s: float = 10.0,
-                 trace_rate_hz: float = 50.0) -> None:
+    def __init__(
+        self, rig: RigConfig, session: zenoh.Session, *, window_s: float = 10.0, trace_rate_hz: float = 50.0
+    ) -> None:
         self.rig = rig
         self.session = session
         self.lock = threading.Lock()
-        self.store = LatestStore(alive={name: False for name in (*rig.arms, "coordinator")})
-        self.traces = {p.name: TraceBuffer(rig.arm(p.leader).n_joints, window_s, trace_rate_hz)
-                       for p in rig.pairs}
+        self.store = LatestStore(alive=dict.fromkeys((*rig.arms, "coordinator"), False))
+        self.traces = {p.name: TraceBuffer(rig.arm(p.leader).n_joints, window_s, trace_rate_hz) for p in rig.pairs}
         self.trace_rate_hz = trace_rate_hz
         self.t0 = time.monotonic()
         c = self.store.rejected
@@ -96,13 +95,18 @@ class Telemetry:
         self._world_dec = {a: wire.WireDecoder(wire.SimWorldState, None, c) for a in rig.arms}
         self._status_dec = wire.WireDecoder(wire.CoordinatorStatus, None, c)
         name = rig.name
-        self._subs = [session.declare_subscriber(wire.key(name, a, "state"), lambda s, a=a: self._on_state(a, s))
-                      for a in rig.arms]
-        self._subs += [session.declare_subscriber(wire.key(name, a, "sim", "world"),
-                                                  lambda s, a=a: self._on_world(a, s)) for a in rig.arms]
+        self._subs = [
+            session.declare_subscriber(wire.key(name, a, "state"), lambda s, a=a: self._on_state(a, s))
+            for a in rig.arms
+        ]
+        self._subs += [
+            session.declare_subscriber(wire.key(name, a, "sim", "world"), lambda s, a=a: self._on_world(a, s))
+            for a in rig.arms
+        ]
         self._subs.append(session.declare_subscriber(wire.key(name, "coordinator", "status"), self._on_status))
-        self._subs.append(session.liveliness().declare_subscriber(wire.key(name, "alive", "**"),
-                                                                  self._on_alive, history=True))
+        self._subs.append(
+            session.liveliness().declare_subscriber(wire.key(name, "alive", "**"), self._on_alive, history=True)
+        )
         self._stop = threading.Event()
         self._sampler = threading.Thread(target=self._sample_loop, name="ui-traces", daemon=True)
         self._sampler.start()
@@ -112,7 +116,7 @@ class Telemetry:
         receiver = self._states[arm]
         msg = receiver.decode(sample.payload.to_bytes())
         with self.lock:
-            if receiver.take(msg) is not None:   # for this arm, by instance and seq (agents/receiver.py)
+            if receiver.take(msg) is not None:  # for this arm, by instance and seq (agents/receiver.py)
                 self.store.states[arm] = msg
                 self.store.state_rx_s[arm] = receiver.t_rx
 
@@ -134,7 +138,7 @@ class Telemetry:
         with self.lock:
             self.store.alive[name] = sample.kind == zenoh.SampleKind.PUT
             if sample.kind != zenoh.SampleKind.PUT and name in self._states:
-                self._states[name].release()   # the agent is gone: its restart is shown at once
+                self._states[name].release()  # the agent is gone: its restart is shown at once
 
     # -- reading --------------------------------------------------------------------------------
     def state(self, arm: str) -> wire.ArmState | None:
@@ -181,14 +185,17 @@ class Telemetry:
                 n = buf.n_joints
                 ps = by_name.get(pair.name)
                 zeros = [0.0] * n
-                row = np.array([
-                    lead.current_a if lead is not None else zeros,
-                    foll.current_a if foll is not None else zeros,
-                    ps.feedforward_a if ps is not None and len(ps.feedforward_a) == n else zeros,
-                    ps.gate_a if ps is not None and len(ps.gate_a) == n else zeros,
-                    lead.q_rad if lead is not None else zeros,
-                    foll.q_rad if foll is not None else zeros,
-                ], dtype=float)
+                row = np.array(
+                    [
+                        lead.current_a if lead is not None else zeros,
+                        foll.current_a if foll is not None else zeros,
+                        ps.feedforward_a if ps is not None and len(ps.feedforward_a) == n else zeros,
+                        ps.gate_a if ps is not None and len(ps.gate_a) == n else zeros,
+                        lead.q_rad if lead is not None else zeros,
+                        foll.q_rad if foll is not None else zeros,
+                    ],
+                    dtype=float,
+                )
                 buf.append(t, row)
 
     def _sample_loop(self) -> None:

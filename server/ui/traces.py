@@ -32,8 +32,16 @@ def data_series() -> tuple[vu.Series, ...]:
         vu.Series(label="follower q", stroke=ORANGE, width=1.5, dash=(6, 4), scale="rad"),
     )
 
-SERIES_LABELS = ("time (s)", "gate + (A)", "gate - (A)", "leader current (A)",
-                 "follower current - ff (A)", "leader position (rad)", "follower position (rad)")
+
+SERIES_LABELS = (
+    "time (s)",
+    "gate + (A)",
+    "gate - (A)",
+    "leader current (A)",
+    "follower current - ff (A)",
+    "leader position (rad)",
+    "follower position (rad)",
+)
 
 
 def joint_choices(rig: RigConfig) -> dict[str, tuple[str, int]]:
@@ -51,12 +59,28 @@ def trace_arrays(telemetry: Telemetry, pair: str, joint: int) -> tuple[np.ndarra
     t, v = telemetry.snapshot(pair, joint)
     if t.size == 0:
         t = np.zeros(1)
-        v = {k: np.zeros(1) for k in ("gate_a", "leader_current_a", "follower_current_a",
-                                      "feedforward_a", "leader_q_rad", "follower_q_rad")}
+        v = {
+            k: np.zeros(1)
+            for k in (
+                "gate_a",
+                "leader_current_a",
+                "follower_current_a",
+                "feedforward_a",
+                "leader_q_rad",
+                "follower_q_rad",
+            )
+        }
     x = t - t[-1]
     gate = np.abs(v["gate_a"])
-    return (x, gate, -gate, v["leader_current_a"], v["follower_current_a"] - v["feedforward_a"],
-            v["leader_q_rad"], v["follower_q_rad"])
+    return (
+        x,
+        gate,
+        -gate,
+        v["leader_current_a"],
+        v["follower_current_a"] - v["feedforward_a"],
+        v["leader_q_rad"],
+        v["follower_q_rad"],
+    )
 
 
 def _soft_range(half: float) -> dict:
@@ -71,8 +95,9 @@ class TracePanel:
         self.telemetry = telemetry
         self.choices = joint_choices(rig)
         labels = tuple(self.choices)
-        self.joint = server.gui.add_dropdown("Joint", labels, initial_value=labels[0],
-                                             hint="which joint the traces show")
+        self.joint = server.gui.add_dropdown(
+            "Joint", labels, initial_value=labels[0], hint="which joint the traces show"
+        )
         series = (vu.Series(label=SERIES_LABELS[0]), *data_series())
         axes = (
             vu.Axis(label="time (s)", side=2),
@@ -84,9 +109,11 @@ class TracePanel:
             data=trace_arrays(telemetry, *self.choices[labels[0]]),
             series=series,
             bands=(vu.Band(series=(1, 2), fill="rgba(46, 158, 91, 0.15)"),),
-            scales={"x": vu.Scale(time=False, auto=False, range=(-window_s, 0.0)),
-                    "A": {"auto": True, "range": _soft_range(0.1)},
-                    "rad": {"auto": True, "range": _soft_range(0.1)}},
+            scales={
+                "x": vu.Scale(time=False, auto=False, range=(-window_s, 0.0)),
+                "A": {"auto": True, "range": _soft_range(0.1)},
+                "rad": {"auto": True, "range": _soft_range(0.1)},
+            },
             axes=axes,
             title="Currents and gate (A), positions (rad)",
             aspect=1.3,

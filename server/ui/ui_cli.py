@@ -49,19 +49,41 @@ class UiConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, type=cli_types.rig_config,
-                   help="rig config file, or a shipped rig's name (e.g. xm430_pair)")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="address to bind (default 127.0.0.1; anything else exposes a page without authentication)")
+    p.add_argument(
+        "--config",
+        required=True,
+        type=cli_types.rig_config,
+        help="rig config file, or a shipped rig's name (e.g. xm430_pair)",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default 127.0.0.1; anything else exposes a page without authentication)",
+    )
     p.add_argument("--port", type=cli_types.port, default=8080, help="HTTP port, 1..65535 (default 8080)")
-    p.add_argument("--allow-host", action="append", default=[], metavar="NAME", type=cli_types.host_name,
-                   dest="allow_hosts",
-                   help="one more name the page may be opened by (besides localhost, 127.0.0.1, [::1], this "
-                        "machine's name and --host), e.g. a DNS name of this machine (repeatable)")
-    p.add_argument("--place", action="append", default=[], metavar="ARM=X,Y,Z[,YAW_DEG]",
-                   help="where an arm's base stands in the 3D view, metres and degrees (repeatable)")
-    p.add_argument("--nice", type=cli_types.int_range(0, 19), default=10,
-                   help="lower the UI's CPU priority by this much, 0..19 (default 10; the control loop comes first)")
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        type=cli_types.host_name,
+        dest="allow_hosts",
+        help="one more name the page may be opened by (besides localhost, 127.0.0.1, [::1], this "
+        "machine's name and --host), e.g. a DNS name of this machine (repeatable)",
+    )
+    p.add_argument(
+        "--place",
+        action="append",
+        default=[],
+        metavar="ARM=X,Y,Z[,YAW_DEG]",
+        help="where an arm's base stands in the 3D view, metres and degrees (repeatable)",
+    )
+    p.add_argument(
+        "--nice",
+        type=cli_types.int_range(0, 19),
+        default=10,
+        help="lower the UI's CPU priority by this much, 0..19 (default 10; the control loop comes first)",
+    )
     zenoh_options.add_arguments(p)
 
 
@@ -82,19 +104,28 @@ def parse_placements(items: list[str], arms) -> dict[str, Placement]:
 
 def run(args: argparse.Namespace) -> int:
     rig = load_rig(args.config)
-    return main(UiConfig(config=args.config, host=args.host, port=args.port,
-                         placements=parse_placements(args.place, rig.arms),
-                         zenoh=zenoh_options.from_args(args), nice=args.nice,
-                         allow_hosts=tuple(args.allow_hosts)))
+    return main(
+        UiConfig(
+            config=args.config,
+            host=args.host,
+            port=args.port,
+            placements=parse_placements(args.place, rig.arms),
+            zenoh=zenoh_options.from_args(args),
+            nice=args.nice,
+            allow_hosts=tuple(args.allow_hosts),
+        )
+    )
 
 
 def host_warning(host: str) -> str | None:
     """The warning printed when the page is served beyond this machine (None on loopback)."""
     if host in LOOPBACK:
         return None
-    return (f"WARNING: serving on {host}: the page has no authentication; anyone who can reach this "
-            "address can switch modes, release the stop and turn torque off. Bind 127.0.0.1 (the default) "
-            "and use an SSH tunnel for remote viewing.")
+    return (
+        f"WARNING: serving on {host}: the page has no authentication; anyone who can reach this "
+        "address can switch modes, release the stop and turn torque off. Bind 127.0.0.1 (the default) "
+        "and use an SSH tunnel for remote viewing."
+    )
 
 
 def check_bindable(host: str, port: int) -> None:
@@ -108,23 +139,28 @@ def check_bindable(host: str, port: int) -> None:
     try:
         infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as exc:
-        raise ConfigError(f"--host {host!r} is not an address of this machine ({exc}): bind 127.0.0.1 (the "
-                          "default) or one of this machine's addresses") from None
+        raise ConfigError(
+            f"--host {host!r} is not an address of this machine ({exc}): bind 127.0.0.1 (the "
+            "default) or one of this machine's addresses"
+        ) from None
     for family, kind, proto, _, address in infos:
         sock = socket.socket(family, kind, proto)
         try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # as asyncio's create_server
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as asyncio's create_server
             if family == socket.AF_INET6:
                 sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
             sock.bind(address)
         except OSError as exc:
             if exc.errno == errno.EADDRNOTAVAIL and len(infos) > 1:
-                continue   # that family is not enabled here; asyncio skips it too
+                continue  # that family is not enabled here; asyncio skips it too
             if exc.errno == errno.EADDRINUSE:
-                raise ConfigError(f"port {port} on {host} is taken (another `igbt ui` or `igbt demo`?): stop that "
-                                  "process or pick another port with --port") from None
-            raise ConfigError(f"cannot serve on {host}:{port}: {exc.strerror or exc}; pick another --host or "
-                              "--port") from None
+                raise ConfigError(
+                    f"port {port} on {host} is taken (another `igbt ui` or `igbt demo`?): stop that "
+                    "process or pick another port with --port"
+                ) from None
+            raise ConfigError(
+                f"cannot serve on {host}:{port}: {exc.strerror or exc}; pick another --host or --port"
+            ) from None
         finally:
             sock.close()
 
@@ -184,7 +220,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
             previous[sig] = signal.signal(sig, signals)
     session = app = None
     try:
-        from server.ui.app import UiApp, UiOptions  # noqa: PLC0415 - after os.nice on purpose
+        from server.ui.app import UiApp, UiOptions
 
         rig = load_rig(config.config)
         warning = host_warning(config.host)
@@ -192,21 +228,30 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
             logger.warning("%s", warning)
         session = open_session(zenoh_options.session_config(rig.zenoh, config.zenoh))
         try:
-            app = UiApp(rig, session, UiOptions(host=config.host, port=config.port,
-                                                placements=config.placements, allow_hosts=config.allow_hosts))
+            app = UiApp(
+                rig,
+                session,
+                UiOptions(
+                    host=config.host, port=config.port, placements=config.placements, allow_hosts=config.allow_hosts
+                ),
+            )
         except OSError as exc:
-            raise ConfigError(f"could not serve on {config.host}:{config.port}: {exc}; is another "
-                              "`igbt ui` running? pick another port with --port") from None
+            raise ConfigError(
+                f"could not serve on {config.host}:{config.port}: {exc}; is another "
+                "`igbt ui` running? pick another port with --port"
+            ) from None
         if config.port and app.server.get_port() != config.port:
-            raise ConfigError(f"port {config.port} on {config.host} was taken while the UI started (viser moved "
-                              f"to {app.server.get_port()}): stop the other process or pick another port with --port")
+            raise ConfigError(
+                f"port {config.port} on {config.host} was taken while the UI started (viser moved "
+                f"to {app.server.get_port()}): stop the other process or pick another port with --port"
+            )
         signals.serving = True
         # The ready line (igbt demo and the tests wait for it): on stdout.
         print(f"[ui] serving {app.url} (rig {rig.name!r})", flush=True)
         stop.wait()
         return 0
     finally:
-        signals.serving = True   # a signal during the clean-up only sets stop (and the grace timer)
+        signals.serving = True  # a signal during the clean-up only sets stop (and the grace timer)
         if app is not None:
             app.close()
         if session is not None:

@@ -124,8 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     threading.Thread(target=control, daemon=True).start()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: relay.stop.set())
-    print(f"delay_proxy ready {a.listen[0]}:{a.listen[1]} -> {a.target[0]}:{a.target[1]} "
-          f"{a.delay_ms:g} ms", flush=True)
+    print(f"delay_proxy ready {a.listen[0]}:{a.listen[1]} -> {a.target[0]}:{a.target[1]} {a.delay_ms:g} ms", flush=True)
     relay.stop.wait(a.max_seconds)
     relay.stop.set()
     relay.server.close()

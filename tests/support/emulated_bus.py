@@ -48,9 +48,13 @@ def rig_config(path: Path) -> dict:
 def emulated_bus(config: Path, arm: str, link: Path, startup_s: float = 60.0) -> Iterator[str]:
     """Runs ``igbt emulate --config CONFIG --arm ARM --link LINK``; yields the link once the
     command printed it (its one stdout line). On exit: SIGTERM, and the command must exit 0."""
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "emulate", "--config", str(config),
-                             "--arm", arm, "--link", str(link)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "emulate", "--config", str(config), "--arm", arm, "--link", str(link)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout is not None and proc.stderr is not None
     try:
         sel = selectors.DefaultSelector()
@@ -63,8 +67,9 @@ def emulated_bus(config: Path, arm: str, link: Path, startup_s: float = 60.0) ->
         sel.close()
         if line != str(link) or not os.path.islink(line):
             proc.kill()
-            raise AssertionError(f"igbt emulate {config.name} {arm} did not come up (stdout {line!r}):\n"
-                                 f"{proc.stderr.read()[-3000:]}")
+            raise AssertionError(
+                f"igbt emulate {config.name} {arm} did not come up (stdout {line!r}):\n{proc.stderr.read()[-3000:]}"
+            )
         yield line
     finally:
         if proc.poll() is None:
@@ -74,4 +79,6 @@ def emulated_bus(config: Path, arm: str, link: Path, startup_s: float = 60.0) ->
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-    assert proc.returncode == 0, f"igbt emulate {config.name} {arm} exited {proc.returncode}:\n{proc.stderr.read()[-3000:]}"
+    assert proc.returncode == 0, (
+        f"igbt emulate {config.name} {arm} exited {proc.returncode}:\n{proc.stderr.read()[-3000:]}"
+    )

@@ -30,19 +30,56 @@ class FakeAgents:
                     continue
                 n = self.rig.arm(arm).n_joints
                 q = [self.q(t)] * n
-                self.session.put(wire.key(self.rig.name, arm, "state"), wire.encode(wire.ArmState(
-                    seq=seq, stamp_ns=time.time_ns(), arm=arm, q_rad=q, dq_rad_s=[0.1] * n, current_a=[0.01] * n,
-                    hardware_error=[0] * n, servo=["position"] * n, torque_on=[True] * n, goal_position_rad=q,
-                    goal_current_a=[0.5] * n, tick_rate_hz=200.0)))
+                self.session.put(
+                    wire.key(self.rig.name, arm, "state"),
+                    wire.encode(
+                        wire.ArmState(
+                            seq=seq,
+                            stamp_ns=time.time_ns(),
+                            arm=arm,
+                            q_rad=q,
+                            dq_rad_s=[0.1] * n,
+                            current_a=[0.01] * n,
+                            hardware_error=[0] * n,
+                            servo=["position"] * n,
+                            torque_on=[True] * n,
+                            goal_position_rad=q,
+                            goal_current_a=[0.5] * n,
+                            tick_rate_hz=200.0,
+                        )
+                    ),
+                )
             if self.status and seq % 4 == 0:
                 pair = self.rig.pairs[0]
                 n = self.rig.arm(pair.follower).n_joints
-                ps = wire.PairStatus(name=pair.name, gate_a=[0.02] * n, feedforward_a=[0.0] * n,
-                                     follower_current_a=[0.01] * n, leader_current_a=[0.01] * n, gated_off=False)
-                self.session.put(wire.key(self.rig.name, "coordinator", "status"), wire.encode(wire.CoordinatorStatus(
-                    seq=seq, stamp_ns=time.time_ns(), rig=self.rig.name, mode="igbt", feedforward=True,
-                    stopped=False, pairs=[ps], rate_hz=200.0, state_age_ms={}, latency_ms={}, rejected={},
-                    alive={}, faults=[])))
+                ps = wire.PairStatus(
+                    name=pair.name,
+                    gate_a=[0.02] * n,
+                    feedforward_a=[0.0] * n,
+                    follower_current_a=[0.01] * n,
+                    leader_current_a=[0.01] * n,
+                    gated_off=False,
+                )
+                self.session.put(
+                    wire.key(self.rig.name, "coordinator", "status"),
+                    wire.encode(
+                        wire.CoordinatorStatus(
+                            seq=seq,
+                            stamp_ns=time.time_ns(),
+                            rig=self.rig.name,
+                            mode="igbt",
+                            feedforward=True,
+                            stopped=False,
+                            pairs=[ps],
+                            rate_hz=200.0,
+                            state_age_ms={},
+                            latency_ms={},
+                            rejected={},
+                            alive={},
+                            faults=[],
+                        )
+                    ),
+                )
             time.sleep(0.005)
 
     def close(self) -> None:

@@ -28,8 +28,10 @@ _seq = [0]
 def inject(run: RigRun, arm: str, fault: str, **kw) -> None:
     """Put a SimFaultRequest on the arm's emulated bus."""
     _seq[0] += 1
-    run.observer.session.put(wire.key(run.rig.name, arm, "sim", "fault"), wire.encode(
-        wire.SimFaultRequest(seq=_seq[0], stamp_ns=time.time_ns(), arm=arm, fault=fault, **kw)))
+    run.observer.session.put(
+        wire.key(run.rig.name, arm, "sim", "fault"),
+        wire.encode(wire.SimFaultRequest(seq=_seq[0], stamp_ns=time.time_ns(), arm=arm, fault=fault, **kw)),
+    )
 
 
 def pair(run: RigRun) -> wire.PairStatus:
@@ -39,8 +41,9 @@ def pair(run: RigRun) -> wire.PairStatus:
 def engaged(run: RigRun) -> bool:
     """Teleop is on: the follower follows (no fault, no hold) and the pair is coupled."""
     f = run.observer.states.get("follower")
-    return (f is not None and not f.fault and not f.holding and run.observer.status is not None
-            and not pair(run).gated_off)
+    return (
+        f is not None and not f.fault and not f.holding and run.observer.status is not None and not pair(run).gated_off
+    )
 
 
 def latest(run: RigRun, name: str):

@@ -45,16 +45,15 @@ KOCH_SPAN = 1000
 #: the half-turn homing puts tick 2047) to -2.45 rad (1597 ticks lower).
 KOCH_GRIPPER_RANGE = (2047 - 1500, 2047 + 20)
 #: Moves sent with send_action, in LeRobot's normalized units (RANGE_M100_100, gripper RANGE_0_100).
-KOCH_MOVES = {"shoulder_pan": 12.0, "shoulder_lift": -8.0, "elbow_flex": 8.0, "wrist_flex": -8.0,
-              "wrist_roll": -15.0}
+KOCH_MOVES = {"shoulder_pan": 12.0, "shoulder_lift": -8.0, "elbow_flex": 8.0, "wrist_flex": -8.0, "wrist_roll": -15.0}
 KOCH_GRIPPER_UPRIGHT = 80.0
 KOCH_GRIPPER_TARGET = 55.0
 RAD_PER_TICK = 2 * math.pi / 4096
 XM430_BAUD = 4_000_000  # configs/xm430_pair.toml
 XM430_MOVES_DEG = (-25.0, 20.0)
 
-HOLD_S = 0.6      # how long the positions are watched after torque-on
-TRACK_S = 10.0    # how long send_action may take to get there (the check is on position, not time)
+HOLD_S = 0.6  # how long the positions are watched after torque-on
+TRACK_S = 10.0  # how long send_action may take to get there (the check is on position, not time)
 KOCH_STOP_UNITS = 1.0  # a goal counts as reached when every joint is this close (the test allows more)
 XM430_STOP_DEG = 0.5
 
@@ -105,8 +104,13 @@ def watch(bus: DynamixelMotorsBus, ref: dict[str, int]) -> dict:
     while time.monotonic() < end:
         samples.append(bus.sync_read("Present_Position", normalize=False))
         time.sleep(0.05)
-    return {"reference": ref, "first": samples[0], "last": samples[-1], "samples": len(samples),
-            "max_departure": {m: max(abs(s[m] - ref[m]) for s in samples) for m in ref}}
+    return {
+        "reference": ref,
+        "first": samples[0],
+        "last": samples[-1],
+        "samples": len(samples),
+        "max_departure": {m: max(abs(s[m] - ref[m]) for s in samples) for m in ref},
+    }
 
 
 def wrong_model_check(port: str, motor_id: int, wrong_model: str) -> dict:
@@ -123,11 +127,17 @@ def wrong_model_check(port: str, motor_id: int, wrong_model: str) -> dict:
 
 # ---------------------------------------------------------------- Koch follower (KochFollower)
 
+
 def koch_motors() -> dict[str, Motor]:
     body = MotorNormMode.RANGE_M100_100
-    return {"shoulder_pan": Motor(1, "xl430-w250", body), "shoulder_lift": Motor(2, "xl430-w250", body),
-            "elbow_flex": Motor(3, "xl330-m288", body), "wrist_flex": Motor(4, "xl330-m288", body),
-            "wrist_roll": Motor(5, "xl330-m288", body), "gripper": Motor(6, "xl330-m288", MotorNormMode.RANGE_0_100)}
+    return {
+        "shoulder_pan": Motor(1, "xl430-w250", body),
+        "shoulder_lift": Motor(2, "xl430-w250", body),
+        "elbow_flex": Motor(3, "xl330-m288", body),
+        "wrist_flex": Motor(4, "xl330-m288", body),
+        "wrist_roll": Motor(5, "xl330-m288", body),
+        "gripper": Motor(6, "xl330-m288", MotorNormMode.RANGE_0_100),
+    }
 
 
 def to_normalized(cal: MotorCalibration, mode: MotorNormMode, ticks: float) -> float:
@@ -144,10 +154,13 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
         bus = DynamixelMotorsBus(port, koch_motors())
         bus.connect()  # handshake: pings every ID and compares the model numbers
         st["bus"] = bus
-        return {"connected": bus.is_connected, "baudrate": bus.get_baudrate(),
-                "models": {m: bus.read("Model_Number", m, normalize=False) for m in bus.motors},
-                "expected_models": {m: bus.model_number_table[mo.model] for m, mo in bus.motors.items()},
-                "wrong_model": wrong_model_check(port, 1, "xl330-m288")}
+        return {
+            "connected": bus.is_connected,
+            "baudrate": bus.get_baudrate(),
+            "models": {m: bus.read("Model_Number", m, normalize=False) for m in bus.motors},
+            "expected_models": {m: bus.model_number_table[mo.model] for m, mo in bus.motors.items()},
+            "wrong_model": wrong_model_check(port, 1, "xl330-m288"),
+        }
 
     def calibrate() -> dict:
         bus: DynamixelMotorsBus = st["bus"]
@@ -173,8 +186,14 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
         (calibration_dir / f"{ROBOT_ID}.json").write_text(json.dumps(calib_json(cal), indent=4))
         st["before_torque_on"] = settle(bus)
         bus.disconnect(disable_torque=True)
-        return {"factory": calib_json(factory), "at_rest": at_rest, "homings": homings,
-                "after_homing": after_homing, "written": calib_json(cal), "read_back": calib_json(read_back)}
+        return {
+            "factory": calib_json(factory),
+            "at_rest": at_rest,
+            "homings": homings,
+            "after_homing": after_homing,
+            "written": calib_json(cal),
+            "read_back": calib_json(read_back),
+        }
 
     def robot_connect() -> dict:
         robot = KochFollower(KochFollowerConfig(port=port, id=ROBOT_ID, calibration_dir=calibration_dir))
@@ -182,11 +201,26 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
         robot.connect()  # model check, is_calibrated (else it would ask on stdin), configure, torque on
         st["robot"] = robot
         bus = robot.bus
-        reg = {r: bus.sync_read(r, normalize=False) for r in
-               ("Torque_Enable", "Operating_Mode", "Return_Delay_Time", "Position_P_Gain", "Position_I_Gain",
-                "Position_D_Gain", "Goal_Current", "Current_Limit", "Goal_Position")}
-        return {"loaded_calibration": loaded, "is_calibrated": robot.is_calibrated,
-                "is_connected": robot.is_connected, "registers": reg}
+        reg = {
+            r: bus.sync_read(r, normalize=False)
+            for r in (
+                "Torque_Enable",
+                "Operating_Mode",
+                "Return_Delay_Time",
+                "Position_P_Gain",
+                "Position_I_Gain",
+                "Position_D_Gain",
+                "Goal_Current",
+                "Current_Limit",
+                "Goal_Position",
+            )
+        }
+        return {
+            "loaded_calibration": loaded,
+            "is_calibrated": robot.is_calibrated,
+            "is_connected": robot.is_connected,
+            "registers": reg,
+        }
 
     def hold() -> dict:
         return watch(st["robot"].bus, st["before_torque_on"])
@@ -197,17 +231,26 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
         obs = robot.get_observation()
         raw_after = robot.bus.sync_read("Present_Position", normalize=False)
         st["obs"] = obs
-        return {"observation": obs, "raw_before": raw_before, "raw_after": raw_after,
-                "features": sorted(robot.observation_features)}
+        return {
+            "observation": obs,
+            "raw_before": raw_before,
+            "raw_after": raw_after,
+            "features": sorted(robot.observation_features),
+        }
 
     def track() -> dict:
         robot: KochFollower = st["robot"]
         # Two goals, held the way a teleop loop holds them (the same action every 20 ms): first the
         # rig's start pose (configs/koch.toml q0_rad: forearm up, where gravity is about zero; the
         # torque-off arm sagged away from it), then a move of every joint around it.
-        upright = {f"{m}.pos": to_normalized(st["calibration"][m], robot.bus.motors[m].norm_mode,
-                                             2048 + q / RAD_PER_TICK + st["calibration"][m].homing_offset)
-                   for m, q in zip(robot.bus.motors, q0, strict=True)}
+        upright = {
+            f"{m}.pos": to_normalized(
+                st["calibration"][m],
+                robot.bus.motors[m].norm_mode,
+                2048 + q / RAD_PER_TICK + st["calibration"][m].homing_offset,
+            )
+            for m, q in zip(robot.bus.motors, q0, strict=True)
+        }
         upright["gripper.pos"] = KOCH_GRIPPER_UPRIGHT
         moved = {k: v + KOCH_MOVES.get(k.removesuffix(".pos"), 0.0) for k, v in upright.items()}
         moved["gripper.pos"] = KOCH_GRIPPER_TARGET
@@ -221,10 +264,20 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
                 time.sleep(0.02)
                 obs = robot.get_observation()
                 near = near + 1 if all(abs(obs[k] - v) < KOCH_STOP_UNITS for k, v in action.items()) else 0
-            reg = {r: robot.bus.sync_read(r, normalize=False) for r in ("Goal_Position", "Present_Position",
-                                                                        "Goal_Current", "Present_Current")}
-            phases.append({"action": action, "sent": sent, "final": obs, "actions_sent": n,
-                           "error": {k: obs[k] - v for k, v in action.items()}, "registers": reg})
+            reg = {
+                r: robot.bus.sync_read(r, normalize=False)
+                for r in ("Goal_Position", "Present_Position", "Goal_Current", "Present_Current")
+            }
+            phases.append(
+                {
+                    "action": action,
+                    "sent": sent,
+                    "final": obs,
+                    "actions_sent": n,
+                    "error": {k: obs[k] - v for k, v in action.items()},
+                    "registers": reg,
+                }
+            )
         return {"start": st["obs"], "phases": phases}
 
     def disconnect() -> dict:
@@ -236,21 +289,28 @@ def koch(port: str, calibration_dir: Path, q0: list[float]) -> dict:
         check.disconnect(disable_torque=False)
         return {"robot_is_connected": robot.is_connected, "torque_after": torque}
 
-    for name, fn in (("connect", connect), ("calibration", calibrate), ("robot_connect", robot_connect),
-                     ("torque_on_hold", hold), ("observation", observe), ("send_action", track),
-                     ("disconnect", disconnect)):
+    for name, fn in (
+        ("connect", connect),
+        ("calibration", calibrate),
+        ("robot_connect", robot_connect),
+        ("torque_on_hold", hold),
+        ("observation", observe),
+        ("send_action", track),
+        ("disconnect", disconnect),
+    ):
         steps.run(name, fn)
     for key in ("robot", "bus"):
         obj = st.get(key)
         if obj is not None and obj.is_connected:
             try:
                 obj.disconnect() if key == "robot" else obj.disconnect(disable_torque=False)
-            except Exception:  # noqa: BLE001,S110 - best effort after a failed step
+            except Exception:  # noqa: BLE001 - best effort after a failed step
                 pass
     return steps.out
 
 
 # ------------------------------------------------------------ XM430-W350 (DynamixelMotorsBus)
+
 
 def xm430(port: str) -> dict:
     steps = Steps()
@@ -278,9 +338,13 @@ def xm430(port: str) -> dict:
         finally:
             if wrong.is_connected:
                 wrong.disconnect(disable_torque=False)
-        return {"connected": bus.is_connected, "baudrate": bus.get_baudrate(),
-                "model": bus.read("Model_Number", "joint1", normalize=False),
-                "expected_model": bus.model_number_table["xm430-w350"], "wrong_model": wrong_model}
+        return {
+            "connected": bus.is_connected,
+            "baudrate": bus.get_baudrate(),
+            "model": bus.read("Model_Number", "joint1", normalize=False),
+            "expected_model": bus.model_number_table["xm430-w350"],
+            "wrong_model": wrong_model,
+        }
 
     def calibrate() -> dict:
         bus: DynamixelMotorsBus = st["bus"]
@@ -289,13 +353,22 @@ def xm430(port: str) -> dict:
         at_rest = settle(bus)
         homings = bus.set_half_turn_homings()
         after_homing = bus.sync_read("Present_Position", normalize=False)
-        cal = {"joint1": MotorCalibration(id=1, drive_mode=0, homing_offset=homings["joint1"],
-                                          range_min=2047 - 1600, range_max=2047 + 1600)}
+        cal = {
+            "joint1": MotorCalibration(
+                id=1, drive_mode=0, homing_offset=homings["joint1"], range_min=2047 - 1600, range_max=2047 + 1600
+            )
+        }
         bus.write_calibration(cal)
         read_back = bus.read_calibration()
-        return {"factory": calib_json(factory), "at_rest": at_rest, "homings": homings,
-                "after_homing": after_homing, "written": calib_json(cal), "read_back": calib_json(read_back),
-                "is_calibrated": bus.is_calibrated}
+        return {
+            "factory": calib_json(factory),
+            "at_rest": at_rest,
+            "homings": homings,
+            "after_homing": after_homing,
+            "written": calib_json(cal),
+            "read_back": calib_json(read_back),
+            "is_calibrated": bus.is_calibrated,
+        }
 
     def configure() -> dict:
         bus: DynamixelMotorsBus = st["bus"]
@@ -304,9 +377,17 @@ def xm430(port: str) -> dict:
         bus.write("Position_P_Gain", "joint1", 800)
         bus.write("Position_D_Gain", "joint1", 100)
         st["before_torque_on"] = settle(bus)
-        return {r: bus.read(r, "joint1", normalize=False) for r in
-                ("Return_Delay_Time", "Operating_Mode", "Position_P_Gain", "Position_D_Gain", "Torque_Enable",
-                 "Goal_Position")}
+        return {
+            r: bus.read(r, "joint1", normalize=False)
+            for r in (
+                "Return_Delay_Time",
+                "Operating_Mode",
+                "Position_P_Gain",
+                "Position_D_Gain",
+                "Torque_Enable",
+                "Goal_Position",
+            )
+        }
 
     def hold() -> dict:
         bus: DynamixelMotorsBus = st["bus"]
@@ -336,8 +417,14 @@ def xm430(port: str) -> dict:
                 time.sleep(0.02)
                 deg = bus.sync_read("Present_Position")["joint1"]
                 near = near + 1 if abs(deg - target) < XM430_STOP_DEG else 0
-            out.append({"target": target, "final": deg, "error": deg - target,
-                        "goal_raw": bus.read("Goal_Position", "joint1", normalize=False)})
+            out.append(
+                {
+                    "target": target,
+                    "final": deg,
+                    "error": deg - target,
+                    "goal_raw": bus.read("Goal_Position", "joint1", normalize=False),
+                }
+            )
         return {"moves": out}
 
     def disconnect() -> dict:
@@ -350,15 +437,21 @@ def xm430(port: str) -> dict:
         check.disconnect(disable_torque=False)
         return {"is_connected": bus.is_connected, "torque_after": torque}
 
-    for name, fn in (("connect", connect), ("calibration", calibrate), ("configure", configure),
-                     ("torque_on_hold", hold), ("observation", observe), ("send_action", track),
-                     ("disconnect", disconnect)):
+    for name, fn in (
+        ("connect", connect),
+        ("calibration", calibrate),
+        ("configure", configure),
+        ("torque_on_hold", hold),
+        ("observation", observe),
+        ("send_action", track),
+        ("disconnect", disconnect),
+    ):
         steps.run(name, fn)
     bus = st.get("bus")
     if bus is not None and bus.is_connected:
         try:
             bus.disconnect()
-        except Exception:  # noqa: BLE001,S110 - best effort after a failed step
+        except Exception:  # noqa: BLE001 - best effort after a failed step
             pass
     return steps.out
 
@@ -370,7 +463,10 @@ def main() -> int:
     ap.add_argument("--calibration-dir", required=True, type=Path)
     ap.add_argument("--koch-q0", required=True, type=json.loads, help="the rig's start pose, JSON list in rad")
     args = ap.parse_args()
-    print(json.dumps({"koch": koch(args.koch, args.calibration_dir, args.koch_q0), "xm430": xm430(args.xm430)}), flush=True)
+    print(
+        json.dumps({"koch": koch(args.koch, args.calibration_dir, args.koch_q0), "xm430": xm430(args.xm430)}),
+        flush=True,
+    )
     return 0
 
 

@@ -24,12 +24,19 @@ def main(root: str, extra: list[int]) -> int:
         "num_frames": ds.num_frames,
         "len": len(ds),
         "fps": ds.fps,
-        "features": {k: {"dtype": v["dtype"], "shape": list(v["shape"]), "names": v["names"]}
-                     for k, v in ds.features.items()},
+        "features": {
+            k: {"dtype": v["dtype"], "shape": list(v["shape"]), "names": v["names"]} for k, v in ds.features.items()
+        },
         "video_keys": ds.meta.video_keys,
-        "episodes": [{"episode_index": int(e["episode_index"]), "length": int(e["length"]),
-                      "from": int(e["dataset_from_index"]), "to": int(e["dataset_to_index"])}
-                     for e in ds.meta.episodes],
+        "episodes": [
+            {
+                "episode_index": int(e["episode_index"]),
+                "length": int(e["length"]),
+                "from": int(e["dataset_from_index"]),
+                "to": int(e["dataset_to_index"]),
+            }
+            for e in ds.meta.episodes
+        ],
         "stats_keys": sorted(ds.meta.stats.keys()) if ds.meta.stats else [],
     }
     items = {}
@@ -41,10 +48,12 @@ def main(root: str, extra: list[int]) -> int:
             "timestamp": float(item["timestamp"]),
             "episode_index": int(item["episode_index"]),
             "frame_index": int(item["frame_index"]),
-            "numeric": {k: item[k].tolist() for k, f in ds.features.items()
-                        if f["dtype"] not in ("video", "image") and k not in ("timestamp", "frame_index",
-                                                                               "episode_index", "index",
-                                                                               "task_index")},
+            "numeric": {
+                k: item[k].tolist()
+                for k, f in ds.features.items()
+                if f["dtype"] not in ("video", "image")
+                and k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+            },
             "video_mean": {k: float(item[k].mean()) for k in ds.meta.video_keys},
             "video_channel_mean": {k: item[k].mean(dim=(1, 2)).tolist() for k in ds.meta.video_keys},
         }

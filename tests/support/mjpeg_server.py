@@ -34,7 +34,7 @@ class MjpegStream:
         stream = self
 
         class Handler(http.server.BaseHTTPRequestHandler):
-            def do_GET(self) -> None:  # noqa: N802 - the http.server API
+            def do_GET(self) -> None:
                 self.send_response(200)
                 self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
                 self.end_headers()
@@ -44,8 +44,11 @@ class MjpegStream:
                         img = np.zeros((48, 64, 3), np.uint8)
                         img[:, : i % 64] = 200
                         jpg = cv2.imencode(".jpg", img)[1].tobytes()
-                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n"
-                                         % len(jpg) + jpg + b"\r\n")
+                        self.wfile.write(
+                            b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(jpg)
+                            + jpg
+                            + b"\r\n"
+                        )
                         i += 1
                         time.sleep(1.0 / stream.fps)
                 except (BrokenPipeError, ConnectionResetError):

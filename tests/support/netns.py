@@ -178,8 +178,23 @@ class Topology:
             chain = ["ip", "netns", "exec", ns, "iptables"]
             _run([*chain, "-F", "INPUT"])
             if probability > 0:
-                _run([*chain, "-A", "INPUT", "-i", dev, "-m", "statistic", "--mode", "random",
-                      "--probability", f"{probability:.4f}", "-j", "DROP"])
+                _run(
+                    [
+                        *chain,
+                        "-A",
+                        "INPUT",
+                        "-i",
+                        dev,
+                        "-m",
+                        "statistic",
+                        "--mode",
+                        "random",
+                        "--probability",
+                        f"{probability:.4f}",
+                        "-j",
+                        "DROP",
+                    ]
+                )
 
     def dropped(self, a: str, b: str) -> int:
         """Packets dropped so far by the loss rules of link a-b (both ends)."""
@@ -197,8 +212,26 @@ class Topology:
         lk = self.links[(a, b)]
         for ns, dev, addr in ((lk.a_ns, lk.a_dev, lk.a_addr), (lk.b_ns, lk.b_dev, lk.b_addr)):
             net = addr.rsplit(".", 1)[0] + ".0/30"
-            _run(["ip", "-n", ns, "route", "change", net, "dev", dev, "proto", "kernel", "scope", "link",
-                  "src", addr, "rto_min", f"{rto_min_ms}ms"])
+            _run(
+                [
+                    "ip",
+                    "-n",
+                    ns,
+                    "route",
+                    "change",
+                    net,
+                    "dev",
+                    dev,
+                    "proto",
+                    "kernel",
+                    "scope",
+                    "link",
+                    "src",
+                    addr,
+                    "rto_min",
+                    f"{rto_min_ms}ms",
+                ]
+            )
 
     def cut(self, a: str, b: str, up: bool = False) -> None:
         """Unplug link a-b at ``b``'s end (``ip link set DEV down``; the peer loses its carrier), or plug it back."""

@@ -37,8 +37,16 @@ def main(argv: list[str] | None = None) -> int:
         m = dec.try_decode(sample.payload.to_bytes())
         if m is None:
             return
-        row = [m.stamp_ns, m.seq, m.holding, m.hold_reason, m.command_seq, m.latency_ns, m.q_rad[0],
-               m.goal_current_a[0]]
+        row = [
+            m.stamp_ns,
+            m.seq,
+            m.holding,
+            m.hold_reason,
+            m.command_seq,
+            m.latency_ns,
+            m.q_rad[0],
+            m.goal_current_a[0],
+        ]
         with lock:
             out.write(json.dumps(row) + "\n")
 

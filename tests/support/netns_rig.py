@@ -25,23 +25,23 @@ with gossip off, so nothing can bypass the router and the delay proxies.
 from __future__ import annotations
 
 import json
-import re
-from collections import Counter
 import os
+import re
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from netns import Topology
+from rig_runner import Observer
 
 from agents import messages as wire
 from agents.config import load_rig
-from netns import Topology
-from rig_runner import Observer
 from server.launcher import wait_for
 
 HERE = Path(__file__).resolve().parent
@@ -55,10 +55,20 @@ class Proc:
 
     def __init__(self, name: str, argv: list[str], ready: str, timeout_s: float = 30.0) -> None:
         self.name, self.argv, self.lines = name, argv, []
-        env = {**os.environ, "PYTHONUNBUFFERED": "1",
-               "PYTHONPATH": os.pathsep.join([str(HERE.parents[1]), str(HERE), os.environ.get("PYTHONPATH", "")])}
-        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
+        env = {
+            **os.environ,
+            "PYTHONUNBUFFERED": "1",
+            "PYTHONPATH": os.pathsep.join([str(HERE.parents[1]), str(HERE), os.environ.get("PYTHONPATH", "")]),
+        }
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
         up = threading.Event()
 
         def read() -> None:
@@ -115,8 +125,9 @@ def rig_variant(src: Path, dst: Path, settings: dict[str, str] | None = None, bu
 class NetnsRig:
     """Start with ``with NetnsRig(config) as rig``; everything stops and the namespaces go on exit."""
 
-    def __init__(self, config: Path, zenoh_options: tuple[str, ...] = (), proxies: bool = True,
-                 link: str = "tcp", nice: int = 0) -> None:
+    def __init__(
+        self, config: Path, zenoh_options: tuple[str, ...] = (), proxies: bool = True, link: str = "tcp", nice: int = 0
+    ) -> None:
         """``link`` "udp": the agents reach the router over Zenoh's UDP link (no delay proxy then).
         ``nice``: run every child at this niceness (negative: ahead of other jobs on a shared machine)."""
         self.nice = ["nice", "-n", str(nice)] if nice else []
@@ -154,40 +165,103 @@ class NetnsRig:
             role = {"leader": "l", "follower": "f"}
             listen = [f"{self.link}/{lk.a_addr}:{ROUTER_PORT}" for lk in links.values()]
             listen += [f"tcp/127.0.0.1:{ROUTER_PORT}", self.sock]
-            self._python("c", "router", "router",
-                         ["-m", "server.cli", "router", *[x for e in listen for x in ("--listen", e)]],
-                         "[router] Zenoh router listening")
-            self._python("c", "coordinator", "coordinator",
-                         ["-m", "server.cli", "coordinator", "--config", self.config,
-                          "--connect", f"tcp/127.0.0.1:{ROUTER_PORT}", "-o", 'mode:"client"',
-                          *self._opts()], "[coordinator] rig")
+            self._python(
+                "c",
+                "router",
+                "router",
+                ["-m", "server.cli", "router", *[x for e in listen for x in ("--listen", e)]],
+                "[router] Zenoh router listening",
+            )
+            self._python(
+                "c",
+                "coordinator",
+                "coordinator",
+                [
+                    "-m",
+                    "server.cli",
+                    "coordinator",
+                    "--config",
+                    self.config,
+                    "--connect",
+                    f"tcp/127.0.0.1:{ROUTER_PORT}",
+                    "-o",
+                    'mode:"client"',
+                    *self._opts(),
+                ],
+                "[coordinator] rig",
+            )
             for arm, lk in links.items():
                 if not self.use_proxies:
                     continue
                 self.proxies[arm] = self._python(
-                    role[arm], f"proxy-{arm}", "proxy",
-                    [str(HERE / "delay_proxy.py"), "--listen", f"127.0.0.1:{PROXY_PORT}",
-                     "--target", f"{lk.a_addr}:{ROUTER_PORT}", "--max-seconds", "300"], "delay_proxy ready")
+                    role[arm],
+                    f"proxy-{arm}",
+                    "proxy",
+                    [
+                        str(HERE / "delay_proxy.py"),
+                        "--listen",
+                        f"127.0.0.1:{PROXY_PORT}",
+                        "--target",
+                        f"{lk.a_addr}:{ROUTER_PORT}",
+                        "--max-seconds",
+                        "300",
+                    ],
+                    "delay_proxy ready",
+                )
             self._start_emulators()
             self.observer = Observer(self.rig, self.sock)
             self.observer._subs.pop(0).undeclare()  # its state history: the probes record the states
             self._watch()
             for arm in ("follower", "leader"):
-                self._python(role[arm], arm, "agent",
-                             ["-m", "server.cli", "agent", "--config", self.config, "--arm", arm,
-                              "--port", f"{self.tmp.name}/{arm}.pty",
-                              "--connect", (f"tcp/127.0.0.1:{PROXY_PORT}" if self.use_proxies
-                                            else f"{self.link}/{links[arm].a_addr}:{ROUTER_PORT}"),
-                              # a peer (not the default client) so that its namespace's probe can attach
-                              "--listen", f"tcp/127.0.0.1:{AGENT_PORT[arm]}", "-o", 'mode:"peer"',
-                              *self._opts()], "agent of rig")
+                self._python(
+                    role[arm],
+                    arm,
+                    "agent",
+                    [
+                        "-m",
+                        "server.cli",
+                        "agent",
+                        "--config",
+                        self.config,
+                        "--arm",
+                        arm,
+                        "--port",
+                        f"{self.tmp.name}/{arm}.pty",
+                        "--connect",
+                        (
+                            f"tcp/127.0.0.1:{PROXY_PORT}"
+                            if self.use_proxies
+                            else f"{self.link}/{links[arm].a_addr}:{ROUTER_PORT}"
+                        ),
+                        # a peer (not the default client) so that its namespace's probe can attach
+                        "--listen",
+                        f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
+                        "-o",
+                        'mode:"peer"',
+                        *self._opts(),
+                    ],
+                    "agent of rig",
+                )
                 out = self.probe_files[arm] = f"{self.tmp.name}/{arm}.jsonl"
-                self._python(role[arm], f"probe-{arm}", "probe",
-                             [str(HERE / "netns_probe.py"), "--connect", f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
-                              "--key", wire.key(self.rig.name, arm, "state"), "--out", out], "netns_probe ready")
-            assert wait_for(lambda: self.observer.status is not None
-                            and not any(p.gated_off for p in self.observer.status.pairs), 20), \
-                f"the pair never engaged across namespaces: {self.observer.status}\n{self.tails()}"
+                self._python(
+                    role[arm],
+                    f"probe-{arm}",
+                    "probe",
+                    [
+                        str(HERE / "netns_probe.py"),
+                        "--connect",
+                        f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
+                        "--key",
+                        wire.key(self.rig.name, arm, "state"),
+                        "--out",
+                        out,
+                    ],
+                    "netns_probe ready",
+                )
+            assert wait_for(
+                lambda: self.observer.status is not None and not any(p.gated_off for p in self.observer.status.pairs),
+                20,
+            ), f"the pair never engaged across namespaces: {self.observer.status}\n{self.tails()}"
         except BaseException:
             self.__exit__()
             raise
@@ -196,9 +270,25 @@ class NetnsRig:
     def _start_emulators(self) -> None:
         """``igbt emulate`` per arm in the host namespace (own processes: a starved bus would fault the agent)."""
         for arm in self.rig.arms:
-            p = Proc(f"emulate-{arm}", [*self.nice, sys.executable, "-m", "server.cli", "emulate", "--config", self.config,
-                                        "--arm", arm, "--link", f"{self.tmp.name}/{arm}.pty",
-                                        "--connect", self.sock], "igbt emulate:")
+            p = Proc(
+                f"emulate-{arm}",
+                [
+                    *self.nice,
+                    sys.executable,
+                    "-m",
+                    "server.cli",
+                    "emulate",
+                    "--config",
+                    self.config,
+                    "--arm",
+                    arm,
+                    "--link",
+                    f"{self.tmp.name}/{arm}.pty",
+                    "--connect",
+                    self.sock,
+                ],
+                "igbt emulate:",
+            )
             self.procs.append(("emulate", p))
 
     def _watch(self) -> None:
@@ -215,16 +305,24 @@ class NetnsRig:
                 self.statuses.append(m)
 
         ses, name = self.observer.session, self.rig.name
-        self.observer._subs += [ses.declare_subscriber(wire.key(name, "*", "sim", "world"), on_world),
-                                ses.declare_subscriber(wire.key(name, "coordinator", "status"), on_status)]
+        self.observer._subs += [
+            ses.declare_subscriber(wire.key(name, "*", "sim", "world"), on_world),
+            ses.declare_subscriber(wire.key(name, "coordinator", "status"), on_status),
+        ]
 
     def tails(self, n: int = 4) -> str:
         """The last lines of every child process, for failure messages."""
         return "\n".join(f"{p.name} (exit {p.proc.poll()}): " + " | ".join(p.lines[-n:]) for _, p in self.procs)
 
     # -- the virtual operator ------------------------------------------------------------------
-    def start_operator(self, amplitude_rad: float = 0.3, freq_hz: float = 0.5, k_n_m_per_rad: float = 0.15,
-                       damping_n_m_s: float = 0.0, rate_hz: float = 100.0) -> None:
+    def start_operator(
+        self,
+        amplitude_rad: float = 0.3,
+        freq_hz: float = 0.5,
+        k_n_m_per_rad: float = 0.15,
+        damping_n_m_s: float = 0.0,
+        rate_hz: float = 100.0,
+    ) -> None:
         """A hand on the leader: a soft spring pulling it along a sine (through the sim side channel).
 
         Soft, because the hand sees the leader through 50 Hz ground truth over Zenoh: a stiff
@@ -353,7 +451,7 @@ def measure(rig: NetnsRig, seconds: float) -> dict:
     gated = sum(1 for a, b in zip(st, st[1:]) if b.pairs[0].gated_off and not a.pairs[0].gated_off)
     return {
         "window_s": seconds,
-        "follow_rms_rad": float(np.sqrt(np.mean(err ** 2))),
+        "follow_rms_rad": float(np.sqrt(np.mean(err**2))),
         "follow_max_rad": float(np.max(np.abs(err))),
         "lag_ms": float(lags[int(np.argmin(rms_at))] * 1e3),
         "rms_after_lag_rad": float(np.min(rms_at)),
@@ -362,7 +460,7 @@ def measure(rig: NetnsRig, seconds: float) -> dict:
         "correlation": corr,
         "engaged_correlation": engaged_corr,
         "tracking_ratio": float(np.min(rms_at)) / motion if motion > 0 else float("inf"),
-        "leader_speed_rms_rad_s": float(np.sqrt(np.mean(speed ** 2))),
+        "leader_speed_rms_rad_s": float(np.sqrt(np.mean(speed**2))),
         "follower_holds": len(f_holds),
         "follower_held_ms": sum((b - a) for a, b, _ in f_holds) / 1e6,
         "follower_hold_reasons": dict(Counter(kind(r) for _, _, r in f_holds)),

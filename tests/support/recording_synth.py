@@ -41,8 +41,12 @@ def features(video: bool = True, height: int = H, width: int = W) -> dict[str, F
 def numeric(episode: int, i: int) -> dict[str, np.ndarray]:
     t = i / FPS
     q = np.array([np.sin(t + j + episode) for j in range(6)], dtype=np.float32)
-    return {"observation.state": q, "observation.effort": 0.1 * q + episode,
-            "action": q + 0.01, "observation.gate": np.array([float(i % 2)], dtype=np.float32)}
+    return {
+        "observation.state": q,
+        "observation.effort": 0.1 * q + episode,
+        "action": q + 0.01,
+        "observation.gate": np.array([float(i % 2)], dtype=np.float32),
+    }
 
 
 def image(episode: int, i: int, height: int = H, width: int = W) -> np.ndarray:
@@ -53,7 +57,7 @@ def image(episode: int, i: int, height: int = H, width: int = W) -> np.ndarray:
     img[..., 1] = np.uint8((40 + 2 * i + 30 * episode) % 256)
     img[..., 2] = (y * 255 // max(height - 1, 1)).astype(np.uint8)
     c = (i * 2) % (width - 12)
-    img[8:20, c:c + 12] = 250
+    img[8:20, c : c + 12] = 250
     return img
 
 
@@ -64,8 +68,9 @@ def frame(episode: int, i: int, video: bool = True) -> dict[str, np.ndarray]:
     return out
 
 
-def record(w: DatasetWriter, episode: int, n: int, video: bool = True, task: str = "push the block",
-           success: bool = True) -> int:
+def record(
+    w: DatasetWriter, episode: int, n: int, video: bool = True, task: str = "push the block", success: bool = True
+) -> int:
     w.begin_episode(task=task, metadata={"mode": "igbt", "rate_hz": 250})
     for i in range(n):
         w.add_frame(frame(episode, i, video), timestamp_s=i / FPS)
@@ -77,7 +82,9 @@ def kill_mid_episode(root: Path, video: bool, after_s: float = 0.0) -> None:
     frames/s), wait ``after_s``, then SIGKILL it. The video encoders lag a few frames behind
     (their lookahead and the fragment being written): give them ``after_s`` to have some."""
     cmd = [sys.executable, str(Path(__file__).resolve()), str(root), "--finished", "2"]
-    proc = subprocess.Popen(cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
+    proc = subprocess.Popen(
+        cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2]
+    )
     try:
         assert proc.stdout.readline().strip() == "STAGING"
         time.sleep(after_s)

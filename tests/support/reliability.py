@@ -18,9 +18,15 @@ RESULTS = ARTIFACTS / "reliability.jsonl"
 def record(scenario: int, name: str, expected: str, measured: str, passed: bool, **figures: float) -> None:
     """Append one scenario's outcome (``measured``: what the time to the safe state was, in words)."""
     ARTIFACTS.mkdir(exist_ok=True)
-    row = {"scenario": scenario, "name": name, "expected": expected, "measured": measured,
-           "passed": bool(passed), "figures": {k: round(float(v), 4) for k, v in figures.items()},
-           "at": time.strftime("%Y-%m-%d %H:%M:%S")}
+    row = {
+        "scenario": scenario,
+        "name": name,
+        "expected": expected,
+        "measured": measured,
+        "passed": bool(passed),
+        "figures": {k: round(float(v), 4) for k, v in figures.items()},
+        "at": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
     with RESULTS.open("a") as f:
         f.write(json.dumps(row) + "\n")
 
@@ -37,7 +43,7 @@ class Stopwatch:
 
     def first(self, predicates: dict, timeout_s: float, poll_s: float = 0.002) -> dict[str, float | None]:
         """For each named condition, the time it first held (None: not within ``timeout_s``)."""
-        out: dict[str, float | None] = {k: None for k in predicates}
+        out: dict[str, float | None] = dict.fromkeys(predicates)
         deadline = self.t0 + timeout_s
         while time.monotonic() < deadline and any(v is None for v in out.values()):
             now = (time.monotonic() - self.t0) * 1e3

@@ -28,7 +28,7 @@ def camera_image(i: int) -> np.ndarray:
     img = np.zeros((h, w, 3), dtype=np.uint8)
     img[..., 1] = 60
     c = (4 * i) % (w - 40)
-    img[80:160, c:c + 40] = (250, 40, 40)
+    img[80:160, c : c + 40] = (250, 40, 40)
     return img
 
 
@@ -52,11 +52,16 @@ def frame(layout, i: int, camera: bool) -> dict[str, np.ndarray]:
 def write_dataset(root: Path, seconds: float, camera: bool, config: Path = CONFIG) -> Path:
     rig = load_rig(config)
     layout = rig_layout(rig, camera_shapes={"scene": CAM_HW} if camera else {})
-    with DatasetWriter.create(root, repo_id="local/replay", fps=FPS, features=layout.features,
-                              robot_type=rig.name, metadata={"rig": rig.name, "config": str(config)}) as w:
+    with DatasetWriter.create(
+        root,
+        repo_id="local/replay",
+        fps=FPS,
+        features=layout.features,
+        robot_type=rig.name,
+        metadata={"rig": rig.name, "config": str(config)},
+    ) as w:
         w.begin_episode(task="follow the sine", metadata={"mode": "igbt"})
         for i in range(int(seconds * FPS)):
             w.add_frame(frame(layout, i, camera), timestamp_s=i / FPS)
         w.end_episode(success=True, notes="synthetic")
     return root
-

@@ -61,15 +61,19 @@ class Observer:
                 self.status = m
 
         name = rig.name
-        self._subs = [self.session.declare_subscriber(wire.key(name, "*", "state"), on_state),
-                      self.session.declare_subscriber(wire.key(name, "*", "sim", "world"), on_world),
-                      self.session.declare_subscriber(wire.key(name, "coordinator", "status"), on_status)]
+        self._subs = [
+            self.session.declare_subscriber(wire.key(name, "*", "state"), on_state),
+            self.session.declare_subscriber(wire.key(name, "*", "sim", "world"), on_world),
+            self.session.declare_subscriber(wire.key(name, "coordinator", "status"), on_status),
+        ]
         self._seq = 0
 
     def control(self, **fields) -> None:
         self._seq += 1
-        self.session.put(wire.key(self.rig.name, "control"),
-                         wire.encode(wire.ControlRequest(seq=self._seq, stamp_ns=time.time_ns(), **fields)))
+        self.session.put(
+            wire.key(self.rig.name, "control"),
+            wire.encode(wire.ControlRequest(seq=self._seq, stamp_ns=time.time_ns(), **fields)),
+        )
 
     def settings(self) -> wire.ControlSettings:
         for reply in self.session.get(wire.key(self.rig.name, "control"), timeout=3.0):
@@ -80,9 +84,12 @@ class Observer:
         """The virtual operator's input: constant torques plus an optional grip (hold_q_rad,
         stiffness_n_m_per_rad, damping_n_m_s_per_rad, max_torque_n_m; see wire.SimOperatorInput)."""
         self._seq += 1
-        self.session.put(wire.key(self.rig.name, arm, "sim", "operator"),
-                         wire.encode(wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=arm,
-                                                           torque_n_m=list(torques), **grip)))
+        self.session.put(
+            wire.key(self.rig.name, arm, "sim", "operator"),
+            wire.encode(
+                wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=arm, torque_n_m=list(torques), **grip)
+            ),
+        )
 
     def close(self) -> None:
         for s in self._subs:
@@ -91,9 +98,16 @@ class Observer:
 
 
 class RigRun:
-    def __init__(self, config_path: str | Path, endpoint: str, mode: str | None = None, *,
-                 emulator_processes: bool = False, engage_timeout_s: float = 20.0,
-                 emulator_priority: int | None = -5) -> None:
+    def __init__(
+        self,
+        config_path: str | Path,
+        endpoint: str,
+        mode: str | None = None,
+        *,
+        emulator_processes: bool = False,
+        engage_timeout_s: float = 20.0,
+        emulator_priority: int | None = -5,
+    ) -> None:
         self.config_path = str(config_path)
         self.rig = load_rig(config_path)
         self.endpoint = endpoint
@@ -111,8 +125,12 @@ class RigRun:
         self.observer: Observer | None = None
 
     def start_router(self) -> None:
-        self.launcher.start("router", "router", ["router", "--listen", self.endpoint],
-                            lambda line: "[router] Zenoh router listening" in line)
+        self.launcher.start(
+            "router",
+            "router",
+            ["router", "--listen", self.endpoint],
+            lambda line: "[router] Zenoh router listening" in line,
+        )
 
     def start_coordinator(self) -> None:
         args = ["coordinator", "--config", self.config_path, "--connect", self.endpoint]
@@ -124,9 +142,12 @@ class RigRun:
         if self.emulator_processes:
             for arm in self.rig.arms:
                 link = str(Path(self._tmp.name) / f"{arm}.pty")
-                self.launcher.start("emulate", f"emu-{arm}", ["emulate", "--config", self.config_path, "--arm", arm,
-                                                             "--link", link, "--connect", self.endpoint],
-                                    lambda line, link=link: line.strip() == link)
+                self.launcher.start(
+                    "emulate",
+                    f"emu-{arm}",
+                    ["emulate", "--config", self.config_path, "--arm", arm, "--link", link, "--connect", self.endpoint],
+                    lambda line, link=link: line.strip() == link,
+                )
                 self.links[arm] = link
                 if self.emulator_priority is not None:
                     set_priority(self.child(f"emu-{arm}").proc.pid, self.emulator_priority)
@@ -134,8 +155,9 @@ class RigRun:
         for arm in self.rig.arms:
             link = str(Path(self._tmp.name) / f"{arm}.pty")
             up = threading.Event()
-            cfg = ServeArmConfig(rig=self.rig, arm=arm, link=link,
-                                 zenoh=ZenohConfig(mode="client", connect=(self.endpoint,)))
+            cfg = ServeArmConfig(
+                rig=self.rig, arm=arm, link=link, zenoh=ZenohConfig(mode="client", connect=(self.endpoint,))
+            )
             t = threading.Thread(target=serve, args=(cfg, self._stop, lambda *_: up.set()), daemon=True)
             t.start()
             assert up.wait(15), f"emulated bus of {arm} did not come up"
@@ -143,9 +165,22 @@ class RigRun:
             self.links[arm] = link
 
     def start_agent(self, arm: str) -> None:
-        self.launcher.start("agent", arm, ["agent", "--config", self.config_path, "--arm", arm,
-                                           "--port", self.links[arm], "--connect", self.endpoint],
-                            lambda line: "agent of rig" in line)
+        self.launcher.start(
+            "agent",
+            arm,
+            [
+                "agent",
+                "--config",
+                self.config_path,
+                "--arm",
+                arm,
+                "--port",
+                self.links[arm],
+                "--connect",
+                self.endpoint,
+            ],
+            lambda line: "agent of rig" in line,
+        )
 
     def __enter__(self) -> RigRun:
         try:
@@ -155,9 +190,10 @@ class RigRun:
             for arm in self.rig.arms:
                 self.start_agent(arm)
             self.observer = Observer(self.rig, self.endpoint)
-            assert wait_for(lambda: self.observer.status is not None
-                            and not any(p.gated_off for p in self.observer.status.pairs), self.engage_timeout_s), \
-                f"the pairs never engaged: {self.observer.status}"
+            assert wait_for(
+                lambda: self.observer.status is not None and not any(p.gated_off for p in self.observer.status.pairs),
+                self.engage_timeout_s,
+            ), f"the pairs never engaged: {self.observer.status}"
         except BaseException:
             self.__exit__()
             raise

@@ -18,6 +18,6 @@ ANSWER_MARGIN_MS = 150.0
 class SimPort(PortHandler):
     """PortHandler whose per-packet answer timeout has ``ANSWER_MARGIN_MS`` of slack."""
 
-    def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
+    def setPacketTimeout(self, packet_length):
         super().setPacketTimeout(packet_length)
         self.packet_timeout += ANSWER_MARGIN_MS

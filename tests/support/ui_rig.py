@@ -35,14 +35,19 @@ def lenient_config(config: Path, folder: Path, retries_per_tick: int = 6, rate_h
     text = config.read_text()
     if rate_hz is not None:
         text = re.sub(r"^(\s*rate_hz\s*=\s*)[0-9.eE+-]+", lambda m: f"{m.group(1)}{rate_hz}", text, flags=re.M)
-    text = re.sub(r'^(\s*urdf\s*=\s*")([^"/][^"]*)"', lambda m: f'{m.group(1)}{(config.parent / m.group(2)).resolve()}"',
-                  text, flags=re.M)
+    text = re.sub(
+        r'^(\s*urdf\s*=\s*")([^"/][^"]*)"',
+        lambda m: f'{m.group(1)}{(config.parent / m.group(2)).resolve()}"',
+        text,
+        flags=re.M,
+    )
     rig = load_rig(config)
     text = re.sub(r"^error_budget\s*=.*$\n?", "", text, flags=re.M)  # replaced by the tables below
     for arm in rig.arms:
         if "error_budget" not in text or f"[arms.{arm}.bus.error_budget]" not in text:
-            text += (f"\n[arms.{arm}.bus.error_budget]\nretries_per_tick = {retries_per_tick}\n"
-                     "max_errors_in_window = 200\n")
+            text += (
+                f"\n[arms.{arm}.bus.error_budget]\nretries_per_tick = {retries_per_tick}\nmax_errors_in_window = 200\n"
+            )
     path = folder / config.name
     path.write_text(text)
     load_rig(path)  # still a valid rig
@@ -53,8 +58,12 @@ def start_demo(config: Path, endpoint: str, *extra: str, attempts: int = 2, time
     """`igbt demo --config CONFIG --listen ENDPOINT EXTRA...` up to its ready line, retried if it dies early."""
     child = None
     for attempt in range(1, attempts + 1):
-        child = Child("demo", priority_argv(igbt_argv("demo", "--config", str(config), "--listen", endpoint,
-                                                      *extra)), lambda line: READY in line, echo=False)
+        child = Child(
+            "demo",
+            priority_argv(igbt_argv("demo", "--config", str(config), "--listen", endpoint, *extra)),
+            lambda line: READY in line,
+            echo=False,
+        )
         try:
             child.wait_ready(timeout_s)
             time.sleep(1.0)
