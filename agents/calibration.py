@@ -239,10 +239,7 @@ def calibrated_bus_config(rig: RigConfig, arm_name: str, bus: BusConfig, *, emul
     probe.connect()
     try:
         motor_rad = probe.read().q_rad
-        found = [
-            (probe._read_reg(k, "homing_offset"), probe._read_reg(k, "drive_mode"))
-            for k in range(probe.n)
-        ]
+        found = [(probe._read_reg(k, "homing_offset"), probe._read_reg(k, "drive_mode")) for k in range(probe.n)]
     finally:
         probe.close(torque_off=False)
     for j, (homing, drive) in zip(cal.joints, found):

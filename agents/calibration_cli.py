@@ -125,7 +125,7 @@ def _result(
                 model_number=model.model_number,
                 firmware=int(bus.firmware[k]),
                 offset_rad=float(offset[k]),
-                offset_ticks=int(round(offset[k] / model.radians_per_tick)),
+                offset_ticks=round(offset[k] / model.radians_per_tick),
                 sign=int(sign[k]),
                 homing_offset_raw=int(bus._read_reg(k, "homing_offset")),
                 drive_mode=int(bus._read_reg(k, "drive_mode")),

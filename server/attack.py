@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import itertools
 import logging
 import math
 import os
@@ -431,7 +432,7 @@ def _rates(states: list, rate_hz: float) -> tuple[float, float, float]:
         return math.nan, math.nan, math.nan
     rates = sorted(s.tick_rate_hz for _, s in states)
     stall = 0.0
-    for (_, a), (_, b) in zip(states, states[1:]):
+    for (_, a), (_, b) in itertools.pairwise(states):
         if b.seq > a.seq:
             stall = max(stall, (b.stamp_ns - a.stamp_ns) / 1e9 - (b.seq - a.seq - 1) / rate_hz)
     return rates[0], rates[len(rates) // 2], stall * 1e3

@@ -166,7 +166,7 @@ class FaultInjector:
             self._put(arm, "freeze", dxl_id, duration_ms=self.config.freeze_ms)
         else:
             n = rng.randint(1, max(1, min(3, budget.retries_per_tick)))
-            self._put(arm, kind, rng.choice(ids + [-1]), n)
+            self._put(arm, kind, rng.choice([*ids, -1]), n)
         self.counts[kind] += 1
 
     def close(self) -> None:

@@ -3,6 +3,7 @@ and match the makers' published kinematics (see configs/urdf/README.md for sourc
 
 from __future__ import annotations
 
+import itertools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -189,7 +190,7 @@ def test_reach_matches_the_published_figure(spec: Spec) -> None:
     pin.framesForwardKinematics(model, data, pin.neutral(model))
     points = [data.oMi[model.getJointId(j)].translation for j in (spec.shoulder, spec.elbow, spec.wrist)]
     points.append(data.oMf[model.getFrameId("ee_link")].translation)
-    reach = sum(float(np.linalg.norm(b - a)) for a, b in zip(points, points[1:]))
+    reach = sum(float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points))
     assert reach == pytest.approx(spec.reach_m, rel=0.05), f"{spec.file}: stretched reach {reach:.4f} m"
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -50,7 +51,7 @@ def test_feedback_block_126_to_135(name: str) -> None:
 @pytest.mark.parametrize("name", REQUIRED)
 def test_registers_do_not_overlap_and_areas_match_addresses(name: str) -> None:
     regs = sorted(MODELS[name].registers.values(), key=lambda r: r.address)
-    for a, b in zip(regs, regs[1:]):
+    for a, b in itertools.pairwise(regs):
         assert a.address + a.size <= b.address, (a, b)
     for r in regs:
         assert r.area == ("EEPROM" if r.address < 64 else "RAM")

@@ -4,6 +4,7 @@ joint limits, sent by an impostor that takes the coordinator's place."""
 
 from __future__ import annotations
 
+import itertools
 import signal
 import time
 
@@ -173,7 +174,11 @@ def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_
         seen = [h.goal_position_rad[0] for h in hist]
         # Published goals of consecutive ticks (seq k and k + 1) differ by at most max_step_rad.
         steps = np.array(
-            [abs(b.goal_position_rad[0] - a.goal_position_rad[0]) for a, b in zip(hist, hist[1:]) if b.seq == a.seq + 1]
+            [
+                abs(b.goal_position_rad[0] - a.goal_position_rad[0])
+                for a, b in itertools.pairwise(hist)
+                if b.seq == a.seq + 1
+            ]
         )
         assert max(seen) <= joint.max_rad + 1e-6, f"goal {max(seen)} beyond max_rad {joint.max_rad}"
         assert steps.size > 10 and steps.max() <= step + 1e-6, (

@@ -355,7 +355,7 @@ def test_sdk_over_the_pty_after_garbage(garbage: bytes) -> None:
             port.writePort(list(garbage))
             ph = PacketHandler(2.0)
             for _ in range(3):  # the first ping may be taken as the rest of a lying header
-                model, result, error = ph.ping(port, 1)
+                model, result, _error = ph.ping(port, 1)
                 if result == COMM_SUCCESS:
                     break
             assert result == COMM_SUCCESS, ph.getTxRxResult(result)

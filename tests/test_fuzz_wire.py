@@ -340,7 +340,7 @@ def commands(draw) -> bytes:
     raw = msgspec.to_builtins(SAMPLES[wire.ArmCommand])
     raw["stamp_ns"] = raw["source_stamp_ns"] = time.time_ns()
     for _ in range(draw(st.integers(0, 2))):
-        key = draw(st.sampled_from(sorted(raw) + ["extra"]))
+        key = draw(st.sampled_from([*sorted(raw), "extra"]))
         raw[key] = draw(odd_values)
     try:
         return msgspec.msgpack.encode(raw)

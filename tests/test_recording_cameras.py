@@ -9,6 +9,7 @@ same ``VideoCapture`` API).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from pathlib import Path
@@ -73,7 +74,7 @@ def shade_of(pixel: np.ndarray, rgb01) -> tuple[float, float]:
 
 
 def assert_arm_colour(img: np.ndarray, uv, rgb01) -> None:
-    u, v = int(round(uv[0])), int(round(uv[1]))
+    u, v = round(uv[0]), round(uv[1])
     s, resid = shade_of(img[v, u], rgb01)
     assert 0.4 < s < 1.02 and resid < 8, f"pixel {img[v, u]} at ({u}, {v}) is not a shade of {rgb01}"
 
@@ -90,12 +91,24 @@ def bbox_px(cam, points: list[np.ndarray], margin_m: float):
 # ------------------------------------------------------------------------------------------------
 # Synthetic camera
 
-KOCH_CAM = dict(width_px=320, height_px=240, eye_m=[0.15, 0.85, 0.35], target_m=[0.05, 0.26, 0.13], fov_deg=50.0)
+KOCH_CAM = {
+    "width_px": 320,
+    "height_px": 240,
+    "eye_m": [0.15, 0.85, 0.35],
+    "target_m": [0.05, 0.26, 0.13],
+    "fov_deg": 50.0,
+}
 POSES = {
     "koch": ("follower", [0.0, 0.0, 1.57, 0.0, 0.0, 0.0], [0.7, -0.6, 0.9, 0.4, 0.5, -1.0]),
     "aloha": ("left_follower", [0.0, -0.16, -1.40, 0.0, 0.0, 0.0, 0.0], [0.5, 0.4, -0.6, 0.0, 0.6, 0.0, 1.0]),
 }
-ALOHA_CAM = dict(width_px=320, height_px=240, eye_m=[0.2, 1.645, 0.6], target_m=[0.15, 0.5, 0.3], fov_deg=55.0)
+ALOHA_CAM = {
+    "width_px": 320,
+    "height_px": 240,
+    "eye_m": [0.2, 1.645, 0.6],
+    "target_m": [0.15, 0.5, 0.3],
+    "fov_deg": 55.0,
+}
 
 
 @pytest.mark.parametrize("rig_name, camera", [("koch", KOCH_CAM), ("aloha", ALOHA_CAM)])
@@ -171,7 +184,7 @@ def test_obstacles_are_drawn(rig_name, camera, arm, centre):
     cam = SyntheticCamera("scene", cam_cfg, rig)
     img = cam.render_now()
     p = np.asarray(cam.renderer.placements[arm].xyz_m) + np.asarray(centre)
-    u, v = (int(round(c)) for c in project(cam_cfg, p))
+    u, v = (round(c) for c in project(cam_cfg, p))
     assert is_obstacle_red(img[v, u]), img[v, u]
     # Without the obstacle (a rig whose follower has none) that pixel is not red.
     sim = rig.arm(arm).sim
@@ -210,7 +223,7 @@ def test_synthetic_thread_start_latest_stop():
         stamps = [first.stamp_ns]
         for _ in range(4):
             stamps.append(cam.wait_frame(timeout_s=10.0, after_ns=stamps[-1]).stamp_ns)
-        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+        assert all(b > a for a, b in itertools.pairwise(stamps))
         with pytest.raises(ValueError):
             first.image[0, 0, 0] = 1  # frames are shared: read-only
         renders = cam.renders

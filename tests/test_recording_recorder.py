@@ -40,7 +40,7 @@ def _run(recorder: Recorder) -> tuple[threading.Thread, threading.Event, list]:
 
 
 def test_a_write_error_mid_episode_stops_cleanly_and_keeps_the_saved_episodes(setup):
-    rig, session, fake, layout, writer, root = setup
+    rig, session, _fake, layout, writer, root = setup
     rec = Recorder(
         rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0.4, reset_time_s=0.1), fps=FPS
     )
@@ -52,7 +52,7 @@ def test_a_write_error_mid_episode_stops_cleanly_and_keeps_the_saved_episodes(se
         real_add(frame, timestamp_s=timestamp_s)
 
     writer.add_frame = add_frame
-    t, stop, result = _run(rec)
+    t, _stop, result = _run(rec)
     t.join(20)
     assert result == [1], "the recorder should end with an error"
     assert rec.phase == "error" and "no space left" in rec.message and "intact" in rec.message
@@ -63,7 +63,7 @@ def test_a_write_error_mid_episode_stops_cleanly_and_keeps_the_saved_episodes(se
 def test_frames_taken_while_an_arm_is_silent_are_counted_as_stale(setup):
     rig, session, fake, layout, writer, root = setup
     rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episodes=1, episode_time_s=1.0), fps=FPS)
-    t, stop, result = _run(rec)
+    t, _stop, result = _run(rec)
     assert wait_for(lambda: rec.phase == "recording" and rec.sampler.clock and rec.sampler.clock.next_k > 10, 10)
     fake.silent.add("follower")
     t.join(20)
@@ -73,7 +73,7 @@ def test_frames_taken_while_an_arm_is_silent_are_counted_as_stale(setup):
 
 
 def test_a_stop_request_saves_the_episode_in_progress(setup):
-    rig, session, fake, layout, writer, root = setup
+    rig, session, _fake, layout, writer, root = setup
     rec = Recorder(rig, session, writer, layout, {}, SessionPlan(task="t", episode_time_s=0), fps=FPS)
     t, stop, result = _run(rec)
     assert wait_for(lambda: rec.sampler.clock is not None and rec.sampler.clock.next_k > 20, 10)

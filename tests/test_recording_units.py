@@ -31,22 +31,22 @@ def test_the_episode_grid_counts_due_frames_without_gaps():
 
 
 def _status(**kw) -> wire.RecorderStatus:
-    base = dict(
-        seq=1,
-        stamp_ns=time.time_ns(),
-        rig="r",
-        dataset="/d",
-        task="t",
-        phase="recording",
-        episode_index=2,
-        episodes_saved=2,
-        episodes_total=2,
-        episodes_target=5,
-        elapsed_s=7.5,
-        phase_time_s=30.0,
-        frames=375,
-        fps=50.0,
-    )
+    base = {
+        "seq": 1,
+        "stamp_ns": time.time_ns(),
+        "rig": "r",
+        "dataset": "/d",
+        "task": "t",
+        "phase": "recording",
+        "episode_index": 2,
+        "episodes_saved": 2,
+        "episodes_total": 2,
+        "episodes_target": 5,
+        "elapsed_s": 7.5,
+        "phase_time_s": 30.0,
+        "frames": 375,
+        "fps": 50.0,
+    }
     return wire.RecorderStatus(**{**base, **kw})
 
 

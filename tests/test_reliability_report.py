@@ -10,9 +10,33 @@ from server.tools import reliability_report as rr
 def test_the_table_lists_all_scenarios_keeps_the_newest_record_and_replaces_only_its_block(tmp_path):
     results = tmp_path / "r.jsonl"
     rows = [
-        dict(scenario=2, name="unplug", expected="safe", measured="old", passed=False, figures={}, at="t1"),
-        dict(scenario=2, name="unplug", expected="safe", measured="120 ms", passed=True, figures={}, at="t2"),
-        dict(scenario=9, name="bad | bytes", expected="rejected", measured="ok", passed=True, figures={}, at="t3"),
+        {
+            "scenario": 2,
+            "name": "unplug",
+            "expected": "safe",
+            "measured": "old",
+            "passed": False,
+            "figures": {},
+            "at": "t1",
+        },
+        {
+            "scenario": 2,
+            "name": "unplug",
+            "expected": "safe",
+            "measured": "120 ms",
+            "passed": True,
+            "figures": {},
+            "at": "t2",
+        },
+        {
+            "scenario": 9,
+            "name": "bad | bytes",
+            "expected": "rejected",
+            "measured": "ok",
+            "passed": True,
+            "figures": {},
+            "at": "t3",
+        },
     ]
     results.write_text("\n".join(json.dumps(r) for r in rows) + "\nnot json\n")
     doc = tmp_path / "reliability.md"

@@ -403,7 +403,7 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
         assert right.proc.poll() is None
         # A password on the command line is refused before anything is opened (it would show in `ps`).
         argv_pw = Child(
-            "argv", coord_args + ["-o", f'transport/auth/usrpwd/password:"{PASSWORD}"'], lambda l: False, echo=False
+            "argv", [*coord_args, "-o", f'transport/auth/usrpwd/password:"{PASSWORD}"'], lambda l: False, echo=False
         )
         children.append(argv_pw)
         assert argv_pw.proc.wait(30) == 1

@@ -50,7 +50,7 @@ def test_ping_and_unknown_id(bus) -> None:
 
 
 def test_broadcast_ping_answers_every_servo(bus) -> None:
-    emu, port, ph = bus
+    _emu, port, ph = bus
     found, result = ph.broadcastPing(port)
     assert result == COMM_SUCCESS
     assert found == {i: [1020, XM.default_firmware] for i in (1, 2, 3)}
@@ -194,7 +194,7 @@ def test_factory_reset_options(bus) -> None:
 
 
 def test_id_and_baud_changes_take_effect_after_the_answer(bus) -> None:
-    emu, port, ph = bus
+    _emu, port, ph = bus
     assert ph.write1ByteTxRx(port, 3, A["id"], 9) == (COMM_SUCCESS, 0)  # answered by ID 3
     assert ph.ping(port, 3)[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 9) == (1020, COMM_SUCCESS, 0)
@@ -302,7 +302,7 @@ def test_bulk_read_write_and_fast_bulk_read(bus) -> None:
 
 
 def test_broadcast_write_reaches_every_servo(bus) -> None:
-    emu, port, ph = bus
+    _emu, port, ph = bus
     assert ph.write1ByteTxOnly(port, 0xFE, A["led"], 1) == COMM_SUCCESS
     assert [ph.read1ByteTxRx(port, i, A["led"])[0] for i in (1, 2, 3)] == [1, 1, 1]
     assert ph.write1ByteTxRx(port, 0xFE, A["led"], 0) == (COMM_SUCCESS, 0)  # SDK does not wait

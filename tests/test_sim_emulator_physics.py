@@ -52,7 +52,7 @@ class Bus:
     def r(self, name: str, dxl_id: int = 1) -> int:
         r = XM.reg(name)
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[r.size]
-        value, res, err = fn(self.port, dxl_id, r.address)
+        value, res, _err = fn(self.port, dxl_id, r.address)
         assert res == COMM_SUCCESS
         return {
             1: lambda v: v - 256 if r.signed and v > 127 else v,
@@ -213,7 +213,7 @@ def test_sustained_stall_latches_overload_until_reboot(bus: Bus) -> None:
     assert bus.r("hardware_error_status") == 0 and bus.r("torque_enable") == 1
     assert bus.r("present_current") * XM.current_unit_a > 0.8 * XM.stall_current_a
     bus.emu.advance(1.5)
-    value, res, err = bus.ph.read1ByteTxRx(bus.port, 1, A["hardware_error_status"])
+    value, _res, err = bus.ph.read1ByteTxRx(bus.port, 1, A["hardware_error_status"])
     assert value == 0x20 and err & 0x80
     assert bus.r("torque_enable") == 0 and bus.r("present_current") == 0
     assert bus.r("present_temperature") > 25

@@ -79,7 +79,7 @@ def set_present_position(emu: Emulator, dxl_id: int, ticks: int) -> None:
 
 
 def test_emanual_ping_and_broadcast_ping(manual_pair) -> None:
-    emu, raw = manual_pair
+    _emu, raw = manual_pair
     assert raw.xfer(H("FF FF FD 00 01 03 00 01 19 4E"), 14) == H("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D")
     both = raw.xfer(H("FF FF FD 00 FE 03 00 01 31 42"), 28)
     assert both == H("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D FF FF FD 00 02 07 00 55 00 06 04 26 6F 6D")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def test_a_stiff_damper_on_a_light_link_is_stable_at_a_coarse_step() -> None:
     for _ in range(50):
         world.step(np.zeros(1), 2e-3)
         speeds.append(abs(world.dq_rad_s[0]))
-    assert all(b <= a for a, b in zip(speeds, speeds[1:])) and speeds[-1] < 1e-3
+    assert all(b <= a for a, b in itertools.pairwise(speeds)) and speeds[-1] < 1e-3
 
 
 def test_the_spring_is_clipped_and_release_lets_go() -> None:
@@ -70,9 +71,12 @@ def test_the_urdf_world_grips_every_joint_with_gravity_on() -> None:
 @pytest.mark.parametrize(
     "kwargs, words",
     [
-        (dict(hold_q_rad=[0.0, 0.0], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "one number per joint"),
-        (dict(hold_q_rad=[0.0], stiffness_n_m_per_rad=[-1.0], damping_n_m_s_per_rad=[0.0]), ">= 0"),
-        (dict(hold_q_rad=[float("nan")], stiffness_n_m_per_rad=[1.0], damping_n_m_s_per_rad=[0.0]), "finite"),
+        (
+            {"hold_q_rad": [0.0, 0.0], "stiffness_n_m_per_rad": [1.0], "damping_n_m_s_per_rad": [0.0]},
+            "one number per joint",
+        ),
+        ({"hold_q_rad": [0.0], "stiffness_n_m_per_rad": [-1.0], "damping_n_m_s_per_rad": [0.0]}, ">= 0"),
+        ({"hold_q_rad": [float("nan")], "stiffness_n_m_per_rad": [1.0], "damping_n_m_s_per_rad": [0.0]}, "finite"),
     ],
 )
 def test_bad_grips_say_what_is_wrong(kwargs, words) -> None:

@@ -133,7 +133,7 @@ def test_coulomb_friction_stops_the_link_without_chatter(dt_s: float) -> None:
 
 
 def _pendulum(**kwargs: object) -> SingleLinkWorld:
-    base = dict(link_mass_kg=0.1, com_distance_m=0.1, tilt_rad=math.pi / 2)
+    base = {"link_mass_kg": 0.1, "com_distance_m": 0.1, "tilt_rad": math.pi / 2}
     base.update(kwargs)
     return SingleLinkWorld(SingleLinkConfig(**base))  # type: ignore[arg-type]
 

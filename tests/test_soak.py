@@ -52,9 +52,9 @@ def test_verdict_passes_a_clean_run_and_fails_growth_crashes_faults_and_drift() 
     assert "verdict: PASS" in format_verdict(good)[0]
     growing = [_sample(10.0 * k, {"agent": 100.0 + k / 6}) for k in range(1, 181)]  # +1 MB/min
     assert not verdict(growing, steady, 1800.0).passed
-    crashed = flat[:-1] + [_sample(1800.0, {"agent": 100.0}, dead=["leader"])]
+    crashed = [*flat[:-1], _sample(1800.0, {"agent": 100.0}, dead=["leader"])]
     assert verdict(crashed, steady, 1800.0).crashed == ["leader"]
-    faulted = flat[:-1] + [_sample(1800.0, {"agent": 100.0}, faulted=3)]
+    faulted = [*flat[:-1], _sample(1800.0, {"agent": 100.0}, faulted=3)]
     assert not verdict(faulted, steady, 1800.0).passed
     drift = {m: [2.0] if m < 5 else [9.0] for m in range(30)}
     v = verdict(flat, drift, 1800.0)

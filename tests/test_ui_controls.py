@@ -38,7 +38,7 @@ def setup():
 
 
 def test_mode_feedforward_and_scales_reach_the_coordinator(setup):
-    rig, coord, pub, controls = setup
+    _rig, _coord, pub, controls = setup
     controls.mode.value = "FRBT"  # what a browser's choice does (viser runs the same callbacks)
     assert wait_for(lambda: pub.settings().mode == "frbt", 5)
     controls.feedforward.value = False
@@ -52,7 +52,7 @@ def test_mode_feedforward_and_scales_reach_the_coordinator(setup):
 
 
 def test_stop_and_release_and_torque_requests(setup):
-    rig, coord, pub, controls = setup
+    _rig, _coord, pub, controls = setup
     controls.stop()
     assert wait_for(lambda: pub.settings().stopped, 5)
     controls.release()
@@ -62,7 +62,7 @@ def test_stop_and_release_and_torque_requests(setup):
 
 
 def test_sync_shows_the_coordinators_settings_without_sending(setup):
-    rig, coord, pub, controls = setup
+    _rig, _coord, pub, controls = setup
     pub.send(mode="spbt", alpha=[0.5])  # someone else (a script) changes the settings
     assert wait_for(lambda: pub.settings().mode == "spbt", 5)
     sent = len(pub.sent)
@@ -77,7 +77,7 @@ def test_recover_is_enabled_by_a_faulted_arm_and_asks_for_exactly_those_arms(set
 
     from agents import messages as wire
 
-    rig, coord, pub, controls = setup
+    rig, _coord, pub, controls = setup
     controls.sync(None)
     assert controls.recover_button.disabled
     controls.recover()

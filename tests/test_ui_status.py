@@ -37,21 +37,21 @@ def rig_and_telemetry():
 
 
 def _state(arm, seq=1, **kw):
-    base = dict(
-        seq=seq,
-        stamp_ns=time.time_ns(),
-        arm=arm,
-        q_rad=[0.2],
-        dq_rad_s=[0.0],
-        current_a=[0.1],
-        hardware_error=[0],
-        servo=["position"],
-        torque_on=[True],
-        goal_position_rad=[0.2],
-        goal_current_a=[0.5],
-        tick_rate_hz=498.0,
-        bus_errors=3,
-    )
+    base = {
+        "seq": seq,
+        "stamp_ns": time.time_ns(),
+        "arm": arm,
+        "q_rad": [0.2],
+        "dq_rad_s": [0.0],
+        "current_a": [0.1],
+        "hardware_error": [0],
+        "servo": ["position"],
+        "torque_on": [True],
+        "goal_position_rad": [0.2],
+        "goal_current_a": [0.5],
+        "tick_rate_hz": 498.0,
+        "bus_errors": 3,
+    }
     base.update(kw)
     return wire.ArmState(**base)
 
@@ -130,7 +130,7 @@ def test_traces_band_is_symmetric_and_the_follower_trace_removes_the_feedforward
     assert wait_for(lambda: tel.traces["pair"].appended > n + 2, 5)
     data = trace_arrays(tel, "pair", 0)
     assert len(data) == len(SERIES_LABELS)
-    x, up, down, lead, foll, q_l, q_f = data
+    x, up, down, _lead, foll, _q_l, q_f = data
     assert x[-1] == 0.0 and np.all(x <= 0.0) and x[0] >= -10.0
     assert up[-1] == pytest.approx(0.4) and down[-1] == pytest.approx(-0.4)
     assert foll[-1] == pytest.approx(0.5 - 0.1)

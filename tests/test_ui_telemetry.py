@@ -133,7 +133,7 @@ def test_telemetry_stores_latest_states_rejects_bad_ones_and_samples_traces(sess
         assert tel.state("leader").q_rad == [0.4], "a rejected state replaced the good one"
         n0 = tel.traces["pair"].appended
         assert wait_for(lambda: tel.traces["pair"].appended >= n0 + 3, 5), "the sampler does not run"
-        t, v = tel.snapshot("pair", 0)
+        _t, v = tel.snapshot("pair", 0)
         assert v["gate_a"][-1] == pytest.approx(0.3) and v["feedforward_a"][-1] == pytest.approx(0.05)
         assert v["leader_q_rad"][-1] == pytest.approx(0.4) and v["follower_current_a"][-1] == pytest.approx(0.35)
         token.undeclare()

@@ -11,7 +11,7 @@ from agents import messages as wire
 
 def header(seq=1):
     """What every message must carry (docs/protocol.md)."""
-    return dict(schema=wire.SCHEMA_VERSION, seq=seq, stamp_ns=time.time_ns(), instance=7)
+    return {"schema": wire.SCHEMA_VERSION, "seq": seq, "stamp_ns": time.time_ns(), "instance": 7}
 
 
 def state(**over):

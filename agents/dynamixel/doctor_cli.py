@@ -196,13 +196,13 @@ def diagnose(config: DoctorConfig) -> list[Check]:
         return [Check("fail", f"device: {path} does not exist", missing_device_message(path))]
     checks = [Check("ok", f"device: {path} exists" + (f" ({os.path.realpath(path)})" if os.path.islink(path) else ""))]
     if not os.access(path, os.R_OK | os.W_OK):
-        return checks + [Check("fail", f"permissions: this user may not open {path}", permission_fix(path))]
+        return [*checks, Check("fail", f"permissions: this user may not open {path}", permission_fix(path))]
     checks.append(Check("ok", f"permissions: read/write on {path}"))
     checks.append(check_latency_timer(path, config.sysfs_root))
     try:
         port = open_port(path, config.baud_rate_bps)
     except PortError as exc:
-        return checks + [Check("fail", f"port: {path} cannot be opened", str(exc))]
+        return [*checks, Check("fail", f"port: {path} cannot be opened", str(exc))]
     checks.append(Check("ok", f"port: {path} opens (exclusive lock)"))
     try:
         tx = Transport(port, path, ErrorBudget())

@@ -353,23 +353,23 @@ def _build(spec: _Spec) -> MotorModel:
 
 
 # Current X430/X540 firmware also has Startup Configuration (60) and Backup Ready (147).
-_X430 = dict(
-    indirect_count_low=28,
-    indirect_data_low=224,
-    indirect_high=True,
-    max_baud_value=7,
-    startup_configuration=True,
-    backup_ready=True,
-)
+_X430 = {
+    "indirect_count_low": 28,
+    "indirect_data_low": 224,
+    "indirect_high": True,
+    "max_baud_value": 7,
+    "startup_configuration": True,
+    "backup_ready": True,
+}
 # Fast Sync/Bulk Read: X430/X540 firmware v45, XL330/XC330 v46 (the release that added them).
-_X330 = dict(
-    indirect_count_low=20,
-    indirect_data_low=208,
-    indirect_high=False,
-    max_baud_value=6,
-    default_firmware=52,
-    fast_min_firmware=46,
-)
+_X330 = {
+    "indirect_count_low": 20,
+    "indirect_data_low": 208,
+    "indirect_high": False,
+    "max_baud_value": 6,
+    "default_firmware": 52,
+    "fast_min_firmware": 46,
+}
 
 _SPECS = [
     # XM430-W350: 4.1 N*m, 2.3 A, 46 rev/min at 12.0 V.

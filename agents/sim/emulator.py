@@ -305,7 +305,7 @@ class Emulator:
             raise IgbtError("advance() needs Emulator(..., clock='manual'); the realtime clock follows the wall clock")
         self._settle()
         with self._lock:
-            for _ in range(int(round(seconds / self.physics.dt_s))):
+            for _ in range(round(seconds / self.physics.dt_s)):
                 self.physics.step()
 
     def _settle(self, timeout_s: float = 1.0) -> None:

@@ -59,9 +59,11 @@ def build_emulator(rig: RigConfig, arm_name: str, **overrides) -> Emulator:
     """The emulated bus of ``arm_name``; ``overrides`` go to :class:`Emulator` (e.g. clock)."""
     arm = rig.arm(arm_name)
     world = build_world(rig, arm_name)
-    kwargs = dict(
-        baud_rate_bps=arm.bus.baud_rate_bps, wire_timing=arm.sim.wire_timing, edge_rate_hz=arm.sim.edge_rate_hz
-    )
+    kwargs = {
+        "baud_rate_bps": arm.bus.baud_rate_bps,
+        "wire_timing": arm.sim.wire_timing,
+        "edge_rate_hz": arm.sim.edge_rate_hz,
+    }
     kwargs.update(overrides)
     emu = Emulator(servo_specs(rig, arm_name, world), world=world, **kwargs)
     op = arm.sim.operator

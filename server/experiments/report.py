@@ -40,7 +40,7 @@ PAPER_CASES: tuple[tuple[str, float], ...] = (("spbt", 1000.0), ("frbt", 1000.0)
 """The paper's four cases (Fig. 6 a-d)."""
 SUSTAINED_CASES = (("spbt", SUSTAINED_HZ), ("frbt", SUSTAINED_HZ), ("igbt", SUSTAINED_HZ), ("igbt", 100.0))
 """The same comparison at the rate the machine sustains (and 100 Hz)."""
-CASES = PAPER_CASES + (("spbt", 100.0), ("frbt", 100.0)) + SUSTAINED_CASES[:3]
+CASES = (*PAPER_CASES, ("spbt", 100.0), ("frbt", 100.0), *SUSTAINED_CASES[:3])
 SHIPPED_CASES = SUSTAINED_CASES
 CASES_FILE = "experiment-pair-cases.json"
 """Every run of a report (metrics and series), kept in ``--json-dir`` for ``--from-json``."""

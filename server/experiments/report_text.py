@@ -75,18 +75,19 @@ def findings(cases: dict, hi: float = 1000.0) -> list[tuple[str, str, str]]:
     ]
     if hi == 100.0:  # the three laws at 100 Hz: there is no faster rate to compare with
         return rows
-    return rows + [
+    return [
+        *rows,
         (
             "IGBT at 100 Hz: larger overshoot at contact",
-            f"leader overshoot past the obstacle {k} {_v(i_ov, 1e3, '.0f', ' mrad')}, 100 Hz "
-            f"{_v(i100_ov, 1e3, '.0f', ' mrad')}; follower penetration {_v(i_pen, 1e3, '.1f')} / "
-            f"{_v(i100_pen, 1e3, '.1f', ' mrad')}",
+            f"leader overshoot past the obstacle {k} {_v(i_ov, 1000.0, '.0f', ' mrad')}, 100 Hz "
+            f"{_v(i100_ov, 1000.0, '.0f', ' mrad')}; follower penetration {_v(i_pen, 1000.0, '.1f')} / "
+            f"{_v(i100_pen, 1000.0, '.1f', ' mrad')}",
             _verdict(None if not _both(i_ov, i100_ov) else i100_ov >= i_ov),
         ),
         (
             "IGBT at 100 Hz: operability and contact stability nearly unchanged",
             f"time to contact 100 Hz / {k} = {_v(t_same)}; contact current std 100 Hz / {k} = {_v(s_same)}",
-            _verdict(None if t_same is None or s_same is None else (0.67 <= t_same <= 1.5 and s_same <= 2.0)),
+            _verdict(None if t_same is None or s_same is None else 0.67 <= t_same <= 1.5 and s_same <= 2.0),
         ),
     ]
 

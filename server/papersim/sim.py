@@ -104,8 +104,8 @@ def simulate(params: PaperSimParams) -> list[RunTrace]:
     runs = [(m, f) for f in params.f1_hz for m in params.methods]
     n = len(runs)
     dt = 1.0 / params.edge_hz
-    n_steps = int(round(params.duration_s * params.edge_hz)) + 1
-    contact_step = int(round(params.contact_time_s * params.edge_hz))
+    n_steps = round(params.duration_s * params.edge_hz) + 1
+    contact_step = round(params.contact_time_s * params.edge_hz)
 
     gains = EdgeGains(
         kp_a_per_rad=params.kp,

@@ -474,7 +474,7 @@ class DatasetWriter:
             recorded_at=_now(),
             recovered=recovered,
         )
-        rows = self._rows + [row]
+        rows = [*self._rows, row]
         lm.write_parquet_atomic(self.root / lm.EPISODES_PATH, pa.Table.from_pylist(rows))
         if tasks != self._tasks:
             lm.write_parquet_atomic(self.root / lm.TASKS_PATH, lm.tasks_table(tasks))

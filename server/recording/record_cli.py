@@ -115,7 +115,7 @@ def progress_line(st: RecorderStatus, width: int = 24) -> str:
     head = f"{st.phase.upper():9s} episode {st.episode_index} (saved {st.episodes_saved}{target})"
     if st.phase_time_s > 0:
         frac = min(1.0, st.elapsed_s / st.phase_time_s)
-        bar = "#" * int(round(frac * width))
+        bar = "#" * round(frac * width)
         head += f" [{bar:<{width}}] {st.elapsed_s:5.1f}/{st.phase_time_s:.0f} s"
     else:
         head += f" {st.elapsed_s:6.1f} s"

@@ -367,7 +367,7 @@ class SceneRenderer:
         return self.view.pixels(np.where(pc[:, 2:3] > 1e-9, pc, 1e-9)), pc[:, 2]
 
 
-OBSTACLE_COLOUR = tuple(int(round(255 * c)) for c in OBSTACLE_RGB)
+OBSTACLE_COLOUR = tuple(round(255 * c) for c in OBSTACLE_RGB)
 """Obstacles in the image (RGB, 0..255), blended at OBSTACLE_ALPHA over what is behind."""
 
 
@@ -387,8 +387,8 @@ def _blend(img: np.ndarray, shape, alpha: float) -> None:
     layer = roi.copy()
     if isinstance(shape, tuple):
         (cx, cy), r = shape
-        centre = (int(round((cx - x0) * (1 << SHIFT))), int(round((cy - y0) * (1 << SHIFT))))
-        cv2.circle(layer, centre, int(round(r * (1 << SHIFT))), OBSTACLE_COLOUR, -1, cv2.LINE_8, SHIFT)
+        centre = (round((cx - x0) * (1 << SHIFT)), round((cy - y0) * (1 << SHIFT)))
+        cv2.circle(layer, centre, round(r * (1 << SHIFT)), OBSTACLE_COLOUR, -1, cv2.LINE_8, SHIFT)
     else:
         cv2.fillConvexPoly(
             layer, shape - np.array([x0 << SHIFT, y0 << SHIFT], dtype=np.int32), OBSTACLE_COLOUR, cv2.LINE_8, SHIFT

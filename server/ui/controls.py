@@ -51,7 +51,7 @@ class ControlPublisher:
             self._seq += 1
             msg = wire.ControlRequest(seq=self._seq, stamp_ns=time.time_ns(), **fields)
             self._pub.put(wire.encode(msg))
-            self.sent = (self.sent + [msg])[-100:]
+            self.sent = ([*self.sent, msg])[-100:]
         return msg
 
     def settings(self, timeout_s: float = 1.0) -> wire.ControlSettings | None:

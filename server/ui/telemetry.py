@@ -34,7 +34,7 @@ class TraceBuffer:
 
     def __init__(self, n_joints: int, window_s: float = 10.0, rate_hz: float = 50.0) -> None:
         self.n_joints = n_joints
-        self.capacity = max(2, int(round(window_s * rate_hz)) + 1)
+        self.capacity = max(2, round(window_s * rate_hz) + 1)
         self.window_s = window_s
         self._t = np.zeros(self.capacity)
         self._v = np.zeros((self.capacity, len(TRACE_FIELDS), n_joints))

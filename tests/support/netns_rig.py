@@ -24,6 +24,7 @@ with gossip off, so nothing can bypass the router and the delay proxies.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -448,7 +449,7 @@ def measure(rig: NetnsRig, seconds: float) -> dict:
     lat = np.array(lat) if lat else np.array([np.nan])
     f_holds, l_holds = episodes(foll, t0, t1), episodes(lead, t0, t1)
     st = [s for s in list(rig.statuses) if t0 <= s.stamp_ns <= t1]
-    gated = sum(1 for a, b in zip(st, st[1:]) if b.pairs[0].gated_off and not a.pairs[0].gated_off)
+    gated = sum(1 for a, b in itertools.pairwise(st) if b.pairs[0].gated_off and not a.pairs[0].gated_off)
     return {
         "window_s": seconds,
         "follow_rms_rad": float(np.sqrt(np.mean(err**2))),
