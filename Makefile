@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast venv test-deps bench clean lerobot-venv
+.PHONY: demo test test-fast lint venv test-deps bench clean lerobot-venv
 
 venv: $(STAMP)
 
@@ -39,6 +39,12 @@ $(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
 
 test: venv test-deps $(LEROBOT_STAMP)
 	$(PY) -m pytest
+
+# Static checks (.ci/run runs them before the tests): ruff lint and format, mypy on agents/ and server/.
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 # The unit tests only (neither `system` nor `slow`, tests/conftest.py): under a minute, no browser,
 # no network namespaces, no LeRobot venv.
