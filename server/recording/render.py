@@ -131,21 +131,29 @@ class ArmModel:
 
     def __init__(self, rig: RigConfig, name: str, urdf: yourdfpy.URDF, placement: Placement) -> None:
         arm = rig.arm(name)
+        if arm.urdf is None:
+            raise ValueError(f"arm {name!r} has no URDF to render")
         self.name = name
         self.rgb = np.asarray(role_rgb(arm), dtype=np.float64) * 255.0
         self.model = pin.buildModelFromUrdf(rig.resolve(arm.urdf))
         self.data = self.model.createData()
         self.neutral = pin.neutral(self.model)
-        self.q_slots = []  # (bus index, idx_q, nq) per joint found in the model
+        self.q_slots: list[tuple[int, int, int]] = []  # (bus index, idx_q, nq) per joint found in the model
         for k, joint in enumerate(arm.joint_names):
             jid = self.model.getJointId(joint)
             if jid < self.model.njoints:
                 self.q_slots.append((k, self.model.joints[jid].idx_q, self.model.joints[jid].nq))
         yaw = math.radians(placement.yaw_deg)
         self.base = np.eye(4)
-        self.base[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+        self.base[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
         self.base[:3, 3] = placement.xyz_m
-        frames, origins, verts, vpart, faces, normals, fpart = [], [], [], [], [], [], []
+        frames: list[int] = []
+        origins: list[np.ndarray] = []
+        verts: list[np.ndarray] = []
+        vpart: list[np.ndarray] = []
+        faces: list[list[int]] = []
+        normals: list[np.ndarray] = []
+        fpart: list[int] = []
         n_v = 0
         for link in urdf.link_map:
             if not self.model.existFrame(link):
@@ -206,7 +214,7 @@ class Pinhole:
         self.width, self.height = cam.width_px, cam.height_px
         self.eye = np.asarray(cam.eye_m, dtype=np.float64)
         fwd = np.asarray(cam.target_m, dtype=np.float64) - self.eye
-        fwd /= max(np.linalg.norm(fwd), 1e-9)
+        fwd /= max(float(np.linalg.norm(fwd)), 1e-9)
         helper = np.array([0.0, 0.0, 1.0]) if abs(fwd[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
         right = np.cross(fwd, helper)
         right /= np.linalg.norm(right)
@@ -284,7 +292,7 @@ class SceneRenderer:
         self.view = Pinhole(cam)
         self.arms = {a: ArmModel(rig, a, urdfs[a], place[a]) for a in arms}
         light = self.view.eye - np.asarray(cam.target_m, dtype=np.float64)
-        light = 0.8 * light / max(np.linalg.norm(light), 1e-9) + np.array([0.0, 0.0, 0.6])  # over the camera
+        light = 0.8 * light / max(float(np.linalg.norm(light)), 1e-9) + np.array([0.0, 0.0, 0.6])  # over the camera
         self.light = light / np.linalg.norm(light)
         self.background = np.empty((cam.height_px, cam.width_px, 3), dtype=np.uint8)
         self.background[:] = BACKGROUND_RGB

@@ -74,6 +74,9 @@ class VideoEncoder:
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
         self._container = av.open(str(path), mode="w", format="mp4", options=FRAGMENTED)
         stream = self._container.add_stream(codec, rate=fps, options=codec_options(codec))
+        if not isinstance(stream, av.VideoStream):
+            self._container.close()
+            raise ValueError(f"{codec!r} is not a video codec")
         stream.width, stream.height, stream.pix_fmt = width, height, PIX_FMT
         stream.time_base = Fraction(1, fps)
         self._stream = stream
