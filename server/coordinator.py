@@ -12,6 +12,7 @@ the follower holds, the leader's gate closes. Settings change live through
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -90,7 +91,7 @@ class Coordinator:
         }
         self._status_pub = session.declare_publisher(wire.key(rig.name, "coordinator", "status"))
         self._subs = [
-            session.declare_subscriber(wire.key(rig.name, a, "state"), lambda s, a=a: self._on_state(a, s))
+            session.declare_subscriber(wire.key(rig.name, a, "state"), functools.partial(self._on_state, a))
             for a in rig.arms
         ]
         self._subs.append(session.declare_subscriber(wire.key(rig.name, "control"), self._on_control))
@@ -118,10 +119,11 @@ class Coordinator:
         slot = pr.leader if role == "leader" else pr.follower
         msg = slot.decode(sample.payload.to_bytes())  # outside the lock; agents/receiver.py
         with self._lock:
-            if slot.take(msg) is None:  # wrong arm, or refused by sender instance and seq
+            taken = slot.take(msg)
+            if taken is None:  # undecodable, wrong arm, or refused by sender instance and seq
                 return
-            if msg.latency_ns >= 0:
-                self.latency_ms[arm] = msg.latency_ns / 1e6
+            if taken.latency_ns >= 0:
+                self.latency_ms[arm] = taken.latency_ns / 1e6
             if self.rig.coordinator.rate_hz is None:
                 self._command(pr, "leader" if role == "follower" else "follower")
 
@@ -177,7 +179,7 @@ class Coordinator:
     def _why_not(self, pr: PairRuntime, now: float) -> str:
         if self.stopped:
             return "stopped"
-        for role, slot, arm in (("leader", pr.leader, pr.cfg.leader), ("follower", pr.follower, pr.cfg.follower)):
+        for slot, arm in ((pr.leader, pr.cfg.leader), (pr.follower, pr.cfg.follower)):
             if slot.msg is None:
                 return f"no state from {arm} yet"
             conflict = slot.conflict(now)
@@ -206,7 +208,6 @@ class Coordinator:
         now = time.monotonic()
         why = forced or self._why_not(pr, now)
         arm = pr.cfg.leader if target == "leader" else pr.cfg.follower
-        source = pr.follower.msg if target == "leader" else pr.leader.msg
         if why:
             pr.gated_off, pr.reason = True, why
             pr.gate_a[:] = 0.0
@@ -227,6 +228,9 @@ class Coordinator:
             )
             return
         lead, foll = pr.leader.msg, pr.follower.msg
+        if lead is None or foll is None:  # not reached: _why_not gates on both states
+            raise RuntimeError("no state to compute the command from")
+        source = foll if target == "leader" else lead
         leader = ArmReading(np.array(lead.q_rad), np.array(lead.dq_rad_s), np.array(lead.current_a))
         follower = ArmReading(np.array(foll.q_rad), np.array(foll.dq_rad_s), np.array(foll.current_a))
         ff = np.zeros(pr.n)
@@ -334,8 +338,11 @@ class Coordinator:
     # -- threads ---------------------------------------------------------------------------------
     def start(self) -> Coordinator:
         self._threads.append(threading.Thread(target=self._status_loop, name="status", daemon=True))
-        if self.rig.coordinator.rate_hz is not None:
-            self._threads.append(threading.Thread(target=self._fixed_rate_loop, name="law", daemon=True))
+        rate_hz = self.rig.coordinator.rate_hz
+        if rate_hz is not None:
+            self._threads.append(
+                threading.Thread(target=self._fixed_rate_loop, args=(rate_hz,), name="law", daemon=True)
+            )
         for t in self._threads:
             t.start()
         return self
@@ -355,10 +362,10 @@ class Coordinator:
                 self.counts["Coordinator.status_error"] += 1
                 logger.error("status loop: %s: %s", type(exc).__name__, exc)
 
-    def _fixed_rate_loop(self) -> None:
+    def _fixed_rate_loop(self, rate_hz: float) -> None:
         from agents.rate import RateLimiter
 
-        rate = RateLimiter(self.rig.coordinator.rate_hz)
+        rate = RateLimiter(rate_hz)
         while not self._stop.is_set():
             with self._lock:
                 for pr in self.pairs:

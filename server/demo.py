@@ -32,7 +32,7 @@ from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
 from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import ZenohConfig, open_session
-from server.launcher import Launcher, port_holder, port_holders, port_taken
+from server.launcher import Launcher, line_is, port_holder, port_holders, port_taken
 
 AGENT_START_S = 120.0
 """How long an agent may take to start: more than its patience with a slow bus at first contact and
@@ -102,7 +102,7 @@ def start_rig(
             "emulate",
             f"emu-{arm}",
             ["emulate", "--config", config_path, "--arm", arm, "--link", link, "--connect", listen],
-            lambda line, link=link: line.strip() == link,
+            line_is(link),
         )
         links[arm] = link
         where[f"emu-{arm}"] = f"emulated bus of {arm} on {link}"

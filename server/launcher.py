@@ -70,6 +70,7 @@ class Child:
         self._reader.start()
 
     def _read(self) -> None:
+        assert self.proc.stdout is not None  # Popen(stdout=PIPE) above
         for line in self.proc.stdout:
             line = line.rstrip("\n")
             self.lines.append(line)
@@ -188,6 +189,11 @@ class Launcher:
         return None
 
 
+def line_is(text: str) -> Callable[[str], bool]:
+    """A ready test for :meth:`Launcher.start`: the line is ``text`` (surrounding blanks aside)."""
+    return lambda line: line.strip() == text
+
+
 def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -220,6 +226,7 @@ def set_priority(pid: int, nice: int) -> bool:
 
 # -- children die with the launcher ------------------------------------------------------------
 _PR_SET_PDEATHSIG = 1
+_prctl: Callable[..., int] | None
 try:
     _prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the forked child
 except (OSError, AttributeError):  # pragma: no cover - not Linux
@@ -235,9 +242,10 @@ def _death_signal_preexec() -> Callable[[], None] | None:
     if _prctl is None or threading.current_thread() is not threading.main_thread():
         return None
     parent = os.getpid()
+    prctl = _prctl
 
     def preexec() -> None:
-        _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
         if os.getppid() != parent:  # the parent died before the request took effect
             os.kill(os.getpid(), signal.SIGKILL)
 
@@ -319,15 +327,17 @@ class _Watchdog:
         if start is None:
             return
         with self._lock:
-            if self.proc is None or self.proc.poll() is not None:
-                self._start()
+            pipe = self._pipe
+            if pipe is None or self.proc is None or self.proc.poll() is not None:
+                pipe = self._start()
             try:
-                os.write(self._pipe, f"{pid} {start}\n".encode())
+                os.write(pipe, f"{pid} {start}\n".encode())
             except OSError:  # the watchdog is gone: start another one and tell it again
-                self._start()
-                os.write(self._pipe, f"{pid} {start}\n".encode())
+                pipe = self._start()
+                os.write(pipe, f"{pid} {start}\n".encode())
 
-    def _start(self) -> None:
+    def _start(self) -> int:
+        """Start a watchdog; returns the write end of its pipe (also kept in ``_pipe``)."""
         if self._pipe is not None:
             os.close(self._pipe)
         read, write = os.pipe()  # both ends non-inheritable: only the watchdog gets ``read``
@@ -348,6 +358,7 @@ class _Watchdog:
         finally:
             os.close(read)
         self._pipe = write
+        return write
 
 
 _WATCHDOG = _Watchdog()

@@ -41,7 +41,7 @@ from agents.config import RigConfig, load_rig
 from agents.errors import IgbtError
 from agents.sim.serve_arm import ServeArmConfig, serve
 from agents.zenoh_session import ZenohConfig, open_session
-from server.launcher import Child, Launcher, igbt_argv
+from server.launcher import Child, Launcher, igbt_argv, line_is
 
 EmulatorPlacement = Literal["threads", "processes"]
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
@@ -165,8 +165,11 @@ class RunRecorder:
         return out
 
     def start_recording(self) -> None:
-        for hist in (*self.states.values(), *self.worlds.values(), self.statuses):
-            hist.clear()
+        for states in self.states.values():
+            states.clear()
+        for worlds in self.worlds.values():
+            worlds.clear()
+        self.statuses.clear()
         self.recording = True
 
     def stop_recording(self) -> None:
@@ -238,7 +241,7 @@ class RigHarness:
         self.config_path = Path(self._tmp.name) / f"{rig.name}.toml"
         self.rig = write_rig(rig, self.config_path)
         self.links: dict[str, str] = {}
-        self.recorder: RunRecorder | None = None
+        self._recorder: RunRecorder | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._closed = False
@@ -302,7 +305,7 @@ class RigHarness:
                 f"bus-{arm}",
                 ["emulate", "--config", str(self.config_path), "--arm", arm, "--link", link, "--connect", self.endpoint]
                 + (["--listen", LOOPBACK_ANY_PORT] if self.zenoh_mode == "peer" else []),
-                lambda line, link=link: line.strip() == link,
+                line_is(link),
             )
             came_up = True
         if not came_up:
@@ -351,12 +354,12 @@ class RigHarness:
                 self.start_emulator(arm)
             for arm in self.rig.arms:
                 self.start_agent(arm)
-            self.recorder = RunRecorder(self.rig, self.endpoint)
+            self._recorder = recorder = RunRecorder(self.rig, self.endpoint)
             deadline = time.monotonic() + self.start_timeout_s
             while not self.engaged():
                 self.check_alive()  # an agent that died at start-up fails fast, with its output
                 if time.monotonic() > deadline:
-                    st = self.recorder.status
+                    st = recorder.status
                     why = (
                         "no coordinator status"
                         if st is None
@@ -369,8 +372,15 @@ class RigHarness:
             raise
         return self
 
+    @property
+    def recorder(self) -> RunRecorder:
+        """The observer of the rig's messages, from :meth:`start` on."""
+        if self._recorder is None:
+            raise IgbtError("the rig harness is not started: no recorder yet")
+        return self._recorder
+
     def engaged(self) -> bool:
-        st = self.recorder.status if self.recorder else None
+        st = self._recorder.status if self._recorder else None
         return st is not None and not any(p.gated_off for p in st.pairs)
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -406,8 +416,8 @@ class RigHarness:
         if self._closed:
             return {}
         self._closed = True
-        if self.recorder is not None:
-            self.recorder.close()
+        if self._recorder is not None:
+            self._recorder.close()
         codes = self.launcher.stop()
         self._stop.set()
         for t in self._threads:
