@@ -25,13 +25,21 @@ import json
 import logging
 import sys
 import time
+from typing import TypedDict
 
 LEVELS = ("debug", "info", "warning", "error")
 DEFAULT_LEVEL = "info"
 OWN_LOGGERS = ("agents", "server")
 """igbt's packages: their loggers log at the chosen level."""
 
-_state = {"process": "igbt", "level": DEFAULT_LEVEL, "json": False}
+
+class _State(TypedDict):
+    process: str
+    level: str
+    json: bool
+
+
+_state: _State = {"process": "igbt", "level": DEFAULT_LEVEL, "json": False}
 _handler: logging.Handler | None = None
 
 
@@ -108,7 +116,7 @@ def setup(process_name: str, level: str = DEFAULT_LEVEL, json_lines: bool = Fals
     set-up (the process name, level and format of the last call hold)."""
     global _handler
     number = level_number(level)
-    _state.update(process=process_name, level=level, json=bool(json_lines))
+    _state.update({"process": process_name, "level": level, "json": bool(json_lines)})
     root = logging.getLogger()
     for handler in [h for h in root.handlers if isinstance(h, StderrHandler)]:  # an earlier set-up's
         root.removeHandler(handler)

@@ -18,7 +18,7 @@ import math
 import secrets
 import time
 from collections import Counter, deque
-from typing import Annotated, ClassVar, Generic, Literal, TypeVar
+from typing import Annotated, ClassVar, Generic, Literal, TypeVar, cast
 
 import msgspec
 
@@ -139,7 +139,7 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
             return False
         return msgspec.structs.astuple(self) == msgspec.structs.astuple(other)
 
-    __hash__ = None
+    __hash__ = None  # type: ignore[assignment]  # unhashable on purpose: __eq__ compares fields
 
     def __post_init__(self) -> None:
         if self.schema != SCHEMA_VERSION:
@@ -510,7 +510,7 @@ def _wire_type(kind: type[M]) -> type[M]:
         f for f in msgspec.structs.fields(kind) if f.name in HEADER_FIELDS or required == ("*",) or f.name in required
     ]
     hints = {f.name: f.type for f in fields}
-    return msgspec.defstruct(
+    wire = msgspec.defstruct(
         kind.__name__,
         [(f.name, hints[f.name]) for f in fields],
         bases=(kind,),
@@ -519,6 +519,7 @@ def _wire_type(kind: type[M]) -> type[M]:
         omit_defaults=False,
         module=kind.__module__,
     )
+    return cast("type[M]", wire)  # defstruct is typed to return type[Struct]; bases=(kind,) makes it a kind
 
 
 class WireDecoder(Generic[M]):

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import collections
 import time
+from collections.abc import Callable
 
 
 class RateLimiter:
-    def __init__(self, rate_hz: float, *, warn: callable | None = None, warn_every_s: float = 5.0) -> None:
+    def __init__(
+        self, rate_hz: float, *, warn: Callable[[str], object] | None = None, warn_every_s: float = 5.0
+    ) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.rate_hz = rate_hz

@@ -36,7 +36,7 @@ class LatestReceiver(Generic[M]):
         self.arm = arm
         self.name = cls.__name__
         self.counts = counts
-        self.decoder = wire.WireDecoder(cls, n_joints, counts)
+        self.decoder: wire.WireDecoder[M] = wire.WireDecoder(cls, n_joints, counts)
         self.guard = wire.SenderGuard()
         self.msg: M | None = None
         self.t_rx = 0.0

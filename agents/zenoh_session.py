@@ -175,7 +175,7 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
-        exc = _redact(str(exc), [creds[1]] if creds else [])
+        message = _redact(str(exc), [creds[1]] if creds else [])
         hint = ""
         if cfg.mode == "client":
             hint = (
@@ -188,12 +188,12 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
                 "CA, is this process's certificate/user allowed, and does the endpoint use tls/ with the "
                 "host name in the router's certificate? (docs/security.md)"
             )
-        if "Address already in use" in str(exc):
+        if "Address already in use" in message:
             hint = (
                 " Another process already listens there: stop it (is an `igbt demo` running?) "
                 "or pick another port with --listen."
             )
         raise IgbtError(
             f"could not open a Zenoh session (mode {cfg.mode}, listen {list(cfg.listen)}, "
-            f"connect {connect}): {exc}.{hint}"
+            f"connect {connect}): {message}.{hint}"
         ) from None

@@ -32,7 +32,7 @@ from agents.dynamixel.blocks import Block, sync_payload
 from agents.dynamixel.config import BusConfig
 from agents.dynamixel.errors import BusCommunicationError, MotorMismatchError
 from agents.dynamixel.modes import OperatingMode
-from agents.dynamixel.port import open_port
+from agents.dynamixel.port import LockedPortHandler, open_port
 from agents.dynamixel.probe import check_motors
 from agents.dynamixel.table import STATUS_ALERT_BIT, Register, get_model
 from agents.dynamixel.transport import BusStats, Transport
@@ -97,7 +97,7 @@ class DynamixelBus:
         self._pos_limit_raw = np.zeros((2, self.n), dtype=np.int64)  # Min/Max Position Limit
         self._tx: Transport | None = None
         self._last_tx: Transport | None = None
-        self._port = None
+        self._port: LockedPortHandler | None = None
         self.fast_sync_read = False
         self.patient_extra_ms = 0.0
         """The extra answer window the last first contact needed (see :meth:`patiently`)."""
@@ -139,6 +139,11 @@ class DynamixelBus:
             )
         return self._tx
 
+    def _port_handler(self) -> LockedPortHandler:
+        if self._port is None:
+            raise IgbtError(f"the port {self.port} is not open; call connect() first")
+        return self._port
+
     def connect(
         self,
         *,
@@ -160,15 +165,15 @@ class DynamixelBus:
         if self.connected:
             return
         cfg = self.config
-        self._port = open_port(cfg.port, cfg.baud_rate_bps)
+        port = self._port = open_port(cfg.port, cfg.baud_rate_bps)
         try:
             if patience_s > 0:
                 self._first_contact(patience_s, silent_s, stop, log)
             else:
-                self._connect_once(Transport(self._port, cfg.port, cfg.error_budget), cfg)
+                self._connect_once(Transport(port, cfg.port, cfg.error_budget), cfg)
         except BaseException:
             self._tx = None
-            self._port.closePort()
+            port.closePort()
             self._port = None
             raise
 
@@ -193,7 +198,7 @@ class DynamixelBus:
     ) -> None:
         """:meth:`connect` with patience (see there). Every try gets a fresh error budget; between
         tries the late answers are thrown away and counted as signs of a slow (not missing) bus."""
-        cfg, port = self.config, self._port
+        cfg, port = self.config, self._port_handler()
         # Probing other rates waits for the verdict; one ping per ID and try (the tries are the retries).
         quiet = msgspec.structs.replace(cfg, probe_other_baud_rates=False, ping_retries=0)
         base_extra_ms = port.extra_timeout_ms
@@ -254,19 +259,16 @@ class DynamixelBus:
                             port.extra_timeout_ms = base_extra_ms + _widening_ms(2)
                         if self._verdict(cfg, verdict, rx0, final=final, expected=last if heard else None):
                             return
-                    what = (
-                        ""
-                        if not heard
-                        else "; ".join(
-                            filter(
-                                None,
-                                (
-                                    exc.missing and f"IDs {exc.missing} do not answer",
-                                    exc.wrong and f"IDs {exc.wrong} answer as another model or firmware",
-                                ),
+                    what = ""
+                    if heard:
+                        what = "; ".join(
+                            text
+                            for ids, text in (
+                                (exc.missing, f"IDs {exc.missing} do not answer"),
+                                (exc.wrong, f"IDs {exc.wrong} answer as another model or firmware"),
                             )
+                            if ids
                         )
-                    )
                 except BusCommunicationError as exc:
                     if not exc.ids:
                         raise  # the serial device itself failed (unplugged): not a slow bus
@@ -311,16 +313,16 @@ class DynamixelBus:
                 self._tx.settle_s = _DEFAULT_SETTLE_S
 
     @staticmethod
-    def _settle_s(port) -> float:
+    def _settle_s(port: LockedPortHandler) -> float:
         """How long a late answer may take on ``port`` now: its answer window (about 35 ms + extra)."""
         return (35.0 + port.extra_timeout_ms) / 1000.0
 
-    def _late(self, port) -> int:
+    def _late(self, port: LockedPortHandler) -> int:
         """Bytes that arrive within one answer window after a failed try (late answers), thrown away."""
         time.sleep(self._settle_s(port))
         return port.discard_input()
 
-    def _quiet(self, port, max_s: float = 3.0) -> None:
+    def _quiet(self, port: LockedPortHandler, max_s: float = 3.0) -> None:
         """Wait until the line stays quiet for one answer window (late answers thrown away), at most ``max_s``."""
         deadline = time.monotonic() + max_s
         while port.discard_input() and time.monotonic() < deadline:
@@ -341,7 +343,7 @@ class DynamixelBus:
         least as wide as the first contact needed), a fresh error window; for up to ``patience_s``.
         A failure that names no motor (the device failed) or a motor's own error is raised at once.
         """
-        tx, port = self._transport(), self._port
+        tx, port = self._transport(), self._port_handler()
         base_extra_ms, base_settle_s = port.extra_timeout_ms, tx.settle_s
         t0 = time.monotonic()
         delay_s, tries = FIRST_CONTACT_BACKOFF_S[0], 0
@@ -382,14 +384,15 @@ class DynamixelBus:
         the bus turns out slow rather than missing: it answered garbled, a silent bus (no byte since
         ``rx0``) sent something back at last, or the missing / wrong IDs are not the ``expected``
         ones of the tries before: to be tried again."""
-        silent = self._port.rx_bytes == rx0
-        tx = Transport(self._port, cfg.port, cfg.error_budget)
-        tx.settle_s = self._settle_s(self._port)
+        port = self._port_handler()
+        silent = port.rx_bytes == rx0
+        tx = Transport(port, cfg.port, cfg.error_budget)
+        tx.settle_s = self._settle_s(port)
         try:
             self._connect_once(tx, cfg)
             return True
         except MotorMismatchError as exc:
-            if not final and silent and self._port.rx_bytes > rx0:
+            if not final and silent and port.rx_bytes > rx0:
                 return False
             if not final and expected is not None and (tuple(exc.missing), tuple(exc.wrong)) != expected[:2]:
                 return False
@@ -462,8 +465,9 @@ class DynamixelBus:
                 except IgbtError:
                     continue  # best effort: the port is closed below regardless
         finally:
-            self._port.closePort()
-            self._port = None
+            port, self._port = self._port, None
+            if port is not None:  # open while a transport is (connect() closes it on failure)
+                port.closePort()
 
     # -- watchdog ----------------------------------------------------------------
     def arm_watchdog(self) -> None:

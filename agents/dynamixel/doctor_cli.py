@@ -119,6 +119,7 @@ def _motor_checks(tx: Transport, config: DoctorConfig, found: dict[int, int]) ->
         model = get_model(info.model)
         label = f"ID {dxl_id} ({info.model}, firmware {info.firmware})"
         rdt = info.return_delay_time
+        assert rdt is not None  # probe.py reads it from every model in the table
         if rdt == 0:
             checks.append(Check("ok", f"{label}: Return Delay Time 0"))
         elif config.fix_return_delay and not info.torque_enabled:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from enum import IntEnum
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from agents.messages import ServoKind
 
 
 class OperatingMode(IntEnum):
@@ -38,7 +42,7 @@ def without_current_control(mode: OperatingMode) -> OperatingMode:
 
 
 _FOR_INTENT = {"position": OperatingMode.CURRENT_BASED_POSITION, "current": OperatingMode.CURRENT}
-_KIND = {
+_KIND: dict[int, ServoKind] = {
     OperatingMode.CURRENT: "current",
     OperatingMode.PWM: "current",
     OperatingMode.VELOCITY: "velocity",
@@ -59,6 +63,6 @@ def mode_for(intent: str, measures_current: bool) -> OperatingMode:
     return mode if measures_current else without_current_control(mode)
 
 
-def kind_of(mode: int) -> str:
+def kind_of(mode: int) -> ServoKind:
     """What a joint in Operating Mode ``mode`` is set up as (agents/messages.py ``ServoKind``)."""
     return _KIND[mode]  # IntEnum keys: an int looks them up as well

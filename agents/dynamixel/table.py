@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import TypedDict
 
 import msgspec
 
@@ -352,8 +353,27 @@ def _build(spec: _Spec) -> MotorModel:
     )
 
 
+class _Family(TypedDict):
+    """The :class:`_Spec` fields a motor family shares."""
+
+    indirect_count_low: int
+    indirect_data_low: int
+    indirect_high: bool
+    max_baud_value: int
+
+
+class _X430Family(_Family):
+    startup_configuration: bool
+    backup_ready: bool
+
+
+class _X330Family(_Family):
+    default_firmware: int
+    fast_min_firmware: int
+
+
 # Current X430/X540 firmware also has Startup Configuration (60) and Backup Ready (147).
-_X430 = {
+_X430: _X430Family = {
     "indirect_count_low": 28,
     "indirect_data_low": 224,
     "indirect_high": True,
@@ -362,7 +382,7 @@ _X430 = {
     "backup_ready": True,
 }
 # Fast Sync/Bulk Read: X430/X540 firmware v45, XL330/XC330 v46 (the release that added them).
-_X330 = {
+_X330: _X330Family = {
     "indirect_count_low": 20,
     "indirect_data_low": 208,
     "indirect_high": False,
