@@ -27,6 +27,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import msgspec
 import numpy as np
@@ -88,15 +89,13 @@ class _Watch:
         self._subs = []
         for arm in self.followers:
             self._subs.append(
-                session.declare_subscriber(wire.key(rig, arm, "state"), lambda s, d=dec_s: self._put(self.states, d, s))
+                session.declare_subscriber(wire.key(rig, arm, "state"), partial(self._put, self.states, dec_s))
             )
             self._subs.append(
-                session.declare_subscriber(
-                    wire.key(rig, arm, "sim", "world"), lambda s, d=dec_w: self._put(self.worlds, d, s)
-                )
+                session.declare_subscriber(wire.key(rig, arm, "sim", "world"), partial(self._put, self.worlds, dec_w))
             )
             self._subs.append(
-                session.declare_subscriber(wire.key(rig, arm, "command"), lambda s, d=dec_c: self._on_command(d, s))
+                session.declare_subscriber(wire.key(rig, arm, "command"), partial(self._on_command, dec_c))
             )
         prefix = wire.key(rig, "alive") + "/"
 
@@ -133,6 +132,10 @@ class _Watch:
                 pass
 
 
+def _hold_reason(st: wire.ArmState | None) -> str:
+    return st.hold_reason if st is not None else "no state"
+
+
 class FollowerDrive:
     """Publishes an episode's actions to its rig's followers; see the module docstring."""
 
@@ -159,7 +162,7 @@ class FollowerDrive:
         self._seq = time.time_ns() // 1000
         """Sequence numbers start at the wall clock in µs: apart from any coordinator's counter, so
         that the watch tells this drive's commands from another sender's."""
-        self._token = None
+        self._token: zenoh.LivelinessToken | None = None
         self.t_s = 0.0
         """The episode time of the newest published frame (the replay page's clock)."""
         self.engaging = False
@@ -302,7 +305,7 @@ class FollowerDrive:
         stop = stop or threading.Event()
         res = DriveResult()
         period = 1.0 / self.model.fps
-        self._token = self.session.liveliness().declare_token(wire.key(self.rig.name, "alive", "replay"))
+        token = self._token = self.session.liveliness().declare_token(wire.key(self.rig.name, "alive", "replay"))
         try:
             first = self.model.actions(0)
             t0 = time.monotonic()
@@ -314,10 +317,7 @@ class FollowerDrive:
                     res.stopped_early = why or "stopped"
                     return res
                 if time.monotonic() - t0 > self.options.engage_timeout_s:
-                    sts = {
-                        a: (self.watch.state(a).hold_reason if self.watch.state(a) else "no state")
-                        for a in self.followers
-                    }
+                    sts = {a: _hold_reason(self.watch.state(a)) for a in self.followers}
                     raise DriveRefused(
                         f"the followers did not reach the episode's first frame within "
                         f"{self.options.engage_timeout_s:.0f} s ({sts}): check for an obstacle "
@@ -361,7 +361,7 @@ class FollowerDrive:
         finally:
             self.done.set()
             try:
-                self._token.undeclare()
+                token.undeclare()
             except zenoh.ZError:
                 pass
 

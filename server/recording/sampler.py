@@ -97,10 +97,11 @@ class FrameSampler:
     def snapshot(self) -> tuple[dict[str, np.ndarray], bool]:
         """One frame from the newest data, and whether an arm's state was stale."""
         t = self.telemetry
-        states = {a: t.state(a) for a in self.telemetry.rig.arms}
-        missing = [a for a, s in states.items() if s is None]
+        newest = {a: t.state(a) for a in self.telemetry.rig.arms}
+        missing = [a for a, s in newest.items() if s is None]
         if missing:
             raise KeyError(f"no state from {', '.join(missing)} yet")
+        states = {a: s for a, s in newest.items() if s is not None}
         for cam in self.cameras.values():
             for arm, st in states.items():
                 cam.update_state(arm, np.asarray(st.q_rad))
@@ -118,11 +119,11 @@ class FrameSampler:
             with self._lock:
                 clock = self._clock
                 n_due = clock.due(time.monotonic()) if clock is not None else 0
-                if n_due:
+                if clock is not None and n_due:
                     first = clock.next_k
                     clock.next_k += n_due
                     clock.late += n_due - 1
-            if n_due:
+            if clock is not None and n_due:
                 frame, stale = self.snapshot()
                 if stale:
                     with self._lock:

@@ -142,12 +142,13 @@ class LeaderOperator:
         self.handle = self.spring = None
         if cfg.sim.world == "urdf_arm" and cfg.urdf is not None and root is not None:
             self.ee = EndEffector(rig.resolve(cfg.urdf), cfg.joint_names)
-            self.handle = server.scene.add_transform_controls(
+            handle = server.scene.add_transform_controls(
                 f"{root}/operator_handle", scale=0.08, disable_rotations=True, depth_test=False, visible=False
             )
-            self.handle.on_update(
-                inputs.callback(f"{arm} drag handle", self._on_handle, lambda: position_problem(self.handle.position))
+            handle.on_update(
+                inputs.callback(f"{arm} drag handle", self._on_handle, lambda: position_problem(handle.position))
             )
+            self.handle = handle
             self.spring = server.scene.add_line_segments(
                 f"{root}/operator_spring",
                 points=np.zeros((1, 2, 3)),
@@ -178,7 +179,7 @@ class LeaderOperator:
         with self._lock:
             self.dragging, self.handle_m = False, None
         for s in self.torques:
-            s.value = 0.0
+            s.value = 0.0  # type: ignore[misc]  # viser: the value setter is not next to its getter, mypy misses it
         self.update()
 
     # -- each UI frame ----------------------------------------------------------------------
@@ -192,8 +193,8 @@ class LeaderOperator:
             if self.handle is not None:
                 self.handle.visible = True
             self.visible = True
-        if self.ee is None:
-            return
+        if self.ee is None or self.handle is None or self.spring is None:
+            return  # no URDF end effector: the torque sliders only (all three are set together)
         ee = self.ee.position(world.q_rad)
         self.damping_n_m_s_per_rad = self.ee.hand_damping(world.q_rad)
         with self._lock:
@@ -210,7 +211,7 @@ class LeaderOperator:
             self.spring.visible = True
         text = ", ".join(f"{v:.1f}" for v in self.force_n)
         if text != self.force_text.value:
-            self.force_text.value = text
+            self.force_text.value = text  # type: ignore[misc]  # viser: the value setter is not next to its getter
         self.publish()
 
     def publish(self) -> None:

@@ -17,6 +17,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import zenoh
@@ -96,12 +97,10 @@ class Telemetry:
         self._status_dec = wire.WireDecoder(wire.CoordinatorStatus, None, c)
         name = rig.name
         self._subs = [
-            session.declare_subscriber(wire.key(name, a, "state"), lambda s, a=a: self._on_state(a, s))
-            for a in rig.arms
+            session.declare_subscriber(wire.key(name, a, "state"), partial(self._on_state, a)) for a in rig.arms
         ]
         self._subs += [
-            session.declare_subscriber(wire.key(name, a, "sim", "world"), lambda s, a=a: self._on_world(a, s))
-            for a in rig.arms
+            session.declare_subscriber(wire.key(name, a, "sim", "world"), partial(self._on_world, a)) for a in rig.arms
         ]
         self._subs.append(session.declare_subscriber(wire.key(name, "coordinator", "status"), self._on_status))
         self._subs.append(
@@ -116,8 +115,9 @@ class Telemetry:
         receiver = self._states[arm]
         msg = receiver.decode(sample.payload.to_bytes())
         with self.lock:
-            if receiver.take(msg) is not None:  # for this arm, by instance and seq (agents/receiver.py)
-                self.store.states[arm] = msg
+            taken = receiver.take(msg)  # for this arm, by instance and seq (agents/receiver.py)
+            if taken is not None:
+                self.store.states[arm] = taken
                 self.store.state_rx_s[arm] = receiver.t_rx
 
     def _on_world(self, arm: str, sample: zenoh.Sample) -> None:
