@@ -38,10 +38,8 @@ BAUD = 4_000_000
 def wire_bytes(n: int, read_len: int, write_len: int, fast: bool) -> dict[str, int]:
     """Bytes on the wire for one exchange (Protocol 2.0, no byte stuffing)."""
     read_inst = 14 + n  # header..inst, addr, len, n IDs, CRC
-    if fast:
-        reply = 8 + n * (read_len + 4)  # one packet: ERR ID DATA CRC per motor
-    else:
-        reply = n * (11 + read_len)  # one status packet per motor
+    # fast: one packet (ERR ID DATA CRC per motor); otherwise one status packet per motor
+    reply = 8 + n * (read_len + 4) if fast else n * (11 + read_len)
     write = 14 + n * (1 + write_len)  # no reply to a Sync Write
     return {"read instruction": read_inst, "read reply": reply, "sync write": write, "total": read_inst + reply + write}
 

@@ -72,8 +72,8 @@ TIMEOUT_MS = 34.0
 
 # ---- the served side (a process of its own) --------------------------------------------
 def _serve_until_sigterm(port, link: str, trace: str, loop, summary=None) -> None:
-    """Record the time of every write to ``port`` (when it hands the answer to the kernel), symlink ``link``, print it, run ``loop(stop)``
-    until SIGTERM, then dump ``{"writes": [...], "summary": summary()}`` to ``trace``."""
+    """Record the time of every write to ``port`` (when it hands the answer to the kernel), symlink ``link``,
+    print it, run ``loop(stop)`` until SIGTERM, then dump ``{"writes": [...], "summary": summary()}`` to ``trace``."""
     writes: list[float] = []
     write = port.write
 

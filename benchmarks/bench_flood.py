@@ -24,9 +24,9 @@ from pathlib import Path
 ROOT = Path(os.environ.get("PYTHONPATH", "").split(os.pathsep)[0] or Path(__file__).resolve().parent.parent)
 sys.path.insert(0, str(ROOT / "tests" / "support"))
 
-from rig_runner import RigRun, free_tcp_port  # noqa: E402
+from rig_runner import RigRun, free_tcp_port
 
-from agents import messages as wire  # noqa: E402
+from agents import messages as wire
 
 
 def main() -> int:
@@ -81,7 +81,7 @@ def main() -> int:
             )
         print(
             f"latched faults: {sorted(faults) or 'none'}; follower back at 95 % of its rate "
-            f"{'after %.2f s' % back_s if back_s is not None else 'not within 10 s'}; "
+            f"{f'after {back_s:.2f} s' if back_s is not None else 'not within 10 s'}; "
             f"rejected by the follower so far: {obs.states['follower'].rejected}"
         )
     return 0

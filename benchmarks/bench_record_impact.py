@@ -26,11 +26,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "support"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_ui_impact import StateLog, cpu_s, free_port, report  # noqa: E402
-from ui_rig import lenient_config, start_demo  # noqa: E402
+from bench_ui_impact import StateLog, cpu_s, free_port, report
+from ui_rig import lenient_config, start_demo
 
-from agents.config import load_rig  # noqa: E402
-from server.launcher import Child, igbt_argv  # noqa: E402
+from agents.config import load_rig
+from server.launcher import Child, igbt_argv
 
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 

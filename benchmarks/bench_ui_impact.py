@@ -34,13 +34,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "support"))
 
-from chromium import CHROMIUM, browser_pids, launch  # noqa: E402
-from ui_rig import lenient_config, start_demo  # noqa: E402
+from chromium import CHROMIUM, browser_pids, launch
+from ui_rig import lenient_config, start_demo
 
-from agents import messages as wire  # noqa: E402
-from agents.config import load_rig  # noqa: E402
-from agents.zenoh_session import ZenohConfig, open_session  # noqa: E402
-from server.launcher import Child, igbt_argv  # noqa: E402
+from agents import messages as wire
+from agents.config import load_rig
+from agents.zenoh_session import ZenohConfig, open_session
+from server.launcher import Child, igbt_argv
 
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
 

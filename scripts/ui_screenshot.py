@@ -20,8 +20,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "support"))
 
-from chromium import launch  # noqa: E402
-from ui_rig import lenient_config, start_demo  # noqa: E402
+from chromium import launch
+from ui_rig import lenient_config, start_demo
 
 
 def free_port() -> int:

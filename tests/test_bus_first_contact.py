@@ -131,7 +131,7 @@ def test_no_such_port_fails_at_once(tmp_path):
 
 def test_a_motor_of_another_model_is_named_and_a_late_answer_taken_for_one_is_not():
     with Emulator([ServoSpec(dxl_id=1, model="XL430-W250", joint_index=0)], world=None) as emu:
-        with pytest.raises(MotorMismatchError, match="ID 1 .* is XL430-W250") as exc:
+        with pytest.raises(MotorMismatchError, match=r"ID 1 .* is XL430-W250") as exc:
             DynamixelBus(_config(emu.port_path, ids=(1,))).connect(patience_s=120.0)
         assert exc.value.wrong == [1]
     # The way it was found under load: a read's late answer arrives while the next try pings, and

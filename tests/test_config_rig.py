@@ -84,13 +84,13 @@ def test_errors_name_the_key(tmp_path, change, expect):
 
 
 def test_missing_file_lists_the_shipped_rigs(tmp_path):
-    with pytest.raises(ConfigError, match="shipped rigs: .*xm430_pair"):
+    with pytest.raises(ConfigError, match=r"shipped rigs: .*xm430_pair"):
         load_rig(tmp_path / "nope.toml")
 
 
 def test_missing_urdf_names_the_path(tmp_path):
     text = BASE.replace('role = "follower"', 'role = "follower"\nurdf = "urdf/none.urdf"')
-    with pytest.raises(ConfigError, match="arms.follower.urdf: 'urdf/none.urdf' does not exist"):
+    with pytest.raises(ConfigError, match=r"arms\.follower\.urdf: 'urdf/none\.urdf' does not exist"):
         load_rig(write(tmp_path, text))
 
 

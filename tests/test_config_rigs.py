@@ -99,7 +99,8 @@ def test_duplicate_id_names_file_arm_and_id(tmp_path):
 def test_joint_count_mismatch_names_both_arms(tmp_path):
     path = _variant(
         tmp_path,
-        '  { name = "gripper", dxl_id = 15, model = "XM430-W350", min_rad = -1.52, max_rad = 0.92 },\n]\n\n[arms.leader.sim]',
+        '  { name = "gripper", dxl_id = 15, model = "XM430-W350", min_rad = -1.52, max_rad = 0.92 },\n'
+        "]\n\n[arms.leader.sim]",
         "]\n\n[arms.leader.sim]",
     )
     msg = _error(path)

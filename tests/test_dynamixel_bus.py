@@ -92,19 +92,18 @@ def test_plain_sync_read_when_firmware_predates_fast_sync_read():
 
 
 def test_load_instead_of_current_for_models_without_sensing():
-    with _emu(models=(XM, "XL430-W250")) as emu:
-        with DynamixelBus(_config(emu.port_path, models=(XM, "XL430-W250"))) as bus:
-            state = bus.read()
-            assert math.isfinite(state.current_a[0]) and math.isnan(state.current_a[1])
-            assert math.isnan(state.load_percent[0]) and math.isfinite(state.load_percent[1])
-            with pytest.raises(IgbtError, match="no current control"):
-                bus.set_operating_mode(OperatingMode.CURRENT, joints=["j2"])
-            bus.set_operating_mode(OperatingMode.POSITION)
-            # XL430 has no Goal Current: the driver must still land position on both motors.
-            bus.write(q_rad=np.array([0.2, -0.2]), current_a=np.array([0.5, 0.5]))
-            bus.read()
-            assert emu.read_register(1, "goal_position") == bus.units.rad_to_ticks(np.array([0.2, 0]))[0]
-            assert emu.read_register(2, "goal_position") == bus.units.rad_to_ticks(np.array([0, -0.2]))[1]
+    with _emu(models=(XM, "XL430-W250")) as emu, DynamixelBus(_config(emu.port_path, models=(XM, "XL430-W250"))) as bus:
+        state = bus.read()
+        assert math.isfinite(state.current_a[0]) and math.isnan(state.current_a[1])
+        assert math.isnan(state.load_percent[0]) and math.isfinite(state.load_percent[1])
+        with pytest.raises(IgbtError, match="no current control"):
+            bus.set_operating_mode(OperatingMode.CURRENT, joints=["j2"])
+        bus.set_operating_mode(OperatingMode.POSITION)
+        # XL430 has no Goal Current: the driver must still land position on both motors.
+        bus.write(q_rad=np.array([0.2, -0.2]), current_a=np.array([0.5, 0.5]))
+        bus.read()
+        assert emu.read_register(1, "goal_position") == bus.units.rad_to_ticks(np.array([0.2, 0]))[0]
+        assert emu.read_register(2, "goal_position") == bus.units.rad_to_ticks(np.array([0, -0.2]))[1]
 
 
 def test_safe_mode_change_sets_goal_to_present_before_torque_on(emu):

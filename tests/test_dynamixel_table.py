@@ -157,11 +157,11 @@ def test_xm430_w350_datasheet_figures() -> None:
 def test_lookups_and_their_errors() -> None:
     assert get_model("xm430-w350") is MODELS["XM430-W350"]
     assert model_by_number(1190).name == "XL330-M077"
-    with pytest.raises(IgbtError, match="known models: .*XM430-W350"):
+    with pytest.raises(IgbtError, match=r"known models: .*XM430-W350"):
         get_model("AX-12A")
     with pytest.raises(IgbtError, match="1020 \\(XM430-W350\\)"):
         model_by_number(12)
-    with pytest.raises(IgbtError, match="XL430-W250 has no register 'goal_current'.*present_load"):
+    with pytest.raises(IgbtError, match=r"XL430-W250 has no register 'goal_current'.*present_load"):
         get_model("XL430-W250").reg("goal_current")
     assert get_model("XM430-W350").register_at(116).name == "goal_position"
     assert get_model("XM430-W350").register_at(117) is None

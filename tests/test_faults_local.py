@@ -168,8 +168,8 @@ def test_11_every_way_of_stopping_an_agent_leaves_the_arm_safe(router, tmp_path)
             # after it (ignored): never a traceback or a death by signal (the exit codes above).
             assert "Traceback" not in out["follower"] + out["leader"], out
             # The arms as the agents left them: the follower holds where it is, the leader is free.
-            f, l = _registers(rig, "follower", emus["follower"][1]), _registers(rig, "leader", emus["leader"][1])
-            assert f["torque_enable"] == 1 and l["torque_enable"] == 0, (f, l)
+            f, lead = _registers(rig, "follower", emus["follower"][1]), _registers(rig, "leader", emus["leader"][1])
+            assert f["torque_enable"] == 1 and lead["torque_enable"] == 0, (f, lead)
             assert abs(f["goal_position"] - f["present_position"]) < 20, f
             results[how] = ms
         finally:
@@ -253,10 +253,10 @@ def test_13_a_misbehaving_gravity_model_falls_back_to_zero_and_keeps_the_arms_sa
         fell_back = sw.until(lambda: pr.gravity.faults > 0 and "follower" in commands and "leader" in commands, 5)
         assert fell_back is not None, "the gravity model was never used"
         time.sleep(0.2)
-        f, l = commands["follower"], commands["leader"]
+        f, lead = commands["follower"], commands["leader"]
         assert np.all(np.asarray(pr.feedforward_a) == 0.0), pr.feedforward_a
-        assert np.all(np.isfinite(f.goal_current_a)) and np.all(np.isfinite(l.goal_current_a))
-        assert np.all(np.asarray(l.goal_current_a) <= pr.leader_limit_a + 1e-9), "the leader's gate is not bounded"
+        assert np.all(np.isfinite(f.goal_current_a)) and np.all(np.isfinite(lead.goal_current_a))
+        assert np.all(np.asarray(lead.goal_current_a) <= pr.leader_limit_a + 1e-9), "the leader's gate is not bounded"
         assert pr.gravity.last_fault, "the fallback was not reported"
     finally:
         pub.close()

@@ -342,7 +342,7 @@ def test_opencv_missing_file_and_unplayable_file(tmp_path):
         OpenCVCamera("side", CameraConfig(device=str(tmp_path / "none.avi"))).start()
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"not a video" * 10)
-    with pytest.raises(CameraError, match="'side'.*could not open"):
+    with pytest.raises(CameraError, match=r"'side'.*could not open"):
         OpenCVCamera("side", CameraConfig(device=str(junk))).start()
 
 

@@ -209,13 +209,13 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
         return d
 
     try:
-        with pytest.raises(DriveRefused, match="real arm.*--real"):
+        with pytest.raises(DriveRefused, match=r"real arm.*--real"):
             drive().preflight()
         notes = drive(real=True).preflight()
         assert any("REAL" in n for n in notes), notes
         token = session.liveliness().declare_token(wire.key("fakerig", "alive", "coordinator"))
         try:
-            with pytest.raises(DriveRefused, match="coordinator is running.*stop it first"):
+            with pytest.raises(DriveRefused, match=r"coordinator is running.*stop it first"):
                 drive(real=True).preflight()
         finally:
             token.undeclare()
@@ -263,7 +263,7 @@ def test_drive_without_an_agent_says_to_start_it(follower_rig) -> None:
     session = _session(follower_rig["endpoint"])
     d = FollowerDrive(_fake_rig_model(follower_rig, "nobody"), session, DriveOptions(state_timeout_s=1.0))
     try:
-        with pytest.raises(DriveRefused, match="no state from follower 'follower'.*igbt agent"):
+        with pytest.raises(DriveRefused, match=r"no state from follower 'follower'.*igbt agent"):
             d.preflight()
     finally:
         d.close()

@@ -217,7 +217,8 @@ def hand(run: RigRun, case: RigCase, target, timeout_s: float = 6.0, tol_rad: fl
         print(
             f"hand: leader at {np.round(world_q(run, arm), 3)}, follower at "
             f"{np.round(world_q(run, case.follower), 3)}, target {target}; gate {np.round(st.gate_a, 3)} "
-            f"{st.reason!r}; follower holding={fs.holding if fs else None} {fs.hold_reason if fs else ''!r} {fs.fault if fs else ''!r} "
+            f"{st.reason!r}; follower holding={fs.holding if fs else None} "
+            f"{fs.hold_reason if fs else ''!r} {fs.fault if fs else ''!r} "
             f"goal {np.round(fs.goal_position_rad, 3) if fs else None}"
         )
     return ok
@@ -333,7 +334,8 @@ def test_hands_off_the_follower_holds_still_and_the_gate_stays_small(rig):
         gate = np.median(np.asarray(gates), axis=0).max()
         assert gate < case.gate_small_a, (
             f"gate {gate:.3f} A (median) at {pose} with feedforward (follower at "
-            f"{np.round(world_q(run, case.follower), 3)}, contact {np.round(run.observer.worlds[case.follower].contact_torque_n_m, 2)})"
+            f"{np.round(world_q(run, case.follower), 3)}, "
+            f"contact {np.round(run.observer.worlds[case.follower].contact_torque_n_m, 2)})"
         )
     # The last (loaded) pose without feedforward: the gate is the raw holding current, which
     # opens the leader's loop toward the sagging follower; the pair sinks, or at least the gate grows.

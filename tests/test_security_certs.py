@@ -67,7 +67,7 @@ def test_certs_makes_a_ca_a_router_and_one_client_per_name_signed_by_it(tmp_path
 def test_certs_refuses_to_overwrite_unless_forced_and_rejects_bad_names(tmp_path):
     make_certs(CertsConfig(out=str(tmp_path), clients=("ui",)))
     before = (tmp_path / "ca.pem").read_bytes()
-    with pytest.raises(ConfigError, match="refusing to overwrite.*--force"):
+    with pytest.raises(ConfigError, match=r"refusing to overwrite.*--force"):
         make_certs(CertsConfig(out=str(tmp_path), clients=("ui",)))
     assert (tmp_path / "ca.pem").read_bytes() == before
     make_certs(CertsConfig(out=str(tmp_path), clients=("ui",), force=True))

@@ -361,7 +361,7 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
     router = Child(
         "router",
         igbt_argv("router", "--zenoh-config", str(pki / "router-usrpwd.json5"), "--listen", endpoint),
-        lambda l: "listening" in l,
+        lambda line: "listening" in line,
         echo=False,
     )
     children = [router]
@@ -379,14 +379,14 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
         wrong = Child(
             "wrong",
             coord_args,
-            lambda l: False,
+            lambda line: False,
             echo=False,
             env={"IGBT_ZENOH_USER": "coordinator", "IGBT_ZENOH_PASSWORD": PASSWORD[::-1]},
         )
         children.append(wrong)
         assert wrong.proc.wait(30) == 1
         assert "could not open a Zenoh session" in _output(wrong)
-        nobody = Child("nobody", coord_args, lambda l: False, echo=False, env={})
+        nobody = Child("nobody", coord_args, lambda line: False, echo=False, env={})
         children.append(nobody)
         assert nobody.proc.wait(30) == 1
         pw_file = tmp_path / "pw"
@@ -394,7 +394,7 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
         right = Child(
             "right",
             coord_args,
-            lambda l: "[coordinator] rig" in l,
+            lambda line: "[coordinator] rig" in line,
             echo=False,
             env={"IGBT_ZENOH_USER": "coordinator", "IGBT_ZENOH_PASSWORD_FILE": str(pw_file)},
         )
@@ -403,7 +403,7 @@ def test_user_password_wrong_refused_right_admitted_never_printed(pki, tmp_path)
         assert right.proc.poll() is None
         # A password on the command line is refused before anything is opened (it would show in `ps`).
         argv_pw = Child(
-            "argv", [*coord_args, "-o", f'transport/auth/usrpwd/password:"{PASSWORD}"'], lambda l: False, echo=False
+            "argv", [*coord_args, "-o", f'transport/auth/usrpwd/password:"{PASSWORD}"'], lambda line: False, echo=False
         )
         children.append(argv_pw)
         assert argv_pw.proc.wait(30) == 1
@@ -439,13 +439,13 @@ class SecureRig:
                 "router",
                 "router",
                 ["router", "--zenoh-config", str(self.pki / "router-acl.json5"), "--listen", self.endpoint],
-                lambda l: "listening" in l,
+                lambda line: "listening" in line,
             )
             L.start(
                 "coordinator",
                 "coordinator",
                 ["coordinator", "--config", cfg, *self.client_cfg, *self._as("coordinator")],
-                lambda l: "[coordinator] rig" in l,
+                lambda line: "[coordinator] rig" in line,
             )
             for arm in ("leader", "follower"):
                 link = str(self.pki / f"{arm}-{self.endpoint.rsplit(':', 1)[1]}.pty")
@@ -453,7 +453,7 @@ class SecureRig:
                     "emulate",
                     f"emu-{arm}",
                     ["emulate", "--config", cfg, "--arm", arm, "--link", link],
-                    lambda l, link=link: l.strip() == link,
+                    lambda line, link=link: line.strip() == link,
                 )
                 try:  # the emulated buses stand for hardware, which never stalls (as in rig_runner)
                     os.setpriority(os.PRIO_PROCESS, emu.proc.pid, -5)
@@ -463,7 +463,7 @@ class SecureRig:
                     "agent",
                     arm,
                     ["agent", "--config", cfg, "--arm", arm, "--port", link, *self.client_cfg, *self._as(arm)],
-                    lambda l: "agent of rig" in l,
+                    lambda line: "agent of rig" in line,
                 )
         except BaseException:
             self.launcher.stop()

@@ -333,7 +333,7 @@ def test_constructor_errors_say_what_to_do() -> None:
         Emulator([ServoSpec(dxl_id=1, model="AX-12")])
     emu = Emulator([ServoSpec(dxl_id=1)])
     with pytest.raises(IgbtError, match="not running"):
-        emu.port_path
+        _ = emu.port_path
     with pytest.raises(IgbtError, match="IDs: \\[1\\]"):
         emu.read_register(5, "id")
     with pytest.raises(IgbtError, match="clock='manual'"):

@@ -29,7 +29,7 @@ def test_rig_catalogue() -> None:
     assert set(pair.arms) == {"leader", "follower"}
     assert [(s.dxl_id, s.model) for s in pair.arm("follower").servos] == [(1, "XM430-W350")]
     assert [s.dxl_id for s in get_rig("arm6").arm("leader").servos] == [1, 2, 3, 4, 5, 6]
-    with pytest.raises(ConfigError, match="built-in rigs: .*xm430_pair"):
+    with pytest.raises(ConfigError, match=r"built-in rigs: .*xm430_pair"):
         get_rig("nope")
     with pytest.raises(ConfigError, match="arms: leader, follower"):
         pair.arm("middle")

@@ -54,7 +54,7 @@ def test_bad_urdf_sources_raise_config_errors_that_say_what_to_do() -> None:
 
 def test_unknown_frame_and_joint_names_list_the_valid_ones() -> None:
     world = UrdfArmWorld(TWO)
-    with pytest.raises(IgbtError, match="valid frames: .*'tip'"):
+    with pytest.raises(IgbtError, match=r"valid frames: .*'tip'"):
         world.set_operator_force("hand", (1.0, 0.0, 0.0))
     with pytest.raises(ConfigError, match="valid joints: \\['shoulder', 'elbow'\\]"):
         UrdfArmWorld(TWO, UrdfArmConfig(obstacles=[ObstacleConfig(kind="joint_stop", joint="wrist")]))

@@ -55,12 +55,16 @@ def demo(tmp_path_factory):
         )
         try:
             observer = Observer(load_rig(config), endpoint)
-        except Exception:
+        except Exception as e:  # noqa: BLE001 - whatever stops the observer joining, retry with a fresh demo
+            print(f"igbt demo attempt {attempt}: the observer could not join: {e!r}")
             observer = None
         if (
             observer is not None
             and wait_for(
-                lambda: child.proc.poll() is not None or (observer.status is not None and len(observer.states) == 2), 20
+                lambda child=child, observer=observer: (
+                    child.proc.poll() is not None or (observer.status is not None and len(observer.states) == 2)
+                ),
+                20,
             )
             and child.proc.poll() is None
         ):

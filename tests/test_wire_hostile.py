@@ -205,10 +205,9 @@ def test_forged_states_from_another_instance_are_refused_while_the_real_one_talk
 def test_a_forger_copying_the_real_instance_is_seen_as_a_conflict_and_nothing_is_acted_on():
     guard = wire.SenderGuard()
     t = 100.0
-    k = 0
-    for i in range(40):  # the forger sends seq k + 1 just before the real sender does
+    for i in range(40):  # the forger sends seq k just before the real sender does
         t += 0.004
-        k += 1
+        k = i + 1
         assert guard.check(_msg(wire.ArmState, seq=k), t) == ""  # the forged one
         assert guard.check(_msg(wire.ArmState, seq=k), t + 0.0001) == "out_of_order"  # the real one
         if i < wire.CONFLICT_REFUSALS - 1:

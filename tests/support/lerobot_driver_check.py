@@ -30,12 +30,13 @@ from pathlib import Path
 
 import dynamixel_sdk
 from emulated_bus import PatientPort
-
-dynamixel_sdk.PortHandler = PatientPort  # before LeRobot builds its buses (it looks the class up at init)
-
 from lerobot.motors import Motor, MotorCalibration, MotorNormMode
 from lerobot.motors.dynamixel import DynamixelMotorsBus, OperatingMode
 from lerobot.robots.koch_follower import KochFollower, KochFollowerConfig
+
+# Before LeRobot builds its buses: it looks the class up at init (dynamixel_sdk.PortHandler(port)),
+# not at import, so patching after the imports is enough.
+dynamixel_sdk.PortHandler = PatientPort
 
 ROBOT_ID = "emulated"
 #: Half-width in ticks of the calibrated range of the Koch joints that do not turn a full circle,

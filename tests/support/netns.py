@@ -126,7 +126,7 @@ class Topology:
     # -- lifecycle --------------------------------------------------------------------
     def __enter__(self) -> Topology:
         try:
-            for role, name in self.ns.items():
+            for name in self.ns.values():
                 _run(["ip", "netns", "add", name])
                 self._made.append(name)
                 _run(["ip", "-n", name, "link", "set", "lo", "up"])

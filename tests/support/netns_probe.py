@@ -16,6 +16,7 @@ import json
 import signal
 import sys
 import threading
+from typing import IO
 
 from agents import messages as wire
 from agents.zenoh_session import ZenohConfig, open_session
@@ -28,9 +29,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--max-seconds", type=float, default=300.0)
     a = p.parse_args(argv)
+    with open(a.out, "w", buffering=1 << 16) as out:
+        return _probe(a, out)
+
+
+def _probe(a: argparse.Namespace, out: IO[str]) -> int:
     stop = threading.Event()
     dec = wire.WireDecoder(wire.ArmState)
-    out = open(a.out, "w", buffering=1 << 16)
     lock = threading.Lock()
 
     def on_state(sample) -> None:
@@ -66,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         sub.undeclare()
         session.close()
-        with lock:
+        with lock:  # not while a late on_state writes to it (the with in main closes it again: a no-op)
             out.close()
     return 0
 

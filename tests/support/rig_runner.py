@@ -158,7 +158,7 @@ class RigRun:
             cfg = ServeArmConfig(
                 rig=self.rig, arm=arm, link=link, zenoh=ZenohConfig(mode="client", connect=(self.endpoint,))
             )
-            t = threading.Thread(target=serve, args=(cfg, self._stop, lambda *_: up.set()), daemon=True)
+            t = threading.Thread(target=serve, args=(cfg, self._stop, lambda *_, up=up: up.set()), daemon=True)
             t.start()
             assert up.wait(15), f"emulated bus of {arm} did not come up"
             self._threads.append(t)
