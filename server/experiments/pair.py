@@ -177,6 +177,10 @@ def run_pair(cfg: PairExperimentConfig) -> PairResult:
     pair = rig.pairs[0]
     lead, foll = pair.leader, pair.follower
     n = rig.arm(lead).n_joints
+    obstacle = rig.arm(foll).sim.single_link.obstacle_rad
+    if obstacle is None:  # not reached: derive_rig refuses a follower without one
+        raise ConfigError(f"the follower {foll!r} has no obstacle")
+    damping = rig.arm(foll).sim.single_link.friction.viscous_n_m_s_per_rad
     load = os.getloadavg()[0]
     with _started(rig, cfg) as h:
         rec = h.recorder
@@ -204,8 +208,6 @@ def run_pair(cfg: PairExperimentConfig) -> PairResult:
         rec.push(lead, [0.0] * n)
         states = {a: list(rec.states[a]) for a in (lead, foll)}
         worlds = {a: list(rec.worlds[a]) for a in (lead, foll)}
-    obstacle = rig.arm(foll).sim.single_link.obstacle_rad
-    damping = rig.arm(foll).sim.single_link.friction.viscous_n_m_s_per_rad
     result = build_result(cfg, obstacle, damping, push_ns, states[lead], states[foll], worlds[lead], worlds[foll])
     return msgspec.structs.replace(result, load_1min=load)
 
@@ -225,7 +227,7 @@ def _round(a: np.ndarray, digits: int) -> list[float]:
 def build_result(
     cfg: PairExperimentConfig,
     obstacle_rad: float,
-    damping: float,
+    damping: float | list[float],
     push_ns: int,
     leader_states,
     follower_states,

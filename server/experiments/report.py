@@ -22,6 +22,7 @@ import msgspec
 
 from agents.errors import IgbtError
 from server.experiments import report_text as text
+from server.experiments.harness import EmulatorPlacement
 from server.experiments.pair import (
     PROPOSED_DAMPING_N_M_S_PER_RAD,
     PairExperimentConfig,
@@ -56,7 +57,7 @@ class ExperimentReportConfig(msgspec.Struct, frozen=True, kw_only=True):
     damping_n_m_s_per_rad: float = PROPOSED_DAMPING_N_M_S_PER_RAD
     shipped_physics: bool = True
     """Also run :data:`SHIPPED_CASES` with the base config's own damping."""
-    emulators: str = "threads"
+    emulators: EmulatorPlacement = "threads"
     from_json: tuple[str, ...] = ()
     """Render from the runs earlier reports kept in these folders (merged, see :func:`merge`)
     instead of running again."""
@@ -96,7 +97,8 @@ def run_case(cfg: ExperimentReportConfig, mode: str, rate: float, damping: str) 
     best: PairResult | None = None
     error = ""
     made = 0
-    for made in range(1, cfg.attempts + 1):
+    for attempt in range(1, cfg.attempts + 1):
+        made = attempt
         try:
             result = run_pair(pcfg)
         except IgbtError as exc:
@@ -221,9 +223,9 @@ def main(cfg: ExperimentReportConfig) -> Path:
     doc.append("## All runs\n")
     doc.extend(text.metrics_table(runs))
     doc.append("\n## Figures\n")
-    for png, title in grids:
-        if png is not None:
-            doc.append(f"{title}:\n\n![{title}]({_rel(png, out)})\n")
+    for grid_png, title in grids:
+        if grid_png is not None:
+            doc.append(f"{title}:\n\n![{title}]({_rel(grid_png, out)})\n")
     doc.append("Each run on its own:\n")
     doc.extend(f"{f}\n" for f in figures)
     doc.append(text.differences(runs, cfg.damping_n_m_s_per_rad))

@@ -19,15 +19,15 @@ def _verdict(ok: bool | None) -> str:
     return "n/a (a run failed or never reached the obstacle)" if ok is None else ("agrees" if ok else "differs")
 
 
-def _both(*xs) -> bool:
-    return all(x is not None for x in xs)
-
-
 def findings(cases: dict, hi: float = 1000.0) -> list[tuple[str, str, str]]:
     """(the paper says, we measured, verdict) rows, the paper's 1 kHz taken at ``hi``; verdict rules
     are stated in the header."""
     r: dict[tuple[str, float], PairResult | None] = {k: c.result for k, c in cases.items()}
-    get = lambda m, f, attr: getattr(r.get((m, f)), attr, None) if r.get((m, f)) is not None else None  # noqa: E731
+
+    def get(m: str, f: float, attr: str) -> float | None:
+        res = r.get((m, f))
+        return None if res is None else getattr(res, attr, None)
+
     s_t, f_t, i_t = (get(m, hi, "time_to_contact_s") for m in ("spbt", "frbt", "igbt"))
     i100_t = get("igbt", 100.0, "time_to_contact_s")
     s_res, f_res, i_res = (get(m, hi, "action_reaction_residual") for m in ("spbt", "frbt", "igbt"))
@@ -38,11 +38,11 @@ def findings(cases: dict, hi: float = 1000.0) -> list[tuple[str, str, str]]:
     i_pen, i100_pen = get("igbt", hi, "penetration_rad"), get("igbt", 100.0, "penetration_rad")
     slow = _ratio(s_t, i_t)
     # FRBT's oscillation against IGBT's: at least 1.5x the current spread (1 mA floor for a still contact)
-    osc = _ratio(f_std, max(i_std, 1e-3)) if _both(f_std, i_std) else None
+    osc = _ratio(f_std, max(i_std, 1e-3)) if f_std is not None and i_std is not None else None
     op = _ratio(i_t, f_t)
     t_same = _ratio(i100_t, i_t)
     k = f"{hi / 1000:g} kHz" if hi >= 1000 else f"{hi:g} Hz"
-    s_same = _ratio(max(i100_std, 1e-3), max(i_std, 1e-3)) if _both(i100_std, i_std) else None
+    s_same = _ratio(max(i100_std, 1e-3), max(i_std, 1e-3)) if i100_std is not None and i_std is not None else None
     rows = [
         (
             "SPBT is slow to reach the obstacle (about 4 s; FRBT about 1 s)",
@@ -82,7 +82,7 @@ def findings(cases: dict, hi: float = 1000.0) -> list[tuple[str, str, str]]:
             f"leader overshoot past the obstacle {k} {_v(i_ov, 1000.0, '.0f', ' mrad')}, 100 Hz "
             f"{_v(i100_ov, 1000.0, '.0f', ' mrad')}; follower penetration {_v(i_pen, 1000.0, '.1f')} / "
             f"{_v(i100_pen, 1000.0, '.1f', ' mrad')}",
-            _verdict(None if not _both(i_ov, i100_ov) else i100_ov >= i_ov),
+            _verdict(None if i_ov is None or i100_ov is None else i100_ov >= i_ov),
         ),
         (
             "IGBT at 100 Hz: operability and contact stability nearly unchanged",
@@ -141,12 +141,12 @@ def differences(runs, damping: float) -> str:
     lo = [c.result.rate_hz for c in runs if c.result is not None and c.rate_hz == 100.0 and c.result.rate_hz]
     mid_rate = next((c.rate_hz for c in runs if 100.0 < c.rate_hz < 1000.0), None)
     mid = [c.result.rate_hz for c in runs if c.result is not None and c.rate_hz == mid_rate and c.result.rate_hz]
-    held_by = {}
+    held_by: dict[str, int] = {}
     for c in runs:
         if c.result is not None and c.rate_hz == 1000.0:
             for reason, n in c.result.hold_reasons.items():
                 held_by[reason] = held_by.get(reason, 0) + n
-    top = max(held_by, key=held_by.get) if held_by else "none"
+    top = max(held_by, key=lambda reason: held_by[reason]) if held_by else "none"
     loads = [c.result.load_1min for c in runs if c.result is not None and c.result.load_1min is not None]
     held = [c.result.holding_fraction for c in runs if c.result is not None]
     failed = [f"{c.mode.upper()} {c.rate_hz:g} Hz ({c.damping})" for c in runs if c.result is None]
