@@ -30,6 +30,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -37,6 +38,9 @@ import numpy as np
 from agents.config import CameraConfig, RigConfig
 from agents.errors import IgbtError
 from server.ui.placement import Placement
+
+if TYPE_CHECKING:
+    from server.recording.render import SceneRenderer
 
 STALE_AFTER_S = 1.0
 REOPEN_AFTER_FAILURES = 10
@@ -123,7 +127,7 @@ class Camera:
         """Open the device (or set up the renderer) and start capturing; CameraError if it cannot."""
         if self.running and not self._stop.is_set():
             return
-        if self.running:  # stopped but its thread is still leaving (a read() that blocks)
+        if self._thread is not None and self.running:  # stopped but its thread is still leaving (a blocked read())
             self._thread.join(timeout=2.0)
             if self.running:
                 raise CameraError(
@@ -157,7 +161,7 @@ class Camera:
     def _run_guarded(self) -> None:
         try:
             self._run()
-        except Exception as exc:  # the thread ends; `stale`/`error` report it
+        except Exception as exc:  # noqa: BLE001 - the thread ends; `stale`/`error` report it
             self._problem = f"capture thread failed: {type(exc).__name__}: {exc}"
 
     # -- per kind ---------------------------------------------------------------------------------
@@ -233,7 +237,7 @@ class OpenCVCamera(Camera):
                 f"{where}: {node} exists but this user may not open it: add yourself to the video "
                 "group (`sudo usermod -aG video $USER`, then log in again)"
             )
-        if self._is_file and not Path(self.device).exists():
+        if self._is_file and not Path(str(self.device)).exists():
             raise CameraError(
                 f'{where}: no such file {self.device!r}; give a camera index ("0"), a /dev/video* '
                 "path, a video file or a stream URL"
@@ -355,7 +359,7 @@ class SyntheticCamera(Camera):
                 f"camera {name!r}: no arm of rig {rig.name!r} has a urdf, so there is nothing to "
                 "draw; give the arms a urdf or remove the synthetic camera"
             )
-        self.renderer = None
+        self.renderer: SceneRenderer | None = None
         self._q: dict[str, np.ndarray] = {}
         for a in self.arms:
             sim = rig.arm(a).sim
@@ -385,25 +389,29 @@ class SyntheticCamera(Camera):
         self._version += 1
 
     def _open(self) -> None:
+        self._renderer()
+
+    def _renderer(self) -> SceneRenderer:
         if self.renderer is None:
             from server.recording.render import SceneRenderer  # imports viser (the UI's scene helpers)
 
             self.renderer = SceneRenderer(self.rig, self.config, self.arms, self.placements)
+        return self.renderer
 
     def render_now(self) -> np.ndarray:
         """Render one image from the newest joint positions, on the caller's thread (tests, snapshots)."""
-        self._open()
-        return self.renderer.render(dict(self._q))
+        return self._renderer().render(dict(self._q))
 
     def _run(self) -> None:
         period = 1.0 / self.fps
         next_t = time.monotonic()
+        renderer = self._renderer()  # made by start()
         seen, image = -1, None
         while not self._stop.is_set():
             stamp_ns = time.time_ns()
             version = self._version
             if image is None or version != seen:
-                image = self.renderer.render(dict(self._q))
+                image = renderer.render(dict(self._q))
                 seen = version
                 self.renders += 1
             self._publish(image, stamp_ns)
