@@ -235,13 +235,15 @@ class DatasetWriter:
                 and header.get("episode_index") == n
                 and [tuple(x) for x in header["layout"]] == staging.layout(self.features)
             )
-            length, videos, image_stats = frames, {}, {}
+            length = frames
+            videos: dict[str, Path] = {}
+            image_stats: dict[str, st.Stats] = {}
             if fits and self.video_keys:
                 sizes = {k: (self.features[k].shape[1], self.features[k].shape[0]) for k in self.video_keys}
                 length, videos, image_stats = recover_videos(
                     partial, self.video_keys, frames, self.fps, self.codec, sizes
                 )
-            if fits and length > 0:
+            if header is not None and fits and length > 0:
                 self._cleanup_orphans(n)
                 cut = f"; cut to the {length} frames every video has" if length < frames else ""
                 idx = self._commit(
@@ -482,7 +484,7 @@ class DatasetWriter:
         lm.write_json_atomic(self.root / lm.STATS_PATH, st.to_json(all_stats))
         info = dict(self.info)
         info["features"] = {k: dict(v) for k, v in self.info["features"].items()}
-        for k, src in (videos or {}).items():
+        for k in videos or {}:
             if "video.codec" not in info["features"][k].get("info", {}):
                 dst = self.root / lm.VIDEO_PATH.format(video_key=k, chunk_index=chunk, file_index=file)
                 info["features"][k]["info"] = {"video.fps": self.fps, **video_info(dst)}
