@@ -136,7 +136,9 @@ class FaultInjector:
         every = self.config.fault_every_s
         return math.inf if every <= 0 else now + self.rng.uniform(0.5, 1.5) * every
 
-    def _put(self, arm: str, fault: str, dxl_id: int = -1, count: int = 1, duration_ms: float = 0.0) -> None:
+    def _put(
+        self, arm: str, fault: wire.SimFaultName, dxl_id: int = -1, count: int = 1, duration_ms: float = 0.0
+    ) -> None:
         self._seq += 1
         self._pubs[arm].put(
             wire.encode(
@@ -160,7 +162,8 @@ class FaultInjector:
         arm = rng.choice(list(rig.arms))
         ids = [j.dxl_id for j in rig.arm(arm).bus.joints]
         budget = rig.arm(arm).bus.error_budget
-        kind = rng.choices(("drop", "corrupt", "freeze"), weights=(45, 45, 10))[0]
+        kinds: tuple[wire.SimFaultName, ...] = ("drop", "corrupt", "freeze")
+        kind = rng.choices(kinds, weights=(45, 45, 10))[0]
         if kind == "freeze":
             dxl_id = rng.choice(ids)
             self._put(arm, "freeze", dxl_id, duration_ms=self.config.freeze_ms)

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Protocol, runtime_checkable
 
 import msgspec
 import numpy as np
 
 from agents.config import RigConfig, load_rig, shipped_config
+from agents.errors import ConfigError
 from agents.dynamixel.bus import DynamixelBus
 from agents.dynamixel.modes import mode_for
 from agents.dynamixel.table import get_model
@@ -67,10 +69,18 @@ class PoseResult(msgspec.Struct, frozen=True):
     follower_current_a: list[float]
 
 
+@runtime_checkable
+class _Resettable(Protocol):
+    """A world that can be placed at a pose (both shipped worlds can; the World protocol does not say so)."""
+
+    def reset(self, q_rad: np.ndarray) -> None: ...
+
+
 class _Arm:
     """One emulated arm and its bus, with per-joint modes for motors without current sensing."""
 
     def __init__(self, rig: RigConfig, name: str) -> None:
+        self.name = name
         self.cfg = rig.arm(name)
         self.emu = build_emulator(rig, name, clock="manual").start()
         self.bus = DynamixelBus(msgspec.structs.replace(self.cfg.bus, port=self.emu.port_path))
@@ -84,8 +94,11 @@ class _Arm:
         self.ids = [j.dxl_id for j in self.cfg.bus.joints]
 
     def place(self, q: np.ndarray) -> None:
+        world = self.emu.world
+        if not isinstance(world, _Resettable):
+            raise TypeError(f"the world of arm {self.name!r} ({type(world).__name__}) cannot be placed at a pose")
         with self.emu._lock:
-            self.emu.world.reset(q)
+            world.reset(q)
         self.bus.write(q_rad=q)
 
     def read(self) -> ArmReading:
@@ -128,6 +141,8 @@ def check_rig(
             np.where(lead.has_current, full_current_limit_a(l_models, lead.servos), lead.stall_a),
             np.where(foll.has_current, full_current_limit_a(f_models, foll.servos), foll.stall_a),
         )
+        if foll.cfg.urdf is None:
+            raise ConfigError(f"{rig.path}: the follower {pair.follower!r} has no URDF to compute the feedforward from")
         gravity = GravityModel(
             rig.resolve(foll.cfg.urdf), foll.cfg.joint_names, f_models, rig.coordinator.max_feedforward_a
         )
