@@ -29,10 +29,10 @@ import msgspec
 import numpy as np
 
 from agents.config import RigConfig, load_rig, shipped_config
-from agents.errors import ConfigError
 from agents.dynamixel.bus import DynamixelBus
 from agents.dynamixel.modes import mode_for
 from agents.dynamixel.table import get_model
+from agents.errors import ConfigError
 from agents.sim.from_config import build_emulator
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
