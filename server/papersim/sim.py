@@ -140,7 +140,7 @@ def simulate(params: PaperSimParams) -> list[RunTrace]:
         log[0, k], log[1, k], log[2, k], log[3, k] = leader.q_rad, follower.q_rad, u_l, u_f
         if k >= contact_step:
             penetration = follower.q_rad - y_env
-            f_f = np.where(penetration > 0.0, -params.k_env_n_m_per_rad * penetration, 0.0)
+            f_f: np.ndarray | float = np.where(penetration > 0.0, -params.k_env_n_m_per_rad * penetration, 0.0)
         else:
             f_f = 0.0
         leader.step(u_l + f_l, dt)

@@ -43,7 +43,7 @@ def probe_writable(root: Path) -> None:
 
 def check_space(root: Path, features: Mapping[str, Feature], fps: int, expected_episode_s: float, what: str) -> None:
     """Refuse when the disk has less than twice a generous estimate of one episode (or 64 MB)."""
-    per_frame = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in features.values() if not f.is_video)
+    per_frame: float = sum(np.dtype(f.dtype).itemsize * f.shape[0] * 3 for f in features.values() if not f.is_video)
     per_frame += sum(f.shape[0] * f.shape[1] * 3 / 20 for f in features.values() if f.is_video)
     need = max(MIN_FREE_BYTES, 2 * (per_frame + 64) * fps * expected_episode_s)
     free = shutil.disk_usage(root).free

@@ -15,6 +15,7 @@ import termios
 import threading
 import tty
 from collections.abc import Callable
+from typing import Any
 
 KEYS = {
     "\x1b[C": "next",
@@ -52,7 +53,7 @@ class KeyReader:
     def __init__(self, on_action: Callable[[str], None], stream=None) -> None:
         self.on_action = on_action
         self.stream = stream if stream is not None else sys.stdin
-        self._saved = None
+        self._saved: list[Any] | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 

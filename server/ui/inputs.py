@@ -24,6 +24,7 @@ import math
 import threading
 from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 import viser
 
@@ -91,7 +92,7 @@ class PageInputs:
         return run
 
     # -- widgets: the check, and the last good value put back when a message is refused ----------
-    def _guarded_value(self, handle, fn: Callable, ok: Callable[[object], bool], why: Callable[[object], str]):
+    def _guarded_value(self, handle, fn: Callable, ok: Callable[[Any], bool], why: Callable[[Any], str]):
         good = [handle.value]
 
         def check() -> str | None:

@@ -217,7 +217,7 @@ class _GuardedServe(_original_serve):
 def install() -> None:
     """Put :class:`_GuardedServe` in place (idempotent). It acts only inside :func:`guarded`."""
     if websockets.asyncio.server.serve is not _GuardedServe:
-        websockets.asyncio.server.serve = _GuardedServe
+        websockets.asyncio.server.serve = _GuardedServe  # type: ignore[misc]  # a deliberate patch of the class
 
 
 def is_installed() -> bool:
