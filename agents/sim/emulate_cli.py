@@ -59,7 +59,7 @@ def served_summary(emu: Emulator) -> str:
     p50, p99 = emu.answer_time_s(0.5), emu.answer_time_s(0.99)
     timing = (
         ""
-        if p50 is None
+        if p50 is None or p99 is None  # both None before the first answer
         else (
             f" (read to written: median {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms, "
             f"{emu.answers_later_than(0.002) * 100:.2f} % over 2 ms)"

@@ -427,7 +427,7 @@ class Emulator:
             self.stats["packets"] += 1
             if self.faults.unplugged:
                 return
-            present = {}
+            present: dict[int, int] = {}  # ID -> servo index
             wrong_baud = False
             for k, s in enumerate(self.servos):
                 if s.dxl_id in self.faults.frozen:

@@ -14,6 +14,7 @@ implements them), so this module needs nothing of the emulator.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 from typing import Protocol
 
 from agents.dynamixel.table import HardwareError
@@ -40,27 +41,33 @@ class Bus(Protocol):
         """Latch a Hardware Error Status bit (torque off)."""
 
 
+@dataclass(eq=False)  # identity: take() removes this very entry
+class _Entry:
+    remaining: int
+    dxl_id: int | None  # None: any ID
+
+
 class _Counter:
     def __init__(self) -> None:
-        self._entries: list[list[int | None]] = []  # [remaining, dxl_id or None]
+        self._entries: list[_Entry] = []
 
     def add(self, n: int, dxl_id: int | None) -> None:
         if n < 0:
             raise ValueError(f"count must be >= 0, got {n}")
         if n:
-            self._entries.append([n, dxl_id])
+            self._entries.append(_Entry(n, dxl_id))
 
     def take(self, dxl_id: int) -> bool:
         for e in self._entries:
-            if e[1] is None or e[1] == dxl_id:
-                e[0] -= 1  # type: ignore[operator]
-                if e[0] == 0:
+            if e.dxl_id is None or e.dxl_id == dxl_id:
+                e.remaining -= 1
+                if e.remaining == 0:
                     self._entries.remove(e)
                 return True
         return False
 
     def pending(self) -> int:
-        return sum(int(e[0]) for e in self._entries)  # type: ignore[arg-type]
+        return sum(e.remaining for e in self._entries)
 
 
 class Faults:

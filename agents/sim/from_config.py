@@ -9,6 +9,8 @@ so the world's angles are the joint angles the agent reports.
 
 from __future__ import annotations
 
+from typing import Any
+
 import msgspec
 
 from agents.config import ArmConfig, RigConfig
@@ -59,7 +61,7 @@ def build_emulator(rig: RigConfig, arm_name: str, **overrides) -> Emulator:
     """The emulated bus of ``arm_name``; ``overrides`` go to :class:`Emulator` (e.g. clock)."""
     arm = rig.arm(arm_name)
     world = build_world(rig, arm_name)
-    kwargs = {
+    kwargs: dict[str, Any] = {
         "baud_rate_bps": arm.bus.baud_rate_bps,
         "wire_timing": arm.sim.wire_timing,
         "edge_rate_hz": arm.sim.edge_rate_hz,

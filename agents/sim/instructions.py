@@ -112,14 +112,14 @@ class BusLogic:
         out = Outcome()
         inst, dxl_id, p = pkt.inst, pkt.dxl_id, pkt.params
         if not pkt.crc_ok:
-            k = present.get(dxl_id)
-            if k is not None and self._answers(self.servos[k], inst):
-                out.replies.append(Reply(k, dxl_id, self._err(self.servos[k], StatusError.CRC), b""))
+            hearer = present.get(dxl_id)
+            if hearer is not None and self._answers(self.servos[hearer], inst):
+                out.replies.append(Reply(hearer, dxl_id, self._err(self.servos[hearer], StatusError.CRC), b""))
             return out
         broadcast = dxl_id == BROADCAST_ID
         if inst == Inst.PING:
-            targets = sorted(present.items()) if broadcast else [(dxl_id, present[dxl_id])] if dxl_id in present else []
-            for i, k in targets:
+            pinged = sorted(present.items()) if broadcast else [(dxl_id, present[dxl_id])] if dxl_id in present else []
+            for i, k in pinged:
                 s = self.servos[k]
                 mn = s.model.model_number
                 out.replies.append(Reply(k, i, self._err(s, 0), bytes((mn & 0xFF, mn >> 8, s.mem[6]))))

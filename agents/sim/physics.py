@@ -102,12 +102,12 @@ class BusPhysics:
         self.joint = np.asarray(joint_index, dtype=np.int64)
         if world is None:
             world = LinkWorld(int(self.joint.max()) + 1)
+        self.world: World = world
         if np.any(self.joint >= world.n_joints) or np.any(self.joint < 0):
             raise ConfigError(
                 f"joint_index {joint_index} out of range for a world of {world.n_joints} joints; "
                 f"use 0..{world.n_joints - 1} in ServoSpec(joint_index=...)"
             )
-        self.world = world
         models = [s.model for s in servos]
         self.i_stall = np.array([m.stall_current_a for m in models])
         self.w0 = np.array([m.no_load_speed_rad_s for m in models])
@@ -158,6 +158,7 @@ class BusPhysics:
         self._identity_joints = list(joint_index) == list(range(n))
         self._masks_dirty = True
         self._present_at = -1
+        self._present_cache: tuple[list, ...] = ()
         self._measures = np.array([m.measures_current for m in models])
         self._cur_unit = np.array([m.current_unit_a or 1.0 for m in models])
         for k in range(n):
@@ -185,7 +186,7 @@ class BusPhysics:
             self.homing_ticks[k] = s.get("homing_offset")
             self.pwm_limit[k] = s.get("pwm_limit") / m.pwm_max_raw
             self.current_limit_a[k] = (
-                s.get("current_limit") * m.current_unit_a if m.measures_current else self.i_stall[k]
+                s.get("current_limit") * m.current_unit_a if m.current_unit_a is not None else self.i_stall[k]
             )
             self.watchdog_s[k] = max(s.get("bus_watchdog"), 0) * 0.02
             if new_mode != self.mode[k]:
@@ -236,6 +237,7 @@ class BusPhysics:
         if s.get("operating_mode") == _POSITION:
             actual %= 4096.0
         r = s.model.registers["goal_position"]
+        assert r.minimum is not None and r.maximum is not None  # the table gives Goal Position its range
         pos = round(actual + s.get("homing_offset"))
         s.set("goal_position", min(max(pos, r.minimum), r.maximum))
 
@@ -371,9 +373,12 @@ class BusPhysics:
             if over[k] and self.torque_on[k] and s.get("shutdown") & HardwareError.OVERLOAD:
                 self.latch(k, HardwareError.OVERLOAD)
                 self.overload_s[k] = 0.0
-            if self.temperature_c[k] > s.get("temperature_limit") and s.get("shutdown") & HardwareError.OVERHEATING:
-                if self.torque_on[k]:
-                    self.latch(k, HardwareError.OVERHEATING)
+            if (
+                self.temperature_c[k] > s.get("temperature_limit")
+                and s.get("shutdown") & HardwareError.OVERHEATING
+                and self.torque_on[k]
+            ):
+                self.latch(k, HardwareError.OVERHEATING)
             if wd[k]:
                 self.trip_watchdog(k)
 

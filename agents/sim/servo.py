@@ -145,8 +145,8 @@ class Servo:
             if not lo <= r.address < hi:
                 self.set(name, r.default)
         for goal, limit in (("goal_pwm", "pwm_limit"), ("goal_current", "current_limit")):
-            r = self.model.registers.get(goal)
-            if r is not None and not lo <= r.address < hi:
+            goal_reg = self.model.registers.get(goal)
+            if goal_reg is not None and not lo <= goal_reg.address < hi:
                 self.set(goal, self.get(limit))
 
     # ---- protocol-level access -------------------------------------------------
@@ -159,13 +159,13 @@ class Servo:
             return int(StatusError.ACCESS), b""
         data = bytes(self.mem[address:end])
         if end > self._indirect_lo and self._indirect:
-            data = bytearray(data)
+            buf = bytearray(data)
             for i in range(length):
                 ptr = self._indirect.get(address + i)
                 if ptr is not None:
                     target = self.mem[ptr] | (self.mem[ptr + 1] << 8)
-                    data[i] = self.mem[target] if target < len(self.mem) else 0
-            data = bytes(data)
+                    buf[i] = self.mem[target] if target < len(self.mem) else 0
+            data = bytes(buf)
         return 0, data
 
     def check_write(self, address: int, data: bytes) -> int:

@@ -55,9 +55,17 @@ class World(Protocol):
     """
 
     n_joints: int
-    q_rad: np.ndarray
-    dq_rad_s: np.ndarray
     external_torque_n_m: np.ndarray
+
+    @property
+    def q_rad(self) -> np.ndarray:
+        """Joint positions, rad (updated in place)."""
+        ...
+
+    @property
+    def dq_rad_s(self) -> np.ndarray:
+        """Joint velocities, rad/s (updated in place)."""
+        ...
 
     def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
         """Advance by ``dt_s`` seconds under the given motor torques (one per joint) and the
