@@ -82,7 +82,7 @@ class Recorder:
         self._results: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._episode_token = 0
         self._current = -1
-        self.phase: str = "idle"
+        self.phase: wire.RecorderPhase = "idle"
         self.phase_t0 = time.monotonic()
         self.saved: list[int] = []
         self.success = True
@@ -149,7 +149,7 @@ class Recorder:
                 self._results.put(("error", f"{type(exc).__name__}: {exc}"))
 
     # -- the state machine --------------------------------------------------------------------------
-    def _enter(self, phase: str, message: str = "") -> None:
+    def _enter(self, phase: wire.RecorderPhase, message: str = "") -> None:
         self.phase, self.phase_t0 = phase, time.monotonic()
         if message:
             self.message = message

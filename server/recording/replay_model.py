@@ -187,8 +187,11 @@ class EpisodeModel:
     def joint_choices(self) -> dict[str, tuple[str, int]]:
         """Dropdown label -> (pair name, joint index in the pair)."""
         out = {}
+        names = self.layout.features["observation.state"].names
+        if names is None:
+            raise ValueError("the episode's observation.state has no joint names")
         for ps in self.layout.pairs:
-            for k, name in enumerate(self.layout.features["observation.state"].names[ps.start : ps.stop]):
+            for k, name in enumerate(names[ps.start : ps.stop]):
                 out[name] = (ps.pair, k)
         return out
 
@@ -327,6 +330,8 @@ class CameraFrames:
         if got is None:
             return None
         img = cv2.imdecode(np.frombuffer(got[1], dtype=np.uint8), cv2.IMREAD_COLOR)
+        if img is None:  # not a JPEG OpenCV can read
+            return None
         return img[..., ::-1].copy()
 
 

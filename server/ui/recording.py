@@ -91,13 +91,14 @@ class RecordingPanel:
                 hint="save the episode in progress with success = false",
             )
             self.notes = gui.add_text("Notes", initial_value="", hint="operator notes for the episode in progress")
-        for button, action in (
+        buttons: tuple[tuple[viser.GuiButtonHandle, wire.RecorderAction], ...] = (
             (self.record, "record"),
             (self.next, "next"),
             (self.stop, "stop"),
             (self.discard, "discard"),
             (self.failed, "mark_failed"),
-        ):
+        )
+        for button, action in buttons:
             button.on_click(inputs.button(button, lambda _, a=action: self.act(a)))
         self.notes.on_update(inputs.text(self.notes, lambda _: None))
         self._shown = ""
@@ -116,7 +117,7 @@ class RecordingPanel:
                 return None
             return self.latest
 
-    def act(self, action: str) -> None:
+    def act(self, action: wire.RecorderAction) -> None:
         self._seq += 1
         self._pub.put(
             wire.encode(
