@@ -80,7 +80,10 @@ def _trace_chart(gui, model: EpisodeModel, pair: str, joint: int, half: float) -
         *data_series(),
         vu.Series(label="now", stroke=CURSOR_RGB, width=1.5, scale="cursor", show=True),
     )
-    soft = lambda h: {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}
+
+    def soft(h: float) -> dict:
+        return {"min": {"soft": -h, "mode": 1, "pad": 0.1}, "max": {"soft": h, "mode": 1, "pad": 0.1}}
+
     return gui.add_uplot(
         data=model.trace_window(pair, joint, 0.0, half),
         series=series,
@@ -249,12 +252,14 @@ class ReplayApp:
         for cam in self.cameras:
             got = cam.jpeg_at(t)
             if got is not None and (force or self._shown.get(cam.name) != got[0]):
-                self.images[cam.name].image = cam.frame_at(t)
-                self._shown[cam.name] = got[0]
-                sent = True
+                image = cam.frame_at(t)
+                if image is not None:
+                    self.images[cam.name].image = image
+                    self._shown[cam.name] = got[0]
+                    sent = True
         slider_t = round(i / self.model.fps, 6)
         if abs(float(self.slider.value) - slider_t) > 0.5 / self.model.fps:
-            self.slider.value = slider_t
+            self.slider.value = slider_t  # type: ignore[misc]  # viser: the value setter is not next to its getter
         text = self._status_text()
         if text != self.status.content:
             self.status.content = text

@@ -38,7 +38,7 @@ from server.ui.traces import TracePanel
 
 logger = logging.getLogger(__name__)
 
-BRAND_RGB = tuple(int(c * 255) for c in LEADER_RGB)
+BRAND_RGB: tuple[int, int, int] = (int(LEADER_RGB[0] * 255), int(LEADER_RGB[1] * 255), int(LEADER_RGB[2] * 255))
 
 
 class UiOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -199,7 +199,7 @@ class UiApp:
     def _sync_tick(self) -> None:
         self.controls.sync(self.publisher.settings(timeout_s=0.5))
 
-    def _show_mode(self, mode: str, stopped: bool) -> None:
+    def _show_mode(self, mode: wire.ModeName, stopped: bool) -> None:
         text = self._header(mode, stopped)
         if text != self.header.content:
             self.header.content = text

@@ -75,6 +75,8 @@ class ArmView:
 
     def __init__(self, server: viser.ViserServer, rig: RigConfig, name: str, placement: Placement) -> None:
         arm = rig.arm(name)
+        if arm.urdf is None:
+            raise ValueError(f"arm {name!r} has no URDF to show")
         self.name = name
         self.arm = arm
         path = rig.resolve(arm.urdf)
@@ -188,12 +190,13 @@ def add_obstacles(server: viser.ViserServer, rig: RigConfig, name: str, urdf: yo
                 node, radius=obs.radius_m, color=OBSTACLE_RGB, opacity=0.5, position=obs.center_m
             )
         elif obs.kind == "box":
+            hx, hy, hz = obs.half_extents_m
             server.scene.add_box(
                 node,
                 color=OBSTACLE_RGB,
                 opacity=0.5,
                 position=obs.center_m,
-                dimensions=tuple(2 * h for h in obs.half_extents_m),
+                dimensions=(2 * hx, 2 * hy, 2 * hz),
             )
         elif obs.kind == "plane":
             n = obs.unit_normal
