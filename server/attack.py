@@ -39,6 +39,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 import msgspec
 
@@ -50,6 +51,9 @@ from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import ZenohConfig, open_session
 from server import attack_trials as trials_mod
 from server.attack_trials import Context, Observer, Trial
+
+if TYPE_CHECKING:
+    from server.experiments.harness import RigHarness
 
 logger = logging.getLogger(__name__)
 
@@ -260,7 +264,7 @@ class Target:
         self.rig, self.config, self.stop = rig, config, stop
         pair = rig.pairs[0]
         self.pair, self.leader, self.follower = pair.name, pair.leader, pair.follower
-        self.harness = None
+        self.harness: RigHarness | None = None
         self.endpoint = ""
         self.restarts = 0
         self.start_failures: list[str] = []
@@ -270,24 +274,11 @@ class Target:
         if self.config.connect:
             self.endpoint = _loopback(self.config.connect)
         else:
-            from server.experiments.harness import RigHarness
             from server.soak import pin_autogroup_priority
 
-            for attempt in range(1, START_ATTEMPTS + 1):  # a start under load may fail (issue 13, deliverable 3)
-                try:
-                    self.harness = RigHarness(
-                        self.rig, emulators="processes", zenoh_mode="client", echo=self.config.echo
-                    ).start()
-                    break
-                except IgbtError as exc:
-                    self.start_failures.append(str(exc).splitlines()[-1][:300])
-                    logger.warning(
-                        "the rig did not start (attempt %d of %d): %s", attempt, START_ATTEMPTS, self.start_failures[-1]
-                    )
-                    if attempt == START_ATTEMPTS or self.stop.is_set():
-                        raise
-            self.endpoint = self.harness.endpoint
-            pin_autogroup_priority([c.proc.pid for _, c in self.harness.launcher.children])
+            self.harness = harness = self._start_harness()
+            self.endpoint = harness.endpoint
+            pin_autogroup_priority([c.proc.pid for _, c in harness.launcher.children])
         zc = ZenohConfig(mode="client", connect=(self.endpoint,))
         self.obs_session, self.attack_session = open_session(zc), open_session(zc)
         self._sessions = [self.obs_session, self.attack_session]
@@ -308,14 +299,29 @@ class Target:
                     f"at {self.endpoint} within {SETTLE_TIMEOUT_S:g} s: is it an emulated rig, running?"
                 )
         leaders = {
-            p.leader: list(self.obs.latest_world(p.leader).q_rad)
+            p.leader: list(world.q_rad)
             for p in self.rig.pairs
-            if self.obs.latest_world(p.leader) is not None
+            if (world := self.obs.latest_world(p.leader)) is not None
         }
         self.operator = Operator(
             self.rig, self.attack_session, leaders, self.config.push_rad, self.config.push_period_s
         )
         return self
+
+    def _start_harness(self) -> RigHarness:
+        from server.experiments.harness import RigHarness
+
+        for attempt in range(1, START_ATTEMPTS + 1):  # a start under load may fail (issue 13, deliverable 3)
+            try:
+                return RigHarness(self.rig, emulators="processes", zenoh_mode="client", echo=self.config.echo).start()
+            except IgbtError as exc:
+                self.start_failures.append(str(exc).splitlines()[-1][:300])
+                logger.warning(
+                    "the rig did not start (attempt %d of %d): %s", attempt, START_ATTEMPTS, self.start_failures[-1]
+                )
+                if attempt == START_ATTEMPTS or self.stop.is_set():
+                    raise
+        raise AssertionError("unreachable: the last attempt raises")
 
     def context(self) -> Context:
         return Context(
@@ -377,13 +383,13 @@ class Target:
         self.start()
 
     def close(self) -> None:
-        for part in (getattr(self, "operator", None), getattr(self, "obs", None)):
+        for name in ("operator", "obs"):  # closed: gone until the next start()
+            part = vars(self).pop(name, None)
             try:
                 if part is not None:
                     part.close()
             except Exception:  # noqa: BLE001 - closing after a failure
                 pass
-        self.operator = self.obs = None
         for s in self._sessions:
             try:
                 s.close()
@@ -457,6 +463,16 @@ def _goal_step(states: list) -> float:
     return best
 
 
+M = TypeVar("M", wire.ArmState, wire.SimWorldState)
+
+
+def _before(msg: M | None, what: str, arm: str, trial: Trial) -> M:
+    """The message a trial starts from; none at all (the rig never sent one) ends the battery."""
+    if msg is None:
+        raise IgbtError(f"no {what} of {arm} before the trial {trial.name}: is the rig running?")
+    return msg
+
+
 def run_trial(target: Target, trial: Trial) -> TrialResult:
     rig, obs = target.rig, target.obs
     leader, follower = target.leader, target.follower
@@ -473,11 +489,12 @@ def run_trial(target: Target, trial: Trial) -> TrialResult:
     if settle is None:
         notes.append(f"not engaged before the trial ({why})")
     target.stop.wait(SETTLE_S)
-    q0 = {a: list(obs.latest_world(a).q_rad) for a in (leader, follower)}
+    q0 = {a: list(_before(obs.latest_world(a), "ground truth (sim/world)", a, trial).q_rad) for a in (leader, follower)}
     st0 = obs.status
     rejected0 = dict(st0.rejected) if st0 else {}
     mode0 = st0.mode if st0 else None
-    agent0 = {a: (obs.latest_state(a).instance, obs.latest_state(a).rejected) for a in (leader, follower)}
+    states0 = {a: _before(obs.latest_state(a), "state", a, trial) for a in (leader, follower)}
+    agent0 = {a: (s.instance, s.rejected) for a, s in states0.items()}
     observed0 = obs.rejected()
     obs.track_commands(trial.track_commands)
     if trial.track_commands:

@@ -25,13 +25,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import msgspec
 import zenoh
 
 from agents import messages as wire
 from agents.config import RigConfig
+
+if TYPE_CHECKING:
+    from server.experiments.harness import RigHarness
 
 SEQ_2_63 = 2**63
 SEQ_2_53 = 2**53
@@ -163,7 +166,7 @@ class Observer:
         """The instance of the arm's agent: the non-forged one seen most recently."""
         with self._lock:
             seen = {i: t for i, t in self._last_seen[arm].items() if i not in self.forged_instances}
-        return max(seen, key=seen.get) if seen else None
+        return max(seen, key=lambda i: seen[i]) if seen else None
 
     def latest_state(self, arm: str) -> wire.ArmState | None:
         inst = self.real_instance(arm)
@@ -217,12 +220,12 @@ class Context:
     rig: RigConfig
     endpoint: str
     obs: Observer
-    session: object
+    session: zenoh.Session
     """The attacker's own Zenoh session (a client of the router, like an outsider)."""
     leader: str
     follower: str
     stop: threading.Event
-    harness: object | None = None
+    harness: RigHarness | None = None
     """The :class:`RigHarness` when the rig was started here (None when attached)."""
 
     def key(self, *parts: str) -> str:
@@ -454,7 +457,7 @@ class StreamStats:
     """What the forged authorised stream sent (read by the battery for deliverable 4)."""
 
     sent = 0
-    target_rad: list[float] = []
+    target_rad: ClassVar[list[float]] = []
 
 
 def t_forged_stream(ctx: Context) -> str:
@@ -662,7 +665,8 @@ def t_wildcard_names(ctx: Context) -> str:
 # the flood: a child process, so that this process's observer is not starved
 FLOOD_WORKER = """
 import sys, time, zenoh
-endpoint, key, seconds, max_n, payload = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]), bytes.fromhex(sys.argv[5])
+endpoint, key = sys.argv[1], sys.argv[2]
+seconds, max_n, payload = float(sys.argv[3]), int(sys.argv[4]), bytes.fromhex(sys.argv[5])
 conf = zenoh.Config()
 conf.insert_json5("mode", '"client"')
 conf.insert_json5("connect/endpoints", '["%s"]' % endpoint)
@@ -712,11 +716,14 @@ def flood(ctx: Context, key: str, payload: bytes, seconds: float) -> tuple[int, 
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        line = proc.stdout.readline()
+        stdout, stdin = proc.stdout, proc.stdin
+        if stdout is None or stdin is None:  # not reached: both are pipes
+            raise RuntimeError("the flood process has no pipes")
+        line = stdout.readline()
         if not line.startswith("ready"):
-            raise RuntimeError(f"the flood process did not start: {line.strip()} {proc.stdout.read(2000)}")
-        proc.stdin.write("go\n")
-        proc.stdin.flush()
+            raise RuntimeError(f"the flood process did not start: {line.strip()} {stdout.read(2000)}")
+        stdin.write("go\n")
+        stdin.flush()
         out, _ = proc.communicate(timeout=seconds + 30)
     finally:
         if proc.poll() is None:
