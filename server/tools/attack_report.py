@@ -45,7 +45,8 @@ def table(result: dict) -> str:
     leader, follower = result["leader"], result["follower"]
     lines = [
         "| trial | sent | follower / leader displacement (rad) | follower max speed (rad/s) | "
-        "tick rate min leader / follower (Hz) | ticks held leader / follower | alive | engaged again | latched faults | rejections counted | "
+        "tick rate min leader / follower (Hz) | ticks held leader / follower | alive | engaged again | "
+        "latched faults | rejections counted | "
         "verdict |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
