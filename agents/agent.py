@@ -136,7 +136,9 @@ class Agent:
             wire.key(rig.name, "control"), zenoh.handlers.RingChannel(RING_SAMPLES)
         )
         self._subs = [self._command_sub, self._control_sub]
-        self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", arm_name))
+        self._token: zenoh.LivelinessToken | None = session.liveliness().declare_token(
+            wire.key(rig.name, "alive", arm_name)
+        )
         self._control = wire.WireDecoder(wire.ControlRequest, None, self.counts)
 
     # -- control requests ----------------------------------------------------------
@@ -177,6 +179,12 @@ class Agent:
         self._write(goals)
         self.last_goals = goals
 
+    def _armed(self) -> GoalShaper:
+        """The goal shaper, made by :meth:`arm_motors`."""
+        if self.shaper is None:
+            raise RuntimeError(f"arm {self.name!r} is not armed yet; call arm_motors() first")
+        return self.shaper
+
     def _write(self, goals: Goals) -> None:
         """One bus write of the goals; PWM-gated joints get their gate as a PWM fraction."""
         i = goals.goal_current_a
@@ -216,7 +224,7 @@ class Agent:
         """After an unexpected error in a tick: write this arm's safe hold and say so, if the bus lets us."""
         try:
             js = self.bus.read()
-            self.last_goals = self.shaper.hold(js.q_rad, self.fault)
+            self.last_goals = self._armed().hold(js.q_rad, self.fault)
             self._write(self.last_goals)
             self.publish(js, time.time_ns())
         except Exception:  # noqa: BLE001 - the fault is latched already; the next tick tries again
@@ -286,7 +294,7 @@ class Agent:
                     pass
                 continue
             try:  # the motors still run their last goals: hold (follower) / close the gate (leader)
-                self.last_goals = self.shaper.hold(js.q_rad, self.fault)
+                self.last_goals = self._armed().hold(js.q_rad, self.fault)
                 self._write(self.last_goals)
             except IgbtError:
                 continue
@@ -319,17 +327,17 @@ class Agent:
             stopped = self.stopped
         cmd, why = self.slot.fresh(self.arm.deadman_ms / 1e3)
         if self.fault:
-            goals = self.shaper.hold(js.q_rad, self.fault)
+            goals = self._armed().hold(js.q_rad, self.fault)
         elif stopped:
-            goals = self.shaper.hold(js.q_rad, "stop button")
+            goals = self._armed().hold(js.q_rad, "stop button")
         elif not self.bus.torque_enabled.all():
-            goals = self.shaper.hold(js.q_rad, "torque is off")
+            goals = self._armed().hold(js.q_rad, "torque is off")
         else:
             goals = self._shape(js, cmd, why)
         if not goals.holding and self.bus_modes(goals.servo) != [int(m) for m in self.bus.operating_modes]:
             if time.monotonic() - self._last_mode_switch < MODE_DWELL_S:
                 self.counts["ArmCommand.mode_switch_too_soon"] += 1
-                goals = self.shaper.hold(
+                goals = self._armed().hold(
                     js.q_rad, f"operating mode switches are {MODE_DWELL_S * 1e3:.0f} ms apart at least"
                 )
             else:
@@ -343,10 +351,10 @@ class Agent:
     def _shape(self, js: JointState, cmd: wire.ArmCommand | None, why: str) -> Goals:
         """The shaper's goals; a command it cannot use (whatever made it fail) holds the arm instead."""
         try:
-            return self.shaper.shape(js.q_rad, cmd, why_not=why)
+            return self._armed().shape(js.q_rad, cmd, why_not=why)
         except Exception as exc:  # noqa: BLE001 - no decoded message may take the agent down
             self.counts["ArmCommand.unusable"] += 1
-            return self.shaper.hold(
+            return self._armed().hold(
                 js.q_rad, f"command {getattr(cmd, 'seq', '?')} not usable ({type(exc).__name__}: {exc})"
             )
 

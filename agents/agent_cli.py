@@ -86,6 +86,7 @@ class EmulatorProcess:
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True
         )
+        assert self.proc.stdout is not None  # stdout=PIPE
         line = self.proc.stdout.readline()
         if not line or not os.path.lexists(self.link):
             err = "see `igbt emulate --config ... --arm ...` run by hand for its error"

@@ -41,6 +41,7 @@ from typing import Literal
 
 import msgspec
 import numpy as np
+import numpy.typing as npt
 
 from agents import resources
 from agents.config import ArmConfig, RigConfig
@@ -137,7 +138,11 @@ def offsets_from_pose(motor_rad: np.ndarray, sign: np.ndarray, q_pose_rad: np.nd
 
 
 def unwrap_offsets(
-    offset_rad: np.ndarray, sign: np.ndarray, motor_rad: np.ndarray, min_rad: np.ndarray, max_rad: np.ndarray
+    offset_rad: npt.ArrayLike,
+    sign: npt.ArrayLike,
+    motor_rad: npt.ArrayLike,
+    min_rad: npt.ArrayLike,
+    max_rad: npt.ArrayLike,
 ) -> np.ndarray:
     """Per joint, ``offset + 2 pi k`` for the turn count k that puts the present angle inside the
     limits (nearest their middle). ``motor_rad`` may be any number of turns away."""

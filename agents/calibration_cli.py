@@ -21,6 +21,7 @@ import argparse
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import msgspec
 import numpy as np
@@ -41,6 +42,9 @@ from agents.calibration import (
 from agents.config import RigConfig, load_rig
 from agents.dynamixel.bus import DynamixelBus
 from agents.errors import IgbtError
+
+if TYPE_CHECKING:
+    from agents.sim.emulator import Emulator
 
 MIN_MOVE_RAD = 0.05
 """A direction probe must move the joint at least this much (about 3 degrees)."""
@@ -167,7 +171,7 @@ def interactive_calibration(
         m_pose = bus.read().q_rad
         sign = np.ones(len(names))
         for k, name in enumerate(names):
-            for attempt in range(3):
+            for _attempt in range(3):
                 ask(f"Move {name} about 10-20 degrees in its POSITIVE direction, hold it, press Enter. ")
                 moved = bus.read().q_rad[k] - m_pose[k]
                 if abs(moved) >= MIN_MOVE_RAD:
@@ -212,13 +216,31 @@ def _record_range(bus: DynamixelBus, ask, say) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+@runtime_checkable
+class _Posable(Protocol):
+    """A world the script can put in a pose (SingleLinkWorld, UrdfArmWorld)."""
+
+    @property
+    def q_rad(self) -> np.ndarray: ...
+
+    def reset(self, q_rad: np.ndarray) -> None: ...
+
+
+@runtime_checkable
+class _JointLimited(Protocol):
+    """A world with joint limits of its own (UrdfArmWorld: the URDF's)."""
+
+    lower_limit_rad: np.ndarray
+    upper_limit_rad: np.ndarray
+
+
 def scripted_calibration(
     rig: RigConfig,
     arm_name: str,
     pose: PoseName,
     want_range: bool,
     *,
-    emulator=None,
+    emulator: Emulator | None = None,
     world_q_rad: np.ndarray | None = None,
     step_rad: float = 0.1,
 ) -> ArmCalibration:
@@ -233,9 +255,11 @@ def scripted_calibration(
     q_pose = pose_q(rig, arm_name, pose)
     emu = emulator if emulator is not None else build_emulator(rig, arm_name, clock="manual")
     own = emulator is None
+    world = emu.world
+    if not isinstance(world, _Posable):
+        raise IgbtError(f"the emulated world of arm {arm_name!r} ({type(world).__name__}) cannot be put in a pose")
     if own:
         emu.start()
-    world = emu.world
     at = q_pose if world_q_rad is None else np.asarray(world_q_rad, dtype=float)
     ids = [j.dxl_id for j in rig.arm(arm_name).bus.joints]
     bus = _raw_bus(rig, arm_name, emu.port_path)
@@ -265,7 +289,7 @@ def scripted_calibration(
             joints = rig.arm(arm_name).bus.joints
             lo_q = np.array([j.min_rad for j in joints])
             hi_q = np.array([j.max_rad for j in joints])
-            if hasattr(world, "lower_limit_rad"):  # a URDF world: its own limits where tighter
+            if isinstance(world, _JointLimited):  # a URDF world: its own limits where tighter
                 lo_q = np.maximum(lo_q, [world.lower_limit_rad[jw] for jw in joint_of])
                 hi_q = np.minimum(hi_q, [world.upper_limit_rad[jw] for jw in joint_of])
             put(lo_q + (at - q_pose))

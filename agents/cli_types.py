@@ -123,9 +123,8 @@ def rig_config(text: str) -> str:
         raise _fail(text, "is a folder; give a rig config file or a shipped rig's name")
     from agents import resources
 
-    if "/" not in text and not text.endswith(".toml"):
-        if text in resources.shipped_rigs():
-            return str(resources.shipped_config(text))
+    if "/" not in text and not text.endswith(".toml") and text in resources.shipped_rigs():
+        return str(resources.shipped_config(text))
     raise _fail(
         text,
         "no such file and no shipped rig of that name; shipped rigs: "
