@@ -106,7 +106,7 @@ def test_an_episode_recorded_by_igbt_record_replays_on_the_emulator_along_the_re
             wire.key(model.rig.name, "follower", "sim", "world"),
             lambda s: worlds.append(((m := dec.try_decode(s.payload.to_bytes())).stamp_ns, m.q_rad[0])),
         )
-        drive = FollowerDrive(model, session, DriveOptions(), log=print)
+        drive = FollowerDrive(model, session, DriveOptions())
         try:
             drive.preflight()
             res = drive.run()
