@@ -252,6 +252,7 @@ def test_a_real_agent_logs_json_lines_on_stderr_and_its_ready_line_on_stdout():
 
 
 @pytest.mark.slow
+@pytest.mark.system  # a whole demo: one rerun (tests/conftest.py)
 def test_the_launcher_passes_the_flags_to_its_children():
     """`igbt demo --log-json --log-level warning`: every child's command line carries both flags
     (seen from the demo's own output: its children's JSON lines, prefixed by the launcher)."""
@@ -263,7 +264,7 @@ def test_the_launcher_passes_the_flags_to_its_children():
             "server.cli",
             "demo",
             "--duration",
-            "3",
+            "8",
             "--no-ui",
             "--listen",
             endpoint,
