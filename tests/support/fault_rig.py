@@ -11,6 +11,7 @@ import pytest
 from rig_runner import RigRun, free_tcp_port
 
 from agents import messages as wire
+from server.launcher import Child
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "xm430_pair.toml"
 
@@ -25,7 +26,7 @@ def run():
 _seq = [0]
 
 
-def inject(run: RigRun, arm: str, fault: str, **kw) -> None:
+def inject(run: RigRun, arm: str, fault: wire.SimFaultName, **kw) -> None:
     """Put a SimFaultRequest on the arm's emulated bus."""
     _seq[0] += 1
     run.observer.session.put(
@@ -35,7 +36,9 @@ def inject(run: RigRun, arm: str, fault: str, **kw) -> None:
 
 
 def pair(run: RigRun) -> wire.PairStatus:
-    return run.observer.status.pairs[0]
+    status = run.observer.status
+    assert status is not None, "the coordinator has published no status yet"
+    return status.pairs[0]
 
 
 def engaged(run: RigRun) -> bool:
@@ -46,7 +49,7 @@ def engaged(run: RigRun) -> bool:
     )
 
 
-def latest(run: RigRun, name: str):
+def latest(run: RigRun, name: str) -> Child:
     """The newest child process of that name (restarted ones come later in the list)."""
     return [c for _, c in run.launcher.children if c.name == name][-1]
 

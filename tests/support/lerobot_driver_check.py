@@ -331,6 +331,7 @@ def xm430(port: str) -> dict:
         wrong.connect(handshake=False)
         wrong.set_baudrate(XM430_BAUD)
         wrong.disconnect(disable_torque=False)
+        wrong_model: dict[str, object]
         try:
             wrong.connect()
             wrong_model = {"raised": False}

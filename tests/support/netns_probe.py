@@ -57,7 +57,12 @@ def _probe(a: argparse.Namespace, out: IO[str]) -> int:
 
     session = open_session(ZenohConfig(mode="client", connect=(a.connect,)))
     sub = session.declare_subscriber(a.key, on_state)
-    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+
+    def stop_at_eof() -> None:  # the parent closes our stdin to stop us
+        sys.stdin.read()
+        stop.set()
+
+    threading.Thread(target=stop_at_eof, daemon=True).start()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print("netns_probe ready", flush=True)

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 from netns import Topology
-from rig_runner import Observer
+from rig_runner import Observer, pairs_engaged
 
 from agents import messages as wire
 from agents.config import load_rig
@@ -55,7 +55,8 @@ class Proc:
     """A child process with a stdin pipe (closing it stops proxies and probes) and captured output."""
 
     def __init__(self, name: str, argv: list[str], ready: str, timeout_s: float = 30.0) -> None:
-        self.name, self.argv, self.lines = name, argv, []
+        self.name, self.argv = name, argv
+        self.lines: list[str] = []
         env = {
             **os.environ,
             "PYTHONUNBUFFERED": "1",
@@ -71,9 +72,11 @@ class Proc:
             start_new_session=True,
         )
         up = threading.Event()
+        stdout = self.proc.stdout
+        assert stdout is not None  # stdout=PIPE
 
         def read() -> None:
-            for line in self.proc.stdout:
+            for line in stdout:
                 self.lines.append(line.rstrip("\n"))
                 del self.lines[:-400]
                 if ready in line:
@@ -87,12 +90,14 @@ class Proc:
             raise RuntimeError(f"{name} did not start ({' '.join(argv)}):\n{tail}")
 
     def send(self, text: str) -> None:
+        assert self.proc.stdin is not None  # stdin=PIPE
         self.proc.stdin.write(text + "\n")
         self.proc.stdin.flush()
 
     def stop(self, timeout_s: float = 8.0) -> int | None:
         try:
-            self.proc.stdin.close()
+            if self.proc.stdin is not None:  # stdin=PIPE: always
+                self.proc.stdin.close()
         except OSError:
             pass
         for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
@@ -147,8 +152,14 @@ class NetnsRig:
         self._threads: list[threading.Thread] = []
         self.worlds: dict[str, list[wire.SimWorldState]] = {a: [] for a in self.rig.arms}
         self.statuses: list[wire.CoordinatorStatus] = []
-        self.observer: Observer | None = None
+        self._observer: Observer | None = None
         self.operator: threading.Thread | None = None
+
+    @property
+    def observer(self) -> Observer:
+        """The observer session over the router's Unix socket; there is one while the rig runs."""
+        assert self._observer is not None, "the rig is not running"
+        return self._observer
 
     # -- start ---------------------------------------------------------------------------
     def _python(self, role: str, name: str, kind: str, args: list[str], ready: str) -> Proc:
@@ -210,8 +221,8 @@ class NetnsRig:
                     "delay_proxy ready",
                 )
             self._start_emulators()
-            self.observer = Observer(self.rig, self.sock)
-            self.observer._subs.pop(0).undeclare()  # its state history: the probes record the states
+            self._observer = obs = Observer(self.rig, self.sock)
+            obs._subs.pop(0).undeclare()  # its state history: the probes record the states
             self._watch()
             for arm in ("follower", "leader"):
                 self._python(
@@ -259,10 +270,9 @@ class NetnsRig:
                     ],
                     "netns_probe ready",
                 )
-            assert wait_for(
-                lambda: self.observer.status is not None and not any(p.gated_off for p in self.observer.status.pairs),
-                20,
-            ), f"the pair never engaged across namespaces: {self.observer.status}\n{self.tails()}"
+            assert wait_for(lambda: pairs_engaged(obs.status), 20), (
+                f"the pair never engaged across namespaces: {obs.status}\n{self.tails()}"
+            )
         except BaseException:
             self.__exit__()
             raise
@@ -375,8 +385,8 @@ class NetnsRig:
                     p.proc.send_signal(signal.SIGINT)
             for p in group:
                 p.stop()
-        if self.observer is not None:
-            self.observer.close()
+        if self._observer is not None:
+            self._observer.close()
         for t in self._threads:
             t.join(10)
         self.topo.close()
@@ -441,12 +451,13 @@ def measure(rig: NetnsRig, seconds: float) -> dict:
         m = ~ph[idx]
         if m.sum() > 20:
             engaged_corr = float(np.corrcoef(qf[m], np.interp(tf[m] - best, tl, ql))[0, 1])
-    seen, lat = set(), []
+    seen: set[int] = set()
+    lat_ms: list[float] = []
     for r in lead:
         if t0 <= r[0] <= t1 and r[4] >= 0 and r[4] not in seen and r[5] > 0 and not r[2]:
             seen.add(r[4])
-            lat.append(r[5] / 1e6)
-    lat = np.array(lat) if lat else np.array([np.nan])
+            lat_ms.append(r[5] / 1e6)
+    lat = np.array(lat_ms) if lat_ms else np.array([np.nan])
     f_holds, l_holds = episodes(foll, t0, t1), episodes(lead, t0, t1)
     st = [s for s in list(rig.statuses) if t0 <= s.stamp_ns <= t1]
     gated = sum(1 for a, b in itertools.pairwise(st) if b.pairs[0].gated_off and not a.pairs[0].gated_off)
@@ -487,7 +498,7 @@ def cut_follower_link(rig: NetnsRig, down_s: float = 1.0) -> dict:
     t_cut = time.time_ns()
     rig.topo.cut("c", "f")
     try:
-        wait_for(lambda: first_after(rig.probe("follower"), t_cut, lambda r: r[2] and "deadman" in r[3]), 5)
+        wait_for(lambda: first_after(rig.probe("follower"), t_cut, lambda r: r[2] and "deadman" in r[3]) is not None, 5)
         time.sleep(max(0.0, down_s - (time.time_ns() - t_cut) / 1e9))
     finally:
         rig.topo.cut("c", "f", up=True)

@@ -85,6 +85,7 @@ def kill_mid_episode(root: Path, video: bool, after_s: float = 0.0) -> None:
     proc = subprocess.Popen(
         cmd + (["--video"] if video else []), stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2]
     )
+    assert proc.stdout is not None  # stdout=PIPE
     try:
         assert proc.stdout.readline().strip() == "STAGING"
         time.sleep(after_s)

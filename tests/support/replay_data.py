@@ -4,6 +4,7 @@ the xm430_pair's joint in the rig's feature layout, with an optional camera."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import overload
 
 import numpy as np
 
@@ -18,6 +19,10 @@ CAM_HW = (240, 320)
 SINE_AMP_RAD, SINE_HZ = 0.35, 0.4
 
 
+@overload
+def sine_q(t: float) -> float: ...
+@overload
+def sine_q(t: np.ndarray) -> np.ndarray: ...
 def sine_q(t: np.ndarray | float) -> np.ndarray | float:
     """Within the follower's limits and short of its obstacle (0.8 rad)."""
     return SINE_AMP_RAD * np.sin(2 * np.pi * SINE_HZ * np.asarray(t))

@@ -13,6 +13,7 @@ import socket
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import msgspec
@@ -21,13 +22,18 @@ from agents import messages as wire
 from agents.config import RigConfig, load_rig
 from agents.sim.serve_arm import ServeArmConfig, serve
 from agents.zenoh_session import ZenohConfig, open_session
-from server.launcher import Launcher, set_priority, wait_for
+from server.launcher import Child, Launcher, set_priority, wait_for
 
 
 def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def pairs_engaged(status: wire.CoordinatorStatus | None) -> bool:
+    """The coordinator has published a status and no pair in it is gated off."""
+    return status is not None and not any(p.gated_off for p in status.pairs)
 
 
 class Observer:
@@ -80,14 +86,32 @@ class Observer:
             return msgspec.msgpack.decode(reply.ok.payload.to_bytes(), type=wire.ControlSettings)
         raise AssertionError("no reply to the control query")
 
-    def push(self, arm: str, torques: list[float], **grip: list[float]) -> None:
-        """The virtual operator's input: constant torques plus an optional grip (hold_q_rad,
-        stiffness_n_m_per_rad, damping_n_m_s_per_rad, max_torque_n_m; see wire.SimOperatorInput)."""
+    def push(
+        self,
+        arm: str,
+        torques: Sequence[float],
+        *,
+        hold_q_rad: Sequence[float] = (),
+        stiffness_n_m_per_rad: Sequence[float] = (),
+        damping_n_m_s_per_rad: Sequence[float] = (),
+        max_torque_n_m: Sequence[float] = (),
+    ) -> None:
+        """The virtual operator's input: constant torques plus an optional grip (empty: none;
+        see wire.SimOperatorInput)."""
         self._seq += 1
         self.session.put(
             wire.key(self.rig.name, arm, "sim", "operator"),
             wire.encode(
-                wire.SimOperatorInput(seq=self._seq, stamp_ns=time.time_ns(), arm=arm, torque_n_m=list(torques), **grip)
+                wire.SimOperatorInput(
+                    seq=self._seq,
+                    stamp_ns=time.time_ns(),
+                    arm=arm,
+                    torque_n_m=list(torques),
+                    hold_q_rad=list(hold_q_rad),
+                    stiffness_n_m_per_rad=list(stiffness_n_m_per_rad),
+                    damping_n_m_s_per_rad=list(damping_n_m_s_per_rad),
+                    max_torque_n_m=list(max_torque_n_m),
+                )
             ),
         )
 
@@ -122,7 +146,13 @@ class RigRun:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.links: dict[str, str] = {}
-        self.observer: Observer | None = None
+        self._observer: Observer | None = None
+
+    @property
+    def observer(self) -> Observer:
+        """The observer session; there is one while the rig runs (inside ``with``)."""
+        assert self._observer is not None, "the rig is not running"
+        return self._observer
 
     def start_router(self) -> None:
         self.launcher.start(
@@ -142,11 +172,15 @@ class RigRun:
         if self.emulator_processes:
             for arm in self.rig.arms:
                 link = str(Path(self._tmp.name) / f"{arm}.pty")
+
+                def ready(line: str, link: str = link) -> bool:
+                    return line.strip() == link
+
                 self.launcher.start(
                     "emulate",
                     f"emu-{arm}",
                     ["emulate", "--config", self.config_path, "--arm", arm, "--link", link, "--connect", self.endpoint],
-                    lambda line, link=link: line.strip() == link,
+                    ready,
                 )
                 self.links[arm] = link
                 if self.emulator_priority is not None:
@@ -189,24 +223,23 @@ class RigRun:
             self.start_emulators()
             for arm in self.rig.arms:
                 self.start_agent(arm)
-            self.observer = Observer(self.rig, self.endpoint)
-            assert wait_for(
-                lambda: self.observer.status is not None and not any(p.gated_off for p in self.observer.status.pairs),
-                self.engage_timeout_s,
-            ), f"the pairs never engaged: {self.observer.status}"
+            self._observer = obs = Observer(self.rig, self.endpoint)
+            assert wait_for(lambda: pairs_engaged(obs.status), self.engage_timeout_s), (
+                f"the pairs never engaged: {obs.status}"
+            )
         except BaseException:
             self.__exit__()
             raise
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.observer is not None:
-            self.observer.close()
+        if self._observer is not None:
+            self._observer.close()
         self.launcher.stop()
         self._stop.set()
         for t in self._threads:
             t.join(10)
         self._tmp.cleanup()
 
-    def child(self, name: str):
+    def child(self, name: str) -> Child:
         return next(c for _, c in self.launcher.children if c.name == name)

@@ -74,6 +74,7 @@ def start_demo(config: Path, endpoint: str, *extra: str, attempts: int = 2, time
                 raise
         child.stop()
         print(f"igbt demo died while starting (attempt {attempt}):\n" + "\n".join(child.lines[-10:]))
+    assert child is not None, "attempts must be at least 1"
     raise AssertionError("igbt demo did not stay up:\n" + "\n".join(child.lines[-20:]))
 
 
