@@ -54,7 +54,8 @@ def main() -> int:
                 goal_current_a=[1.0],
             )
         )
-        sent, rates, faults = 0, {"leader": [], "follower": []}, set()
+        sent, faults = 0, set()
+        rates: dict[str, list[float]] = {"leader": [], "follower": []}
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             for _ in range(200):

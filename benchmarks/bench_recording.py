@@ -70,7 +70,9 @@ def run(episodes: int, seconds: float, width: int, height: int, video: bool, pac
                 for i in range(n):
                     if paced:  # frames arrive at the recorder's rate, as in a real session
                         time.sleep(max(0.0, t_ep + i / fps - time.perf_counter()))
-                    frame = {k: rng.standard_normal(6).astype(np.float32) for k, f in feats.items() if not f.is_video}
+                    frame: dict[str, np.ndarray] = {
+                        k: rng.standard_normal(6).astype(np.float32) for k, f in feats.items() if not f.is_video
+                    }
                     if video:
                         img = np.empty((height, width, 3), np.uint8)
                         img[..., 0] = (x + 3 * i) % 256

@@ -52,7 +52,9 @@ def write(root: Path, seconds: float, h: int, w: int) -> None:
         wr.begin_episode(task="bench")
         for i in range(int(seconds * FPS)):
             t = i / FPS
-            f = {k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items() if not v.is_video}
+            f: dict[str, np.ndarray] = {
+                k: np.zeros(v.shape, dtype=np.float32) for k, v in layout.features.items() if not v.is_video
+            }
             q = 0.4 * np.sin(2 * np.pi * 0.3 * t)
             f["action"][0], f["observation.state"][0], f["observation.leader.state"][0] = q, q * 0.98, q * 1.02
             f["observation.effort"][0] = 0.3 * np.cos(2 * np.pi * 0.3 * t)

@@ -31,7 +31,8 @@ IDS = list(range(1, 7))
 BAUD = 1_000_000
 
 
-def run_client(path: str, seconds: float, fast: bool) -> np.ndarray:
+def run_client(path: str, seconds: float, fast: bool) -> tuple[np.ndarray, int]:
+    """The exchange times (s) and the number of failed exchanges."""
     port = PortHandler(path)
     assert port.openPort() and port.setBaudRate(BAUD), f"cannot open {path}"
     ph = PacketHandler(2.0)
@@ -68,14 +69,13 @@ def run_client(path: str, seconds: float, fast: bool) -> np.ndarray:
         assert sw.txPacket() == COMM_SUCCESS
         times.append(time.perf_counter() - t0)
     port.closePort()
-    run_client.failures = failures  # type: ignore[attr-defined]
-    return np.asarray(times)
+    return np.asarray(times), failures
 
 
-def report(label: str, t: np.ndarray) -> None:
+def report(label: str, t: np.ndarray, failures: int) -> None:
     print(
         f"{label:12s} {len(t) / t.sum():8.0f} exchanges/s   median {np.median(t) * 1e6:6.0f} us   "
-        f"p99 {np.percentile(t, 99) * 1e6:6.0f} us   (n={len(t)}, failed {run_client.failures})",
+        f"p99 {np.percentile(t, 99) * 1e6:6.0f} us   (n={len(t)}, failed {failures})",
         flush=True,
     )
 
@@ -89,8 +89,8 @@ def main() -> None:
         flush=True,
     )
     with Emulator([ServoSpec(dxl_id=i) for i in IDS], baud_rate_bps=BAUD) as emu:
-        report("thread", run_client(emu.port_path, args.seconds, fast=False))
-        report("thread/fast", run_client(emu.port_path, args.seconds, fast=True))
+        report("thread", *run_client(emu.port_path, args.seconds, fast=False))
+        report("thread/fast", *run_client(emu.port_path, args.seconds, fast=True))
         skipped = emu.stats["skipped_steps"]
     print(f"             (physics steps skipped by bounded catch-up: {skipped})")
     with tempfile.TemporaryDirectory() as tmp:
@@ -116,8 +116,8 @@ def main() -> None:
         try:
             assert proc.stdout is not None
             path = proc.stdout.readline().strip()
-            report("process", run_client(path, args.seconds, fast=False))
-            report("process/fast", run_client(path, args.seconds, fast=True))
+            report("process", *run_client(path, args.seconds, fast=False))
+            report("process/fast", *run_client(path, args.seconds, fast=True))
         finally:
             proc.terminate()
             proc.wait(timeout=10)

@@ -51,12 +51,14 @@ def random_pose(rig, arm: str, rng: np.random.Generator) -> np.ndarray:
 def render_times(rig_name: str, width: int, height: int, frames: int) -> np.ndarray:
     cam, rig = camera(rig_name, width, height)
     cam.render_now()  # sets up the renderer
+    renderer = cam.renderer
+    assert renderer is not None
     rng = np.random.default_rng(0)
     poses = [{a: random_pose(rig, a, rng) for a in cam.arms} for _ in range(frames)]
     out = np.empty(frames)
     for i, q in enumerate(poses):
         t0 = time.perf_counter()
-        cam.renderer.render(q)
+        renderer.render(q)
         out[i] = time.perf_counter() - t0
     return out * 1e3
 
@@ -68,7 +70,9 @@ def cpu_share(seconds: float) -> tuple[float, int, float]:
     cam.start()
     try:
         cam.wait_frame(timeout_s=10.0)
-        clock = time.pthread_getcpuclockid(cam._thread.ident)
+        thread = cam._thread
+        assert thread is not None and thread.ident is not None  # started
+        clock = time.pthread_getcpuclockid(thread.ident)
         cpu0, wall0, frames0 = time.clock_gettime(clock), time.monotonic(), cam.frames
         while time.monotonic() - wall0 < seconds:
             for a in cam.arms:

@@ -89,7 +89,7 @@ def main() -> None:
         times = time_steps(world, motor, args.dt, args.steps)
         note = ""
         if hasattr(world, "contact_force_n"):
-            touching = int(np.count_nonzero(np.any(world.contact_force_n() != 0.0, axis=1)))  # type: ignore[attr-defined]
+            touching = int(np.count_nonzero(np.any(world.contact_force_n() != 0.0, axis=1)))
             note = f"  ({touching} spheres touching at the end)" if touching else ""
         print(f"{label:52s} {np.median(times):10.1f} {np.percentile(times, 99):8.1f}{note}")
 
