@@ -27,6 +27,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
@@ -127,7 +128,7 @@ class Agent:
         self.instance = wire.new_instance()
         self._last_mode_switch = -np.inf
         self._last_torque_change = -np.inf
-        self._pub = session.declare_publisher(wire.key(rig.name, arm_name, "state"), express=True)
+        self._pub = delivery.sample_publisher(session, wire.key(rig.name, arm_name, "state"))
         # Ring channels, drained once a tick: a flood on either key is dropped by Zenoh, not decoded here.
         self._command_sub = session.declare_subscriber(
             wire.key(rig.name, arm_name, "command"), zenoh.handlers.RingChannel(RING_SAMPLES)

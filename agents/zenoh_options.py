@@ -1,13 +1,14 @@
 """The Zenoh command-line flags of every ``igbt`` command, in one place.
 
-Every command that opens a Zenoh session takes the same four flags, parsed into one
+Every command that opens a Zenoh session takes the same five flags, parsed into one
 :class:`ZenohFlags` value and applied on top of the rig's ``[zenoh]`` table (or a
 command's own base config) by :func:`session_config`:
 
 - ``--connect ENDPOINT`` (repeatable): endpoints to connect to, added to the base's;
 - ``--listen ENDPOINT`` (repeatable): endpoints to listen on, added to the base's;
 - ``--zenoh-config FILE``: a Zenoh JSON5 config file (TLS, ACL: docs/security.md);
-- ``-o KEY:VALUE`` / ``--zenoh-option`` (repeatable): a Zenoh config override, VALUE in JSON5.
+- ``-o KEY:VALUE`` / ``--zenoh-option`` (repeatable): a Zenoh config override, VALUE in JSON5;
+- ``--sample-link auto|udp|off``: how states and commands travel (agents/delivery.py).
 
 How a session is then built from a :class:`agents.zenoh_session.ZenohConfig` is
 agents/zenoh_session.py's business.
@@ -16,11 +17,12 @@ agents/zenoh_session.py's business.
 from __future__ import annotations
 
 import argparse
+from typing import get_args
 
 import msgspec
 
 from agents import cli_types
-from agents.zenoh_session import ZenohConfig, merged
+from agents.zenoh_session import SampleLink, ZenohConfig, merged
 
 
 class ZenohFlags(msgspec.Struct, frozen=True, kw_only=True):
@@ -30,6 +32,7 @@ class ZenohFlags(msgspec.Struct, frozen=True, kw_only=True):
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     overrides: tuple[str, ...] = ()
+    sample_link: SampleLink | None = None
 
 
 def add_arguments(
@@ -63,6 +66,12 @@ def add_arguments(
         dest="zenoh_overrides",
         help="Zenoh config override, VALUE in JSON5 (repeatable)",
     )
+    p.add_argument(
+        "--sample-link",
+        choices=get_args(SampleLink),
+        help="how states and commands travel: udp = a best-effort UDP link beside each tcp/ endpoint, "
+        "off = TCP only, auto = udp except on loopback (default: the rig's [zenoh] sample_link, auto)",
+    )
 
 
 def from_args(args: argparse.Namespace) -> ZenohFlags:
@@ -72,12 +81,13 @@ def from_args(args: argparse.Namespace) -> ZenohFlags:
         listen=tuple(getattr(args, "listen", None) or ()),
         config_file=getattr(args, "zenoh_config", None),
         overrides=tuple(getattr(args, "zenoh_overrides", None) or ()),
+        sample_link=getattr(args, "sample_link", None),
     )
 
 
 def given(flags: ZenohFlags) -> bool:
     """True when any Zenoh flag was given."""
-    return bool(flags.connect or flags.listen or flags.config_file or flags.overrides)
+    return bool(flags.connect or flags.listen or flags.config_file or flags.overrides or flags.sample_link)
 
 
 def session_config(base: ZenohConfig, flags: ZenohFlags, *, mode: str | None = None) -> ZenohConfig:
@@ -89,4 +99,5 @@ def session_config(base: ZenohConfig, flags: ZenohFlags, *, mode: str | None = N
         overrides=flags.overrides,
         config_file=flags.config_file,
         mode=mode,
+        sample_link=flags.sample_link,
     )

@@ -42,6 +42,42 @@ ENDPOINT_SHAPE = (
 )
 
 
+SampleLink = Literal["auto", "udp", "off"]
+MAX_LINKS = 2
+"""Links per transport each session admits: one reliable (TCP) and one best-effort (UDP)."""
+SAMPLE_LINK_OPEN_TIMEOUT_MS = 3000
+"""How long opening a link may take when a UDP link is asked for. Zenoh's default (10 s) is how
+long a session would wait before it starts without a UDP link that a firewall blocks."""
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]", "::1")
+
+
+def _host_port(endpoint: str) -> tuple[str, str, str] | None:
+    """``(proto, host, port)`` of ``proto/HOST:PORT[?...][#...]``, or None for other shapes."""
+    proto, sep, rest = endpoint.partition("/")
+    if not sep:
+        return None
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    host, colon, port = address.rpartition(":")
+    if not colon or not host or not port.isdigit():
+        return None
+    return proto, host, port
+
+
+def udp_companion(endpoint: str, policy: SampleLink) -> str | None:
+    """The ``udp/HOST:PORT`` link that carries samples beside ``endpoint``, or None.
+
+    Only a plain ``tcp/`` endpoint gets one: a ``tls/`` or ``quic/`` endpoint is encrypted and a
+    plain UDP link beside it would not be, and a unix socket is on one host. ``"auto"`` adds it
+    only for a host other than loopback.
+    """
+    parts = _host_port(endpoint)
+    if policy == "off" or parts is None or parts[0] != "tcp":
+        return None
+    if policy == "auto" and parts[1] in LOOPBACK_HOSTS:
+        return None
+    return f"udp/{parts[1]}:{parts[2]}"
+
+
 class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The ``[zenoh]`` table of a rig config."""
 
@@ -56,6 +92,11 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     multicast_scouting: bool = False
     overrides: tuple[str, ...] = ()
     """``KEY:VALUE`` pairs, VALUE in JSON5, e.g. ``"transport/unicast/lowlatency:true"``."""
+    sample_link: SampleLink = "auto"
+    """How latest-value samples (states, commands) travel (agents/delivery.py): ``"udp"`` adds a
+    ``udp/HOST:PORT`` link beside every ``tcp/HOST:PORT`` endpoint, so samples never wait behind a
+    TCP retransmission while requests and status stay on TCP; ``"off"`` keeps TCP only; ``"auto"``
+    (the default) is ``"udp"`` for endpoints on other machines and ``"off"`` on loopback."""
 
 
 def merged(
@@ -66,6 +107,7 @@ def merged(
     overrides: Sequence[str] = (),
     mode: str | None = None,
     config_file: str | None = None,
+    sample_link: SampleLink | None = None,
 ) -> ZenohConfig:
     """``base`` with command-line additions (endpoints are added, not replaced)."""
     return msgspec.structs.replace(
@@ -75,6 +117,7 @@ def merged(
         overrides=tuple(base.overrides) + tuple(overrides),
         mode=mode or base.mode,
         config_file=config_file or base.config_file,
+        sample_link=sample_link or base.sample_link,
     )
 
 
@@ -127,6 +170,13 @@ def _resolve_paths(conf: zenoh.Config, base: Path) -> None:
             conf.insert_json5(k, json.dumps(str(base / value)))
 
 
+def _link_group(endpoint: str, policy: SampleLink) -> object:
+    """A connect entry: ``endpoint`` alone, or it and its UDP companion as one group of links to
+    the same router (Zenoh's ``allOf`` strategy: a client opens every link of the group)."""
+    companion = udp_companion(endpoint, policy)
+    return {"strategy": "allOf", "locators": [endpoint, companion]} if companion else endpoint
+
+
 def build_config(cfg: ZenohConfig, env: Mapping[str, str] | None = None) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
@@ -138,7 +188,15 @@ def build_config(cfg: ZenohConfig, env: Mapping[str, str] | None = None) -> zeno
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     from_file = json.loads(conf.get_json("connect/endpoints")) if cfg.config_file else None
     connect = list(cfg.connect) or ([DEFAULT_ROUTER] if cfg.mode == "client" and not from_file else [])
-    for key, endpoints in (("connect/endpoints", connect), ("listen/endpoints", list(cfg.listen))):
+    listen = list(cfg.listen)
+    connect_value: list[object] = list(connect)
+    companions = [c for c in (udp_companion(e, cfg.sample_link) for e in [*connect, *listen]) if c]
+    if companions:
+        conf.insert_json5("transport/unicast/max_links", json.dumps(MAX_LINKS))
+        conf.insert_json5("transport/unicast/open_timeout", json.dumps(SAMPLE_LINK_OPEN_TIMEOUT_MS))
+        listen += [c for e in cfg.listen if (c := udp_companion(e, cfg.sample_link)) and c not in listen]
+        connect_value = [_link_group(e, cfg.sample_link) for e in connect]
+    for key, endpoints in (("connect/endpoints", connect_value), ("listen/endpoints", listen)):
         if not endpoints:
             continue
         try:

@@ -21,6 +21,7 @@ from collections import Counter
 import numpy as np
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
@@ -86,10 +87,8 @@ class Coordinator:
         self._lock = threading.RLock()
         self._cmd_stamps: list[float] = []
         self._control_decoder = wire.WireDecoder(wire.ControlRequest, None, self.counts)
-        self._cmd_pubs = {
-            a: session.declare_publisher(wire.key(rig.name, a, "command"), express=True) for a in rig.arms
-        }
-        self._status_pub = session.declare_publisher(wire.key(rig.name, "coordinator", "status"))
+        self._cmd_pubs = {a: delivery.sample_publisher(session, wire.key(rig.name, a, "command")) for a in rig.arms}
+        self._status_pub = delivery.status_publisher(session, wire.key(rig.name, "coordinator", "status"))
         self._subs = [
             session.declare_subscriber(wire.key(rig.name, a, "state"), functools.partial(self._on_state, a))
             for a in rig.arms

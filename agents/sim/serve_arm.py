@@ -20,6 +20,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import RigConfig
 from agents.errors import ConfigError, IgbtError
@@ -51,7 +52,7 @@ class ArmSideChannel:
         self._fault_decoder = wire.WireDecoder(wire.SimFaultRequest, None, self._decoder.counts)
         self._fault_sub = session.declare_subscriber(wire.key(rig.name, arm, "sim", "fault"), self._on_fault)
         self.faults_applied = 0
-        self._pub = session.declare_publisher(wire.key(rig.name, arm, "sim", "world"))
+        self._pub = delivery.sample_publisher(session, wire.key(rig.name, arm, "sim", "world"))
         self.seq = 0
 
     def _on_operator(self, sample: zenoh.Sample) -> None:

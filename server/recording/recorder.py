@@ -32,6 +32,7 @@ from typing import Any
 import msgspec
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import RigConfig
 from server.recording.cameras import Camera
@@ -94,7 +95,7 @@ class Recorder:
         self._seq = 0
         self._rejected = wire.WireDecoder(wire.RecorderControl)
         name = rig.name
-        self._status_pub = session.declare_publisher(wire.key(name, "recorder", "status"))
+        self._status_pub = delivery.status_publisher(session, wire.key(name, "recorder", "status"))
         self._control_sub = session.declare_subscriber(wire.key(name, "recorder", "control"), self._on_control)
         self._token = session.liveliness().declare_token(wire.key(name, "alive", "recorder"))
         self._writer_thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)

@@ -33,6 +33,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.errors import IgbtError
 from server.gravity import full_current_limit_a
@@ -153,8 +154,7 @@ class FollowerDrive:
             joints = self.rig.arm(arm).bus.joints
             self.limit_a[arm] = full_current_limit_a([j.model for j in joints], [j.servos for j in joints])
         self._pubs = {
-            arm: session.declare_publisher(wire.key(self.rig.name, arm, "command"), express=True)
-            for arm in self.followers
+            arm: delivery.sample_publisher(session, wire.key(self.rig.name, arm, "command")) for arm in self.followers
         }
         self._instance = wire.new_instance()
         """This drive's own sender instance (docs/protocol.md): an agent takes it once the previous

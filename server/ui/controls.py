@@ -24,6 +24,7 @@ import msgspec
 import viser
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import RigConfig
 from server.ui.inputs import PageInputs
@@ -40,7 +41,7 @@ class ControlPublisher:
         self.rig = rig
         self.session = session
         self.key = wire.key(rig.name, "control")
-        self._pub = session.declare_publisher(self.key, express=True)
+        self._pub = delivery.request_publisher(session, self.key)
         self._seq = 0
         self._lock = threading.Lock()
         self.sent: list[wire.ControlRequest] = []

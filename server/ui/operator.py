@@ -36,6 +36,7 @@ import pinocchio as pin
 import viser
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import RigConfig
 from agents.sim.urdf_arm import load_model
@@ -109,7 +110,7 @@ class LeaderOperator:
         self.inputs = inputs = inputs or PageInputs()
         self.rig, self.arm, self.telemetry = rig, arm, telemetry
         self.n = cfg.n_joints
-        self._pub = session.declare_publisher(wire.key(rig.name, arm, "sim", "operator"), express=True)
+        self._pub = delivery.sample_publisher(session, wire.key(rig.name, arm, "sim", "operator"))
         self._seq = 0
         self._lock = threading.Lock()
         self.dragging = False

@@ -15,6 +15,7 @@ import time
 import viser
 import zenoh
 
+from agents import delivery
 from agents import messages as wire
 from agents.config import RigConfig
 from server.ui.inputs import PageInputs
@@ -69,7 +70,7 @@ class RecordingPanel:
         dec = wire.WireDecoder(wire.RecorderStatus)
         self._dec = dec
         self._sub = session.declare_subscriber(wire.key(rig.name, "recorder", "status"), self._on_status)
-        self._pub = session.declare_publisher(wire.key(rig.name, "recorder", "control"))
+        self._pub = delivery.request_publisher(session, wire.key(rig.name, "recorder", "control"))
         gui = server.gui
         with gui.add_folder("Recording", expand_by_default=True):
             self.banner = gui.add_markdown(banner_text(None, rig))
