@@ -26,9 +26,10 @@ import time
 from pathlib import Path
 
 import pytest
-from netns import Topology, sweep_stale, unavailable
 from netns_rig import HERE, NetnsRig, Proc, cut_follower_link, measure, rig_variant
 from reliability import record
+
+from server.netbench.netns import Topology, sweep_stale, unavailable
 
 CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parents[1] / "configs" / "xm430_pair.toml"))
 # The emulated buses share 2 cores with everything else: a wider bus error budget keeps a

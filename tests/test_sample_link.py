@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import pytest
 
 from agents import zenoh_options
 from agents.zenoh_session import MAX_LINKS, ZenohConfig, build_config, udp_companion
+from server.netbench import netns
 
 ROOT = Path(__file__).resolve().parents[1]
 IGBT = str(ROOT / ".venv" / "bin" / "igbt")
@@ -79,13 +79,6 @@ def test_sample_link_off_keeps_tcp_only_and_the_flag_overrides_the_rig():
 
 
 # -- on a real link between two namespaces ----------------------------------------------------------
-def _netns():
-    sys.path.insert(0, str(ROOT / "tests" / "support"))
-    import netns
-
-    return netns
-
-
 class _Lines:
     """JSON lines of a process's stdout, collected by a thread."""
 
@@ -113,7 +106,6 @@ def _between(lines: list[dict], t0: float, t1: float) -> list[dict]:
 
 @pytest.mark.system
 def test_blocking_tcp_stalls_only_requests_and_blocking_udp_stops_only_samples():
-    netns = _netns()
     why = netns.unavailable()
     if why:
         pytest.skip(why)

@@ -38,12 +38,12 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from netns import Topology
 from rig_runner import Observer, pairs_engaged
 
 from agents import messages as wire
 from agents.config import load_rig
 from server.launcher import wait_for
+from server.netbench.netns import Topology
 
 HERE = Path(__file__).resolve().parent
 ROUTER_PORT, PROXY_PORT = 7447, 7448

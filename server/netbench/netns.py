@@ -9,10 +9,11 @@ namespaces. Leaving the ``with`` block (also on failure or Ctrl+C) kills the
 processes still running inside our namespaces, then deletes the namespaces,
 which deletes their veth ends and iptables rules with them.
 
-Impairments this kernel supports (no ``tc netem`` here): packet loss with
-``iptables -m statistic --mode random`` on a link's INPUT (:meth:`Topology.set_loss`),
-a cut link with ``ip link set DEV down`` (:meth:`Topology.cut`), and delay with
-a userspace relay (tests/support/delay_proxy.py) started inside a namespace.
+Impairments (this kernel has no ``tc netem``): :meth:`Topology.impaired_link` joins two
+namespaces through TUN devices and a relay process (server/netbench/tun_link.py) with delay,
+jitter, loss, duplication, reordering and a bandwidth cap per direction, set at any time. On a
+plain veth link: packet loss with ``iptables -m statistic --mode random`` on its INPUT
+(:meth:`Topology.set_loss`) and a cut with ``ip link set DEV down`` (:meth:`Topology.cut`).
 
 Needs root, ``ip`` (iproute2) and, for loss, ``iptables``; :func:`unavailable`
 says why a test must skip.
@@ -21,12 +22,18 @@ says why a test must skip.
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Sequence
+
+import msgspec
+
+from server.netbench.impairment import CLEAN, Impairment
 
 _counter = itertools.count()
 
@@ -107,6 +114,54 @@ class Link:
         return (self.a_ns, self.a_dev), (self.b_ns, self.b_dev)
 
 
+class ImpairedLink:
+    """A link through server/netbench/tun_link.py: ``a_addr`` in namespace A, ``b_addr`` in B.
+
+    :meth:`set` changes what each direction does; :meth:`stats` counts packets by fate. The link
+    (both devices) ends with :meth:`close` or with the process that made it.
+    """
+
+    def __init__(self, proc: subprocess.Popen, a_ns: str, a_dev: str, a_addr: str, b_ns: str, b_dev: str, b_addr: str):
+        self.proc = proc
+        self.a_ns, self.a_dev, self.a_addr = a_ns, a_dev, a_addr
+        self.b_ns, self.b_dev, self.b_addr = b_ns, b_dev, b_addr
+
+    def ends(self) -> tuple[tuple[str, str], tuple[str, str]]:
+        return (self.a_ns, self.a_dev), (self.b_ns, self.b_dev)
+
+    def _ask(self, request: dict) -> dict:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        answer = json.loads(self.proc.stdout.readline() or "{}")
+        if "error" in answer:
+            raise ValueError(f"the impaired link refused {request}: {answer['error']}")
+        return answer
+
+    def set(self, a_to_b: Impairment | None = None, b_to_a: Impairment | None = None) -> None:
+        """New impairments for either direction (None: leave it as it is)."""
+        request = {k: msgspec.to_builtins(v) for k, v in (("a_to_b", a_to_b), ("b_to_a", b_to_a)) if v is not None}
+        if request:
+            self._ask(request)
+
+    def both(self, impairment: Impairment) -> None:
+        """The same impairment in both directions."""
+        self.set(impairment, impairment)
+
+    def stats(self) -> dict:
+        return self._ask({"stats": True})
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+
 class Topology:
     """Namespaces by role and veth links between them; a context manager that always cleans up.
 
@@ -122,6 +177,7 @@ class Topology:
         self.links: dict[tuple[str, str], Link] = {}
         self._made: list[str] = []
         self._subnet = itertools.count(1)
+        self.impaired: dict[tuple[str, str], ImpairedLink] = {}
 
     # -- lifecycle --------------------------------------------------------------------
     def __enter__(self) -> Topology:
@@ -140,6 +196,9 @@ class Topology:
 
     def close(self) -> None:
         """Kill what still runs in our namespaces, delete them (and their veths and rules); idempotent."""
+        for lk in self.impaired.values():
+            lk.close()
+        self.impaired.clear()
         for name in reversed(self._made):
             _kill_pids_in(name)
         for name in reversed(self._made):
@@ -161,6 +220,29 @@ class Topology:
             _run(["ip", "-n", ns, "link", "set", dev, "up"])
         lk = Link(a_ns, a_dev, a_addr, b_ns, b_dev, b_addr)
         self.links[(a, b)] = lk
+        return lk
+
+    def impaired_link(self, a: str, b: str, seed: int | None = None, start: Impairment = CLEAN) -> ImpairedLink:
+        """Roles ``a`` and ``b`` joined through TUN devices and a relay that impairs each direction."""
+        k = next(self._subnet)
+        if k > 255:
+            raise RuntimeError("more than 255 links in one topology")
+        a_addr, b_addr = f"10.213.{k}.1", f"10.213.{k}.2"
+        stem = f"ig{os.getpid() % 100000}-{k}"
+        argv = [sys.executable, "-m", "server.netbench.tun_link", "--name", stem]
+        argv += ["--a-ns", self.ns[a], "--a-addr", a_addr, "--b-ns", self.ns[b], "--b-addr", b_addr]
+        if seed is not None:
+            argv += ["--seed", str(seed)]
+        proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stdout is not None
+        ready = json.loads(proc.stdout.readline() or "{}")
+        if not ready.get("ready"):
+            err = proc.stderr.read() if proc.stderr and proc.poll() is not None else ""
+            proc.kill()
+            raise RuntimeError(f"the impaired link {a}-{b} did not start: {err.strip() or ready}")
+        lk = ImpairedLink(proc, self.ns[a], ready["a"], a_addr, self.ns[b], ready["b"], b_addr)
+        self.impaired[(a, b)] = lk
+        lk.set(start, start)
         return lk
 
     def exec_argv(self, role: str, argv: Sequence[str]) -> list[str]:
