@@ -44,6 +44,7 @@ def test_agent_with_sim_starts_its_emulator_and_shuts_down_holding() -> None:
         stderr=subprocess.STDOUT,
         text=True,
     )
+    assert agent.stdout is not None  # stdout=PIPE
     lines = []
     try:
         deadline = time.monotonic() + 60

@@ -23,9 +23,9 @@ def _modules() -> dict[str, Path]:
 
 def _imports(path: Path, known: dict[str, Path]) -> set[str]:
     """Every product module ``path`` imports, at any depth (lazy imports in functions too)."""
-    found = set()
+    found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        names = []
+        names: list[str] = []
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -49,7 +49,8 @@ def test_no_import_cycles() -> None:
     graph = {m: _imports(p, mods) - {m} for m, p in mods.items()}
     cycles = []
     for start in graph:  # a path back to start through its imports: a cycle
-        stack, seen = [(start, (start,))], set()
+        stack: list[tuple[str, tuple[str, ...]]] = [(start, (start,))]
+        seen: set[str] = set()
         while stack:
             node, path = stack.pop()
             for nxt in graph[node]:

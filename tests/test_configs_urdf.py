@@ -8,6 +8,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
@@ -92,8 +93,10 @@ def _xml(spec: Spec) -> ET.Element:
 
 
 def _inertia(el: ET.Element) -> tuple[float, np.ndarray]:
-    mass = float(el.find("mass").get("value"))
-    a = {k: float(v) for k, v in el.find("inertia").attrib.items()}
+    mass_el, inertia_el = el.find("mass"), el.find("inertia")
+    assert mass_el is not None and inertia_el is not None, "an <inertial> has <mass> and <inertia>"
+    mass = float(mass_el.attrib["value"])
+    a = {k: float(v) for k, v in inertia_el.attrib.items()}
     tensor = np.array([[a["ixx"], a["ixy"], a["ixz"]], [a["ixy"], a["iyy"], a["iyz"]], [a["ixz"], a["iyz"], a["izz"]]])
     return mass, tensor
 
@@ -268,6 +271,8 @@ def test_viser_urdf_builds_the_3d_view(spec: Spec, viser_server) -> None:
     assert tuple(view.get_actuated_joint_names()) == spec.joints
     model, _ = _model(spec)
     limits = view.get_actuated_joint_limits()
-    np.testing.assert_allclose([limits[j][0] for j in spec.joints], model.lowerPositionLimit)
-    np.testing.assert_allclose([limits[j][1] for j in spec.joints], model.upperPositionLimit)
+    lower, upper = [limits[j][0] for j in spec.joints], [limits[j][1] for j in spec.joints]
+    assert None not in lower and None not in upper, limits  # every actuated joint has limits
+    np.testing.assert_allclose(cast(list[float], lower), model.lowerPositionLimit)
+    np.testing.assert_allclose(cast(list[float], upper), model.upperPositionLimit)
     view.update_cfg(0.5 * (model.lowerPositionLimit + model.upperPositionLimit))

@@ -23,10 +23,10 @@ HEADER = bytes((0xFF, 0xFF, 0xFD, 0x00))
 
 def _fast_reply(slots: list[tuple[int, int, bytes]], stuffed: bool) -> bytes:
     """Fast status packet; with ``stuffed`` every FF FF FD in the body gets an extra FD."""
-    body = bytearray((0x55,))
+    raw = bytearray((0x55,))
     for error, dxl_id, data in slots:
-        body += bytes((error, dxl_id)) + data + b"\0\0"  # per-slot CRC (not checked by the SDK)
-    body = bytes(body[:-2])  # the last CRC is the packet's
+        raw += bytes((error, dxl_id)) + data + b"\0\0"  # per-slot CRC (not checked by the SDK)
+    body = bytes(raw[:-2])  # the last CRC is the packet's
     if stuffed:
         body = body.replace(b"\xff\xff\xfd", b"\xff\xff\xfd\xfd")
     n = len(body) + 2

@@ -163,7 +163,8 @@ def test_lookups_and_their_errors() -> None:
         model_by_number(12)
     with pytest.raises(IgbtError, match=r"XL430-W250 has no register 'goal_current'.*present_load"):
         get_model("XL430-W250").reg("goal_current")
-    assert get_model("XM430-W350").register_at(116).name == "goal_position"
+    reg = get_model("XM430-W350").register_at(116)
+    assert reg is not None and reg.name == "goal_position"
     assert get_model("XM430-W350").register_at(117) is None
 
 

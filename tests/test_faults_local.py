@@ -125,7 +125,7 @@ def _emulate(arm: str, tmp: Path) -> tuple[Child, str]:
     child = Child(
         f"emu-{arm}",
         igbt_argv("emulate", "--config", str(shipped_config("xm430_pair")), "--arm", arm, "--link", link),
-        lambda line, link=link: line.strip() == link,
+        lambda line: line.strip() == link,
         echo=False,
     )
     child.wait_ready(30)

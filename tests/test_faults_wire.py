@@ -20,7 +20,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
 def rejected(run: RigRun) -> int:
-    return sum(run.observer.status.rejected.values())
+    status = run.observer.status
+    assert status is not None, "the coordinator has published no status yet"
+    return sum(status.rejected.values())
 
 
 def _command(seq: int, q: float, stamp_ns: int | None = None) -> bytes:

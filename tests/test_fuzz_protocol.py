@@ -283,7 +283,7 @@ def test_a_lying_length_ending_inside_the_next_header_does_not_swallow_it(body_l
 def test_a_valid_packet_whose_crc_looks_like_a_header_start_is_kept() -> None:
     """The other side of that rule: a whole packet with a valid CRC stays one packet even when its
     last bytes and the next ones read FF FF FD 00."""
-    found = {}
+    found: dict[int, bytes] = {}
     for v in range(1 << 20):  # Write packets to ID 1 whose CRC reads FF FF, or ends in FF
         pkt = build_instruction(1, Inst.WRITE, struct.pack("<HI", 116, v))
         if pkt[-2:] == b"\xff\xff":

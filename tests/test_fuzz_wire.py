@@ -174,7 +174,7 @@ def check_contract(msg: wire._Message, kind: type, n_joints: int | None) -> None
         assert all(len(v) == n_joints for v in msg.joint_fields().values())
 
 
-def decode_checked(kind: type, payload: bytes, n_joints: int | None = N) -> wire._Message | None:
+def decode_checked(kind: type[wire._Message], payload: bytes, n_joints: int | None = N) -> wire._Message | None:
     dec = wire.WireDecoder(kind, n_joints)
     try:
         msg = dec.decode(payload)
@@ -356,7 +356,7 @@ def test_malformed_commands_never_reach_the_command_slot(payloads: list[bytes]) 
     accepted = 0
     for p in payloads:
         before = sum(counts.values())
-        slot.on_sample(Carrier(p))
+        slot.on_sample(Carrier(p))  # type: ignore[arg-type]  # a stand-in for zenoh.Sample (payload only)
         rejected = sum(counts.values()) > before
         cmd, _ = slot.fresh(1e9)
         if not rejected and cmd is not None:

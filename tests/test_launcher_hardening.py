@@ -76,6 +76,7 @@ class _Output:
         self._t.start()
 
     def _read(self) -> None:
+        assert self.proc.stdout is not None  # stdout=PIPE
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 

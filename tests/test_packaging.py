@@ -172,6 +172,7 @@ def test_a_shipped_rig_runs_from_the_wheel_with_ui_and_recorder(installed) -> No
         stderr=subprocess.STDOUT,
         text=True,
     )
+    assert demo.stdout is not None  # stdout=PIPE
     lines: list[str] = []
     try:
         deadline = time.monotonic() + 90

@@ -281,7 +281,7 @@ def test_config_refuses_a_camera_of_an_unknown_arm(tmp_path):
 def write_video(path: Path, n_frames: int, size=(64, 48), fps=20.0) -> None:
     """Left half pure red, right half pure blue (written as BGR), a grey bar that grows per frame."""
     w, h = size
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"FFV1"), fps, (w, h))
     assert writer.isOpened()
     for i in range(n_frames):
         bgr = np.zeros((h, w, 3), np.uint8)

@@ -101,7 +101,7 @@ class StatusWatch:
         self.sub = run.observer.session.declare_subscriber(wire.key(run.rig.name, "recorder", "status"), on)
         self.run, self.seq = run, 0
 
-    def act(self, action: str, notes: str = "") -> None:
+    def act(self, action: wire.RecorderAction, notes: str = "") -> None:
         self.seq += 1
         self.run.observer.session.put(
             wire.key(self.run.rig.name, "recorder", "control"),
@@ -112,6 +112,7 @@ class StatusWatch:
         assert wait_for(lambda: self.latest is not None and pred(self.latest), timeout_s), (
             f"recorder status never matched: {self.latest}"
         )
+        assert self.latest is not None
         return self.latest
 
     def close(self) -> None:

@@ -40,7 +40,9 @@ def test_model_returns_the_recorded_poses_actions_and_info(dataset: Path) -> Non
     t = i / FPS
     poses = model.poses_at(t + 0.004)  # between frames: the nearest one
     np.testing.assert_allclose(poses["follower"].q_rad, [sine_q(t - 0.02)], atol=1e-6)
-    np.testing.assert_allclose(poses["follower"].goal_position_rad, [sine_q(t)], atol=1e-6)
+    goal = poses["follower"].goal_position_rad
+    assert goal is not None
+    np.testing.assert_allclose(goal, [sine_q(t)], atol=1e-6)
     np.testing.assert_allclose(poses["leader"].q_rad, [sine_q(t + 0.02)], atol=1e-6)
     assert poses["leader"].goal_position_rad is None
     assert model.index_at(-1.0) == 0 and model.index_at(99.0) == 199 and model.index_at(t + 0.011) == i + 1
@@ -81,6 +83,7 @@ def test_camera_frames_decode_to_the_nearest_recorded_image(dataset: Path) -> No
     assert cam.error == "" and len(cam) == 200 and cam.shape == (240, 320, 3)
     for i in (0, 57, 199):
         img = cam.frame_at(i / FPS + 0.003)
+        assert img is not None
         want = camera_image(i)
         red = (img[..., 0] > 180) & (img[..., 1] < 110)
         want_red = want[..., 0] > 200

@@ -141,7 +141,7 @@ def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_ri
 
     session = _session(follower_rig["endpoint"])
     try:
-        got = []
+        got: list[wire.ArmState | None] = []
         dec_s = wire.WireDecoder(wire.ArmState)
         sub = session.declare_subscriber(
             wire.key(model.rig.name, "follower", "state"), lambda s: got.append(dec_s.try_decode(s.payload.to_bytes()))
@@ -150,7 +150,8 @@ def test_drive_moves_the_emulated_follower_along_the_recorded_action(follower_ri
         sub.undeclare()
     finally:
         session.close()
-    assert got and got[-1].holding and "deadman" in got[-1].hold_reason, got[-1] if got else None
+    last = got[-1] if got else None
+    assert last is not None and last.holding and "deadman" in last.hold_reason, last
 
 
 def _fake_rig_model(follower_rig, name: str) -> EpisodeModel:
@@ -221,8 +222,9 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
             token.undeclare()
         time.sleep(0.2)
         cmd_pub = session.declare_publisher(wire.key("fakerig", "follower", "command"))
-        other = threading.Thread(
-            target=lambda: [
+
+        def publish_commands() -> None:
+            for k in range(60):
                 cmd_pub.put(
                     wire.encode(
                         wire.ArmCommand(
@@ -235,11 +237,9 @@ def test_drive_refuses_a_real_arm_a_running_coordinator_and_other_commanders(fol
                         )
                     )
                 )
-                or time.sleep(0.02)
-                for k in range(60)
-            ],
-            daemon=True,
-        )
+                time.sleep(0.02)
+
+        other = threading.Thread(target=publish_commands, daemon=True)
         other.start()
         with pytest.raises(DriveRefused, match="someone else publishes commands"):
             drive(real=True).preflight()
@@ -279,7 +279,7 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
 
     model = EpisodeModel(open_dataset(follower_rig["dataset"]), 0, load_rig(follower_rig["config"]))
     session = _session(follower_rig["endpoint"])
-    got: list[wire.ArmState] = []
+    got: list[wire.ArmState | None] = []
     dec = wire.WireDecoder(wire.ArmState)
     sub = session.declare_subscriber(
         wire.key(model.rig.name, "follower", "state"), lambda s: got.append(dec.try_decode(s.payload.to_bytes()))
@@ -290,7 +290,9 @@ def test_after_a_replay_a_new_coordinator_counting_from_1_commands_the_follower(
         assert d.run().stopped_early == ""
         time.sleep(1.3)
         pub = session.declare_publisher(wire.key(model.rig.name, "follower", "command"))
-        q = got[-1].q_rad[0]
+        last = got[-1]
+        assert last is not None
+        q = last.q_rad[0]
         for k in range(1, 60):
             pub.put(
                 wire.encode(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from rig_runner import RigRun, free_tcp_port
 
 from agents import messages as wire
@@ -102,10 +103,13 @@ def test_an_episode_recorded_by_igbt_record_replays_on_the_emulator_along_the_re
         session = open_session(ZenohConfig(mode="client", connect=(run.endpoint,)))
         worlds: list[tuple[int, float]] = []
         dec = wire.WireDecoder(wire.SimWorldState)
-        sub = session.declare_subscriber(
-            wire.key(model.rig.name, "follower", "sim", "world"),
-            lambda s: worlds.append(((m := dec.try_decode(s.payload.to_bytes())).stamp_ns, m.q_rad[0])),
-        )
+
+        def on_world(s: zenoh.Sample) -> None:
+            m = dec.try_decode(s.payload.to_bytes())
+            assert m is not None, "an undecodable world sample"
+            worlds.append((m.stamp_ns, m.q_rad[0]))
+
+        sub = session.declare_subscriber(wire.key(model.rig.name, "follower", "sim", "world"), on_world)
         drive = FollowerDrive(model, session, DriveOptions())
         try:
             drive.preflight()

@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 from rig_runner import RigRun, free_tcp_port
 
+from agents import messages as wire
 from agents.dynamixel.table import get_model
 from server.launcher import wait_for
 
@@ -182,8 +183,10 @@ def world_q(run: RigRun, arm: str) -> np.ndarray:
     return np.asarray(run.observer.worlds[arm].q_rad)
 
 
-def pair_status(run: RigRun, case: RigCase):
-    return next(p for p in run.observer.status.pairs if p.name == case.pair)
+def pair_status(run: RigRun, case: RigCase) -> wire.PairStatus:
+    status = run.observer.status
+    assert status is not None, "the coordinator has published no status yet"
+    return next(p for p in status.pairs if p.name == case.pair)
 
 
 def hand_limit(run: RigRun, case: RigCase) -> np.ndarray:
@@ -266,7 +269,11 @@ def _push_into_contact(run: RigRun, case: RigCase) -> tuple[list[float], float, 
             free_err.append(abs(ql - qf))
         st, fs = pair_status(run, case), obs.states.get(case.follower)
         if st.gated_off or (fs is not None and fs.holding):
-            offs.append(st.reason or fs.hold_reason)
+            reason = st.reason
+            if not reason:
+                assert fs is not None, "gated off without a reason and no follower state"
+                reason = fs.hold_reason
+            offs.append(reason)
         time.sleep(0.02)
     t_end = time.monotonic() + 1.5  # pushing on against the obstacle
     gates = []

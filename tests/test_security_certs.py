@@ -31,7 +31,9 @@ def load(path: Path) -> x509.Certificate:
 
 
 def cn(cert: x509.Certificate) -> str:
-    return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+    value = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+    assert isinstance(value, str)  # a CN is a string (bytes only for a few binary OIDs)
+    return value
 
 
 def test_certs_makes_a_ca_a_router_and_one_client_per_name_signed_by_it(tmp_path):

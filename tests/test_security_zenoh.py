@@ -449,11 +449,12 @@ class SecureRig:
             )
             for arm in ("leader", "follower"):
                 link = str(self.pki / f"{arm}-{self.endpoint.rsplit(':', 1)[1]}.pty")
+
+                def ready(line: str, link: str = link) -> bool:
+                    return line.strip() == link
+
                 emu = L.start(
-                    "emulate",
-                    f"emu-{arm}",
-                    ["emulate", "--config", cfg, "--arm", arm, "--link", link],
-                    lambda line, link=link: line.strip() == link,
+                    "emulate", f"emu-{arm}", ["emulate", "--config", cfg, "--arm", arm, "--link", link], ready
                 )
                 try:  # the emulated buses stand for hardware, which never stalls (as in rig_runner)
                     os.setpriority(os.PRIO_PROCESS, emu.proc.pid, -5)

@@ -36,11 +36,13 @@ class StalledPhysics:
         self.steps = 0
         self.while_waiting = 0
         self.answers = 0
-        self._fds = [emu._port.master_fd, emu._wake_r]
+        port = emu._port
+        assert port is not None  # the emulator has opened its pty
+        self._fds = [port.master_fd, emu._wake_r]
         self._step = emu.physics.step
-        self._write = emu._port.write
+        self._write = port.write
         emu.physics.step = self.step  # type: ignore[method-assign]
-        emu._port.write = self.write  # type: ignore[method-assign]
+        port.write = self.write  # type: ignore[method-assign]
 
     def step(self) -> None:
         self.steps += 1

@@ -22,6 +22,8 @@ from agents.sim.world_config import SingleLinkConfig
 
 BAUD = 1_000_000
 XM = get_model("XM430-W350")
+assert XM.current_unit_a is not None  # the XM430 senses current
+XM_CURRENT_UNIT_A: float = XM.current_unit_a
 A = {name: r.address for name, r in XM.registers.items()}
 
 
@@ -127,7 +129,7 @@ def test_current_mode_holds_goal_current_and_torque_balances(bus: Bus) -> None:
     assert bus.w("operating_mode", 0) == 0
     assert bus.w("torque_enable", 1) == 0
     assert bus.w("goal_current", 200) == 0
-    tau = 200 * XM.current_unit_a * XM.torque_constant_n_m_per_a
+    tau = 200 * XM_CURRENT_UNIT_A * XM.torque_constant_n_m_per_a
     bus.emu.set_external_torque(1, -tau)
     bus.emu.advance(0.3)
     assert bus.r("present_current") == 200
@@ -211,7 +213,7 @@ def test_sustained_stall_latches_overload_until_reboot(bus: Bus) -> None:
     bus.emu.set_external_torque(1, -XM.stall_torque_n_m)  # the motor cannot win: near stall
     bus.emu.advance(2.0)
     assert bus.r("hardware_error_status") == 0 and bus.r("torque_enable") == 1
-    assert bus.r("present_current") * XM.current_unit_a > 0.8 * XM.stall_current_a
+    assert bus.r("present_current") * XM_CURRENT_UNIT_A > 0.8 * XM.stall_current_a
     bus.emu.advance(1.5)
     value, _res, err = bus.ph.read1ByteTxRx(bus.port, 1, A["hardware_error_status"])
     assert value == 0x20 and err & 0x80
@@ -370,7 +372,7 @@ def test_a_shadow_servo_doubles_the_joints_torque() -> None:
     specs = [ServoSpec(dxl_id=1), ServoSpec(dxl_id=2, servos=2)]
     with Emulator(specs, baud_rate_bps=BAUD, clock="manual") as emu:
         b = Bus(emu)
-        tau = 200 * XM.current_unit_a * XM.torque_constant_n_m_per_a
+        tau = 200 * XM_CURRENT_UNIT_A * XM.torque_constant_n_m_per_a
         for i in (1, 2):
             assert b.w("operating_mode", 0, i) == 0
             assert b.w("torque_enable", 1, i) == 0

@@ -10,7 +10,7 @@ import pytest
 from agents.errors import ConfigError
 from agents.sim.plant import LinkPlant
 from agents.sim.single_link import SingleLinkWorld
-from agents.sim.world_config import FrictionConfig, SingleLinkConfig
+from agents.sim.world_config import FrictionConfig, SingleLinkConfig, StopSide
 
 J = 1.0e-3
 D = 1.0e-2
@@ -47,7 +47,7 @@ def test_external_torque_adds_to_the_motor_torque() -> None:
 
 
 @pytest.mark.parametrize("side", ["upper", "lower"])
-def test_obstacle_stops_the_link_and_balances_the_push(side: str) -> None:
+def test_obstacle_stops_the_link_and_balances_the_push(side: StopSide) -> None:
     k = 500.0
     sign = 1.0 if side == "upper" else -1.0
     cfg = SingleLinkConfig(obstacle_rad=sign * 0.5, obstacle_side=side, obstacle_stiffness_n_m_per_rad=k)
@@ -133,7 +133,7 @@ def test_coulomb_friction_stops_the_link_without_chatter(dt_s: float) -> None:
 
 
 def _pendulum(**kwargs: object) -> SingleLinkWorld:
-    base = {"link_mass_kg": 0.1, "com_distance_m": 0.1, "tilt_rad": math.pi / 2}
+    base: dict[str, object] = {"link_mass_kg": 0.1, "com_distance_m": 0.1, "tilt_rad": math.pi / 2}
     base.update(kwargs)
     return SingleLinkWorld(SingleLinkConfig(**base))  # type: ignore[arg-type]
 

@@ -31,12 +31,13 @@ import zstandard
 from rig_runner import free_tcp_port
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.typing import Subprotocol
 
 pytestmark = pytest.mark.slow  # real processes or long simulations: not in make test-fast
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "xm430_pair.toml"
-SUBPROTOCOL = f"viser-v{viser.__version__}"
+SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
 
 class Proc:
@@ -56,6 +57,7 @@ class Proc:
         self._reader.start()
 
     def _read(self) -> None:
+        assert self.proc.stdout is not None  # stdout=PIPE
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
@@ -204,6 +206,7 @@ async def _send_bad_messages(port: int) -> None:
         deadline = time.monotonic() + 20
         while len(uuids) < 2 and time.monotonic() < deadline:
             frame = await asyncio.wait_for(ws.recv(), 20)
+            assert isinstance(frame, bytes), "viser sends binary frames"
             for label in ("Mode", "alpha joint1"):
                 if label not in uuids and (u := _find_uuid(frame, label)) is not None:
                     uuids[label] = u
