@@ -40,7 +40,7 @@ $(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
 test: venv test-deps $(LEROBOT_STAMP)
 	$(PY) -m pytest
 
-# Static checks (.ci/run runs them before the tests): ruff lint and format, mypy on agents/ and server/.
+# Static checks (.ci/run runs them before the tests): ruff lint and format, mypy on the whole tree.
 lint: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
