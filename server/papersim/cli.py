@@ -104,8 +104,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--delay-ticks", type=int, default=d.delay_ticks, help="transport delay of the high level in F1 ticks"
     )
+    p.add_argument(
+        "--delay-ms",
+        type=float,
+        default=d.delay_ms,
+        metavar="MS",
+        help="one-way network delay between the arms, both directions [ms] (0..1000; docs/delay.md)",
+    )
+    p.add_argument("--delay-lf-ms", type=float, metavar="MS", help="leader to follower delay [ms] (default --delay-ms)")
+    p.add_argument("--delay-fl-ms", type=float, metavar="MS", help="follower to leader delay [ms] (default --delay-ms)")
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write {params, runs} metrics as JSON")
     p.add_argument("--plot", dest="plot_path", metavar="PATH", help="write a Fig. 4-style PNG")
+    m = p.add_argument_group(
+        "stability map",
+        "--stability-map sweeps SPBT, FRBT, IGBT and the delay-aware IGBT x one-way delay x rate in the "
+        "contact scenario and writes docs/delay.md (the other options above are ignored)",
+    )
+    m.add_argument("--stability-map", action="store_true", help="run the stability map instead of one simulation")
+    m.add_argument("--map-delays", type=float, nargs="+", metavar="MS", help="one-way delays [ms]")
+    m.add_argument("--map-rates", type=float, nargs="+", metavar="HZ", help="high-level rates [Hz]")
+    m.add_argument(
+        "--map-derivative", nargs="+", choices=("measurement", "error"), help="discretisations (default both)"
+    )
+    m.add_argument("--map-duration", type=float, metavar="S", help="simulated time per run [s] (default 4)")
+    m.add_argument("--map-out", metavar="PATH", help="markdown to write (default docs/delay.md; 'none' = none)")
+    m.add_argument("--map-image-dir", metavar="DIR", help="folder for the figures (default docs/img)")
+    m.add_argument("--map-json", metavar="PATH", help="write every cell as JSON")
 
 
 def config_from_args(args: argparse.Namespace) -> PaperSimConfig:
@@ -124,6 +148,9 @@ def config_from_args(args: argparse.Namespace) -> PaperSimConfig:
             derivative_on=args.derivative,
             derivative_filter_hz=args.derivative_filter_hz,
             delay_ticks=args.delay_ticks,
+            delay_ms=args.delay_ms,
+            delay_lf_ms=args.delay_lf_ms,
+            delay_fl_ms=args.delay_fl_ms,
         )
     except ValueError as exc:
         from agents.errors import ConfigError
@@ -132,6 +159,31 @@ def config_from_args(args: argparse.Namespace) -> PaperSimConfig:
     return PaperSimConfig(params=params, json_path=args.json_path, plot_path=args.plot_path)
 
 
+def map_config_from_args(args: argparse.Namespace):
+    from server.papersim.stability import StabilityMapConfig
+
+    d = StabilityMapConfig()
+    try:
+        return StabilityMapConfig(
+            delays_ms=tuple(args.map_delays) if args.map_delays else d.delays_ms,
+            rates_hz=tuple(args.map_rates) if args.map_rates else d.rates_hz,
+            discretisations=tuple(args.map_derivative) if args.map_derivative else d.discretisations,
+            duration_s=args.map_duration if args.map_duration is not None else d.duration_s,
+            out_path=None if args.map_out == "none" else (args.map_out or d.out_path),
+            image_dir=args.map_image_dir or d.image_dir,
+            json_path=args.map_json,
+        )
+    except ValueError as exc:
+        from agents.errors import ConfigError
+
+        raise ConfigError(str(exc)) from None
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.stability_map:
+        from server.papersim.stability import main as map_main
+
+        map_main(map_config_from_args(args))
+        return 0
     main(config_from_args(args))
     return 0
