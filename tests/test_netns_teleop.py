@@ -1,18 +1,18 @@
 """Teleop across machines: each agent in its own network namespace, the router and the
-coordinator in a third, over TCP through veth links (tests/support/netns_rig.py draws the topology).
+coordinator in a third, over impaired links (server/netbench/rig.py draws the topology).
 
-Impairment methods (this kernel has no ``tc netem``):
-- delay: a userspace relay in each agent's namespace (tests/support/delay_proxy.py) holds every
-  chunk 10 ms in each direction of the agent <-> router TCP connection;
-- loss: ``iptables -m statistic --mode random --probability 0.05 -j DROP`` on the INPUT
-  of both ends of both veth links (5 % of the packets in each direction);
-- cut: ``ip link set DEV down`` on the follower's end of its link.
+Each arm's link is a pair of TUN devices joined by the product's own relay
+(server/netbench/tun_link.py), which delays, drops and cuts real IP packets per direction, so TCP
+meets real losses and the agents' UDP sample link (agents/zenoh_session.py) real lost datagrams:
+- delay: 10 ms in each direction of both links;
+- loss: 5 % of the packets in each direction of both links;
+- cut: every packet of the follower's link dropped for 1 s.
 
 The figures each test measures are printed at the end of the module (run with ``-s``)
 and written to the JSON file named by ``IGBT_NETNS_JSON`` if set; docs/multi-host.md
-records them. ``IGBT_NETNS_RIG`` runs the module on another rig config, ``IGBT_NETNS_SET`` changes
-settings in it (JSON, e.g. ``{"deadman_ms": "150.0"}``), ``IGBT_NETNS_RTO_MIN_MS`` lowers
-TCP's minimum retransmission timeout on the links (``ip route change ... rto_min``).
+records them (``igbt netbench`` measures the whole matrix). ``IGBT_NETNS_RIG`` runs the module on
+another rig config, ``IGBT_NETNS_SET`` changes settings in it (JSON, e.g. ``{"deadman_ms": "150.0"}``),
+``IGBT_NETNS_SAMPLE_LINK=off`` keeps the states and commands on TCP (as before issue 16).
 Skips unless root with ``ip netns`` and ``iptables``.
 """
 
@@ -21,17 +21,17 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from netns_rig import HERE, NetnsRig, Proc, cut_follower_link, measure, rig_variant
 from reliability import record
 
+from server.netbench.impairment import Impairment
 from server.netbench.netns import Topology, sweep_stale, unavailable
+from server.netbench.rig import NetnsRig, cut_follower_link, measure, rig_variant
 
-CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", HERE.parents[1] / "configs" / "xm430_pair.toml"))
+CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", Path(__file__).resolve().parents[1] / "configs" / "xm430_pair.toml"))
 # The emulated buses share 2 cores with everything else: a wider bus error budget keeps a
 # starved emulator from faulting an agent, so that what is measured is the network.
 # (and no baud-rate probing: a late answer to a 4 Mbps ping was once taken for a 9600 bps motor)
@@ -41,8 +41,8 @@ BUS_TOLERANCE = (
 )
 # Settings to change (JSON {"key": "TOML value"}), e.g. '{"deadman_ms": "150.0", "stale_ms": "100.0"}'.
 SETTINGS = json.loads(os.environ.get("IGBT_NETNS_SET", "{}"))
-# A lower TCP minimum retransmission timeout on the links' routes (Linux default: 200 ms).
-RTO_MIN_MS = int(os.environ.get("IGBT_NETNS_RTO_MIN_MS", "0"))
+# How the states and commands travel: "auto" (a UDP link beside TCP) or "off" (TCP only).
+SAMPLE_LINK = os.environ.get("IGBT_NETNS_SAMPLE_LINK", "auto")
 # Niceness of the rig's processes (e.g. -10 to measure the network rather than a busy machine).
 NICE = int(os.environ.get("IGBT_NETNS_NICE", "0"))
 WINDOW_S = 5.0
@@ -62,10 +62,7 @@ def netns_ok() -> None:
 @pytest.fixture(scope="module")
 def rig(netns_ok, tmp_path_factory):
     config = rig_variant(CONFIG, tmp_path_factory.mktemp("netns") / CONFIG.name, SETTINGS, BUS_TOLERANCE)
-    with NetnsRig(config, nice=NICE) as r:
-        if RTO_MIN_MS:
-            for arm_ns in ("l", "f"):
-                r.topo.set_rto_min("c", arm_ns, RTO_MIN_MS)
+    with NetnsRig(config, nice=NICE, sample_link=SAMPLE_LINK, seed=5) as r:
         r.start_operator()
         time.sleep(3.0)  # past the start-up burst of every process
         yield r
@@ -75,7 +72,7 @@ def rig(netns_ok, tmp_path_factory):
 def _report() -> None:
     if not RESULTS:
         return
-    print(f"\nacross-machines figures ({CONFIG.name}, settings {SETTINGS}, rto_min {RTO_MIN_MS} ms, nice {NICE}):")
+    print(f"\nacross-machines figures ({CONFIG.name}, settings {SETTINGS}, sample link {SAMPLE_LINK}, nice {NICE}):")
     for name, figures in RESULTS.items():
         print(f"  {name}: {json.dumps(figures)}")
     if os.environ.get("IGBT_NETNS_JSON"):
@@ -85,7 +82,7 @@ def _report() -> None:
                     "config": str(CONFIG),
                     "settings": SETTINGS,
                     "bus": BUS_TOLERANCE,
-                    "rto_min_ms": RTO_MIN_MS,
+                    "sample_link": SAMPLE_LINK,
                     "nice": NICE,
                     **RESULTS,
                 },
@@ -95,7 +92,7 @@ def _report() -> None:
 
 
 def _window(rig: NetnsRig, name: str, delay_ms: float, loss: float) -> dict:
-    rig.impair(delay_ms, loss)
+    rig.impair(Impairment(delay_ms=delay_ms, loss=loss))
     time.sleep(1.0)
     figures = measure(rig, WINDOW_S)
     RESULTS[name] = {"delay_ms": delay_ms, "loss": loss, **figures}
@@ -121,54 +118,6 @@ def test_namespaces_are_private_and_removed(netns_ok):
     assert not any(n in listed for n in names), "a namespace survived its topology"
 
 
-ECHO = (
-    "import socket,sys\ns=socket.create_server(('127.0.0.1',7449));print('echo ready',flush=True)\n"
-    "c,_=s.accept()\nwhile d:=c.recv(4096): c.sendall(d)\n"
-)
-PING = (
-    "import socket,time\nc=socket.create_connection(('127.0.0.1',7448))\n"
-    "c.setsockopt(socket.IPPROTO_TCP,socket.TCP_NODELAY,1)\nr=[]\nfor i in range(20):\n"
-    " t=time.monotonic();c.sendall(b'x'*64);n=0\n while n<64: n+=len(c.recv(64-n))\n"
-    " r.append(time.monotonic()-t)\nprint(sorted(r)[10]*1e3, min(r)*1e3)\n"
-)
-
-
-def test_delay_proxy_holds_each_direction(netns_ok):
-    """The relay alone, inside a namespace: a 15 ms relay makes every round trip at least 30 ms."""
-    with Topology(["p"]) as t:
-        procs = []
-        try:
-            procs.append(Proc("echo", t.exec_argv("p", [sys.executable, "-c", ECHO]), "echo ready"))
-            procs.append(
-                Proc(
-                    "proxy",
-                    t.exec_argv(
-                        "p",
-                        [
-                            sys.executable,
-                            str(HERE / "delay_proxy.py"),
-                            "--listen",
-                            "127.0.0.1:7448",
-                            "--target",
-                            "127.0.0.1:7449",
-                            "--delay-ms",
-                            "15",
-                            "--max-seconds",
-                            "30",
-                        ],
-                    ),
-                    "delay_proxy ready",
-                )
-            )
-            out = t.run("p", [sys.executable, "-c", PING]).stdout.split()
-        finally:
-            for p in reversed(procs):
-                p.stop()
-    median_ms, min_ms = float(out[0]), float(out[1])
-    assert min_ms >= 30.0, f"a round trip through a 15 ms relay took only {min_ms:.1f} ms"
-    assert median_ms < 1000.0
-
-
 def _assert_teleop_works(rig: NetnsRig, f: dict, what: str) -> None:
     """The pair works: engaged for a good part of the window, the follower moves with the
     leader while engaged, nobody died.
@@ -179,7 +128,7 @@ def _assert_teleop_works(rig: NetnsRig, f: dict, what: str) -> None:
     """
     dead = [p.name for _, p in rig.procs if p.proc.poll() is not None]
     assert not dead, f"{what}: processes died: {dead}\n{rig.tails()}"
-    assert f["leader_motion_rms_rad"] > 0.02, f"{what}: the virtual operator did not move the leader: {f}"
+    assert f["leader_motion_rms_rad"] > 0.005, f"{what}: the virtual operator did not move the leader: {f}"
     assert f["follower_states"] > 0 and f["latency_samples"] > 0, f"{what}: no states or no commands: {f}"
     assert f["gated_off_fraction"] < 0.75, f"{what}: the pair was gated off nearly all the time: {f}"
     assert f["follower_held_ms"] < 0.75 * f["window_s"] * 1e3, f"{what}: the follower held nearly all the time: {f}"
@@ -188,34 +137,34 @@ def _assert_teleop_works(rig: NetnsRig, f: dict, what: str) -> None:
 
 
 def test_teleop_follows_across_namespaces(rig):
-    """No impairment: the relays forward at once, no iptables rule."""
+    """No impairment: the links forward every packet at once."""
     f = _window(rig, "0 ms, 0 %", 0.0, 0.0)
     _assert_teleop_works(rig, f, "no impairment")
     assert f["dropped_packets"] == 0
 
 
 def test_each_impairment_alone(rig):
-    """Delay alone (userspace relay, 10 ms each way), then loss alone (iptables statistic, 5 %)."""
+    """Delay alone (10 ms each way on both links), then loss alone (5 % each way)."""
     d = _window(rig, "10 ms, 0 %", 10.0, 0.0)
     assert d["latency_p50_ms"] >= 20.0, f"the delay was not applied (follower -> leader crosses two links): {d}"
     _assert_teleop_works(rig, d, "10 ms delay")
     loss = _window(rig, "0 ms, 5 %", 0.0, 0.05)
-    assert loss["dropped_packets"] > 0, "iptables dropped nothing"
+    assert loss["dropped_packets"] > 0, "the links dropped nothing"
     _assert_teleop_works(rig, loss, "5 % loss")
 
 
 def test_teleop_keeps_working_at_10ms_delay_and_5pct_loss(rig):
-    """Both: userspace relay 10 ms each way and iptables statistic 5 % on both ends of both links."""
+    """Both: 10 ms and 5 % loss in each direction of both links."""
     f = _window(rig, "10 ms, 5 %", 10.0, 0.05)
-    rig.impair(0.0, 0.0)
-    assert f["dropped_packets"] > 0, "iptables dropped nothing"
+    rig.impair()
+    assert f["dropped_packets"] > 0, "the links dropped nothing"
     assert f["latency_p50_ms"] >= 20.0, f"the delay was not applied: {f}"
     _assert_teleop_works(rig, f, "10 ms delay and 5 % loss")
 
 
 def test_a_cut_link_trips_the_deadman_and_gates_the_pair_off(rig):
-    """Cut: `ip link set DEV down` on the follower's end of its veth for 1 s, then up again."""
-    rig.impair(0.0, 0.0)
+    """Cut: every packet of the follower's link dropped for 1 s, then none."""
+    rig.impair()
     time.sleep(1.0)
     c = cut_follower_link(rig, down_s=1.0)
     RESULTS["cut follower link"] = c

@@ -1,25 +1,26 @@
-"""A whole rig across three network namespaces, for the multi-host tests.
+"""A whole rig across three network namespaces, over impaired links (``igbt netbench``, tests).
 
-Topology (tests/support/netns.py builds it, 10.213.k.0/30 subnets inside the namespaces only):
+Topology (server/netbench/netns.py builds it; 10.213.k.0/30 addresses inside the namespaces only):
 
-    ns L: leader agent --tcp 127.0.0.1:7448--> delay proxy ==veth 10.213.1.2 -> 10.213.1.1==+
-                                                                                           ns C: router :7447
-    ns F: follower agent --tcp 127.0.0.1:7448--> delay proxy ==veth 10.213.2.2 -> 10.213.2.1==+   + coordinator
-                                                                                           (tcp 127.0.0.1:7447)
+    ns L: leader agent   --tcp+udp 10.213.1.2 -> 10.213.1.1--+  impaired link (tun_link.py)
+                                                            ns C: router :7447 + coordinator (loopback)
+    ns F: follower agent --tcp+udp 10.213.2.2 -> 10.213.2.1--+  impaired link (tun_link.py)
 
-The emulated buses ("the hardware", ``igbt emulate``) run in the host namespace;
-their ptys are files, reachable from every namespace. Their
-Zenoh side channel (operator input, ground truth) and the test's observer reach
-the router over a Unix socket (also a file), so the ground truth is never
-impaired. Each agent also listens on its own namespace's loopback, where a
-probe (tests/support/netns_probe.py) records the arm's own states: that view survives
-a cut link.
+Each arm's link is a pair of TUN devices joined by server/netbench/tun_link.py, which delays,
+jitters, drops, duplicates, reorders and rate-caps each direction's packets
+(:meth:`NetnsRig.impair`, :meth:`NetnsRig.cut`). The agents connect to the router over both TCP
+and UDP (agents/zenoh_session.py's ``sample_link``, "auto" on a non-loopback address), so states
+and commands travel best effort and everything else reliably, as across real machines.
 
-The coordinator is a Zenoh *client* of the router: a router does not forward
-between two *peers* (here the agents and a peer coordinator) that it believes
-meshed, and peers on separate subnets cannot mesh. The agents stay peers (the
-rig's mode) so that the probes can attach to them, but listen on loopback only,
-with gossip off, so nothing can bypass the router and the delay proxies.
+The emulated buses ("the hardware", ``igbt emulate``) run in the host namespace; their ptys are
+files, reachable from every namespace. Their Zenoh side channel (operator input, ground truth)
+and the observer reach the router over a Unix socket (also a file), so the ground truth is never
+impaired. Each agent also listens on its own namespace's loopback, where a probe
+(server/netbench/probe.py) records the arm's own states: that view survives a cut link.
+
+The coordinator is a Zenoh *client* of the router. The agents are peers (so that the probes can
+attach to them) that listen on loopback only, with gossip off, so nothing bypasses the router
+and the impaired links.
 """
 
 from __future__ import annotations
@@ -38,30 +39,26 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from rig_runner import Observer, pairs_engaged
 
 from agents import messages as wire
 from agents.config import load_rig
 from server.launcher import wait_for
-from server.netbench.netns import Topology
+from server.netbench.impairment import CLEAN, Impairment
+from server.netbench.netns import ImpairedLink, Topology
+from server.observer import Observer, pairs_engaged
 
-HERE = Path(__file__).resolve().parent
-ROUTER_PORT, PROXY_PORT = 7447, 7448
+ROUTER_PORT = 7447
 AGENT_PORT = {"leader": 7451, "follower": 7450}
 NO_BYPASS = ("scouting/gossip/enabled:false",)
 
 
 class Proc:
-    """A child process with a stdin pipe (closing it stops proxies and probes) and captured output."""
+    """A child process with a stdin pipe (closing it stops a probe) and captured output."""
 
     def __init__(self, name: str, argv: list[str], ready: str, timeout_s: float = 30.0) -> None:
         self.name, self.argv = name, argv
         self.lines: list[str] = []
-        env = {
-            **os.environ,
-            "PYTHONUNBUFFERED": "1",
-            "PYTHONPATH": os.pathsep.join([str(HERE.parents[1]), str(HERE), os.environ.get("PYTHONPATH", "")]),
-        }
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(
             argv,
             stdin=subprocess.PIPE,
@@ -132,21 +129,28 @@ class NetnsRig:
     """Start with ``with NetnsRig(config) as rig``; everything stops and the namespaces go on exit."""
 
     def __init__(
-        self, config: Path, zenoh_options: tuple[str, ...] = (), proxies: bool = True, link: str = "tcp", nice: int = 0
+        self,
+        config: Path,
+        zenoh_options: tuple[str, ...] = (),
+        sample_link: str = "auto",
+        nice: int = 0,
+        seed: int | None = None,
     ) -> None:
-        """``link`` "udp": the agents reach the router over Zenoh's UDP link (no delay proxy then).
-        ``nice``: run every child at this niceness (negative: ahead of other jobs on a shared machine)."""
+        """``sample_link``: how states and commands travel between the agents and the router
+        ("auto" = a UDP link beside TCP, "off" = TCP only; agents/zenoh_session.py).
+        ``nice``: run every child at this niceness (negative: ahead of other jobs on a shared machine).
+        ``seed``: seed the links' random draws."""
         self.nice = ["nice", "-n", str(nice)] if nice else []
-        self.link = link
-        self.use_proxies = proxies and link == "tcp"
+        self.sample_link = sample_link
+        self.seed = seed
         self.config = str(config)
         self.rig = load_rig(config)
         self.options = NO_BYPASS + tuple(zenoh_options)
         self.tmp = tempfile.TemporaryDirectory(prefix="igbt-netns-")
         self.sock = f"unixsock-stream/{self.tmp.name}/router.sock"
         self.topo = Topology(["c", "l", "f"])
+        self.links: dict[str, ImpairedLink] = {}
         self.procs: list[tuple[str, Proc]] = []
-        self.proxies: dict[str, Proc] = {}
         self.probe_files: dict[str, str] = {}
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -168,20 +172,31 @@ class NetnsRig:
         return p
 
     def _opts(self) -> list[str]:
-        return [x for o in self.options for x in ("-o", o)]
+        return [*(x for o in self.options for x in ("-o", o)), "--sample-link", self.sample_link]
 
     def __enter__(self) -> NetnsRig:
         try:
             self.topo.__enter__()
-            links = {"leader": self.topo.link("c", "l"), "follower": self.topo.link("c", "f")}
+            seeds = (None, None) if self.seed is None else (self.seed, self.seed + 1)
+            links = self.links = {
+                "leader": self.topo.impaired_link("c", "l", seed=seeds[0]),
+                "follower": self.topo.impaired_link("c", "f", seed=seeds[1]),
+            }
             role = {"leader": "l", "follower": "f"}
-            listen = [f"{self.link}/{lk.a_addr}:{ROUTER_PORT}" for lk in links.values()]
+            listen = [f"tcp/{lk.a_addr}:{ROUTER_PORT}" for lk in links.values()]
             listen += [f"tcp/127.0.0.1:{ROUTER_PORT}", self.sock]
             self._python(
                 "c",
                 "router",
                 "router",
-                ["-m", "server.cli", "router", *[x for e in listen for x in ("--listen", e)]],
+                [
+                    "-m",
+                    "server.cli",
+                    "router",
+                    *[x for e in listen for x in ("--listen", e)],
+                    "--sample-link",
+                    self.sample_link,
+                ],
                 "[router] Zenoh router listening",
             )
             self._python(
@@ -202,24 +217,6 @@ class NetnsRig:
                 ],
                 "[coordinator] rig",
             )
-            for arm, lk in links.items():
-                if not self.use_proxies:
-                    continue
-                self.proxies[arm] = self._python(
-                    role[arm],
-                    f"proxy-{arm}",
-                    "proxy",
-                    [
-                        str(HERE / "delay_proxy.py"),
-                        "--listen",
-                        f"127.0.0.1:{PROXY_PORT}",
-                        "--target",
-                        f"{lk.a_addr}:{ROUTER_PORT}",
-                        "--max-seconds",
-                        "300",
-                    ],
-                    "delay_proxy ready",
-                )
             self._start_emulators()
             self._observer = obs = Observer(self.rig, self.sock)
             obs._subs.pop(0).undeclare()  # its state history: the probes record the states
@@ -240,11 +237,7 @@ class NetnsRig:
                         "--port",
                         f"{self.tmp.name}/{arm}.pty",
                         "--connect",
-                        (
-                            f"tcp/127.0.0.1:{PROXY_PORT}"
-                            if self.use_proxies
-                            else f"{self.link}/{links[arm].a_addr}:{ROUTER_PORT}"
-                        ),
+                        f"tcp/{links[arm].a_addr}:{ROUTER_PORT}",
                         # a peer (not the default client) so that its namespace's probe can attach
                         "--listen",
                         f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
@@ -260,7 +253,8 @@ class NetnsRig:
                     f"probe-{arm}",
                     "probe",
                     [
-                        str(HERE / "netns_probe.py"),
+                        "-m",
+                        "server.netbench.probe",
                         "--connect",
                         f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
                         "--key",
@@ -354,16 +348,23 @@ class NetnsRig:
         self.operator.start()
 
     # -- impairments -----------------------------------------------------------------------------
-    def impair(self, delay_ms: float, loss: float) -> None:
-        if delay_ms and not self.use_proxies:
-            raise ValueError("this rig runs without delay proxies")
-        for arm, r in (("leader", "l"), ("follower", "f")):
-            if self.use_proxies:
-                self.proxies[arm].send(f"delay {delay_ms:g}")
-            self.topo.set_loss("c", r, loss)
+    def impair(self, impairment: Impairment = CLEAN, arms: tuple[str, ...] = ("leader", "follower")) -> None:
+        """The same impairment on both directions of the links of ``arms`` (both: every message
+        crosses two impaired links, e.g. follower -> router -> leader)."""
+        for arm in arms:
+            self.links[arm].both(impairment)
+
+    def cut(self, arm: str, down: bool = True) -> None:
+        """Pull ``arm``'s cable (every packet of its link dropped, both ways), or plug it back."""
+        self.links[arm].both(Impairment(cut=True) if down else CLEAN)
 
     def dropped(self) -> int:
-        return self.topo.dropped("c", "l") + self.topo.dropped("c", "f")
+        """Packets the links dropped so far (lost, cut or over a full queue), both links, both ways."""
+        total = 0
+        for lk in self.links.values():
+            st = lk.stats()
+            total += sum(st[d][k] for d in ("a_to_b", "b_to_a") for k in ("lost", "cut", "queue_full"))
+        return total
 
     def probe(self, arm: str) -> list[list]:
         with open(self.probe_files[arm]) as f:
@@ -378,7 +379,7 @@ class NetnsRig:
     # -- stop ---------------------------------------------------------------------------------------
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        for kind in ("agent", "probe", "coordinator", "emulate", "proxy", "router"):
+        for kind in ("agent", "probe", "coordinator", "emulate", "router"):
             group = [p for k, p in self.procs if k == kind]
             for p in group:
                 if p.proc.poll() is None:
@@ -496,12 +497,12 @@ def first_after(rows: list[list], t_ns: int, pred) -> int | None:
 def cut_follower_link(rig: NetnsRig, down_s: float = 1.0) -> dict:
     """Unplug the follower's link for ``down_s``; when the deadman, the gate-off and the leader's hold came."""
     t_cut = time.time_ns()
-    rig.topo.cut("c", "f")
+    rig.cut("follower")
     try:
         wait_for(lambda: first_after(rig.probe("follower"), t_cut, lambda r: r[2] and "deadman" in r[3]) is not None, 5)
         time.sleep(max(0.0, down_s - (time.time_ns() - t_cut) / 1e9))
     finally:
-        rig.topo.cut("c", "f", up=True)
+        rig.cut("follower", down=False)
     t_up = time.time_ns()
     recovered = wait_for(lambda: first_after(rig.probe("follower"), t_up, lambda r: not r[2]) is not None, 20)
     time.sleep(0.3)
