@@ -132,7 +132,8 @@ def shape_gate(gate_a: np.ndarray, shaping: LeaderShaping, memory_a: np.ndarray 
     target = np.asarray(shaping.gate_gain) * gate_a
     if memory_a is None:
         return np.asarray(target, dtype=np.float64)
-    return memory_a + shaping.smoothing * (target - memory_a)
+    c = shaping.smoothing
+    return np.where(c >= 1.0, target, memory_a + c * (target - memory_a))  # exact without filtering
 
 
 class DelayAwareGate:

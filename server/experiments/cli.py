@@ -78,6 +78,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=d.emulators,
         help="emulated buses in threads of this process or as `igbt emulate` processes",
     )
+    pair.add_argument(
+        "--delay-ms",
+        type=float,
+        default=d.delay_ms,
+        metavar="MS",
+        help="one-way delay between the leader's site and the follower, both directions [ms] (0..500; "
+        "the follower agent goes through a delaying relay; docs/delay.md)",
+    )
+    pair.add_argument(
+        "--delay-lf-ms", type=float, metavar="MS", help="leader to follower delay [ms] (default --delay-ms)"
+    )
+    pair.add_argument(
+        "--delay-fl-ms", type=float, metavar="MS", help="follower to leader delay [ms] (default --delay-ms)"
+    )
     pair.add_argument("--json", dest="json_path", metavar="PATH", help="write metrics and series as JSON")
     pair.add_argument("--plot", dest="plot_path", metavar="PATH", help="write a Fig. 6-style PNG")
     rep = sub.add_parser(
@@ -100,6 +114,9 @@ def config_from_args(args: argparse.Namespace) -> PairExperimentConfig:
         damping_n_m_s_per_rad=None if args.config_damping else args.damping,
         base_config=args.config,
         emulators=args.emulators,
+        delay_ms=args.delay_ms,
+        delay_lf_ms=args.delay_lf_ms,
+        delay_fl_ms=args.delay_fl_ms,
         json_path=args.json_path,
         plot_path=args.plot_path,
     )

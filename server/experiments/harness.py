@@ -224,12 +224,16 @@ class RigHarness:
         start_timeout_s: float = 30.0,
         nice: int | None = -10,
         zenoh_mode: Literal["client", "peer"] = "peer",
+        agent_endpoints: dict[str, str] | None = None,
     ) -> None:
         if emulators not in ("threads", "processes"):
             raise IgbtError(f"emulators={emulators!r} is not valid; use 'threads' or 'processes'")
         self.endpoint = endpoint or loopback_endpoint()
         self.mode = mode
         self.zenoh_mode = zenoh_mode
+        self.agent_endpoints = dict(agent_endpoints or {})
+        """Arms whose agent connects elsewhere (e.g. through a :class:`~server.experiments.delay_link.DelayLink`
+        to the router), as a Zenoh client so that all its traffic takes that path."""
         self.emulators = emulators
         self.world_rate_hz = world_rate_hz
         self.start_timeout_s = start_timeout_s
@@ -324,6 +328,8 @@ class RigHarness:
         serve(cfg, self._stop, lambda *_: up.set())
 
     def start_agent(self, arm: str) -> Child:
+        endpoint = self.agent_endpoints.get(arm, self.endpoint)
+        zenoh_args = ["-o", 'mode:"client"'] if arm in self.agent_endpoints else self._zenoh_args()
         return self._launch(
             "agent",
             arm,
@@ -336,8 +342,8 @@ class RigHarness:
                 "--port",
                 self.links[arm],
                 "--connect",
-                self.endpoint,
-                *self._zenoh_args(),
+                endpoint,
+                *zenoh_args,
             ],
             lambda line: "agent of rig" in line,
         )

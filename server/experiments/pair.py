@@ -26,12 +26,15 @@ import numpy as np
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
 from server.control.laws import ControlMode
-from server.experiments.harness import EmulatorPlacement, RigHarness
+from server.experiments.delay_link import DelayLink
+from server.experiments.harness import EmulatorPlacement, RigHarness, loopback_endpoint
 from server.experiments.metrics import PairMetrics, Stream, compute, finite_or_none, resample
 
 logger = logging.getLogger(__name__)
 
 MODES = ("spbt", "frbt", "igbt")
+MAX_DELAY_MS = 500.0
+"""Largest one-way delay the pair experiment accepts (the deadman and stale limits grow with it)."""
 PROPOSED_DAMPING_N_M_S_PER_RAD = 0.12
 
 
@@ -60,11 +63,33 @@ class PairExperimentConfig(msgspec.Struct, frozen=True, kw_only=True):
     contact_tolerance_rad: float = 0.005
     start_attempts: int = 3
     """Start-ups to try: on a loaded machine a bus can time out while everything starts."""
+    delay_ms: float = 0.0
+    """One-way delay between the leader's site (router, coordinator, leader) and the follower, both
+    directions (``--delay-ms``): the follower agent talks to the router through a
+    :class:`~server.experiments.delay_link.DelayLink`."""
+    delay_lf_ms: float | None = None
+    """Leader to follower (the follower's commands); None = ``delay_ms``."""
+    delay_fl_ms: float | None = None
+    """Follower to leader (the follower's states); None = ``delay_ms``."""
     json_path: str | None = None
     plot_path: str | None = None
     quiet: bool = False
 
+    @property
+    def one_way_delays_ms(self) -> tuple[float, float]:
+        """``(leader to follower, follower to leader)`` in ms."""
+        lf = self.delay_ms if self.delay_lf_ms is None else self.delay_lf_ms
+        fl = self.delay_ms if self.delay_fl_ms is None else self.delay_fl_ms
+        return lf, fl
+
     def __post_init__(self) -> None:
+        for flag, v in (
+            ("--delay-ms", self.delay_ms),
+            ("--delay-lf-ms", self.delay_lf_ms),
+            ("--delay-fl-ms", self.delay_fl_ms),
+        ):
+            if v is not None and not (math.isfinite(v) and 0.0 <= v <= MAX_DELAY_MS):
+                raise ConfigError(f"{flag} {v:g} is not a one-way delay; give 0..{MAX_DELAY_MS:g} ms, e.g. {flag} 20")
         if self.mode not in MODES:
             raise ConfigError(f"--mode {self.mode!r} is not valid; use one of {', '.join(MODES)}")
         if not 1.0 <= self.rate_hz <= 2000.0:
@@ -126,6 +151,10 @@ class PairResult(msgspec.Struct, frozen=True, kw_only=True):
     """Why the agents held after the push (numbers replaced by N) -> number of state samples."""
     load_1min: float | None = None
     """The machine's 1-minute load average when the run started (it shares the cores)."""
+    delay_lf_ms: float = 0.0
+    """One-way delay leader to follower of this run (``--delay-ms``)."""
+    delay_fl_ms: float = 0.0
+    """One-way delay follower to leader of this run."""
     samples: dict[str, int]
     definitions: str
     series: Series
@@ -152,6 +181,15 @@ def derive_rig(base: RigConfig, cfg: PairExperimentConfig) -> RigConfig:
     if arms[pair.follower].sim.single_link.obstacle_rad is None:
         raise ConfigError(f"{base.path}: the follower {pair.follower!r} has no obstacle; pass --obstacle RAD")
     coordinator = msgspec.structs.replace(base.coordinator, mode=cfg.mode, rate_hz=None)
+    round_trip_ms = sum(cfg.one_way_delays_ms)
+    if round_trip_ms > 0:
+        # A command is as old as the state it was made of: the deadman and the stale limit must
+        # allow the network's delay on top of what they allow on one host.
+        arms = {
+            name: msgspec.structs.replace(arm, deadman_ms=min(5000.0, arm.deadman_ms + round_trip_ms))
+            for name, arm in arms.items()
+        }
+        coordinator = msgspec.structs.replace(coordinator, stale_ms=min(5000.0, coordinator.stale_ms + round_trip_ms))
     return msgspec.structs.replace(base, arms=arms, coordinator=coordinator)
 
 
@@ -160,10 +198,18 @@ def _base(cfg: PairExperimentConfig) -> RigConfig:
 
 
 # -- the run --------------------------------------------------------------------------------------------
-def _started(rig: RigConfig, cfg: PairExperimentConfig) -> RigHarness:
+def _started(
+    rig: RigConfig, cfg: PairExperimentConfig, endpoint: str, agent_endpoints: dict[str, str] | None = None
+) -> RigHarness:
     for attempt in range(1, cfg.start_attempts + 1):
         try:
-            return RigHarness(rig, mode=cfg.mode, emulators=cfg.emulators).start()
+            return RigHarness(
+                rig,
+                mode=cfg.mode,
+                emulators=cfg.emulators,
+                endpoint=endpoint,
+                agent_endpoints=agent_endpoints,
+            ).start()
         except IgbtError as exc:
             if attempt == cfg.start_attempts:
                 raise
@@ -182,34 +228,50 @@ def run_pair(cfg: PairExperimentConfig) -> PairResult:
         raise ConfigError(f"the follower {foll!r} has no obstacle")
     damping = rig.arm(foll).sim.single_link.friction.viscous_n_m_s_per_rad
     load = os.getloadavg()[0]
-    with _started(rig, cfg) as h:
-        rec = h.recorder
-        want = ControlMode.parse(cfg.mode).leader_servo
-        h.wait(
-            lambda: (
-                lead in rec.latest_state
-                and foll in rec.latest_state
-                and all(kind == want for kind in rec.latest_state[lead].servo)
-                and not rec.latest_state[foll].holding
-                and not rec.latest_state[lead].holding
-            ),
-            15.0,
-            f"the leader a {want} servo and both arms engaged",
-        )
-        time.sleep(0.3)  # settle after the mode switch
-        rec.start_recording()
-        time.sleep(cfg.lead_in_s)
-        push_ns = rec.push(lead, [cfg.torque_n_m] + [0.0] * (n - 1))
-        end = time.monotonic() + cfg.duration_s
-        while time.monotonic() < end:
-            h.check_alive()
-            time.sleep(0.05)
-        rec.stop_recording()
-        rec.push(lead, [0.0] * n)
-        states = {a: list(rec.states[a]) for a in (lead, foll)}
-        worlds = {a: list(rec.worlds[a]) for a in (lead, foll)}
+    lf_ms, fl_ms = cfg.one_way_delays_ms
+    link: DelayLink | None = None
+    endpoint = loopback_endpoint()
+    if lf_ms > 0 or fl_ms > 0:
+        port = int(endpoint.rsplit(":", 1)[1])
+        link = DelayLink(("127.0.0.1", port), up_ms=fl_ms, down_ms=lf_ms).start()
+    try:
+        with _started(rig, cfg, endpoint, {foll: link.endpoint} if link else None) as h:
+            states, worlds, push_ns = _record(h, cfg, lead, foll, n)
+    finally:
+        if link is not None:
+            link.stop()
     result = build_result(cfg, obstacle, damping, push_ns, states[lead], states[foll], worlds[lead], worlds[foll])
-    return msgspec.structs.replace(result, load_1min=load)
+    return msgspec.structs.replace(result, load_1min=load, delay_lf_ms=lf_ms, delay_fl_ms=fl_ms)
+
+
+def _record(h: RigHarness, cfg: PairExperimentConfig, lead: str, foll: str, n: int):
+    """Engage, push, record; the states and world samples of both arms and the push time."""
+    rec = h.recorder
+    want = ControlMode.parse(cfg.mode).leader_servo
+    h.wait(
+        lambda: (
+            lead in rec.latest_state
+            and foll in rec.latest_state
+            and all(kind == want for kind in rec.latest_state[lead].servo)
+            and not rec.latest_state[foll].holding
+            and not rec.latest_state[lead].holding
+        ),
+        15.0,
+        f"the leader a {want} servo and both arms engaged",
+    )
+    time.sleep(0.3)  # settle after the mode switch
+    rec.start_recording()
+    time.sleep(cfg.lead_in_s)
+    push_ns = rec.push(lead, [cfg.torque_n_m] + [0.0] * (n - 1))
+    end = time.monotonic() + cfg.duration_s
+    while time.monotonic() < end:
+        h.check_alive()
+        time.sleep(0.05)
+    rec.stop_recording()
+    rec.push(lead, [0.0] * n)
+    states = {a: list(rec.states[a]) for a in (lead, foll)}
+    worlds = {a: list(rec.worlds[a]) for a in (lead, foll)}
+    return states, worlds, push_ns
 
 
 def _stream(states, push_ns: int) -> Stream:
@@ -339,7 +401,9 @@ def summary_line(r: PairResult) -> str:
 
     return (
         f"{r.mode.upper()} at {r.target_rate_hz:g} Hz (achieved {g(r.rate_hz, fmt='.0f', unit=' Hz')}, "
-        f"damping {r.damping_n_m_s_per_rad:g} N*m*s/rad): "
+        f"damping {r.damping_n_m_s_per_rad:g} N*m*s/rad"
+        + (f", delay {r.delay_lf_ms:g}/{r.delay_fl_ms:g} ms" if r.delay_lf_ms or r.delay_fl_ms else "")
+        + "): "
         f"contact after {g(r.time_to_contact_s, unit=' s')}, penetration {g(r.penetration_rad, 1e3, '.1f', ' mrad')}, "
         f"contact current std {g(r.contact_current_std_a, 1e3, '.1f', ' mA')}, "
         f"action-reaction residual {g(r.action_reaction_residual, fmt='.2f')}, "
