@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "coordinator": ("server.coordinator_cli", "couple leaders and followers (SPBT, FRBT, IGBT)"),
     "bench": ("server.bench", "measure loop rates, jitter, latency and CPU of the running system"),
     "soak": ("server.soak", "run an emulated rig for minutes with random faults; memory, rate, latency"),
+    "netbench": ("server.netbench.cli", "teleop across impaired networks: delay x loss per transport (root)"),
     "attack": ("server.attack", "attack an emulated rig with hostile traffic (issue 13); verdict per trial"),
     "router": ("server.router_cli", "run a Zenoh router for a rig's processes"),
     "certs": ("server.certs_cli", "make a lab's TLS certificates for Zenoh (CA, router, one per process)"),
@@ -55,6 +56,7 @@ LOGGED_COMMANDS = frozenset(
         "bench",
         "attack",
         "experiment",
+        "netbench",
     }
 )
 """The long-running commands: they take --log-level and --log-json (agents/logs.py), and a child

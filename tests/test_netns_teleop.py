@@ -29,16 +29,10 @@ from reliability import record
 
 from server.netbench.impairment import Impairment
 from server.netbench.netns import Topology, sweep_stale, unavailable
-from server.netbench.rig import NetnsRig, cut_follower_link, measure, rig_variant
+from server.netbench.rig import EMULATED_BUS_TOLERANCE, NetnsRig, cut_follower_link, measure, rig_variant
 
 CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", Path(__file__).resolve().parents[1] / "configs" / "xm430_pair.toml"))
-# The emulated buses share 2 cores with everything else: a wider bus error budget keeps a
-# starved emulator from faulting an agent, so that what is measured is the network.
-# (and no baud-rate probing: a late answer to a 4 Mbps ping was once taken for a 9600 bps motor)
-BUS_TOLERANCE = (
-    "error_budget = { retries_per_tick = 20, max_errors_in_window = 2000 }\n"
-    "probe_other_baud_rates = false\nping_retries = 5"
-)
+BUS_TOLERANCE = EMULATED_BUS_TOLERANCE
 # Settings to change (JSON {"key": "TOML value"}), e.g. '{"deadman_ms": "150.0", "stale_ms": "100.0"}'.
 SETTINGS = json.loads(os.environ.get("IGBT_NETNS_SET", "{}"))
 # How the states and commands travel: "auto" (a UDP link beside TCP) or "off" (TCP only).

@@ -50,6 +50,14 @@ from server.observer import Observer, pairs_engaged
 ROUTER_PORT = 7447
 AGENT_PORT = {"leader": 7451, "follower": 7450}
 NO_BYPASS = ("scouting/gossip/enabled:false",)
+EMULATED_BUS_TOLERANCE = (
+    "error_budget = { retries_per_tick = 20, max_errors_in_window = 2000 }\n"
+    "probe_other_baud_rates = false\nping_retries = 5"
+)
+"""Added to every bus of the rig: the emulated buses share the cores with everything else, so a
+wider bus error budget keeps a starved emulator from faulting an agent (what is measured is the
+network), and no baud-rate probing (a late answer to a 4 Mbps ping was once taken for a 9600 bps
+motor)."""
 
 
 class Proc:
