@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -52,8 +53,8 @@ def test_zero_delay_is_the_plain_simulation() -> None:
 @pytest.mark.parametrize("field", ["delay_ms", "delay_lf_ms", "delay_fl_ms"])
 @pytest.mark.parametrize("value", [-1.0, 5000.0, float("nan")])
 def test_absurd_delays_are_refused_naming_the_flag(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match="--" + field.replace("_", "-")):
-        PaperSimParams(**{field: value})
+    with pytest.raises((ValueError, msgspec.ValidationError), match="--" + field.replace("_", "-")):
+        msgspec.convert({field: value}, PaperSimParams)
 
 
 def test_cli_refuses_a_negative_delay(capsys: pytest.CaptureFixture[str]) -> None:

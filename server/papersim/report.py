@@ -232,6 +232,7 @@ of about `Kp * lag`, far above `f_l`. The FRBT/IGBT speed change from 1 kHz to
 
 _FOOTER = """
 Regenerate with `igbt paper-report` (about 20 s on 2 cores).
+With a one-way delay between the arms, see [delay.md](delay.md) (`igbt papersim --stability-map`).
 """
 
 

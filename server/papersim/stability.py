@@ -82,7 +82,7 @@ def classify(trace: RunTrace, params: PaperSimParams) -> tuple[str, float | None
     end = t[-1]
     w1 = (t >= end - 1.0) & (t < end - 0.5)
     w2 = t >= end - 0.5
-    f_op = -trace.u_l
+    f_op = -np.asarray(trace.u_l)
     penetration = y_f - trace.y_env_rad
     f_wall = params.k_env_n_m_per_rad * np.maximum(penetration, 0.0)
     err = float(np.sqrt(np.mean((f_op[w2] - f_wall[w2]) ** 2)) / f_l)
@@ -124,6 +124,8 @@ class StabilityMap(msgspec.Struct, frozen=True):
     cells: list[Cell]
     runtime_s: float
     load_1min: float
+    cpu_s: float = 0.0
+    """CPU time of this process for the map (the wall time grows with the machine's load)."""
 
     def cell(self, law: str, derivative_on: str, f1_hz: float, delay_ms: float) -> Cell:
         return next(
@@ -154,7 +156,7 @@ def params_for(config: StabilityMapConfig, derivative_on: str) -> PaperSimParams
 
 def run_map(config: StabilityMapConfig) -> tuple[StabilityMap, dict[str, list[RunTrace]]]:
     """Every cell of the map, and the traces per discretisation (for the figures)."""
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     load = os.getloadavg()[0]
     cells: list[Cell] = []
     traces: dict[str, list[RunTrace]] = {}
@@ -172,7 +174,7 @@ def run_map(config: StabilityMapConfig) -> tuple[StabilityMap, dict[str, list[Ru
             cells.append(
                 Cell(sp.label, disc, sp.f1_hz, sp.delay_lf_ms, status, status == "stable", err, osc, pos, speed)
             )
-    return StabilityMap(config, cells, time.perf_counter() - started, load), traces
+    return StabilityMap(config, cells, time.perf_counter() - started, load, time.process_time() - cpu), traces
 
 
 def envelope_from_map(result: StabilityMap) -> dict[tuple[str, bool], dict[float, float]]:
@@ -254,7 +256,15 @@ def write_doc(result: StabilityMap, traces: dict[str, list[RunTrace]], config: S
     agrees = all(SAFE_ENVELOPE_MS.get(k, {}).get(r) == v for k, by in env.items() for r, v in by.items()) and set(
         env
     ) == set(SAFE_ENVELOPE_MS)
-    parts = [_INTRO.format(runtime=result.runtime_s, load=result.load_1min, cores=os.cpu_count() or 0)]
+    parts = [
+        _INTRO.format(
+            runtime=result.runtime_s,
+            cpu=result.cpu_s,
+            load=result.load_1min,
+            cores=os.cpu_count() or 0,
+            runs=len(result.cells),
+        )
+    ]
     for disc in config.discretisations:
         parts.append(f"### Derivative on the {disc}\n")
         parts.append(_DISC_NOTE[disc])
@@ -346,9 +356,10 @@ oscillation the operator feels after two seconds in contact; otherwise stable (â
 gives the status and the **contact-force error**: the RMS of `f_op - f_wall` over W2 relative
 to `f_l` (0 = the operator feels exactly the wall; `alpha = 1`).
 
-**Runtime.** `igbt papersim --stability-map` ran the {{4 laws x 24}} x 2 = 192 runs in
-{runtime:.1f} s on this machine ({cores} cores, shared; 1-minute load average {load:.2f} at
-the start), vectorised with numpy, single process.
+**Runtime.** `igbt papersim --stability-map` ran its {runs} runs (4 laws x 24 cells x 2
+discretisations) in {runtime:.1f} s wall, {cpu:.1f} s CPU, on this machine ({cores} cores,
+shared with other work; 1-minute load average {load:.2f} at the start), vectorised with numpy
+in one process.
 
 ## The stability maps
 """
@@ -363,8 +374,9 @@ _DISC_NOTE = {
     "error": (
         "`u = Kp e + Kd de/dt`: every goal step gives the follower a derivative kick, so its effort, "
         "which is IGBT's gate, carries fast content. The delay turns that into energy pumped into the "
-        "leader whenever the gate binds: plain IGBT settles into a limit cycle at the wall at 250 Hz "
-        "from 5 ms, and at 500 Hz at 75 ms. This is the stress case the delay-aware IGBT is made for.\n"
+        "leader whenever the gate binds: at 250 Hz plain IGBT limit-cycles at the wall or bounces off it "
+        "from 5 ms on (the 20 ms cell happens to stay stable: the kicks alias with the 4 ms tick), at 500 Hz "
+        "it bounces off at 75 ms. FRBT diverges. This is the stress case the delay-aware IGBT is made for.\n"
     ),
 }
 
