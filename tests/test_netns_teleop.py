@@ -35,7 +35,7 @@ CONFIG = Path(os.environ.get("IGBT_NETNS_RIG", Path(__file__).resolve().parents[
 BUS_TOLERANCE = EMULATED_BUS_TOLERANCE
 # Settings to change (JSON {"key": "TOML value"}), e.g. '{"deadman_ms": "150.0", "stale_ms": "100.0"}'.
 SETTINGS = json.loads(os.environ.get("IGBT_NETNS_SET", "{}"))
-# How the states and commands travel: "auto" (a UDP link beside TCP) or "off" (TCP only).
+# How the agents reach the router: a key of server/netbench/rig.py's TRANSPORTS ("auto": UDP samples beside TCP).
 SAMPLE_LINK = os.environ.get("IGBT_NETNS_SAMPLE_LINK", "auto")
 # Niceness of the rig's processes (e.g. -10 to measure the network rather than a busy machine).
 NICE = int(os.environ.get("IGBT_NETNS_NICE", "0"))
@@ -56,7 +56,7 @@ def netns_ok() -> None:
 @pytest.fixture(scope="module")
 def rig(netns_ok, tmp_path_factory):
     config = rig_variant(CONFIG, tmp_path_factory.mktemp("netns") / CONFIG.name, SETTINGS, BUS_TOLERANCE)
-    with NetnsRig(config, nice=NICE, sample_link=SAMPLE_LINK, seed=5) as r:
+    with NetnsRig(config, nice=NICE, transport=SAMPLE_LINK, seed=5) as r:
         r.start_operator()
         time.sleep(3.0)  # past the start-up burst of every process
         yield r

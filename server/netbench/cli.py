@@ -80,7 +80,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         choices=list(report.TRANSPORTS),
         dest="transports",
-        help="sample_link of the run: auto = UDP samples beside TCP, off = TCP only (repeatable; default both)",
+        help="auto = UDP samples beside TCP (shipped), off = TCP only, udp = UDP only, lowlatency = "
+        "Zenoh's low-latency TCP transport (repeatable; default auto and off)",
     )
     p.add_argument("--set", action="append", type=_setting, default=[], metavar="KEY=VALUE", help="rig setting")
     p.add_argument("--cut-s", type=cli_types.non_negative_float, default=d.cut_s, help="cut length (0: no cut)")
@@ -141,7 +142,7 @@ def main(cfg: NetbenchConfig, command: str = "igbt netbench") -> report.Run:
         loads = [os.getloadavg()[0]]
         for transport in cfg.transports:
             print(f"[netbench] {report.TRANSPORTS[transport]}: starting the rig across namespaces", flush=True)
-            with NetnsRig(config, sample_link=transport, nice=cfg.nice, seed=cfg.seed) as r:
+            with NetnsRig(config, transport=transport, nice=cfg.nice, seed=cfg.seed) as r:
                 r.start_operator()
                 time.sleep(3.0)  # past every process's start-up burst
                 for delay_ms in cfg.delays_ms:

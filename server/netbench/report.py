@@ -13,8 +13,13 @@ from pathlib import Path
 import msgspec
 
 BEGIN, END = "<!-- netbench:begin -->", "<!-- netbench:end -->"
-TRANSPORTS = {"auto": "TCP + UDP samples", "off": "TCP only"}
-"""``sample_link`` values and how the table names them (agents/zenoh_session.py)."""
+TRANSPORTS = {
+    "auto": "TCP + UDP samples",
+    "off": "TCP only",
+    "udp": "UDP only",
+    "lowlatency": "TCP, low-latency transport",
+}
+"""The transports of server/netbench/rig.py and how the table names them."""
 
 
 class Cell(msgspec.Struct, kw_only=True):
@@ -210,7 +215,7 @@ def plot(run: Run, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax_h, ax_l) = plt.subplots(1, 2, figsize=(11, 4))
-    styles = {"auto": "-", "off": "--"}
+    styles = {"auto": "-", "off": "--", "udp": "-.", "lowlatency": ":"}
     for transport in sorted({c.transport for c in run.cells}):
         for loss in sorted({c.loss for c in run.cells}):
             cells = sorted(

@@ -38,6 +38,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from agents import messages as wire
@@ -48,6 +49,32 @@ from server.netbench.netns import ImpairedLink, Topology
 from server.observer import Observer, pairs_engaged
 
 ROUTER_PORT = 7447
+
+
+class Transport(msgspec.Struct, frozen=True):
+    """How the agents reach the router across the impaired links."""
+
+    label: str
+    sample_link: str
+    """agents/zenoh_session.py's ``sample_link`` of every process."""
+    proto: str
+    """The agents' connect endpoint's protocol (the router listens on it)."""
+    options: tuple[str, ...] = ()
+    """Zenoh config overrides of every process."""
+
+
+TRANSPORTS: dict[str, Transport] = {
+    "auto": Transport("TCP + UDP samples", "auto", "tcp"),
+    "off": Transport("TCP only", "off", "tcp"),
+    "udp": Transport("UDP only", "off", "udp"),
+    "lowlatency": Transport(
+        "TCP, low-latency transport",
+        "off",
+        "tcp",
+        ("transport/unicast/lowlatency:true", "transport/unicast/qos/enabled:false"),
+    ),
+}
+"""The transports ``igbt netbench`` compares, by name; "auto" is the shipped default."""
 AGENT_PORT = {"leader": 7451, "follower": 7450}
 NO_BYPASS = ("scouting/gossip/enabled:false",)
 EMULATED_BUS_TOLERANCE = (
@@ -140,20 +167,23 @@ class NetnsRig:
         self,
         config: Path,
         zenoh_options: tuple[str, ...] = (),
-        sample_link: str = "auto",
+        transport: str = "auto",
         nice: int = 0,
         seed: int | None = None,
     ) -> None:
-        """``sample_link``: how states and commands travel between the agents and the router
-        ("auto" = a UDP link beside TCP, "off" = TCP only; agents/zenoh_session.py).
+        """``transport``: a key of :data:`TRANSPORTS` ("auto" = a UDP link for the samples beside
+        TCP, as shipped; "off" = TCP only; "udp" = Zenoh's UDP link only; "lowlatency").
         ``nice``: run every child at this niceness (negative: ahead of other jobs on a shared machine).
         ``seed``: seed the links' random draws."""
         self.nice = ["nice", "-n", str(nice)] if nice else []
-        self.sample_link = sample_link
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport {transport!r}: give one of {', '.join(TRANSPORTS)}")
+        self.transport = TRANSPORTS[transport]
+        self.sample_link = self.transport.sample_link
         self.seed = seed
         self.config = str(config)
         self.rig = load_rig(config)
-        self.options = NO_BYPASS + tuple(zenoh_options)
+        self.options = NO_BYPASS + self.transport.options + tuple(zenoh_options)
         self.tmp = tempfile.TemporaryDirectory(prefix="igbt-netns-")
         self.sock = f"unixsock-stream/{self.tmp.name}/router.sock"
         self.topo = Topology(["c", "l", "f"])
@@ -191,7 +221,8 @@ class NetnsRig:
                 "follower": self.topo.impaired_link("c", "f", seed=seeds[1]),
             }
             role = {"leader": "l", "follower": "f"}
-            listen = [f"tcp/{lk.a_addr}:{ROUTER_PORT}" for lk in links.values()]
+            proto = self.transport.proto
+            listen = [f"{proto}/{lk.a_addr}:{ROUTER_PORT}" for lk in links.values()]
             listen += [f"tcp/127.0.0.1:{ROUTER_PORT}", self.sock]
             self._python(
                 "c",
@@ -204,6 +235,7 @@ class NetnsRig:
                     *[x for e in listen for x in ("--listen", e)],
                     "--sample-link",
                     self.sample_link,
+                    *(x for o in self.transport.options for x in ("-o", o)),
                 ],
                 "[router] Zenoh router listening",
             )
@@ -245,7 +277,7 @@ class NetnsRig:
                         "--port",
                         f"{self.tmp.name}/{arm}.pty",
                         "--connect",
-                        f"tcp/{links[arm].a_addr}:{ROUTER_PORT}",
+                        f"{proto}/{links[arm].a_addr}:{ROUTER_PORT}",
                         # a peer (not the default client) so that its namespace's probe can attach
                         "--listen",
                         f"tcp/127.0.0.1:{AGENT_PORT[arm]}",
