@@ -49,6 +49,7 @@ class NetbenchConfig(msgspec.Struct, frozen=True, kw_only=True):
     json_path: str | None = None
     doc_path: str | None = None
     plot_path: str | None = None
+    section: str = ""
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -91,6 +92,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write every figure as JSON")
     p.add_argument("--doc", dest="doc_path", metavar="PATH", help="put the table between the netbench markers")
     p.add_argument("--plot", dest="plot_path", metavar="PATH", help="write the plot (PNG)")
+    p.add_argument(
+        "--section",
+        default="",
+        metavar="NAME",
+        help="write between <!-- netbench:NAME:begin/end --> instead of the default markers",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         json_path=args.json_path,
         doc_path=args.doc_path,
         plot_path=args.plot_path,
+        section=args.section,
     )
     if any(x > 1 for x in cfg.losses):
         raise IgbtError(f"--losses {args.losses}: give percentages from 0 to 100")
@@ -193,7 +201,7 @@ def _write(cfg: NetbenchConfig, result: report.Run) -> None:
         plot_name = (
             os.path.relpath(cfg.plot_path, Path(cfg.doc_path).parent) if cfg.doc_path else Path(cfg.plot_path).name
         )
-    section = report.markdown(result, plot_name)
+    section = report.markdown(result, plot_name, cfg.section)
     if cfg.doc_path:
-        report.replace_section(Path(cfg.doc_path), section)
+        report.replace_section(Path(cfg.doc_path), section, cfg.section)
     print(section, flush=True)
