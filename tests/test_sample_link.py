@@ -199,3 +199,26 @@ def test_blocking_tcp_stalls_only_requests_and_blocking_udp_stops_only_samples()
     # UDP back: samples resume within a second
     resumed = [w for w in _between(lines, t_udp_end, t_udp_end + 1.0) if w["sample"] > 0]
     assert resumed, _between(lines, t_udp_end, t_udp_end + 2.0)
+
+
+def test_a_session_reports_the_links_its_samples_and_requests_really_use():
+    from rig_runner import free_tcp_port
+
+    from agents import link_report
+    from agents.zenoh_session import open_session
+
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = open_session(ZenohConfig(mode="router", listen=(endpoint,), sample_link="udp"))
+    try:
+        both = open_session(ZenohConfig(mode="client", connect=(endpoint,), sample_link="udp"))
+        tcp = open_session(ZenohConfig(mode="client", connect=(endpoint,), sample_link="off"))
+        try:
+            assert link_report.paths(both) == ("udp", "tcp")
+            assert link_report.paths(tcp) == ("tcp", "tcp")
+        finally:
+            both.close()
+            tcp.close()
+    finally:
+        router.close()
+    assert link_report.paths_of([]) == ("", "")
