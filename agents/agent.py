@@ -27,7 +27,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
@@ -43,6 +43,8 @@ logger = logging.getLogger(__name__)
 RING_SAMPLES = 16
 """Samples a command or control subscriber keeps between two ticks (Zenoh drops the oldest beyond):
 a flood on a key costs the agent at most this many decodes a tick, never its loop."""
+LATENCY_MAX_NS = 3600 * 10**9
+"""Largest ``latency_ns`` an ArmState may carry (agents/messages.py)."""
 MODE_DWELL_S = 0.25
 """Least time between two operating-mode switches, and from a torque change to a torque-on:
 requests alternating at 1 kHz must not turn the bus into a stream of torque-off / mode /
@@ -86,14 +88,20 @@ class CommandSlot:
         if age_rx > max_age_s:
             return None, f"deadman: no command for {age_rx * 1e3:.0f} ms"
         source = msg.source_stamp_ns if msg.source_stamp_ns > 0 else msg.stamp_ns
-        age_sent = (time.time_ns() - min(msg.stamp_ns, source)) / 1e9
+        # Rig time (agents/rig_clock.py) on both sides: the machines' wall clocks do not matter.
+        age_sent = (rig_clock.now_ns() - min(msg.stamp_ns, source)) / 1e9
         if age_sent > max_age_s:  # sent long ago, or computed from an old state: never act on it
             self.counts["ArmCommand.late"] += 1
-            return None, (
-                f"commands arrive {age_sent * 1e3:.0f} ms after they were sent; check the link, "
-                "and on separate machines that their clocks are synchronised (chrony)"
-            )
+            return None, f"commands arrive {age_sent * 1e3:.0f} ms after they were sent; {_clock_hint()}"
         return msg, ""
+
+
+def _clock_hint() -> str:
+    """What to check when commands look late, by what the rig clock knows."""
+    clock = rig_clock.CLOCK
+    if not clock.synced:
+        return "no estimate of the coordinator's clock yet (does it answer igbt/<rig>/clock?)"
+    return f"check the link (rig clock within {clock.error_ns / 1e6:.1f} ms of the coordinator's)"
 
 
 class Agent:
@@ -227,7 +235,7 @@ class Agent:
             js = self.bus.read()
             self.last_goals = self._armed().hold(js.q_rad, self.fault)
             self._write(self.last_goals)
-            self.publish(js, time.time_ns())
+            self.publish(js, rig_clock.now_ns())
         except Exception:  # noqa: BLE001 - the fault is latched already; the next tick tries again
             pass
 
@@ -299,7 +307,7 @@ class Agent:
                 self._write(self.last_goals)
             except IgbtError:
                 continue
-            self.publish(js, time.time_ns())
+            self.publish(js, rig_clock.now_ns())
             if self._take_recover():
                 try:
                     if self.hw_error.any():
@@ -319,7 +327,7 @@ class Agent:
         self.poll_inputs()
         js = self.bus.read()
         self._last_q = js.q_rad
-        read_ns = time.time_ns()
+        read_ns = rig_clock.now_ns()
         if js.alert.any():
             self._check_hardware(js)
         self.publish(js, read_ns)
@@ -346,7 +354,7 @@ class Agent:
                 self._last_mode_switch = time.monotonic()
         self._write(goals)
         if cmd is not None and not goals.holding and cmd.source_stamp_ns > 0:
-            self.latency_ns = time.time_ns() - cmd.source_stamp_ns
+            self.latency_ns = min(max(0, rig_clock.now_ns() - cmd.source_stamp_ns), LATENCY_MAX_NS)
         self.last_goals = goals
 
     def _shape(self, js: JointState, cmd: wire.ArmCommand | None, why: str) -> Goals:
@@ -422,6 +430,8 @@ class Agent:
             tick_rate_hz=self.rate.achieved_hz if self.rate else 0.0,
             latency_ns=self.latency_ns,
             rejected=sum(self.counts.values()),
+            clock_offset_ns=rig_clock.CLOCK.wall_offset_ns(),
+            clock_rtt_ns=rig_clock.CLOCK.rtt_ns,
         )
         self.seq += 1
         self._pub.put(wire.encode(msg))
@@ -443,7 +453,7 @@ class Agent:
         q = self._last_q.tolist()
         msg = wire.ArmState(
             seq=self.seq,
-            stamp_ns=time.time_ns(),
+            stamp_ns=rig_clock.now_ns(),
             instance=self.instance,
             arm=self.name,
             q_rad=q,
@@ -457,6 +467,8 @@ class Agent:
             holding=True,
             hold_reason="fault",
             fault=self.fault,
+            clock_offset_ns=rig_clock.CLOCK.wall_offset_ns(),
+            clock_rtt_ns=rig_clock.CLOCK.rtt_ns,
         )
         self.seq += 1
         self._pub.put(wire.encode(msg))

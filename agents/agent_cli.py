@@ -22,7 +22,7 @@ import threading
 
 import msgspec
 
-from agents import cli_types, logs, zenoh_options
+from agents import cli_types, clock_sync, logs, zenoh_options
 from agents.agent import Agent
 from agents.calibration import calibrated_bus_config
 from agents.config import load_rig
@@ -117,7 +117,7 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
     bus = DynamixelBus(
         calibrated_bus_config(rig, opts.arm, msgspec.structs.replace(arm.bus, port=port), emulated=opts.sim or None)
     )
-    session = agent = None
+    session = agent = clock = None
     previous = install_stop_handlers(
         stop, on_repeat=lambda: logger.warning("already shutting down; the arm is being left safe, please wait")
     )
@@ -126,6 +126,7 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
         # loaded machine: late, garbled answers) is tried again with backoff, a silent one briefly.
         bus.connect(patience_s=FIRST_CONTACT_S, stop=stop)
         session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
+        clock = clock_sync.start_client(session, rig.name)  # rig time from the coordinator's clock
         agent = Agent(rig, opts.arm, session, bus)
         # The arming too (mode, Goal = Present, torque on: idempotent) goes through a slow bus.
         bus.patiently("arming", agent.arm_motors, patience_s=FIRST_CONTACT_S, stop=stop)
@@ -142,6 +143,8 @@ def main(opts: AgentOptions, stop: threading.Event | None = None) -> int:
             agent.shutdown()
         else:
             bus.close()
+        if clock is not None:
+            clock.close()
         if session is not None:
             session.close()
         if emulator is not None:

@@ -3,7 +3,8 @@
 This module owns the wire messages; nothing else defines one. Each message is
 a msgspec Struct encoded as a MessagePack map with a schema version
 (``schema``), a per-sender sequence number (``seq``) and a timestamp
-(``stamp_ns``, ``time.time_ns()`` of the sender). Latest wins: receivers drop
+(``stamp_ns``, rig time: the coordinator's clock as the sender estimates it,
+agents/rig_clock.py). Latest wins: receivers drop
 anything whose ``seq`` is not newer than the last they accepted.
 
 Decoding rejects unknown fields, missing fields, wrong types, another schema
@@ -16,11 +17,12 @@ from __future__ import annotations
 
 import math
 import secrets
-import time
 from collections import Counter, deque
 from typing import Annotated, ClassVar, Generic, Literal, TypeVar, cast
 
 import msgspec
+
+from agents import rig_clock
 
 SCHEMA_VERSION = 2
 """2: commands and states name the servo intent (``servo``), not Operating Mode register values."""
@@ -82,6 +84,8 @@ JointsS = Annotated[list[RadS], msgspec.Meta(max_length=MAX_JOINTS)]
 JointsA = Annotated[list[Amp], msgspec.Meta(max_length=MAX_JOINTS)]
 Floats = Annotated[list[float], msgspec.Meta(max_length=MAX_JOINTS)]
 HwError = Annotated[int, msgspec.Meta(ge=0, le=255)]
+ClockOffset = Annotated[int, msgspec.Meta(ge=-(2**62), le=2**62)]
+"""A clock offset in ns: about +-146 years (a machine that booted into 1970 is still in range)."""
 
 
 def new_instance() -> int:
@@ -121,7 +125,7 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
     seq: Seq
     """Sequence number, increasing per sender instance."""
     stamp_ns: Stamp
-    """Sender's wall clock (``time.time_ns()``) when the message was made."""
+    """Rig time (:func:`agents.rig_clock.now_ns`, the coordinator's clock) when the message was made."""
     instance: Instance = msgspec.field(default_factory=lambda: _PROCESS_INSTANCE)
     """Random id of the sending instance, drawn when it starts (:func:`new_instance`): a
     restarted sender is a new instance, and ``seq`` counts per instance."""
@@ -129,6 +133,9 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
     wire_required: ClassVar[tuple[str, ...]] = ()
     """Fields besides the header that a decoded message must carry (a class constant, not on the wire)."""
     max_payload_bytes: ClassVar[int] = MAX_PAYLOAD_BYTES
+    checks_future: ClassVar[bool] = True
+    """Refuse a ``stamp_ns`` ahead of this process's rig clock (not for the clock exchange itself,
+    which runs before the clocks agree)."""
 
     def __eq__(self, other: object) -> bool:
         """Field by field; a decoded message (of the strict wire subclass) equals the one sent."""
@@ -184,6 +191,12 @@ class ArmState(_Message):
     """On a leader: follower bus read to this bus write, from the applied command (-1: unknown)."""
     rejected: Count = 0
     """Messages this agent rejected so far (malformed, out of order, late, wrong arm...)."""
+    clock_offset_ns: ClockOffset = 0
+    """The agent's rig time minus its machine's wall clock (agents/rig_clock.py; 0 until its first
+    clock estimate, or on the coordinator's machine)."""
+    clock_rtt_ns: Annotated[int, msgspec.Meta(ge=-1, le=3600 * 10**9)] = -1
+    """Round trip of the clock exchange behind that estimate (-1: no estimate yet, the agent stamps
+    with its wall clock; 0: it shares the coordinator's process). Half of it bounds the error."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -331,6 +344,47 @@ class CoordinatorStatus(_Message):
     alive: Annotated[dict[Name, bool], msgspec.Meta(max_length=1024)]
     """Per process name: liveliness token present."""
     faults: Annotated[list[Text], msgspec.Meta(max_length=1024)]
+    clock_offset_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=dict)
+    """Per process (each arm, and ``coordinator``): rig time minus that machine's wall clock, as
+    the process reported it (the coordinator's own: 0 unless its wall clock stepped since it started)."""
+    clock_rtt_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=dict)
+    """Per arm: round trip of its clock exchange with the coordinator (-1: not synced yet)."""
+
+
+class ClockRequest(_Message):
+    """Query payload on ``igbt/<rig>/clock`` (the coordinator answers with a :class:`ClockReply`).
+
+    A query may also carry no payload. Its ``stamp_ns`` is the asker's rig clock, which may be far
+    off before the first exchange: it is not checked against the coordinator's clock.
+    """
+
+    checks_future: ClassVar[bool] = False
+
+    origin_ns: Annotated[int, msgspec.Meta(ge=0, le=STAMP_MAX_NS)] = 0
+    """Any number of the asker's (its send time on its own clock): echoed in the reply."""
+
+
+class ClockReply(_Message):
+    """Reply on ``igbt/<rig>/clock``: the coordinator's reference time, NTP style (agents/clock_sync.py).
+
+    ``instance`` is the coordinator's; a new one means a new timebase. ``stamp_ns`` equals
+    ``transmit_ns``; neither is checked against the receiver's clock, which this reply sets.
+    """
+
+    wire_required: ClassVar[tuple[str, ...]] = ("*",)
+    checks_future: ClassVar[bool] = False
+
+    receive_ns: Stamp
+    """Rig time when the coordinator received the query."""
+    transmit_ns: Stamp
+    """Rig time when it sent this reply."""
+    origin_ns: Annotated[int, msgspec.Meta(ge=0, le=STAMP_MAX_NS)] = 0
+    """The query's ``ClockRequest.origin_ns`` (0: the query carried none)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.transmit_ns < self.receive_ns:
+            raise ValueError(f"transmit_ns {self.transmit_ns} is before receive_ns {self.receive_ns}")
 
 
 class SimOperatorInput(_Message):
@@ -529,7 +583,8 @@ class WireDecoder(Generic[M]):
     ``decode`` raises :class:`RejectedMessage`; ``try_decode`` returns None and
     counts instead. Checked: the payload's size, every field's type and range (the
     annotations above), the fields a sender must send, finite numbers, the joint count, and
-    that the stamp is not ahead of this clock by more than :data:`FUTURE_TOLERANCE_NS`.
+    that the stamp is not ahead of this process's rig clock by more than :data:`FUTURE_TOLERANCE_NS`
+    (except for the clock exchange's own messages, :attr:`_Message.checks_future`).
     """
 
     def __init__(self, kind: type[M], n_joints: int | None = None, counts: Counter | None = None) -> None:
@@ -552,12 +607,17 @@ class WireDecoder(Generic[M]):
             _check_all_finite(msg)  # own status with an inf must not raise inside its publisher)
         except ValueError as exc:
             raise RejectedMessage("invalid", str(exc)) from None
-        ahead_ns = msg.stamp_ns - time.time_ns()
-        if ahead_ns > FUTURE_TOLERANCE_NS:
+        ahead_ns = msg.stamp_ns - rig_clock.now_ns()
+        if ahead_ns > FUTURE_TOLERANCE_NS and self.kind.checks_future:
             raise RejectedMessage(
                 "future",
-                f"stamp_ns is {ahead_ns / 1e9:.3f} s ahead of this clock "
-                f"(at most {FUTURE_TOLERANCE_NS / 1e9:g} s): synchronise the clocks",
+                f"stamp_ns is {ahead_ns / 1e9:.3f} s ahead of this process's rig clock "
+                f"(at most {FUTURE_TOLERANCE_NS / 1e9:g} s): "
+                + (
+                    "the sender does not stamp with the coordinator's clock (agents/rig_clock.py)"
+                    if rig_clock.CLOCK.synced
+                    else "this process has no estimate of the coordinator's clock yet"
+                ),
             )
         source = getattr(msg, "source_stamp_ns", -1)
         if source != -1 and not STAMP_MIN_NS <= source <= msg.stamp_ns + FUTURE_TOLERANCE_NS:

@@ -21,8 +21,9 @@ from collections import Counter
 import numpy as np
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
+from agents.clock_sync import ClockServer
 from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
@@ -98,6 +99,8 @@ class Coordinator:
         self._live_sub = session.liveliness().declare_subscriber(
             wire.key(rig.name, "alive", "**"), self._on_liveliness, history=True
         )
+        # This process's clock becomes the rig's reference; every other process estimates it.
+        self._clock = ClockServer(session, rig.name, instance=self.instance)
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", "coordinator"))
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -186,7 +189,7 @@ class Coordinator:
                 return f"{arm} state: {conflict}"
             if not self.alive.get(arm, False):
                 return f"{arm} lost (liveliness)"
-            age = max(now - slot.t_rx, (time.time_ns() - slot.msg.stamp_ns) / 1e9)
+            age = max(now - slot.t_rx, (rig_clock.now_ns() - slot.msg.stamp_ns) / 1e9)
             if age > self.stale_s:  # by arrival or by its own stamp: a backlog is stale too
                 return f"{arm} state is {age * 1e3:.0f} ms old"
             if slot.msg.fault:
@@ -216,7 +219,7 @@ class Coordinator:
                 arm,
                 wire.ArmCommand(
                     seq=self._next_seq(),
-                    stamp_ns=time.time_ns(),
+                    stamp_ns=rig_clock.now_ns(),
                     instance=self.instance,
                     arm=arm,
                     servo=(self.mode.leader_servo if target == "leader" else FOLLOWER_SERVO),
@@ -250,7 +253,7 @@ class Coordinator:
             arm,
             wire.ArmCommand(
                 seq=self._next_seq(),
-                stamp_ns=time.time_ns(),
+                stamp_ns=rig_clock.now_ns(),
                 instance=self.instance,
                 arm=arm,
                 servo=cmd.servo,
@@ -274,7 +277,7 @@ class Coordinator:
         with self._lock:
             return wire.ControlSettings(
                 seq=self.seq,
-                stamp_ns=time.time_ns(),
+                stamp_ns=rig_clock.now_ns(),
                 instance=self.instance,
                 rig=self.rig.name,
                 mode=self.mode.value,
@@ -297,9 +300,14 @@ class Coordinator:
         with self._lock:
             stamps = self._cmd_stamps = [t for t in self._cmd_stamps if now - t < 1.0]
             ages = {}
+            clock_offset_ms = {"coordinator": rig_clock.CLOCK.wall_offset_ns() / 1e6}
+            clock_rtt_ms = {}
             for pr in self.pairs:
                 for arm, slot in ((pr.cfg.leader, pr.leader), (pr.cfg.follower, pr.follower)):
                     ages[arm] = (now - slot.t_rx) * 1e3 if slot.msg is not None else -1.0
+                    if slot.msg is not None:
+                        clock_offset_ms[arm] = slot.msg.clock_offset_ns / 1e6
+                        clock_rtt_ms[arm] = slot.msg.clock_rtt_ns / 1e6 if slot.msg.clock_rtt_ns >= 0 else -1.0
             faults = [f"{pr.name}: {pr.reason}" for pr in self.pairs if pr.gated_off and pr.reason]
             faults += [
                 f"{pr.name}: {pr.gravity.last_fault}"
@@ -308,7 +316,7 @@ class Coordinator:
             ]
             return wire.CoordinatorStatus(
                 seq=self.seq,
-                stamp_ns=time.time_ns(),
+                stamp_ns=rig_clock.now_ns(),
                 instance=self.instance,
                 rig=self.rig.name,
                 mode=self.mode.value,
@@ -332,6 +340,8 @@ class Coordinator:
                 rejected=dict(self.counts),
                 alive=dict(self.alive),
                 faults=faults,
+                clock_offset_ms=clock_offset_ms,
+                clock_rtt_ms=clock_rtt_ms,
             )
 
     # -- threads ---------------------------------------------------------------------------------
@@ -382,5 +392,6 @@ class Coordinator:
         for sub in self._subs:
             sub.undeclare()
         self._queryable.undeclare()
+        self._clock.close()
         self._live_sub.undeclare()
         self._token.undeclare()

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.errors import ConfigError, IgbtError
@@ -202,7 +202,7 @@ class StatusPrinter:
         torques[self.joint] = torque_n_m
         self.session.put(
             wire.key(self.rig_name, arm, "sim", "operator"),
-            wire.encode(wire.SimOperatorInput(seq=1, stamp_ns=time.time_ns(), arm=arm, torque_n_m=torques)),
+            wire.encode(wire.SimOperatorInput(seq=1, stamp_ns=rig_clock.now_ns(), arm=arm, torque_n_m=torques)),
         )
 
     def close(self) -> None:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import msgspec
 
-from agents import cli_types
+from agents import cli_types, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig, load_rig, shipped_config
 from agents.signals import install_stop_handlers, restore_handlers
@@ -144,7 +144,7 @@ class FaultInjector:
             wire.encode(
                 wire.SimFaultRequest(
                     seq=self._seq,
-                    stamp_ns=time.time_ns(),
+                    stamp_ns=rig_clock.now_ns(),
                     arm=arm,
                     fault=fault,
                     dxl_id=dxl_id,

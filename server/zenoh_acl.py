@@ -5,7 +5,9 @@ ACL ties each identity to the keys of its job. An arm's agent (CN = the arm's na
 
 - publish its own state, ``igbt/<rig>/<arm>/state``;
 - declare its own liveliness token, ``igbt/<rig>/alive/<arm>``;
-- subscribe to its own commands, ``igbt/<rig>/<arm>/command``, and to ``igbt/<rig>/control``.
+- subscribe to its own commands, ``igbt/<rig>/<arm>/command``, and to ``igbt/<rig>/control``;
+- ask the coordinator's clock, ``igbt/<rig>/clock`` (agents/clock_sync.py; so may every role but
+  the viewer).
 
 So the leader's certificate cannot publish the follower's state or commands, nor pretend to be
 another process's token. Commands come only from the coordinator (and from ``igbt replay
@@ -70,8 +72,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         _rule("coordinator-publish-match", ["egress"], ["declare_subscriber"], k("*/command", "coordinator/status")),
         _rule("coordinator-read", ["ingress"], ["declare_subscriber"], k("*/state", "control")),
         _rule("coordinator-read-deliver", ["egress"], ["put"], k("*/state", "control")),
-        _rule("coordinator-answer", ["ingress"], ["declare_queryable", "reply"], k("control")),
-        _rule("coordinator-answer-query", ["egress"], ["query"], k("control")),
+        _rule("coordinator-answer", ["ingress"], ["declare_queryable", "reply"], k("control", "clock")),
+        _rule("coordinator-answer-query", ["egress"], ["query"], k("control", "clock")),
         _rule("coordinator-alive", ["ingress"], ["liveliness_token"], k("alive/coordinator")),
         # --- the UI: live control, the emulated operator; reads everything ---
         _rule("ui-publish", ["ingress"], ["put"], k("control", "recorder/control", "*/sim/operator")),
@@ -92,6 +94,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         _rule("replay-publish", ["ingress"], ["put"], k("*/command")),
         _rule("replay-publish-match", ["egress"], ["declare_subscriber"], k("*/command")),
         _rule("replay-alive", ["ingress"], ["liveliness_token"], k("alive/replay")),
+        _rule("replay-clock", ["ingress"], ["declare_queryable", "reply"], k("clock")),
+        _rule("replay-clock-query", ["egress"], ["query"], k("clock")),
         # --- emulated buses (tests, demos); sim/fault is nobody's to publish ---
         _rule("sim-publish", ["ingress"], ["put"], k("*/sim/world")),
         _rule("sim-publish-match", ["egress"], ["declare_subscriber"], k("*/sim/world")),
@@ -107,6 +111,9 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         _rule("read-all-deliver", ["egress"], ["put"], k("**")),
         _rule("alive-watch", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], k("alive/**")),
         _rule("alive-watch-deliver", ["egress"], ["liveliness_token", "reply"], k("alive/**")),
+        # --- everyone but the viewer: the rig clock (agents/clock_sync.py) ---
+        _rule("clock-ask", ["ingress"], ["query"], k("clock")),
+        _rule("clock-ask-reply", ["egress"], ["reply", "declare_queryable"], k("clock")),
     ]
     subjects = [{"id": role, "cert_common_names": [role]} for role in ROLES]
     policies = [
@@ -136,6 +143,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
                 "read-all",
                 "read-all-deliver",
                 "ui-alive",
+                "clock-ask",
+                "clock-ask-reply",
                 "alive-watch",
                 "alive-watch-deliver",
             ],
@@ -149,6 +158,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
                 "read-all",
                 "read-all-deliver",
                 "recorder-alive",
+                "clock-ask",
+                "clock-ask-reply",
                 "alive-watch",
                 "alive-watch-deliver",
             ],
@@ -162,6 +173,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
                 "read-all",
                 "read-all-deliver",
                 "replay-alive",
+                "replay-clock",
+                "replay-clock-query",
                 "alive-watch",
                 "alive-watch-deliver",
             ],
@@ -169,7 +182,14 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
         {
             "id": "sim",
             "subjects": ["sim"],
-            "rules": ["sim-publish", "sim-publish-match", "sim-read", "sim-read-deliver"],
+            "rules": [
+                "sim-publish",
+                "sim-publish-match",
+                "sim-read",
+                "sim-read-deliver",
+                "clock-ask",
+                "clock-ask-reply",
+            ],
         },
         {"id": "viewer", "subjects": ["viewer"], "rules": ["viewer-read", "viewer-read-deliver"]},
     ]
@@ -195,7 +215,9 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
             _rule(ids[4], ["ingress"], ["liveliness_token"], [f"{x}/alive/{arm}" for x in p]),
         ]
         subjects.append({"id": f"arm-{arm}", "cert_common_names": [arm]})
-        policies.append({"id": f"arm-{arm}", "subjects": [f"arm-{arm}"], "rules": ids})
+        policies.append(
+            {"id": f"arm-{arm}", "subjects": [f"arm-{arm}"], "rules": [*ids, "clock-ask", "clock-ask-reply"]}
+        )
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -229,16 +251,17 @@ def router_acl_json5(rigs: Mapping[str, Sequence[str]], certs_dir: str = "certs"
 // Who may do what ("ingress" = a message arriving from that client, "egress" = one the router
 // sends to it):
 //   arm ARM      (CN = the arm's name)  publish igbt/<rig>/ARM/state, liveliness igbt/<rig>/alive/ARM;
-//                receive igbt/<rig>/ARM/command and igbt/<rig>/control. Nothing else: another
-//                arm's state or commands are refused.
+//                receive igbt/<rig>/ARM/command and igbt/<rig>/control, query igbt/<rig>/clock.
+//                Nothing else: another arm's state or commands are refused.
 //   coordinator  publish igbt/<rig>/*/command and coordinator/status, read states and control,
-//                answer queries on igbt/<rig>/control, watch liveliness
+//                answer queries on igbt/<rig>/control and igbt/<rig>/clock, watch liveliness
 //   ui           put control, recorder/control, */sim/operator; query control; read everything
 //   recorder     read everything, publish recorder/status
-//   replay       `igbt replay --drive`: publish commands, read everything
+//   replay       `igbt replay --drive`: publish commands, read everything, answer igbt/<rig>/clock
 //   sim          emulated buses: publish */sim/world, receive */sim/operator and */sim/fault
 //   viewer       read states and statuses only
-// A lab certificate with any other CN gets nothing. A rule's key expression must INCLUDE a
+// Every role but the viewer may query igbt/<rig>/clock (the rig clock). A lab certificate with
+// any other CN gets nothing. A rule's key expression must INCLUDE a
 // subscription's: a viewer subscribing to igbt/** is refused, not filtered (docs/security.md).
 """
     body = {

@@ -65,6 +65,8 @@ SAMPLES: dict[type, wire._Message] = {
         command_seq=3,
         tick_rate_hz=250.0,
         latency_ns=2_000_000,
+        clock_offset_ns=-5_000_000_000,
+        clock_rtt_ns=400_000,
     ),
     wire.ArmCommand: wire.ArmCommand(
         seq=7,
@@ -110,7 +112,11 @@ SAMPLES: dict[type, wire._Message] = {
         rejected={"ArmState.invalid": 1},
         alive={"leader": True},
         faults=[],
+        clock_offset_ms={"coordinator": 0.0, "leader": -5000.0},
+        clock_rtt_ms={"leader": 0.4},
     ),
+    wire.ClockRequest: wire.ClockRequest(seq=1, stamp_ns=NOW, origin_ns=12345),
+    wire.ClockReply: wire.ClockReply(seq=1, stamp_ns=NOW + 10, receive_ns=NOW, transmit_ns=NOW + 10, origin_ns=12345),
     wire.SimOperatorInput: wire.SimOperatorInput(seq=1, stamp_ns=NOW, arm="leader", torque_n_m=[0.1, 0.0]),
     wire.SimFaultRequest: wire.SimFaultRequest(
         seq=1, stamp_ns=NOW, arm="leader", fault="freeze", dxl_id=1, duration_ms=20.0

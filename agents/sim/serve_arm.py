@@ -20,7 +20,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from agents import delivery
+from agents import clock_sync, delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
 from agents.errors import ConfigError, IgbtError
@@ -108,7 +108,7 @@ class ArmSideChannel:
             wire.encode(
                 wire.SimWorldState(
                     seq=self.seq,
-                    stamp_ns=time.time_ns(),
+                    stamp_ns=rig_clock.now_ns(),
                     arm=self.arm,
                     q_rad=q,
                     dq_rad_s=dq,
@@ -134,7 +134,7 @@ def serve(config: ServeArmConfig, stop: threading.Event, ready=None, done=None) 
     if os.path.lexists(link) and not os.path.islink(link):
         raise ConfigError(f"--link {link} exists and is not a symlink; choose another path or remove it")
     emu = build_emulator(rig, arm)
-    session = channel = None
+    session = channel = clock = None
     op = rig.arm(arm).sim.operator
     pending_operator = bool(op.torque_n_m) and op.start_s > 0
     try:
@@ -144,6 +144,7 @@ def serve(config: ServeArmConfig, stop: threading.Event, ready=None, done=None) 
         os.symlink(emu.port_path, link)
         if config.zenoh is not None:
             session = open_session(config.zenoh)
+            clock = clock_sync.start_client(session, rig.name)  # stamps its ground truth in rig time
             channel = ArmSideChannel(rig, arm, emu, session)
         if ready is not None:
             ready(link, emu.port_path)
@@ -163,6 +164,8 @@ def serve(config: ServeArmConfig, stop: threading.Event, ready=None, done=None) 
     finally:
         if channel is not None:
             channel.close()
+        if clock is not None:
+            clock.close()
         if session is not None:
             session.close()
         emu.stop()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import msgspec
 
-from agents import cli_types, zenoh_options
+from agents import cli_types, clock_sync, zenoh_options
 from agents.config import load_rig
 from agents.errors import IgbtError
 from agents.messages import RecorderStatus
@@ -185,9 +185,10 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
     )
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop)
-    session = keys = None
+    session = keys = clock = None
     try:
         session = open_session(zenoh_options.session_config(rig.zenoh, opts.zenoh))
+        clock = clock_sync.start_client(session, rig.name)  # rig time from the coordinator's clock
         recorder = Recorder(rig, session, writer, layout, open_cameras(rig), plan, fps=fps, on_status=_Terminal())
         print(
             f"[record] {root}: {writer.num_episodes} episodes so far; task {opts.task!r}; {fps} fps; "
@@ -209,6 +210,8 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
         if keys is not None:
             keys.close()
         writer.close()
+        if clock is not None:
+            clock.close()
         if session is not None:
             session.close()
         restore_handlers(previous)

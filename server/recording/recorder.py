@@ -32,7 +32,7 @@ from typing import Any
 import msgspec
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
 from server.recording.cameras import Camera
@@ -284,7 +284,7 @@ class Recorder:
         phase_time = {"recording": self.plan.episode_time_s, "resetting": self.plan.reset_time_s}.get(self.phase, 0.0)
         return wire.RecorderStatus(
             seq=self._seq,
-            stamp_ns=time.time_ns(),
+            stamp_ns=rig_clock.now_ns(),
             rig=self.rig.name,
             dataset=str(self.writer.root),
             task=self.plan.task,

@@ -22,7 +22,7 @@ import threading
 
 import msgspec
 
-from agents import cli_types, zenoh_options
+from agents import cli_types, clock_sync, zenoh_options
 from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import open_session
 from server.recording.dataset_cli import dataset_root
@@ -123,10 +123,12 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
         logger.info("nothing to do: --no-ui without --drive")
         return 0
     previous = install_stop_handlers(stop)
-    session = drive = app = None
+    session = drive = app = clock = None
     try:
         if cfg.drive:
             session = open_session(zenoh_options.session_config(model.rig.zenoh, cfg.zenoh))
+            # It drives only while no coordinator is alive: its clock is the rig's meanwhile.
+            clock = clock_sync.ClockServer(session, model.rig.name)
             drive = FollowerDrive(model, session, DriveOptions(speed=cfg.speed, real=cfg.real))
             for note in drive.preflight():
                 logger.info("%s", note)
@@ -165,6 +167,8 @@ def main(cfg: ReplayConfig, stop: threading.Event | None = None) -> int:
             app.close()
         if drive is not None:
             drive.close()
+        if clock is not None:
+            clock.close()
         if session is not None:
             session.close()
         restore_handlers(previous)

@@ -33,7 +33,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.errors import IgbtError
 from server.gravity import full_current_limit_a
@@ -258,7 +258,7 @@ class FollowerDrive:
 
     # -- publishing -----------------------------------------------------------------------------
     def _publish(self, i: int) -> None:
-        now = time.time_ns()
+        now = rig_clock.now_ns()
         for arm, q in self.model.actions(i).items():
             self._seq += 1
             with self.watch.lock:

@@ -18,13 +18,12 @@ viser calls them when Python assigns a value too).
 from __future__ import annotations
 
 import threading
-import time
 
 import msgspec
 import viser
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
 from server.ui.inputs import PageInputs
@@ -50,7 +49,7 @@ class ControlPublisher:
     def send(self, **fields) -> wire.ControlRequest:
         with self._lock:
             self._seq += 1
-            msg = wire.ControlRequest(seq=self._seq, stamp_ns=time.time_ns(), **fields)
+            msg = wire.ControlRequest(seq=self._seq, stamp_ns=rig_clock.now_ns(), **fields)
             self._pub.put(wire.encode(msg))
             self.sent = ([*self.sent, msg])[-100:]
         return msg

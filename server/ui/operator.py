@@ -29,14 +29,13 @@ input replaces the previous one.
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pinocchio as pin
 import viser
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
 from agents.sim.urdf_arm import load_model
@@ -228,7 +227,7 @@ class LeaderOperator:
             self._seq += 1
             msg = wire.SimOperatorInput(
                 seq=self._seq,
-                stamp_ns=time.time_ns(),
+                stamp_ns=rig_clock.now_ns(),
                 arm=self.arm,
                 torque_n_m=torques,
                 frame=self.ee.frame if self.ee else "",
@@ -245,7 +244,7 @@ class LeaderOperator:
                 self._pub.put(
                     wire.encode(
                         wire.SimOperatorInput(
-                            seq=self._seq, stamp_ns=time.time_ns(), arm=self.arm, torque_n_m=[0.0] * self.n
+                            seq=self._seq, stamp_ns=rig_clock.now_ns(), arm=self.arm, torque_n_m=[0.0] * self.n
                         )
                     )
                 )

@@ -15,7 +15,7 @@ import time
 import viser
 import zenoh
 
-from agents import delivery
+from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
 from server.ui.inputs import PageInputs
@@ -122,7 +122,7 @@ class RecordingPanel:
         self._seq += 1
         self._pub.put(
             wire.encode(
-                wire.RecorderControl(seq=self._seq, stamp_ns=time.time_ns(), action=action, notes=self.notes.value)
+                wire.RecorderControl(seq=self._seq, stamp_ns=rig_clock.now_ns(), action=action, notes=self.notes.value)
             )
         )
         self.sent.append(action)

@@ -25,7 +25,7 @@ import threading
 
 import msgspec
 
-from agents import cli_types, zenoh_options
+from agents import cli_types, clock_sync, zenoh_options
 from agents.config import load_rig
 from agents.errors import ConfigError
 from agents.zenoh_session import open_session
@@ -218,7 +218,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, signals)
-    session = app = None
+    session = app = clock = None
     try:
         from server.ui.app import UiApp, UiOptions
 
@@ -227,6 +227,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
         if warning:
             logger.warning("%s", warning)
         session = open_session(zenoh_options.session_config(rig.zenoh, config.zenoh))
+        clock = clock_sync.start_client(session, rig.name)  # rig time from the coordinator's clock
         try:
             app = UiApp(
                 rig,
@@ -254,6 +255,8 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
         signals.serving = True  # a signal during the clean-up only sets stop (and the grace timer)
         if app is not None:
             app.close()
+        if clock is not None:
+            clock.close()
         if session is not None:
             session.close()
         for sig, handler in previous.items():
