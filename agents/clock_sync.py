@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import Counter
 
 import zenoh
@@ -32,6 +33,8 @@ PERIOD_S = 0.1
 """Time between two queries."""
 TIMEOUT_S = 1.0
 """A query unanswered this long counts as lost (its late reply, if any, is ignored)."""
+FIRST_S = 0.5
+"""How long :meth:`ClockClient.start` tries for a first estimate before going on without one."""
 
 
 class ClockServer:
@@ -68,7 +71,7 @@ class ClockServer:
                 transmit_ns=transmit_ns,
                 origin_ns=origin,
             )
-            query.reply(query.key_expr, wire.encode(reply), express=True, priority=zenoh.Priority.REAL_TIME)
+            query.reply(query.key_expr, wire.encode(reply), express=True)  # (a reply has its query's priority)
         except Exception as exc:  # noqa: BLE001 - a query must never take the coordinator's callback down
             self.counts["ClockRequest.unusable"] += 1
             logger.debug("clock query not answered: %s: %s", type(exc).__name__, exc)
@@ -104,7 +107,14 @@ class ClockClient:
         """Exchanges that gave a sample."""
         self.unanswered = 0
 
-    def start(self) -> ClockClient:
+    def start(self, first_s: float = FIRST_S) -> ClockClient:
+        """Try for a first estimate for up to ``first_s`` (a coordinator that is up answers within
+        milliseconds, and what this process stamps from then on is rig time), then go on in the
+        background."""
+        deadline = time.monotonic() + first_s
+        while first_s > 0 and not self.clock.synced and time.monotonic() < deadline:
+            if self.exchange(timeout_s=max(0.05, deadline - time.monotonic())) is None:
+                self._stop.wait(0.05)
         self._thread = threading.Thread(target=self._loop, name="rig-clock", daemon=True)
         self._thread.start()
         return self

@@ -336,7 +336,7 @@ class CoordinatorStatus(_Message):
     rate_hz: float
     """Achieved command rate over the last second."""
     state_age_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)]
-    """Per arm: age of the newest state at the last tick."""
+    """Per arm: age of the newest state (since it arrived, or since its stamp if older: what ``stale_ms`` judges)."""
     latency_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)]
     """Per arm: latest reported latency (leader: follower read to leader write)."""
     rejected: Annotated[dict[Text, Count], msgspec.Meta(max_length=1024)]

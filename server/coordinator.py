@@ -8,6 +8,10 @@ rate instead. A pair whose states are stale, whose agent has lost its
 liveliness token, that reports a fault, or that is stopped gets hold commands:
 the follower holds, the leader's gate closes. Settings change live through
 ``igbt/<rig>/control``; status goes out on ``igbt/<rig>/coordinator/status``.
+
+Its clock is the rig's (agents/rig_clock.py): it answers ``igbt/<rig>/clock`` and every other
+process stamps with its estimate of this clock, so the age checks hold across machines whose
+wall clocks disagree.
 """
 
 from __future__ import annotations
@@ -189,12 +193,18 @@ class Coordinator:
                 return f"{arm} state: {conflict}"
             if not self.alive.get(arm, False):
                 return f"{arm} lost (liveliness)"
-            age = max(now - slot.t_rx, (rig_clock.now_ns() - slot.msg.stamp_ns) / 1e9)
+            age = self._age_s(slot, now, rig_clock.now_ns())
             if age > self.stale_s:  # by arrival or by its own stamp: a backlog is stale too
                 return f"{arm} state is {age * 1e3:.0f} ms old"
             if slot.msg.fault:
                 return f"{arm}: {slot.msg.fault}"
         return ""
+
+    @staticmethod
+    def _age_s(slot: LatestReceiver[wire.ArmState], now: float, rig_now_ns: int) -> float:
+        """Age of a slot's newest state: since it arrived, or since its stamp (rig time) if that is older."""
+        assert slot.msg is not None
+        return max(now - slot.t_rx, (rig_now_ns - slot.msg.stamp_ns) / 1e9)
 
     def _command(self, pr: PairRuntime, target: str) -> None:
         """Compute and publish the command of ``target`` ("leader" or "follower") of ``pr``; if the
@@ -296,7 +306,7 @@ class Coordinator:
             )
 
     def status(self) -> wire.CoordinatorStatus:
-        now = time.monotonic()
+        now, rig_now = time.monotonic(), rig_clock.now_ns()
         with self._lock:
             stamps = self._cmd_stamps = [t for t in self._cmd_stamps if now - t < 1.0]
             ages = {}
@@ -304,7 +314,7 @@ class Coordinator:
             clock_rtt_ms = {}
             for pr in self.pairs:
                 for arm, slot in ((pr.cfg.leader, pr.leader), (pr.cfg.follower, pr.follower)):
-                    ages[arm] = (now - slot.t_rx) * 1e3 if slot.msg is not None else -1.0
+                    ages[arm] = self._age_s(slot, now, rig_now) * 1e3 if slot.msg is not None else -1.0
                     if slot.msg is not None:
                         clock_offset_ms[arm] = slot.msg.clock_offset_ns / 1e6
                         clock_rtt_ms[arm] = slot.msg.clock_rtt_ns / 1e6 if slot.msg.clock_rtt_ns >= 0 else -1.0

@@ -175,6 +175,8 @@ def access_control(rigs: Mapping[str, Sequence[str]]) -> dict:
                 "replay-alive",
                 "replay-clock",
                 "replay-clock-query",
+                "clock-ask",
+                "clock-ask-reply",
                 "alive-watch",
                 "alive-watch-deliver",
             ],

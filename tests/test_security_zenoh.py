@@ -18,7 +18,9 @@ import pytest
 from rig_runner import free_tcp_port
 
 from agents import messages as wire
+from agents.clock_sync import ClockClient, ClockServer
 from agents.errors import IgbtError
+from agents.rig_clock import RigClock
 from agents.zenoh_session import ZenohConfig, open_session
 from server.certs_cli import CertsConfig
 from server.certs_cli import main as make_certs
@@ -38,7 +40,7 @@ def pki(tmp_path_factory) -> Path:
     make_certs(
         CertsConfig(
             out=str(d / "certs"),
-            clients=("leader", "follower", "coordinator", "ui", "viewer", "intruder", "recorder", "sim"),
+            clients=("leader", "follower", "coordinator", "ui", "viewer", "intruder", "recorder", "sim", "replay"),
         )
     )
     make_certs(CertsConfig(out=str(d / "other-ca"), ca_name="someone else's CA", clients=("coordinator",)))
@@ -173,6 +175,24 @@ def test_mtls_acl_lets_the_coordinator_command_the_agent_and_the_ui_control_it(a
     ), (cmds.items, ctls.items, states.items)
     replies = [r.ok.payload.to_bytes() for r in ui.get(wire.key(RIG, "control"), timeout=3.0) if r.ok]
     assert replies == [b"settings"]
+
+
+def test_every_role_but_the_viewer_may_ask_the_coordinator_s_clock(acl_net):
+    """igbt/<rig>/clock (agents/clock_sync.py) under the shipped ACL: arms, UI, recorder, emulated
+    buses and replay get the coordinator's reply; the viewer does not."""
+    coord = acl_net.client("coordinator")
+    server = ClockServer(coord, RIG, clock=RigClock())
+    try:
+        askers = {n: acl_net.client(n) for n in ("follower", "ui", "recorder", "sim", "replay", "viewer")}
+        settle()
+        answered = {
+            n: any(r.ok is not None for r in s.get(wire.key(RIG, "clock"), timeout=2.0)) for n, s in askers.items()
+        }
+        assert answered == {n: n != "viewer" for n in askers}, answered
+        client = ClockClient(askers["follower"], RIG, clock=RigClock())
+        assert client.exchange() is not None and client.clock.synced
+    finally:
+        server.close()
 
 
 def test_the_recorder_and_the_emulated_bus_get_what_their_jobs_need_and_no_more(acl_net):
