@@ -475,9 +475,13 @@ def measure(rig: NetnsRig, seconds: float) -> dict:
     ql = np.array([w.q_rad[0] for w in w_l])
     tf = np.array([w.stamp_ns for w in w_f]) / 1e9
     qf = np.array([w.q_rad[0] for w in w_f])
-    err = qf - np.interp(tf, tl, ql)
     lags = np.arange(0, 0.4, 0.002)
-    rms_at = [np.sqrt(np.mean((qf - np.interp(tf - s, tl, ql)) ** 2)) for s in lags]
+    if len(tl) and len(tf):
+        err = qf - np.interp(tf, tl, ql)
+        rms_at = [np.sqrt(np.mean((qf - np.interp(tf - s, tl, ql)) ** 2)) for s in lags]
+    else:  # no ground truth in the window (an emulator starved or gone): say so with NaNs
+        err, rms_at = np.array([np.nan]), [np.nan] * len(lags)
+        tf, qf = np.zeros(0), np.zeros(0)
     motion = float(np.std(ql)) if len(ql) else 0.0
     best = float(lags[int(np.argmin(rms_at))])
     corr = float(np.corrcoef(qf, np.interp(tf - best, tl, ql))[0, 1]) if len(qf) > 2 else 0.0
