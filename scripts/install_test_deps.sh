@@ -4,9 +4,12 @@
 #     never `playwright install`, which downloads another browser),
 #   - iproute2 and iptables for the multi-host tests in network namespaces
 #     (tests/test_netns_teleop.py: `ip netns`, veth links, packet loss with iptables).
+#   - a C compiler for the clock-skew library of tests/test_netns_clock_skew.py
+#     (tests/support/clock_skew.c, built on first use; Debian's libfaketime 0.9.10 breaks
+#     Python 3.11's time.sleep, wolfcw/libfaketime#426).
 # Tests whose tool is still missing skip with the reason.
 set -euo pipefail
-declare -A NEED=([/usr/bin/chromium]=chromium [/usr/share/fonts/truetype/liberation]=fonts-liberation [ip]=iproute2 [iptables]=iptables)
+declare -A NEED=([/usr/bin/chromium]=chromium [/usr/share/fonts/truetype/liberation]=fonts-liberation [ip]=iproute2 [iptables]=iptables [cc]=gcc [/usr/include/stdio.h]=libc6-dev)
 missing=()
 for tool in "${!NEED[@]}"; do
     if [ "${tool:0:1}" = "/" ]; then [ -e "$tool" ] && continue
@@ -14,7 +17,7 @@ for tool in "${!NEED[@]}"; do
     missing+=("${NEED[$tool]}")
 done
 if [ ${#missing[@]} -eq 0 ]; then
-    echo "test tools present: chromium, fonts-liberation, iproute2, iptables"
+    echo "test tools present: chromium, fonts-liberation, iproute2, iptables, gcc, libc6-dev"
     exit 0
 fi
 if ! command -v apt-get >/dev/null 2>&1; then
