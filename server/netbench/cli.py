@@ -81,8 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         choices=list(report.TRANSPORTS),
         dest="transports",
-        help="auto = UDP samples beside TCP (shipped), off = TCP only, udp = UDP only, lowlatency = "
-        "Zenoh's low-latency TCP transport (repeatable; default auto and off)",
+        help="auto = UDP samples beside TCP (shipped), off = TCP only, udp = Zenoh's UDP link only "
+        "(repeatable; default auto and off)",
     )
     p.add_argument("--set", action="append", type=_setting, default=[], metavar="KEY=VALUE", help="rig setting")
     p.add_argument("--cut-s", type=cli_types.non_negative_float, default=d.cut_s, help="cut length (0: no cut)")

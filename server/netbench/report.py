@@ -29,7 +29,6 @@ TRANSPORTS = {
     "auto": "TCP + UDP samples",
     "off": "TCP only",
     "udp": "UDP only",
-    "lowlatency": "TCP, low-latency transport",
 }
 """The transports of server/netbench/rig.py and how the table names them."""
 
@@ -235,7 +234,7 @@ def plot(run: Run, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax_h, ax_l) = plt.subplots(1, 2, figsize=(11, 4))
-    styles = {"auto": "-", "off": "--", "udp": "-.", "lowlatency": ":"}
+    styles = {"auto": "-", "off": "--", "udp": "-."}
     for transport in sorted({c.transport for c in run.cells}):
         for loss in sorted({c.loss for c in run.cells}):
             cells = sorted(

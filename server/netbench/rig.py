@@ -67,12 +67,6 @@ TRANSPORTS: dict[str, Transport] = {
     "auto": Transport("TCP + UDP samples", "auto", "tcp"),
     "off": Transport("TCP only", "off", "tcp"),
     "udp": Transport("UDP only", "off", "udp"),
-    "lowlatency": Transport(
-        "TCP, low-latency transport",
-        "off",
-        "tcp",
-        ("transport/unicast/lowlatency:true", "transport/unicast/qos/enabled:false"),
-    ),
 }
 """The transports ``igbt netbench`` compares, by name; "auto" is the shipped default."""
 AGENT_PORT = {"leader": 7451, "follower": 7450}
@@ -172,7 +166,7 @@ class NetnsRig:
         seed: int | None = None,
     ) -> None:
         """``transport``: a key of :data:`TRANSPORTS` ("auto" = a UDP link for the samples beside
-        TCP, as shipped; "off" = TCP only; "udp" = Zenoh's UDP link only; "lowlatency").
+        TCP, as shipped; "off" = TCP only; "udp" = Zenoh's UDP link only).
         ``nice``: run every child at this niceness (negative: ahead of other jobs on a shared machine).
         ``seed``: seed the links' random draws."""
         self.nice = ["nice", "-n", str(nice)] if nice else []
