@@ -19,6 +19,7 @@ recover), declares ``igbt/<rig>/alive/<arm>``.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -27,7 +28,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from agents import delivery, rig_clock
+from agents import delivery, link_report, rig_clock
 from agents import messages as wire
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
@@ -112,6 +113,7 @@ class Agent:
         self.name = arm_name
         self.arm: ArmConfig = rig.arm(arm_name)
         self.session = session
+        self._sample_link_at_s, self._sample_link_now = -math.inf, ""
         self.bus = bus
         self.n = self.arm.n_joints
         # Joints whose motor cannot measure or limit current (ALOHA's XL430 leader gripper) run
@@ -432,9 +434,18 @@ class Agent:
             rejected=sum(self.counts.values()),
             clock_offset_ns=rig_clock.CLOCK.wall_offset_ns(),
             clock_rtt_ns=rig_clock.CLOCK.rtt_ns,
+            sample_link=self._sample_link(),
         )
         self.seq += 1
         self._pub.put(wire.encode(msg))
+
+    def _sample_link(self) -> str:
+        """The protocol the samples travel on, read from the session's live links once a second."""
+        now = time.monotonic()
+        if now - self._sample_link_at_s >= 1.0:
+            self._sample_link_at_s = now
+            self._sample_link_now = link_report.paths(self.session)[0]
+        return self._sample_link_now
 
     def _bus_errors(self) -> int:
         try:

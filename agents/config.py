@@ -145,6 +145,12 @@ class CoordinatorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     """Status publications per second; the same loop gates stale pairs off."""
     max_feedforward_a: Annotated[float, Meta(gt=0.0, le=20.0)] = 2.0
     """Feedforward above this (or non-finite) is treated as a model fault: fall back to zero."""
+    delay_compensation: Literal["auto", "off"] = "auto"
+    """``auto``: under IGBT, shape the leader's gate with the measured network delay once it is
+    above ``delay_compensation_min_ms`` one-way (server/control/delay_shaping.py, docs/delay.md);
+    ``off``: plain IGBT whatever the delay (the UI warns when the delay leaves its safe envelope)."""
+    delay_compensation_min_ms: Annotated[float, Meta(ge=0.0, le=1000.0)] = 2.0
+    """One-way delays below this count as none (a LAN, or one host): plain IGBT, bit for bit."""
 
 
 class CameraConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

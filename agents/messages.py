@@ -197,6 +197,9 @@ class ArmState(_Message):
     clock_rtt_ns: Annotated[int, msgspec.Meta(ge=-1, le=3600 * 10**9)] = -1
     """Round trip of the clock exchange behind that estimate (-1: no estimate yet, the agent stamps
     with its wall clock; 0: it shares the coordinator's process). Half of it bounds the error."""
+    sample_link: Text = ""
+    """The protocol its session carries samples on, as Zenoh opened the links (agents/link_report.py):
+    "udp" when the UDP link beside TCP is up, else e.g. "tcp"."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -323,6 +326,23 @@ class PairStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     reason: Text = ""
 
 
+class LinkStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_defaults=True):
+    """How one process's link to the rig looks (``CoordinatorStatus.links``)."""
+
+    samples: Text = ""
+    """The protocol its states / commands travel on ("udp" beside TCP, "tcp", "tls", ...; "" unknown)."""
+    requests: Text = ""
+    """The protocol its reliable traffic travels on."""
+    rtt_ms: Annotated[float, msgspec.Meta(ge=-1.0, le=3.6e6)] = -1.0
+    """Round trip of its clock exchange with the coordinator (-1: none yet; 0: the coordinator)."""
+    clock_offset_ms: Annotated[float, msgspec.Meta(ge=-4.6e12, le=4.6e12)] = 0.0
+    """Rig time minus that machine's wall clock."""
+    loss: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    """Share of its states that did not reach the coordinator over the last 2 s (gaps in ``seq``)."""
+    holds_per_min: Annotated[float, msgspec.Meta(ge=0.0, le=1e6)] = 0.0
+    """Times its agent began to hold, per minute, over the last minute."""
+
+
 class CoordinatorStatus(_Message):
     """``igbt/<rig>/coordinator/status``: at least 50 Hz."""
 
@@ -349,6 +369,14 @@ class CoordinatorStatus(_Message):
     the process reported it (the coordinator's own: 0 unless its wall clock stepped since it started)."""
     clock_rtt_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=dict)
     """Per arm: round trip of its clock exchange with the coordinator (-1: not synced yet)."""
+    links: Annotated[dict[Name, LinkStatus], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=dict)
+    """Per arm, and ``coordinator``: which link carries what, round trip, clock offset, loss, holds."""
+    delay_ms: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=dict)
+    """Per pair: the one-way network delay between its arms the coordinator measured (half the
+    two arms' round trips to it; 0 below ``delay_compensation_min_ms``)."""
+    warnings: Annotated[list[Text], msgspec.Meta(max_length=1024)] = msgspec.field(default_factory=list)
+    """What the operator should know about the link: a delay outside the law's safe envelope, a
+    deadman shorter than the commands' way across the network."""
 
 
 class ClockRequest(_Message):

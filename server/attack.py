@@ -50,7 +50,7 @@ from agents.errors import IgbtError
 from agents.signals import install_stop_handlers, restore_handlers
 from agents.zenoh_session import ZenohConfig, open_session
 from server import attack_trials as trials_mod
-from server.attack_trials import Context, Observer, Trial
+from server.attack_trials import Context, Trial, TrialObserver
 
 if TYPE_CHECKING:
     from server.experiments.harness import RigHarness
@@ -282,7 +282,7 @@ class Target:
         zc = ZenohConfig(mode="client", connect=(self.endpoint,))
         self.obs_session, self.attack_session = open_session(zc), open_session(zc)
         self._sessions = [self.obs_session, self.attack_session]
-        self.obs = Observer(self.rig, self.obs_session)
+        self.obs = TrialObserver(self.rig, self.obs_session)
         deadline = time.monotonic() + SETTLE_TIMEOUT_S
         while time.monotonic() < deadline and not self.stop.is_set():
             if (

@@ -68,7 +68,7 @@ def _now() -> int:
 
 
 # -- what the battery observes -----------------------------------------------------------------------
-class Observer:
+class TrialObserver:
     """States, ground truth, statuses and (while tracked) commands of a rig, with receive times.
 
     Forged messages that the observer itself would decode (a copy of the real leader's state with
@@ -219,7 +219,7 @@ class Observer:
 class Context:
     rig: RigConfig
     endpoint: str
-    obs: Observer
+    obs: TrialObserver
     session: zenoh.Session
     """The attacker's own Zenoh session (a client of the router, like an outsider)."""
     leader: str

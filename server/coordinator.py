@@ -32,6 +32,7 @@ from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
+from server.link_monitor import LinkMonitor
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +106,8 @@ class Coordinator:
         )
         # This process's clock becomes the rig's reference; every other process estimates it.
         self._clock = ClockServer(session, rig.name, instance=self.instance)
+        self.links = LinkMonitor(rig, session)
+        """Delay, loss and holds per link; the delay-aware gate (server/link_monitor.py)."""
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", "coordinator"))
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -128,6 +131,7 @@ class Coordinator:
             taken = slot.take(msg)
             if taken is None:  # undecodable, wrong arm, or refused by sender instance and seq
                 return
+            self.links.on_state(taken, time.monotonic())
             if taken.latency_ns >= 0:
                 self.latency_ms[arm] = taken.latency_ns / 1e6
             if self.rig.coordinator.rate_hz is None:
@@ -250,6 +254,8 @@ class Coordinator:
             ff = pr.gravity.current_a(follower.q_rad)
         pr.feedforward_a = ff
         l_cmd, f_cmd = compute_commands(self.mode, leader, follower, pr.params(), ff)
+        if target == "leader":  # once per leader command: the gate filter runs at the pair's rate
+            l_cmd = self.links.shape_leader(self.mode, pr.cfg, pr.n, pr.leader_limit_a, l_cmd)
         # Hold the follower while the leader's servos are still switching to what this law needs.
         required = self.mode.leader_servo
         leader_ready = all(kind == required for kind in lead.servo)
@@ -352,6 +358,9 @@ class Coordinator:
                 faults=faults,
                 clock_offset_ms=clock_offset_ms,
                 clock_rtt_ms=clock_rtt_ms,
+                links=self.links.links(now, clock_offset_ms),
+                delay_ms=self.links.delays_ms(),
+                warnings=self.links.warnings(self.mode),
             )
 
     # -- threads ---------------------------------------------------------------------------------

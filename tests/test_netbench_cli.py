@@ -13,8 +13,10 @@ from server.netbench import netns, report
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _cell(transport: str, delay_ms: float, loss: float, held: float, longest_ms: float, p50: float) -> report.Cell:
-    return report.Cell(
+def _cell(
+    transport: str, delay_ms: float, loss: float, held: float, longest_ms: float, p50: float
+) -> report.MatrixCell:
+    return report.MatrixCell(
         transport=transport,
         delay_ms=delay_ms,
         jitter_ms=5.0 if delay_ms else 0.0,

@@ -1,6 +1,6 @@
 """What ``igbt netbench`` measured, as a table, a verdict on the goals and a plot (no I/O but files).
 
-A :class:`Cell` is one window of the matrix (one transport, one impairment); a :class:`CutResult`
+A :class:`MatrixCell` is one window of the matrix (one transport, one impairment); a :class:`CutResult`
 is one pulled cable. :func:`markdown` renders both as the section that docs/multi-host.md holds
 between the ``netbench`` markers (:func:`replace_section` puts it there).
 """
@@ -33,7 +33,7 @@ TRANSPORTS = {
 """The transports of server/netbench/rig.py and how the table names them."""
 
 
-class Cell(msgspec.Struct, kw_only=True):
+class MatrixCell(msgspec.Struct, kw_only=True):
     """One window: a transport, an impairment on every direction of both arms' links, the figures."""
 
     transport: str
@@ -77,14 +77,14 @@ class Run(msgspec.Struct, kw_only=True):
     load: str
     started: str
     duration_s: float
-    cells: list[Cell] = []
+    cells: list[MatrixCell] = []
     cuts: list[CutResult] = []
 
 
-def cell_from(transport: str, delay_ms: float, jitter_ms: float, loss: float, figures: dict) -> Cell:
-    """A :class:`Cell` from server/netbench/rig.py's ``measure`` figures."""
+def cell_from(transport: str, delay_ms: float, jitter_ms: float, loss: float, figures: dict) -> MatrixCell:
+    """A :class:`MatrixCell` from server/netbench/rig.py's ``measure`` figures."""
     window_s = float(figures["window_s"])
-    return Cell(
+    return MatrixCell(
         transport=transport,
         delay_ms=delay_ms,
         jitter_ms=jitter_ms,
@@ -107,7 +107,7 @@ def _ms(value: float | None) -> str:
     return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.0f} ms"
 
 
-def _latency(c: Cell) -> str:
+def _latency(c: MatrixCell) -> str:
     if math.isnan(c.latency_p50_ms):
         return "— (no command applied)"
     return f"{c.latency_p50_ms:.1f} / {c.latency_p99_ms:.1f} ms"

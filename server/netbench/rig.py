@@ -51,7 +51,7 @@ from server.observer import Observer, pairs_engaged
 ROUTER_PORT = 7447
 
 
-class Transport(msgspec.Struct, frozen=True):
+class RigTransport(msgspec.Struct, frozen=True):
     """How the agents reach the router across the impaired links."""
 
     label: str
@@ -63,10 +63,10 @@ class Transport(msgspec.Struct, frozen=True):
     """Zenoh config overrides of every process."""
 
 
-TRANSPORTS: dict[str, Transport] = {
-    "auto": Transport("TCP + UDP samples", "auto", "tcp"),
-    "off": Transport("TCP only", "off", "tcp"),
-    "udp": Transport("UDP only", "off", "udp"),
+TRANSPORTS: dict[str, RigTransport] = {
+    "auto": RigTransport("TCP + UDP samples", "auto", "tcp"),
+    "off": RigTransport("TCP only", "off", "tcp"),
+    "udp": RigTransport("UDP only", "off", "udp"),
 }
 """The transports ``igbt netbench`` compares, by name; "auto" is the shipped default."""
 AGENT_PORT = {"leader": 7451, "follower": 7450}

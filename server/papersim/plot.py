@@ -58,7 +58,7 @@ def plot_stability_map(result, derivative_on: str, path: str | Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from server.papersim.stability import LABELS
+    from server.papersim.sim import MAP_LAWS as LABELS
 
     delays = result.config.delays_ms
     rates = result.config.rates_hz

@@ -349,3 +349,7 @@ def _apply_follower(groups, arrived, leader_arrived, follower_sample, follower_e
             goal_current_a=f_cmd.goal_current_a,
             index=sel,
         )
+
+
+MAP_LAWS = ("spbt", "frbt", "igbt", "igbt-da")
+"""The stability map's rows (server/papersim/stability.py): the paper's three laws and the delay-aware IGBT."""

@@ -35,13 +35,13 @@ import numpy as np
 
 from server.control.delay_shaping import SAFE_ENVELOPE_MS, shaping_for
 from server.control.laws import ControlMode
-from server.papersim.sim import PaperSimParams, RunSpec, RunTrace, simulate_runs
+from server.papersim.sim import MAP_LAWS, PaperSimParams, RunSpec, RunTrace, simulate_runs
 
 DELAYS_MS: tuple[float, ...] = (0.0, 5.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0)
 RATES_HZ: tuple[float, ...] = (250.0, 500.0, 1000.0)
 DISCRETISATIONS: tuple[str, ...] = ("measurement", "error")
-LABELS = ("spbt", "frbt", "igbt", "igbt-da")
-"""The map's rows: the three laws of the paper and the delay-aware IGBT."""
+LABELS = MAP_LAWS
+"""The map's rows: the three laws of the paper and the delay-aware IGBT (sim.MAP_LAWS)."""
 
 LIMIT_CYCLE_REL = 0.05
 GROWTH_RATIO = 1.2
