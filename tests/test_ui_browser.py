@@ -173,6 +173,17 @@ def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
     assert ok, f"status does not show all of {names}: ...{html[max(0, i - 300) : i + 900]}"
 
 
+def test_the_link_tab_shows_every_process_link(page, demo):
+    alive(demo)
+    page.get_by_role("tab", name="Link").click()
+    shown = wait_for(lambda: all(t in page.content() for t in ("round trip", "<b>follower</b>", "<b>leader</b>")), 15)
+    html = page.content()
+    i = html.find("round trip")
+    assert shown, f"the link tab shows no table of the processes: ...{html[max(0, i - 200) : i + 1200]}"
+    assert "link ok" in html, "one host on loopback: no link warning expected"
+    page.get_by_role("tab", name="Live").click()
+
+
 def test_the_recording_panel_records_and_saves_an_episode(page, demo):
     """`igbt demo --record DS` runs a recorder; the panel's Record and Save buttons drive it."""
     from server.recording.dataset import open_dataset

@@ -168,3 +168,42 @@ def test_the_ui_command_is_registered():
     from server.cli import COMMANDS
 
     assert COMMANDS["ui"][0] == "server.ui.ui_cli"
+
+
+def test_the_link_panel_shows_each_process_link_and_the_warnings(rig_and_telemetry):
+    from server.ui.link_panel import link_html
+
+    rig, tel, sender = rig_and_telemetry
+    assert "no coordinator status yet" in link_html(rig, tel)
+    pub_s = sender.declare_publisher(wire.key(rig.name, "coordinator", "status"))
+    warning = "follower: commands take about 104 ms across the network and its deadman_ms is 50"
+    status = wire.CoordinatorStatus(
+        seq=1,
+        stamp_ns=time.time_ns(),
+        rig=rig.name,
+        mode="igbt",
+        feedforward=True,
+        stopped=False,
+        pairs=[],
+        rate_hz=1.0,
+        state_age_ms={},
+        latency_ms={},
+        rejected={},
+        alive={},
+        faults=[],
+        links={
+            "coordinator": wire.LinkStatus(samples="tcp", requests="tcp", rtt_ms=0.0),
+            "follower": wire.LinkStatus(
+                samples="udp", rtt_ms=21.5, clock_offset_ms=-5000.2, loss=0.05, holds_per_min=9
+            ),
+        },
+        delay_ms={"pair": 25.0},
+        warnings=[warning],
+    )
+    assert wait_for(lambda: (pub_s.put(wire.encode(status)) or True) and tel.status() is not None, 5)
+    html = link_html(rig, tel)
+    assert "<b>follower</b>" in html and "udp" in html and "21.5 ms" in html and "-5.00 s" in html
+    assert "5.0 %" in html and ">9<" in html  # loss and holds above their marks, as badges
+    assert "25.0 ms one-way (IGBT gate shaped for it)" in html
+    assert "deadman_ms is 50" in html and "leader" in html  # the leader has sent no state yet
+    assert "deadman_ms is 50" in status_html(rig, tel)  # the Live tab repeats the warnings

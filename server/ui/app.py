@@ -27,6 +27,7 @@ from agents import resources
 from agents.config import RigConfig
 from server.ui.controls import ControlPublisher, Controls
 from server.ui.inputs import PageInputs
+from server.ui.link_panel import LinkPanel
 from server.ui.operator import LeaderOperator
 from server.ui.origin import OriginGuard, guarded, require_hooked
 from server.ui.placement import Placement
@@ -145,6 +146,8 @@ class UiApp:
         with self.side.add_tab("Live", icon=viser.Icon.CHART_LINE):
             self.traces = TracePanel(server, rig, self.telemetry)
             self.status = StatusPanel(server, rig, self.telemetry)
+        with self.side.add_tab("Link", icon=viser.Icon.ROUTER):
+            self.link = LinkPanel(server, rig, self.telemetry)
         self.side.dock_left()
         self.side.set_width(460)
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", "ui"))
@@ -192,6 +195,7 @@ class UiApp:
     def _panel_tick(self) -> None:
         self.traces.update()
         self.status.update()
+        self.link.update()
         self.recording.update()
         st = self.telemetry.status()
         self._show_mode(st.mode if st is not None else self.mode_shown, st.stopped if st is not None else False)

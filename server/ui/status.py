@@ -84,6 +84,8 @@ def status_html(rig: RigConfig, telemetry: Telemetry) -> str:
                 out.append(f"<div>{_badge(f'{p.name} gated off', WARN)} {html.escape(p.reason)}</div>")
         for f in st.faults:
             out.append(f"<div>{_badge('fault', BAD)} {html.escape(f)}</div>")
+        for w in st.warnings:  # the link panel has the figures behind them
+            out.append(f"<div>{_badge('link', WARN)} {html.escape(w)}</div>")
     rejected = {**(st.rejected if st is not None else {})}
     for k, v in telemetry.rejected().items():
         rejected[f"ui {k}"] = v
