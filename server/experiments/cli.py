@@ -92,6 +92,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pair.add_argument(
         "--delay-fl-ms", type=float, metavar="MS", help="follower to leader delay [ms] (default --delay-ms)"
     )
+    pair.add_argument(
+        "--delay-compensation",
+        choices=("auto", "off"),
+        default=d.delay_compensation,
+        help="shape an IGBT leader's gate with the measured delay (auto, the default) or not (off; docs/delay.md)",
+    )
     pair.add_argument("--json", dest="json_path", metavar="PATH", help="write metrics and series as JSON")
     pair.add_argument("--plot", dest="plot_path", metavar="PATH", help="write a Fig. 6-style PNG")
     rep = sub.add_parser(
@@ -117,6 +123,7 @@ def config_from_args(args: argparse.Namespace) -> PairExperimentConfig:
         delay_ms=args.delay_ms,
         delay_lf_ms=args.delay_lf_ms,
         delay_fl_ms=args.delay_fl_ms,
+        delay_compensation=args.delay_compensation,
         json_path=args.json_path,
         plot_path=args.plot_path,
     )

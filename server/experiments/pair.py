@@ -71,6 +71,9 @@ class PairExperimentConfig(msgspec.Struct, frozen=True, kw_only=True):
     """Leader to follower (the follower's commands); None = ``delay_ms``."""
     delay_fl_ms: float | None = None
     """Follower to leader (the follower's states); None = ``delay_ms``."""
+    delay_compensation: str = "auto"
+    """``coordinator.delay_compensation`` of the run (``--delay-compensation``): "auto" shapes an
+    IGBT leader's gate with the measured delay (server/link_monitor.py), "off" keeps plain IGBT."""
     json_path: str | None = None
     plot_path: str | None = None
     quiet: bool = False
@@ -180,7 +183,9 @@ def derive_rig(base: RigConfig, cfg: PairExperimentConfig) -> RigConfig:
         arms[name] = arm
     if arms[pair.follower].sim.single_link.obstacle_rad is None:
         raise ConfigError(f"{base.path}: the follower {pair.follower!r} has no obstacle; pass --obstacle RAD")
-    coordinator = msgspec.structs.replace(base.coordinator, mode=cfg.mode, rate_hz=None)
+    coordinator = msgspec.structs.replace(
+        base.coordinator, mode=cfg.mode, rate_hz=None, delay_compensation=cfg.delay_compensation
+    )
     round_trip_ms = sum(cfg.one_way_delays_ms)
     if round_trip_ms > 0:
         # A command is as old as the state it was made of: the deadman and the stale limit must
