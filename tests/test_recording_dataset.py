@@ -170,8 +170,6 @@ def test_second_writer_refused(two: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.system  # one rerun: under load a kill sometimes leaves the recovered video one frame off
-# the data (CHANGELOG, Known gaps: recovery after a SIGKILL); alone it passes
 def test_sigkill_with_video_recovers_the_frames_data_and_video_share(tmp_path: Path) -> None:
     root = tmp_path / "k"
     synth.kill_mid_episode(root, video=True, after_s=0.6)

@@ -77,8 +77,6 @@ def test_lerobot_items_equal_written(written: tuple[Path, dict]) -> None:
         np.testing.assert_allclose(item["video_channel_mean"][synth.CAM], written_means, atol=0.03)
 
 
-@pytest.mark.system  # one rerun: under load a kill sometimes leaves the recovered video one frame off
-# the data (CHANGELOG, Known gaps: recovery after a SIGKILL); alone it passes
 def test_lerobot_loads_after_sigkill(tmp_path: Path) -> None:
     root = tmp_path / "killed"
     synth.kill_mid_episode(root, video=True, after_s=0.6)

@@ -8,9 +8,10 @@
     ds = open_dataset(root)
 
 Episodes are durable at ``end_episode``; the episode in progress lives in ``ROOT/.partial/``.
-On ``open`` a crashed episode is recovered (numeric-only datasets: its CRC-checked frames become
-an episode marked ``success=False, recovered=True``) or discarded (with video), and files beyond
-the committed totals are removed; ``w.recovered`` says what happened.
+On ``open`` a crashed episode is recovered (the frames its CRC-checked records and every video
+have become an episode marked ``success=False, recovered=True``; server/recording/recover.py) or
+discarded (nothing usable), and files beyond the committed totals are removed; ``w.recovered``
+says what happened. Committed videos are plain MP4s whose header counts the frames.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from server.recording import stats as st
 from server.recording.lerobot_meta import DatasetError, Feature
 from server.recording.reader import Dataset, open_dataset
 from server.recording.recover import recover_videos
-from server.recording.video import VideoEncoder, pick_codec, video_info
+from server.recording.video import VideoEncoder, copy_video, pick_codec, video_info
 
 __all__ = ["Dataset", "DatasetError", "DatasetWriter", "Feature", "open_dataset"]
 
@@ -239,10 +240,7 @@ class DatasetWriter:
             videos: dict[str, Path] = {}
             image_stats: dict[str, st.Stats] = {}
             if fits and self.video_keys:
-                sizes = {k: (self.features[k].shape[1], self.features[k].shape[0]) for k in self.video_keys}
-                length, videos, image_stats = recover_videos(
-                    partial, self.video_keys, frames, self.fps, self.codec, sizes
-                )
+                length, videos, image_stats = recover_videos(partial, self.video_keys, frames)
             if header is not None and fits and length > 0:
                 self._cleanup_orphans(n)
                 cut = f"; cut to the {length} frames every video has" if length < frames else ""
@@ -409,10 +407,12 @@ class DatasetWriter:
             raise DatasetError("the episode has no frames and was discarded: add frames before end_episode")
         try:
             with lm.disk_errors(f"writing episode {ep['index']}", self.root):
-                image_stats = {}
+                image_stats, videos = {}, {}
                 for k, e in ep["encoders"].items():
                     e.finish()
                     image_stats[k] = e.stats.result()
+                    videos[k] = ep["stage"].dir / f"{k}.committed.mp4"
+                    copy_video(e.path, videos[k])  # a plain MP4: its header counts the frames
                 ep["stage"].close()
                 arrays = {k: np.stack(v) for k, v in ep["cols"].items()}
                 index = self._commit(
@@ -424,7 +424,7 @@ class DatasetWriter:
                     success=success,
                     notes=notes,
                     recovered=False,
-                    videos={k: e.path for k, e in ep["encoders"].items()},
+                    videos=videos,
                 )
         except BaseException:
             self.discard_episode()

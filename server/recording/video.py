@@ -7,8 +7,11 @@ releases the GIL while encoding); a full queue blocks the caller rather than dro
 
 The encoder writes a *fragmented* MP4 (a fragment per keyframe, flushed per packet), so the
 file of an episode in progress stays readable up to its last fragment when the recorder is
-killed: that is what lets a crashed episode with video be recovered. The committed file is
-that same fragmented MP4 (FFmpeg, and so PyAV, torchcodec and LeRobot, read it like any MP4).
+killed: that is what lets a crashed episode with video be recovered. The committed file is a
+packet copy of it into a plain MP4 (``copy_video``), whose header counts the frames: a
+fragmented MP4's header has no count, and LeRobot's decoder (torchcodec, seek_mode
+"approximate") then takes ``int(fps * duration)`` frames, which floating point cuts one short
+for some lengths (at 50 fps: 29, 57, 58, 113-116, ... frames), so the last frame was unreadable.
 """
 
 from __future__ import annotations
@@ -136,6 +139,35 @@ class VideoEncoder:
         if self._thread.is_alive():
             self._queue.put(_STOP)
             self._thread.join()
+
+
+def copy_video(src: Path, dst: Path, max_frames: int | None = None) -> int:
+    """Copy the first ``max_frames`` (all when None) frames of ``src`` into a plain MP4 ``dst``.
+
+    A packet copy, so no generation loss. Our streams present every frame in decoding order (no
+    B-frames; an AV1 temporal unit is one shown frame), so the first n packets decode to the
+    first n frames however the cut falls. Returns the number of frames (packets) written, which
+    ``dst``'s header then states.
+    """
+    frames = 0
+    with av.open(str(src)) as source, av.open(str(dst), mode="w", format="mp4") as out:
+        stream = source.streams.video[0]
+        copy = out.add_stream_from_template(stream, opaque=True)
+        for packet in source.demux(stream):
+            if packet.size == 0:  # the demuxer's end-of-stream marker
+                continue
+            packet.stream = copy
+            out.mux(packet)
+            frames += 1
+            if frames == max_frames:  # before demuxing further: what follows may be a torn end
+                break
+    return frames
+
+
+def header_frames(path: Path) -> int:
+    """The frame count the file's header states (0 when it states none, as a fragmented MP4)."""
+    with av.open(str(path)) as container:
+        return int(container.streams.video[0].frames)
 
 
 def read_frames(path: Path) -> Iterator[tuple[float, np.ndarray]]:
