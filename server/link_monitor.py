@@ -10,8 +10,9 @@ the two round trips. With it the coordinator
   server/control/delay_shaping.py), which keeps IGBT stable in contact up to 100 ms one-way in
   the stability map (docs/delay.md); below ``delay_compensation_min_ms`` nothing changes;
 - warns when the delay leaves the chosen law's safe envelope, and when the commands' way across
-  the network (follower read -> leader write, two crossings plus a tick) leaves the agents'
-  deadman too little room: they would hold on "late commands" all the time.
+  the network (follower read -> leader write: the pair's delay plus a tick) leaves the agents'
+  deadman too little room (they would hold on "late commands" all the time), or a state's way to
+  the coordinator (one link) leaves ``stale_ms`` too little.
 
 All of it lands in ``CoordinatorStatus`` (``links``, ``delay_ms``, ``warnings``), which the UI's
 link panel shows (server/ui/link_panel.py).
@@ -120,8 +121,9 @@ class LinkMonitor:
             verdict = envelope_verdict(mode, min(delay, 1000.0), rate, compensated=compensated)
             if not verdict.inside:
                 out.append(f"{p.name}: {verdict.message}")
-            # A command to an arm is computed from the other arm's state, which crossed two links.
-            way_ms = 2.0 * delay + 1e3 / rate
+            # A command reaches an arm about one pair delay (the other arm's link to the coordinator,
+            # then its own) and one tick after the state it was made of was read.
+            way_ms = delay + 1e3 / rate
             for arm in (p.leader, p.follower):
                 deadman = self.rig.arm(arm).deadman_ms
                 if way_ms > DEADMAN_MARGIN * deadman:
@@ -131,10 +133,11 @@ class LinkMonitor:
                         f"{way_ms / DEADMAN_MARGIN:.0f}"
                     )
             stale = self.rig.coordinator.stale_ms
-            state_ms = delay + 1e3 / rate  # a state crossed one link to get here
-            if state_ms > DEADMAN_MARGIN * stale:
-                out.append(
-                    f"{p.name}: states arrive about {state_ms:.0f} ms old and coordinator.stale_ms is {stale:g}: "
-                    f"the pair will be gated off; raise stale_ms to at least {state_ms / DEADMAN_MARGIN:.0f}"
-                )
+            for arm in (p.leader, p.follower):
+                state_ms = max(self.rtt_ms.get(arm, 0.0), 0.0) / 2.0 + 1e3 / rate  # one link to get here
+                if state_ms > DEADMAN_MARGIN * stale:
+                    out.append(
+                        f"{arm}: states arrive about {state_ms:.0f} ms old and coordinator.stale_ms is {stale:g}: "
+                        f"the pair will be gated off; raise stale_ms to at least {state_ms / DEADMAN_MARGIN:.0f}"
+                    )
         return out

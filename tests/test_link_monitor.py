@@ -71,9 +71,12 @@ def test_the_gate_is_shaped_only_for_igbt_with_a_delay_and_compensation_on():
 
 
 def test_warnings_name_the_setting_to_raise_and_the_envelope():
-    far = _monitor(50.0, 50.0)  # 50 ms one-way: commands ~104 ms old against a 50 ms deadman
+    far = _monitor(100.0, 100.0)  # 100 ms between the arms: commands ~104 ms old, states ~54 ms
     text = " | ".join(far.warnings(ControlMode.IGBT))
-    assert "raise deadman_ms to at least 130" in text and "raise stale_ms" in text
+    assert "commands take about 104 ms" in text and "raise deadman_ms to at least 130" in text
+    assert "states arrive about 54 ms old" in text and "raise stale_ms to at least 68" in text
+    lan_ish = _monitor(20.0, 20.0)  # 10 ms each link: commands ~24 ms old, inside the 50 ms deadman
+    assert not any("deadman" in w or "stale" in w for w in lan_ish.warnings(ControlMode.IGBT))
     assert "envelope" not in text and "oscillation" not in text  # delay-aware IGBT is inside to 100 ms
     plain = _monitor(10.0, 10.0, delay_compensation="off")
     assert any("oscillation" in w for w in plain.warnings(ControlMode.IGBT))  # plain IGBT at 250 Hz: 0 ms
