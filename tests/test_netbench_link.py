@@ -175,7 +175,8 @@ def test_udp_meets_the_delay_and_loss_of_each_direction(pair):
         lossy = _ping(topo, link, 100)
         assert 12 < lossy["lost"] < 50, lossy["lost"]
         stats = link.stats()
-        assert stats["a_to_b"]["lost"] == lossy["lost"] and stats["b_to_a"]["lost"] == 0
+        # every ping the link dropped went unanswered (a very late echo may count as lost too)
+        assert stats["a_to_b"]["lost"] <= lossy["lost"] <= stats["a_to_b"]["lost"] + 3 and stats["b_to_a"]["lost"] == 0
     finally:
         echo.kill()
 

@@ -150,7 +150,14 @@ def test_each_impairment_alone(rig):
 def test_teleop_keeps_working_at_10ms_delay_and_5pct_loss(rig):
     """Both: 10 ms and 5 % loss in each direction of both links."""
     f = _window(rig, "10 ms, 5 %", 10.0, 0.05)
+    st = rig.statuses[-1]  # what the coordinator saw of the links, at the end of the window
     rig.impair()
+    delay = st.delay_ms["pair"]
+    assert 15.0 <= delay <= 80.0, f"two 10 ms links, yet the coordinator measured {delay} ms: {st.links}"
+    if SAMPLE_LINK == "auto":
+        assert st.links["follower"].samples == "udp" and st.links["leader"].samples == "udp", st.links
+    assert 0.0 < st.links["follower"].loss < 0.2, f"5 % loss on the follower's link: {st.links['follower']}"
+    assert not any("deadman" in w for w in st.warnings), st.warnings  # ~24 ms old commands, 50 ms deadman
     assert f["dropped_packets"] > 0, "the links dropped nothing"
     assert f["latency_p50_ms"] >= 20.0, f"the delay was not applied: {f}"
     _assert_teleop_works(rig, f, "10 ms delay and 5 % loss")
