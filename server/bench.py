@@ -11,7 +11,12 @@ over a window:
   (``ArmState.stamp_ns``), p50 and p99 of ``|interval - period|``;
 - end-to-end latency: the leader's ``latency_ns`` (from the follower's bus read
   to the leader's bus write that used it), p50 and p99;
-- CPU per process: user + system time from ``/proc/<pid>/stat`` over the window.
+- CPU per process: user + system time from ``/proc/<pid>/stat`` over the window;
+- the CPU budget (issue 17): CPU microseconds per unit of work, which do not depend on how fast
+  the loops ran: per tick for each agent (its states published in the window), per command for
+  the coordinator (commands from its status's rate), per served packet for each emulated bus (the
+  packets it reports at exit, over its agent's ticks), and the router's share of a core. With real
+  motors there is no emulator: the agent and coordinator figures are the ones that stay.
 
 Figures are printed and can be written as JSON; docs/performance.md records them.
 """
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import time
 from pathlib import Path
 
@@ -42,6 +48,11 @@ class CaseResult(msgspec.Struct, frozen=True):
     cpu_percent: dict[str, float]
     holds: dict[str, int]
     """Ticks per arm in which the agent held (deadman, stale) during the window."""
+    agent_us_per_tick: dict[str, float] = {}
+    coordinator_us_per_command: float = float("nan")
+    emulator_us_per_packet: dict[str, float] = {}
+    emulator_packets_per_tick: dict[str, float] = {}
+    router_percent: float = float("nan")
 
 
 class BenchConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -63,6 +74,15 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _served_packets(lines: list[str]) -> int | None:
+    """The packet count of an ``igbt emulate`` exit line (agents/sim/emulate_cli.py's served_summary)."""
+    for line in reversed(lines):
+        m = re.search(r"served (\d+) packets", line)
+        if m:
+            return int(m.group(1))
+    return None
+
+
 def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) -> CaseResult:
     rig = with_rate(rig, rate_hz)
     with RigHarness(rig, emulators="processes") as h:
@@ -72,14 +92,18 @@ def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) ->
             rec.push(pair.leader, [0.05] + [0.0] * (n - 1))
         time.sleep(warmup_s)
         procs = {c.name: c.proc.pid for _, c in h.launcher.children if c.proc.poll() is None}
+        buses = {c.name: c for kind, c in h.launcher.children if kind == "emulate"}
         cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
         t0 = time.monotonic()
         rec.start_recording()
         time.sleep(seconds)
         rec.stop_recording()
         span = time.monotonic() - t0
-        cpu = {n: 100.0 * (_cpu_s(p) - cpu0[n]) / span for n, p in procs.items() if os.path.exists(f"/proc/{p}")}
+        cpu_s = {n: _cpu_s(p) - cpu0[n] for n, p in procs.items() if os.path.exists(f"/proc/{p}")}
         states = {a: list(v) for a, v in rec.states.items()}
+        statuses = list(rec.statuses)
+        ticks_total = {a: s.seq + 1 for a, s in rec.latest_state.items()}
+    cpu = {n: 100.0 * v / span for n, v in cpu_s.items()}
     rate, j50, j99, holds = {}, {}, {}, {}
     period_ns = 1e9 / rate_hz
     for arm, hist in states.items():
@@ -98,7 +122,34 @@ def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) ->
         if lat.size
         else (float("nan"), float("nan"))
     )
-    return CaseResult(rig.name, rate_hz, rate, j50, j99, l50, l99, cpu, holds)
+    # The CPU budget: CPU time over the work done in the same window.
+    ticks = {a: rate[a] * span for a in rig.arms}
+    agent_us = {a: 1e6 * cpu_s[a] / ticks[a] for a in rig.arms if a in cpu_s and ticks[a] > 0}
+    commands = float(np.mean([st.rate_hz for st in statuses])) * span if statuses else 0.0
+    coord_us = 1e6 * cpu_s["coordinator"] / commands if commands > 0 and "coordinator" in cpu_s else float("nan")
+    per_tick, emu_us = {}, {}
+    for arm in rig.arms:
+        bus = buses.get(f"bus-{arm}")
+        packets = _served_packets(bus.lines) if bus is not None else None
+        if packets and ticks_total.get(arm) and ticks[arm] > 0 and f"bus-{arm}" in cpu_s:
+            per_tick[arm] = packets / ticks_total[arm]
+            emu_us[arm] = 1e6 * cpu_s[f"bus-{arm}"] / (ticks[arm] * per_tick[arm])
+    return CaseResult(
+        rig.name,
+        rate_hz,
+        rate,
+        j50,
+        j99,
+        l50,
+        l99,
+        cpu,
+        holds,
+        agent_us_per_tick=agent_us,
+        coordinator_us_per_command=coord_us,
+        emulator_us_per_packet=emu_us,
+        emulator_packets_per_tick=per_tick,
+        router_percent=cpu.get("router", float("nan")),
+    )
 
 
 def format_case(r: CaseResult) -> str:
@@ -110,7 +161,23 @@ def format_case(r: CaseResult) -> str:
     cpu = ", ".join(f"{n} {v:.0f}%" for n, v in sorted(r.cpu_percent.items()))
     return (
         f"{r.rig} @ {r.target_rate_hz:g} Hz: {arms}; latency p50 {r.latency_p50_ms:.2f} ms, "
-        f"p99 {r.latency_p99_ms:.2f} ms; CPU {cpu}"
+        f"p99 {r.latency_p99_ms:.2f} ms; CPU {cpu}\n  {format_budget(r)}"
+    )
+
+
+def format_budget(r: CaseResult) -> str:
+    """The CPU budget line: per tick, per command, per served packet, and the router's share."""
+    agents = ", ".join(f"{a} {us:.0f}" for a, us in sorted(r.agent_us_per_tick.items())) or "n/a"
+    buses = (
+        ", ".join(
+            f"{a} {us:.0f} ({r.emulator_packets_per_tick[a]:.1f} packets/tick)"
+            for a, us in sorted(r.emulator_us_per_packet.items())
+        )
+        or "n/a"
+    )
+    return (
+        f"CPU budget: agents {agents} us/tick; coordinator {r.coordinator_us_per_command:.0f} us/command; "
+        f"emulated buses {buses} us/packet; router {r.router_percent:.0f} % of a core"
     )
 
 
@@ -145,11 +212,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"loop rate of every arm (repeatable; default {', '.join(f'{r:g}' for r in d.rates_hz)})",
     )
     p.add_argument("--seconds", type=cli_types.positive_float, default=d.seconds, help="measurement window per case")
+    p.add_argument(
+        "--peer",
+        action="store_true",
+        help="instead: LeRobot's way of driving a bus (Sync Read of positions, Sync Write of goals) next to "
+        "ours, on one emulated bus per rig, and the ratio (server/bench_peer.py)",
+    )
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write the results as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     d = BenchConfig()
+    if args.peer:
+        from server.bench_peer import format_peer, run_peer
+
+        peers = []
+        for rig_name in args.rigs or d.rigs:
+            rig = load_rig(shipped_config(rig_name) if not rig_name.endswith(".toml") else Path(rig_name))
+            follower = rig.pairs[0].follower
+            r = run_peer(rig, follower, args.seconds)
+            print(format_peer(r), flush=True)
+            peers.append(r)
+        if args.json_path:
+            Path(args.json_path).write_bytes(msgspec.json.format(msgspec.json.encode(peers), indent=2))
+        return 0
     main(
         BenchConfig(
             rigs=tuple(args.rigs or d.rigs),

@@ -1,0 +1,42 @@
+"""``igbt bench --peer`` (LeRobot's way of driving a bus beside ours) and the CPU budget line."""
+
+from __future__ import annotations
+
+import math
+
+from agents.config import load_rig
+from server.bench import CaseResult, format_budget
+from server.bench_peer import format_peer, run_peer
+
+
+def test_both_loops_drive_the_same_emulated_bus_and_the_ratio_is_printed():
+    rig = load_rig("configs/xm430_pair.toml")
+    r = run_peer(rig, "follower", 0.5)
+    assert r.peer_hz > 50 and r.ours_hz > 50, r
+    assert r.peer_errors == 0 and r.ours_errors == 0, r
+    assert math.isclose(r.ratio, r.ours_hz / r.peer_hz)
+    text = format_peer(r)
+    assert "LeRobot's way" in text and "Present_Position" in text and "Goal Current and Goal Position" in text
+
+
+def test_the_budget_line_names_each_unit_of_work():
+    r = CaseResult(
+        "koch",
+        500.0,
+        {"leader": 480.0, "follower": 470.0},
+        {},
+        {},
+        3.0,
+        9.0,
+        {"leader": 30.0},
+        {},
+        agent_us_per_tick={"leader": 612.5, "follower": 640.0},
+        coordinator_us_per_command=310.0,
+        emulator_us_per_packet={"leader": 250.0},
+        emulator_packets_per_tick={"leader": 2.0},
+        router_percent=9.0,
+    )
+    line = format_budget(r)
+    assert "leader 612 us/tick" in line or "leader 613 us/tick" in line
+    assert "coordinator 310 us/command" in line and "leader 250 (2.0 packets/tick) us/packet" in line
+    assert "router 9 % of a core" in line
