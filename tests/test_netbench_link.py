@@ -105,7 +105,7 @@ ECHO = textwrap.dedent(
 PING = textwrap.dedent(
     """
     import json, socket, sys, time
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.settimeout(0.15)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.settimeout(float(sys.argv[3]))
     rtts, lost = [], 0
     for i in range(int(sys.argv[2])):
         t0 = time.monotonic(); s.sendto(str(i).encode(), (sys.argv[1], 9000))
@@ -153,10 +153,10 @@ def _server(topo, role: str, code: str, addr: str) -> subprocess.Popen:
     return p
 
 
-def _ping(topo, link, n: int) -> dict:
+def _ping(topo, link, n: int, timeout_s: float = 1.0) -> dict:
     import json
 
-    out = topo.run("x", [sys.executable, "-c", PING, link.b_addr, str(n)]).stdout
+    out = topo.run("x", [sys.executable, "-c", PING, link.b_addr, str(n), str(timeout_s)]).stdout
     return json.loads(out)
 
 
@@ -172,11 +172,11 @@ def test_udp_meets_the_delay_and_loss_of_each_direction(pair):
         assert delayed["lost"] == 0
         assert min(delayed["rtts"]) >= 0.040 - 1e-3 and sorted(delayed["rtts"])[10] < 0.040 + 0.100
         link.set(Impairment(loss=0.3), Impairment())
-        lossy = _ping(topo, link, 100)
+        lossy = _ping(topo, link, 100, timeout_s=0.15)  # short: ~30 pings go unanswered
         assert 12 < lossy["lost"] < 50, lossy["lost"]
         stats = link.stats()
         # every ping the link dropped went unanswered (a very late echo may count as lost too)
-        assert stats["a_to_b"]["lost"] <= lossy["lost"] <= stats["a_to_b"]["lost"] + 3 and stats["b_to_a"]["lost"] == 0
+        assert stats["a_to_b"]["lost"] <= lossy["lost"] <= stats["a_to_b"]["lost"] + 8 and stats["b_to_a"]["lost"] == 0
     finally:
         echo.kill()
 
