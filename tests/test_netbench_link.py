@@ -175,8 +175,10 @@ def test_udp_meets_the_delay_and_loss_of_each_direction(pair):
         lossy = _ping(topo, link, 100, timeout_s=0.15)  # short: ~30 pings go unanswered
         assert 12 < lossy["lost"] < 50, lossy["lost"]
         stats = link.stats()
-        # every ping the link dropped went unanswered (a very late echo may count as lost too)
-        assert stats["a_to_b"]["lost"] <= lossy["lost"] <= stats["a_to_b"]["lost"] + 8 and stats["b_to_a"]["lost"] == 0
+        # the pings the link dropped went unanswered; the link may also drop a packet of the kernel's
+        # own (IPv6 neighbour discovery), and a very late echo counts as lost too
+        assert stats["a_to_b"]["lost"] - 3 <= lossy["lost"] <= stats["a_to_b"]["lost"] + 8, (lossy, stats)
+        assert stats["b_to_a"]["lost"] == 0
     finally:
         echo.kill()
 
