@@ -11,6 +11,7 @@ safe envelope, a deadman too short for the link), which the status panel repeats
 from __future__ import annotations
 
 import html
+import time
 
 import viser
 
@@ -74,14 +75,24 @@ def link_html(rig: RigConfig, telemetry: Telemetry) -> str:
     return "<div style='font-size:0.85em;line-height:1.6'>" + "".join(out) + "</div>"
 
 
+REFRESH_S = 1.0
+"""The figures change with every status; the page gets them at most once a second (each update is
+a websocket message and a re-render that a software-rendered page on a loaded machine pays for)."""
+
+
 class LinkPanel:
-    """An HTML element refreshed by :meth:`update` (sent only when its text changed)."""
+    """An HTML element refreshed by :meth:`update`: at most every REFRESH_S, only when its text changed."""
 
     def __init__(self, server: viser.ViserServer, rig: RigConfig, telemetry: Telemetry) -> None:
         self.rig, self.telemetry = rig, telemetry
         self.html = server.gui.add_html(link_html(rig, telemetry))
+        self._at_s = time.monotonic()
 
     def update(self) -> None:
+        now = time.monotonic()
+        if now - self._at_s < REFRESH_S:
+            return
+        self._at_s = now
         text = link_html(self.rig, self.telemetry)
         if text != self.html.content:
             self.html.content = text
