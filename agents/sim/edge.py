@@ -139,8 +139,9 @@ class EdgeController:
             self._integral[sel] = 0.0
             self.u_a[sel] = 0.0
             return
-        self._prev_position = y.copy()
-        self._prev_error = self.goal_position_rad - y
+        # In place: the emulator's compiled physics core holds these arrays (agents/sim/physics.py).
+        self._prev_position[:] = y
+        self._prev_error[:] = self.goal_position_rad - y
         self._derivative[:] = 0.0
         self._integral[:] = 0.0
         self.u_a[:] = 0.0

@@ -41,7 +41,9 @@ class Hand:
         k = self._per_joint(stiffness_n_m_per_rad, "stiffness_n_m_per_rad", 0.0)
         d = self._per_joint(damping_n_m_s_per_rad, "damping_n_m_s_per_rad", 0.0)
         t = self._per_joint(max_torque_n_m, "max_torque_n_m", np.inf, allow_inf=True)
-        self.hold_q_rad, self.stiffness_n_m_per_rad, self.damping_n_m_s_per_rad, self.max_torque_n_m = q, k, d, t
+        # In place: the emulator's compiled physics core holds these arrays (agents/sim/physics.py).
+        self.hold_q_rad[:], self.stiffness_n_m_per_rad[:], self.damping_n_m_s_per_rad[:] = q, k, d
+        self.max_torque_n_m[:] = t
         self.active = bool(np.any(k > 0) or np.any(d > 0))
 
     def _per_joint(

@@ -9,8 +9,11 @@ docs/emulator.md, section "Physics".
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 import struct
+from typing import Any, Literal
 
 import numpy as np
 
@@ -20,7 +23,61 @@ from agents.errors import ConfigError
 from agents.sim.edge import EdgeController, EdgeGains, clip_small
 from agents.sim.plant import LinkPlant
 from agents.sim.servo import Servo
+from agents.sim.single_link import SingleLinkWorld
 from agents.sim.world import World
+
+logger = logging.getLogger(__name__)
+
+PhysicsCore = Literal["auto", "c", "numpy"]
+CORE_ENV = "IGBT_PHYSICS_CORE"
+"""Environment variable choosing the implementation of :meth:`BusPhysics.step`: "c" (the
+compiled core, agents/sim/_physics_core.c; an error if it is not built), "numpy" (the reference)
+or "auto" (the default: the compiled core if it imports, else numpy with one warning)."""
+_core_module: Any = None
+_core_error = ""
+
+
+def _load_core() -> Any:
+    """The compiled core's module, or None (and the reason in ``_core_error``)."""
+    global _core_module, _core_error
+    if _core_module is None and not _core_error:
+        try:
+            from agents.sim import _physics_core  # type: ignore[attr-defined]
+
+            _core_module = _physics_core
+        except ImportError as exc:
+            _core_error = f"{type(exc).__name__}: {exc}"
+    return _core_module
+
+
+_warned_numpy = False
+
+
+def _choose_core(core: PhysicsCore | None) -> Any:
+    """The compiled core's module for ``core`` (None: the environment's choice), or None for numpy."""
+    global _warned_numpy
+    choice = core if core is not None else os.environ.get(CORE_ENV, "auto") or "auto"
+    if choice not in ("auto", "c", "numpy"):
+        raise ConfigError(f"{CORE_ENV}={choice!r} is not valid; use 'auto', 'c' or 'numpy'")
+    if choice == "numpy":
+        return None
+    module = _load_core()
+    if module is None and choice == "c":
+        raise ConfigError(
+            f"{CORE_ENV}=c but the compiled physics core does not import ({_core_error}); "
+            "build it with `pip install -e .` (needs a C compiler) or use 'numpy'"
+        )
+    if module is None and not _warned_numpy:
+        _warned_numpy = True
+        logger.warning(
+            "the emulator's compiled physics core (agents/sim/_physics_core.c) does not import (%s): its "
+            "physics runs in numpy, about 50 times the CPU per step (150-400 us instead of 3-8 us; "
+            "about a third of a core per emulated bus at 2 kHz). Reinstall with a C compiler present "
+            "(`pip install -e .` or `make venv`) to build it.",
+            _core_error,
+        )
+    return module
+
 
 _CURRENT, _VELOCITY, _POSITION = int(OperatingMode.CURRENT), int(OperatingMode.VELOCITY), int(OperatingMode.POSITION)
 _EXT, _CBP, _PWM = (
@@ -94,7 +151,11 @@ class BusPhysics:
         world: World | None,
         edge_rate_hz: float,
         servos_per_joint: list[int] | None = None,
+        *,
+        core: PhysicsCore | None = None,
     ) -> None:
+        """``core``: the implementation of :meth:`step` (None: the ``IGBT_PHYSICS_CORE``
+        environment variable's, default "auto"; see :data:`CORE_ENV`)."""
         n = len(servos)
         self.servos = servos
         self.n = n
@@ -161,9 +222,83 @@ class BusPhysics:
         self._present_cache: tuple[list, ...] = ()
         self._measures = np.array([m.measures_current for m in models])
         self._cur_unit = np.array([m.current_unit_a or 1.0 for m in models])
+        # Every array the step writes is allocated once and updated in place, so that the
+        # compiled core can hold pointers to them (see _bind_core).
+        self._full = z(n)
+        self._emf_a_s_per_rad = z(n)
+        self._mode_flags = z(4, dtype=np.int64)  # any servo with a profile, in mode 3, 1, 16
+        self._over = z(n, dtype=bool)  # the overload integrator is past OVERLOAD_TRIP_S
+        self._wd = z(n, dtype=bool)  # the Bus Watchdog's period passed without an instruction
+        self._torque_n_m = z(world.n_joints)  # what the step hands to world.step (reused)
+        self._damping_n_m_s_per_rad = z(world.n_joints)
         for k in range(n):
             self.hold_position(k)  # power-on: Goal Position reads Present Position
             self.refresh(k, 0, len(servos[k].mem))
+        self._core: Any = None
+        self._core_world = False  # the compiled core steps the world too
+        self._hand = getattr(world, "hand", None)
+        module = _choose_core(core)
+        if module is not None:
+            self._bind_core(module)
+
+    @property
+    def implementation(self) -> str:
+        """The implementation of :meth:`step`: "c" (the compiled core) or "numpy" (the reference)."""
+        return "numpy" if self._core is None else "c"
+
+    def _world_kind(self, module: Any) -> int:
+        world = self.world
+        if type(world) is LinkWorld:
+            return int(module.WORLD_LINK)
+        if type(world) is SingleLinkWorld:
+            return int(module.WORLD_SINGLE_LINK)
+        return int(module.WORLD_PYTHON)
+
+    def _core_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the compiled core binds, by the keys of agents/sim/_physics_core.c's FIELDS."""
+        edge, world = self.edge, self.world
+        arrays = {
+            name: getattr(self, name)
+            for name in (
+                "i_stall", "w0", "kt", "rpt", "direction", "_turn_rad", "_full", "_emf_a_s_per_rad",
+                "goal_ticks", "traj_ticks", "traj_vel", "profile_ticks_s", "profile_acc_ticks_s2",
+                "goal_current_a", "goal_pwm", "goal_velocity", "pwm_limit", "kvp", "kvi", "vel_integral",
+                "current_a", "voltage", "temperature_c", "overload_s", "watchdog_s", "last_comm_s",
+                "joint", "_mode_flags", "torque_on", "watchdog_tripped", "_over", "_wd",
+                "_torque_n_m", "_damping_n_m_s_per_rad",
+            )
+        }  # fmt: skip
+        for name in (
+            "kp", "ki", "kd", "current_limit_a", "goal_position_rad", "goal_current_a", "u_a",
+            "damping_a_s_per_rad", "_prev_error", "_prev_position", "_derivative", "_integral", "mode",
+        ):  # fmt: skip
+            arrays[f"edge.{name}"] = getattr(edge, name)
+        arrays["world.q_rad"] = world.q_rad
+        arrays["world.dq_rad_s"] = world.dq_rad_s
+        if isinstance(world, LinkWorld):
+            arrays["world.external_torque_n_m"] = world.external_torque_n_m
+            arrays["world.inertia_kg_m2"] = world.plant.inertia
+            arrays["world.viscous_n_m_s_per_rad"] = world.plant.damping
+        elif isinstance(world, SingleLinkWorld):
+            arrays.update(world.core_arrays())
+        return arrays
+
+    def _bind_core(self, module: Any) -> None:
+        """Hand the compiled core this bus's arrays (once: they are updated in place from now on)."""
+        kind = self._world_kind(module)
+        if self._identity_joints and self.world.n_joints == self.n:
+            joints = module.JOINTS_IDENTITY
+        elif self._unique_joints:
+            joints = module.JOINTS_UNIQUE
+        else:
+            joints = module.JOINTS_SHARED
+        single_link = None
+        if kind == module.WORLD_SINGLE_LINK:
+            assert isinstance(self.world, SingleLinkWorld)
+            single_link = self.world.core_constants()
+        self._core_bound = self._core_arrays()
+        self._core = module.BusCore(self._core_bound, self.n, self.world.n_joints, self.dt_s, kind, joints, single_link)
+        self._core_world = kind != module.WORLD_PYTHON
 
     # ---- control table -> arrays -----------------------------------------------
     def _servo_y(self, k: int) -> float:
@@ -247,7 +382,7 @@ class BusPhysics:
     def reset_turns(self, k: int) -> None:
         """Drop whole turns (reboot, Clear): the actual position returns to one turn."""
         self.turn_offset[k] += math.floor(self.actual_ticks(k) / 4096.0)
-        self._turn_rad = 2.0 * np.pi * self.turn_offset
+        self._turn_rad[:] = 2.0 * np.pi * self.turn_offset
 
     def note_communication(self) -> None:
         self.last_comm_s[:] = self.t_s
@@ -271,8 +406,9 @@ class BusPhysics:
         self._any_pwm = bool(self._is_pwm.any())
         self._any_profile = bool((self.profile_ticks_s > 0).any())
         self._pos_like = np.isin(mode, _POSITION_MODES)
-        self._full = self.i_stall * self.pwm_limit
-        self._emf_a_s_per_rad = np.where(self._voltage_mode, self.i_stall / self.w0, 0.0)
+        self._full[:] = self.i_stall * self.pwm_limit
+        self._emf_a_s_per_rad[:] = np.where(self._voltage_mode, self.i_stall / self.w0, 0.0)
+        self._mode_flags[:] = (self._any_profile, self._any_pos3, self._any_vel, self._any_pwm)
         self.edge.mode[:] = mode
         self.edge.current_limit_a[:] = np.where(self._voltage_mode, self._full, self.current_limit_a)
         self._masks_dirty = False
@@ -289,13 +425,36 @@ class BusPhysics:
         nxt = self.traj_ticks + v * dt
         overshoot = (self.goal_ticks - nxt) * d <= 0  # reached (or passed) the goal this step
         on = pv > 0
-        self.traj_ticks = np.where(on & ~overshoot, nxt, self.goal_ticks)
-        self.traj_vel = np.where(on & ~overshoot, v, 0.0)
+        self.traj_ticks[:] = np.where(on & ~overshoot, nxt, self.goal_ticks)
+        self.traj_vel[:] = np.where(on & ~overshoot, v, 0.0)
 
     def step(self) -> None:
         """Advance one edge period."""
         if self._masks_dirty:
             self._update_masks()
+        core = self._core
+        if core is None:
+            self._step_numpy()
+            return
+        # The compiled core (agents/sim/_physics_core.c) does what _step_numpy does, on the same arrays.
+        edge = self.edge
+        if not edge._primed:
+            edge.reset(self._edge_y())  # as EdgeController.step's first call does
+        t_s = self.t_s + self.dt_s
+        if self._core_world:
+            hand = self._hand
+            candidate = core.step(t_s, hand is not None and hand.active)
+        else:
+            core.before_world()
+            self.world.step(self._torque_n_m, self.dt_s, self._damping_n_m_s_per_rad)
+            candidate = core.after_world(t_s)
+        self.t_s = t_s
+        self.steps += 1
+        if candidate:
+            self._latch_candidates()
+
+    def _step_numpy(self) -> None:
+        """The reference implementation of :meth:`step` (masks up to date)."""
         dt = self.dt_s
         world = self.world
         joint = self.joint
@@ -304,7 +463,7 @@ class BusPhysics:
         if self._any_profile:
             self._step_profile(dt)
         else:
-            self.traj_ticks = self.goal_ticks.copy()
+            self.traj_ticks[:] = self.goal_ticks
         goal_ticks = self.traj_ticks
         if self._any_pos3:  # single-turn position: the goal is within the present turn
             turns = np.floor((2048.0 + y / self.rpt) / 4096.0)
@@ -315,7 +474,7 @@ class BusPhysics:
         u = edge.step(y, dt)
         if self._any_vel:  # velocity mode: PI on velocity, its output a voltage
             err = self.goal_velocity - w
-            self.vel_integral = np.where(self._is_vel & self.torque_on, self.vel_integral + self.kvi * err * dt, 0.0)
+            self.vel_integral[:] = np.where(self._is_vel & self.torque_on, self.vel_integral + self.kvi * err * dt, 0.0)
             u = np.where(self._is_vel, np.clip(self.kvp * err + self.vel_integral, -self._full, self._full), u)
         emf = w / self.w0
         i_stall, lim = self.i_stall, self.pwm_limit
@@ -330,44 +489,51 @@ class BusPhysics:
         on = self.torque_on
         i_drive = np.where(self._voltage_mode, i_volt, i_cur) * on
         b_servo = (edge.damping_a_s_per_rad + self._emf_a_s_per_rad) * on
+        torque, damping = self._torque_n_m, self._damping_n_m_s_per_rad
         if self._identity_joints and world.n_joints == self.n:  # servo k drives joint k
-            torque = self.direction * self.kt * i_drive
-            damping = self.kt * b_servo
+            torque[:] = self.direction * self.kt * i_drive
+            damping[:] = self.kt * b_servo
         elif self._unique_joints:
-            torque = np.zeros(world.n_joints)
-            damping = np.zeros(world.n_joints)
+            torque[:] = 0.0
+            damping[:] = 0.0
             torque[joint] = self.direction * self.kt * i_drive
             damping[joint] = self.kt * b_servo
         else:
-            torque = np.zeros(world.n_joints)
-            damping = np.zeros(world.n_joints)
+            torque[:] = 0.0
+            damping[:] = 0.0
             np.add.at(torque, joint, self.direction * self.kt * i_drive)
             np.add.at(damping, joint, self.kt * b_servo)
         world.step(torque, dt, damping)
         w_new = self.direction * world.dq_rad_s[joint]
         i = i_drive - b_servo * w_new
-        self.current_a = i
-        self.voltage = (i / i_stall + w_new / self.w0) * on
+        self.current_a[:] = i
+        self.voltage[:] = (i / i_stall + w_new / self.w0) * on
         self.t_s += dt
         self.steps += 1
         self._protect(dt)
 
     def _protect(self, dt: float) -> None:
         frac = np.abs(self.current_a) / self.i_stall
-        self.overload_s = np.where(
+        self.overload_s[:] = np.where(
             frac > OVERLOAD_FRACTION, self.overload_s + dt, np.maximum(self.overload_s - dt, 0.0)
         )
         target = AMBIENT_C + THERMAL_RISE_AT_STALL_C * frac * frac
         self.temperature_c += (target - self.temperature_c) * (dt / THERMAL_TAU_S)
-        wd = (
+        wd, over = self._wd, self._over
+        wd[:] = (
             (self.watchdog_s > 0)
             & self.torque_on
             & ~self.watchdog_tripped
             & (self.t_s - self.last_comm_s > self.watchdog_s)
         )
-        over = self.overload_s > OVERLOAD_TRIP_S
-        if not (wd.any() or over.any() or self.temperature_c.max() > 60.0):
-            return
+        over[:] = self.overload_s > OVERLOAD_TRIP_S
+        if wd.any() or over.any() or self.temperature_c.max() > 60.0:
+            self._latch_candidates()
+
+    def _latch_candidates(self) -> None:
+        """The latch decisions that need the control table, for the candidates of this step
+        (``_over``, ``_wd``, a temperature above 60 C)."""
+        over, wd = self._over, self._wd
         for k in range(self.n):
             s = self.servos[k]
             if over[k] and self.torque_on[k] and s.get("shutdown") & HardwareError.OVERLOAD:

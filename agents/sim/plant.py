@@ -36,5 +36,6 @@ class LinkPlant:
         extra damping (a motor's back-EMF, ...) is implicit like ``D``."""
         j = self.inertia
         d = self.damping if damping_n_m_s_per_rad is None else self.damping + damping_n_m_s_per_rad
-        self.dq_rad_s = (self.dq_rad_s + dt_s * torque_n_m / j) / (1.0 + dt_s * d / j)
-        self.q_rad = self.q_rad + dt_s * self.dq_rad_s
+        # In place (the World protocol; the emulator's compiled physics core holds these arrays).
+        self.dq_rad_s[:] = (self.dq_rad_s + dt_s * torque_n_m / j) / (1.0 + dt_s * d / j)
+        self.q_rad += dt_s * self.dq_rad_s

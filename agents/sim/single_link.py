@@ -57,6 +57,44 @@ class SingleLinkWorld:
         """A virtual operator's grip (agents.sim.hand), evaluated in every step."""
         self._contact = np.zeros(n)
         self._ddq_last = np.zeros(n)
+        self._core_constants = (
+            np.array(self._inertia_list),
+            np.array(self._viscous_list),
+            np.array(self._coulomb_list),
+        )
+
+    def core_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the emulator's compiled physics core steps this world on (agents/sim/physics.py,
+        BusPhysics._core_arrays): the state, all updated in place, and the per-link constants."""
+        hand = self.hand
+        inertia, viscous, coulomb = self._core_constants
+        return {
+            "world.external_torque_n_m": self.external_torque_n_m,
+            "world.inertia_kg_m2": inertia,
+            "world.viscous_n_m_s_per_rad": viscous,
+            "world.coulomb_n_m": coulomb,
+            "world._contact": self._contact,
+            "world._ddq_last": self._ddq_last,
+            "world.hand.hold_q_rad": hand.hold_q_rad,
+            "world.hand.stiffness_n_m_per_rad": hand.stiffness_n_m_per_rad,
+            "world.hand.damping_n_m_s_per_rad": hand.damping_n_m_s_per_rad,
+            "world.hand.max_torque_n_m": hand.max_torque_n_m,
+            "world.hand.spring_torque_n_m": hand.spring_torque_n_m,
+        }
+
+    def core_constants(self) -> tuple[float, bool, bool, float, float, float, float, float]:
+        """The scalars of :meth:`step` for the compiled core: gravity amplitude, has gravity, has
+        an obstacle, its angle, side (+1 upper, -1 lower), stiffness, damping; stiction velocity."""
+        return (
+            self._gravity_amplitude_n_m,
+            self._has_gravity,
+            self._has_obstacle,
+            self._obstacle_rad,
+            self._side,
+            self._k,
+            self._c,
+            self._v_s,
+        )
 
     def reset(self, q_rad: float | np.ndarray | None = None, dq_rad_s: float | np.ndarray = 0.0) -> None:
         """Put the links at ``q_rad`` (default: the config's q0) with velocity ``dq_rad_s``."""
