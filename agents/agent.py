@@ -34,6 +34,7 @@ from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
 from agents.dynamixel.bus import DynamixelBus, JointState
 from agents.dynamixel.modes import kind_of, mode_for
+from agents.dynamixel.units import finite_or_zero
 from agents.errors import IgbtError
 from agents.rate import RateLimiter
 from agents.receiver import LatestReceiver
@@ -409,8 +410,8 @@ class Agent:
             holding, reason = True, self.fault
         else:
             holding, reason = goals is None, "starting" if goals is None else ""
-        estimate = np.nan_to_num(js.load_percent) / 100.0 * self.stall_a  # Present Load -> current
-        current = np.where(self.measures_current, np.nan_to_num(js.current_a), estimate)
+        estimate = finite_or_zero(js.load_percent) / 100.0 * self.stall_a  # Present Load -> current
+        current = np.where(self.measures_current, finite_or_zero(js.current_a), estimate)
         msg = wire.ArmState(
             seq=self.seq,
             stamp_ns=read_ns,

@@ -15,6 +15,7 @@ Key expressions are built by :func:`key` from the rig name (docs/protocol.md).
 
 from __future__ import annotations
 
+import functools
 import math
 import secrets
 from collections import Counter, deque
@@ -97,18 +98,53 @@ _PROCESS_INSTANCE = new_instance()
 
 
 def _check_finite(name: str, values) -> None:
-    for v in values:
-        if not math.isfinite(v):
-            raise ValueError(f"{name} contains a non-finite number ({v})")
+    if not all(map(math.isfinite, values)):  # the loop in C; the slow path only names the culprit
+        bad = next(v for v in values if not math.isfinite(v))
+        raise ValueError(f"{name} contains a non-finite number ({bad})")
+
+
+def _bounded(t: msgspec.inspect.FloatType) -> bool:
+    """Bounds on both sides: msgspec's decoder then refuses NaN and both infinities itself."""
+    return (t.ge is not None or t.gt is not None) and (t.le is not None or t.lt is not None)
+
+
+def _needs_check(t: msgspec.inspect.Type) -> bool:
+    """Can a decoded value of this type hold a float that msgspec let through unchecked?"""
+    if isinstance(t, msgspec.inspect.FloatType):
+        return not _bounded(t)
+    if isinstance(t, (msgspec.inspect.ListType, msgspec.inspect.TupleType, msgspec.inspect.VarTupleType)):
+        items = t.item_types if isinstance(t, msgspec.inspect.TupleType) else (t.item_type,)
+        return any(_needs_check(i) for i in items)
+    if isinstance(t, msgspec.inspect.DictType):
+        return _needs_check(t.value_type)
+    if isinstance(t, msgspec.inspect.UnionType):
+        return any(_needs_check(i) for i in t.types)
+    if isinstance(t, msgspec.inspect.StructType):
+        return any(_needs_check(f.type) for f in t.fields)
+    return isinstance(t, msgspec.inspect.AnyType)
+
+
+@functools.cache
+def _unchecked_fields(kind: type) -> tuple[str, ...]:
+    """The fields of ``kind`` that :func:`_check_all_finite` must look at (computed once per type)."""
+    info = msgspec.inspect.type_info(kind)
+    assert isinstance(info, msgspec.inspect.StructType)
+    return tuple(f.name for f in info.fields if _needs_check(f.type))
 
 
 def _check_all_finite(struct: msgspec.Struct, where: str = "") -> None:
-    """Every float in ``struct`` (in lists, dict values and nested structs too) is finite."""
-    for name in struct.__struct_fields__:
+    """Every float in ``struct`` (in lists, dict values and nested structs too) is finite.
+
+    Fields whose floats all carry bounds on both sides are skipped: the decoder refused
+    non-finite values there already (a NaN fails every comparison, an infinity one of them).
+    """
+    for name in _unchecked_fields(type(struct)):
         v = getattr(struct, name)
         if isinstance(v, float):
             if not math.isfinite(v):
                 raise ValueError(f"{where}{name} is not a finite number ({v})")
+        elif isinstance(v, msgspec.Struct):
+            _check_all_finite(v, f"{where}{name}.")
         elif isinstance(v, list) and v:
             if isinstance(v[0], msgspec.Struct):
                 for i, item in enumerate(v):

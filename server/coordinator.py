@@ -16,6 +16,7 @@ wall clocks disagree.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import threading
@@ -49,12 +50,14 @@ class PairRuntime:
         f_models = [j.model for j in foll.bus.joints]
         l_servos = [j.servos for j in lead.bus.joints]
         f_servos = [j.servos for j in foll.bus.joints]
-        self.alpha = np.array(
-            cfg.alpha if cfg.alpha is not None else default_alpha(l_models, f_models, l_servos, f_servos)
-        )
-        self.beta = np.array(cfg.beta if cfg.beta is not None else [1.0] * self.n)
         self.leader_limit_a = full_current_limit_a(l_models, l_servos)
         self.follower_limit_a = full_current_limit_a(f_models, f_servos)
+        self._params = CouplingParams(
+            np.array(cfg.alpha if cfg.alpha is not None else default_alpha(l_models, f_models, l_servos, f_servos)),
+            np.array(cfg.beta if cfg.beta is not None else [1.0] * self.n),
+            self.leader_limit_a,
+            self.follower_limit_a,
+        )
         self.feedforward_enabled = cfg.feedforward
         self.gravity = (
             GravityModel(rig.resolve(foll.urdf), foll.joint_names, f_models, rig.coordinator.max_feedforward_a)
@@ -68,8 +71,24 @@ class PairRuntime:
         self.gated_off = True
         self.reason = "waiting for both arms"
 
+    @property
+    def alpha(self) -> np.ndarray:
+        return self._params.alpha
+
+    @alpha.setter
+    def alpha(self, value: np.ndarray) -> None:
+        self._params = dataclasses.replace(self._params, alpha=value)  # checked once, not per command
+
+    @property
+    def beta(self) -> np.ndarray:
+        return self._params.beta
+
+    @beta.setter
+    def beta(self, value: np.ndarray) -> None:
+        self._params = dataclasses.replace(self._params, beta=value)
+
     def params(self) -> CouplingParams:
-        return CouplingParams(self.alpha, self.beta, self.leader_limit_a, self.follower_limit_a)
+        return self._params
 
 
 class Coordinator:
@@ -260,7 +279,7 @@ class Coordinator:
         required = self.mode.leader_servo
         leader_ready = all(kind == required for kind in lead.servo)
         cmd = l_cmd if target == "leader" else f_cmd
-        if not (np.all(np.isfinite(cmd.goal_position_rad)) and np.all(np.isfinite(cmd.goal_current_a))):
+        if not (np.isfinite(cmd.goal_position_rad).all() and np.isfinite(cmd.goal_current_a).all()):
             raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
         if target == "leader":
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))

@@ -54,9 +54,9 @@ class GravityModel:
             i = self.torque_n_m(np.asarray(q_rad, dtype=float)) / self.kt
         except Exception as exc:  # noqa: BLE001 - any model failure must fall back safely
             return self._fallback(f"gravity model raised {type(exc).__name__}: {exc}")
-        if not np.all(np.isfinite(i)):
+        worst = float(np.abs(i).max()) if i.size else 0.0  # a NaN or an infinity carries through
+        if not math.isfinite(worst):
             return self._fallback("gravity model returned a non-finite value")
-        worst = float(np.max(np.abs(i))) if i.size else 0.0
         if worst > self.max_current_a:
             return self._fallback(
                 f"gravity feedforward {worst:.2f} A exceeds {self.max_current_a:g} A "

@@ -36,7 +36,7 @@ from agents.dynamixel.port import LockedPortHandler, open_port
 from agents.dynamixel.probe import check_motors
 from agents.dynamixel.table import STATUS_ALERT_BIT, Register, get_model
 from agents.dynamixel.transport import BusStats, Transport
-from agents.dynamixel.units import JointUnits
+from agents.dynamixel.units import JointUnits, finite_or_zero
 from agents.errors import IgbtError
 
 _STATE_REGS = ("present_velocity", "present_position")
@@ -538,7 +538,7 @@ class DynamixelBus:
         spans: list[tuple[int, int]] = []
         if pwm_frac is not None:
             want = np.asarray(pwm_frac, dtype=float)
-            raw = np.clip(u.pwm_frac_to_raw(np.nan_to_num(want)), -self._pwm_limit_raw, self._pwm_limit_raw)
+            raw = np.clip(u.pwm_frac_to_raw(finite_or_zero(want)), -self._pwm_limit_raw, self._pwm_limit_raw)
             spans.append(self._set_goal("goal_pwm", raw, want))
         if current_a is not None:
             if "goal_current" not in self._goal_block.regs:
@@ -551,7 +551,7 @@ class DynamixelBus:
             spans.append(self._set_goal("goal_current", raw, want))
         if q_rad is not None:
             want = np.asarray(q_rad, dtype=float)
-            raw = u.rad_to_ticks(u.clamp_rad(np.nan_to_num(want)))
+            raw = u.rad_to_ticks(u.clamp_rad(finite_or_zero(want)))
             raw = np.where(self._in_position_mode, np.clip(raw, self._pos_limit_raw[0], self._pos_limit_raw[1]), raw)
             spans.append(self._set_goal("goal_position", raw, want))
         if not spans:

@@ -94,6 +94,19 @@ class LockedPortHandler(PortHandler):
         self.rx_bytes += len(data)
         return data
 
+    def writePort(self, packet):
+        """The packet in one ``os.write`` (pyserial's write adds a conversion and a select per call);
+        a partial write or a full buffer is waited out in select."""
+        data = bytes(packet)
+        fd = self.ser.fd
+        written = 0
+        while written < len(data):
+            try:
+                written += os.write(fd, data[written:])
+            except BlockingIOError:
+                select.select([], [fd], [], 0.01)
+        return written
+
     def discard_input(self) -> int:
         """Read and throw away whatever has arrived (late answers); the number of bytes."""
         n = 0

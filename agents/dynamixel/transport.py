@@ -24,7 +24,7 @@ from typing import TypeVar
 
 import msgspec
 import serial
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
 from dynamixel_sdk.protocol2_packet_handler import (
     INST_PING,
     INST_READ,
@@ -39,6 +39,7 @@ from dynamixel_sdk.robotis_def import BROADCAST_ID
 
 from agents.dynamixel.config import ErrorBudget
 from agents.dynamixel.errors import BusCommunicationError, ErrorBudgetExceeded, MotorStatusError
+from agents.dynamixel.packet_handler import FastPacketHandler
 from agents.dynamixel.port import present_serial_devices
 from agents.dynamixel.table import STATUS_ALERT_BIT, StatusError
 
@@ -81,7 +82,7 @@ class Transport:
         self.port = port_handler
         self.port_path = port_path
         self.budget = budget
-        self.ph = PacketHandler(2.0)
+        self.ph = FastPacketHandler()  # the SDK's, with cheap CRC and stuffing loops
         self._window: collections.deque[int] = collections.deque()
         self.transactions = 0
         self.retries = 0

@@ -37,6 +37,12 @@ def to_unsigned(value: np.ndarray, size_bytes: int) -> np.ndarray:
     return np.asarray(value, dtype=np.int64) & ((1 << (8 * size_bytes)) - 1)
 
 
+def finite_or_zero(values: np.ndarray) -> np.ndarray:
+    """``values`` as floats with NaN and infinities replaced by 0 (``np.nan_to_num`` costs ~40 us a call)."""
+    x = np.asarray(values, dtype=float)
+    return np.where(np.isfinite(x), x, 0.0)
+
+
 class JointUnits:
     """Per-joint conversion factors for one bus, as numpy arrays of shape (n,)."""
 
@@ -95,7 +101,7 @@ class JointUnits:
     def current_a_to_raw(self, current_a: np.ndarray) -> np.ndarray:
         """Amperes -> Goal Current units (0 for motors without current control)."""
         unit = np.where(self.measures_current, self.current_unit_a, 1.0)
-        raw = np.rint(self.sign * np.nan_to_num(np.asarray(current_a, dtype=float)) / unit)
+        raw = np.rint(self.sign * finite_or_zero(current_a) / unit)
         return np.where(self.measures_current, raw, 0).astype(np.int64)
 
     def raw_to_load_percent(self, raw: np.ndarray) -> np.ndarray:
