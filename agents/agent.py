@@ -30,6 +30,7 @@ import zenoh
 
 from agents import delivery, link_report, rig_clock
 from agents import messages as wire
+from agents.arrival import ArrivalSignal
 from agents.config import ArmConfig, RigConfig
 from agents.dynamixel import hardware_errors
 from agents.dynamixel.bus import DynamixelBus, JointState
@@ -148,6 +149,10 @@ class Agent:
             wire.key(rig.name, "control"), zenoh.handlers.RingChannel(RING_SAMPLES)
         )
         self._subs = [self._command_sub, self._control_sub]
+        # A leader ticks on its commands (each comes from a follower state): it writes the gate the
+        # moment it is computed, phase-locked to its follower, instead of up to a period later.
+        self.tick_on_command = self.arm.tick == "command" or (self.arm.tick == "auto" and self.arm.role == "leader")
+        self._arrival = ArrivalSignal(self._command_sub, arm_name) if self.tick_on_command else None
         self._token: zenoh.LivelinessToken | None = session.liveliness().declare_token(
             wire.key(rig.name, "alive", arm_name)
         )
@@ -157,7 +162,14 @@ class Agent:
     def poll_inputs(self) -> None:
         """Take the commands and control requests that arrived since the last tick."""
         drain(self._control_sub, self._on_control)
+        if self._arrival is None:
+            drain(self._command_sub, self.slot.on_sample)
+            return
+        first = self._arrival.kept()  # arrived before those in the ring: taken first
+        if first is not None:
+            self.slot.on_sample(first)
         drain(self._command_sub, self.slot.on_sample)
+        self._arrival.rearm()
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         msg = self._control.try_decode(sample.payload.to_bytes())
@@ -230,7 +242,7 @@ class Agent:
                 self._hold_after_error()
             if self.fault and self._take_recover():
                 self.recover_hardware()
-            self.rate.sleep()
+            self.rate.sleep(self._arrival.event if self._arrival is not None else None)
 
     def _hold_after_error(self) -> None:
         """After an unexpected error in a tick: write this arm's safe hold and say so, if the bus lets us."""
@@ -511,6 +523,8 @@ class Agent:
                 self.bus.close(torque_off=False)
             except IgbtError:
                 pass
+        if self._arrival is not None:
+            self._arrival.close()
         for sub in self._subs:
             sub.undeclare()
         if self._token is not None:

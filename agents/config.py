@@ -86,6 +86,11 @@ class ArmConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """Agent loop rate (one read and one write per tick), 100..1000 Hz."""
     deadman_ms: Annotated[float, Meta(gt=0.0, le=5000.0)] = 50.0
     """No fresh command for this long: the follower holds, the leader's gate closes."""
+    tick: Literal["auto", "rate", "command"] = "auto"
+    """When the loop ticks. ``rate``: on a fixed grid at ``rate_hz``. ``command``: as soon as a
+    command arrives (at most twice ``rate_hz``), the grid being the fallback when none comes.
+    ``auto``: ``command`` for a leader (its commands come from its follower's states, so it ticks
+    phase-locked to its follower and writes the gate without waiting up to a period), else ``rate``."""
     max_step_rad: Annotated[float, Meta(gt=0.0, le=math.pi)] = 0.05
     """Largest change of goal position per tick."""
     max_speed_rad_s: Annotated[float, Meta(gt=0.0, le=MAX_SPEED_RAD_S)] = 6.0

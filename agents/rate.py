@@ -9,8 +9,17 @@ rate is measured over a sliding window of about a second.
 from __future__ import annotations
 
 import collections
+import threading
 import time
 from collections.abc import Callable
+
+EARLIEST_FRACTION = 0.5
+"""A loop woken early (:meth:`RateLimiter.sleep` with ``wake``) ticks no sooner than this share of a
+period after its last tick: a stream of wake-ups, a flood of commands included, runs it at most
+twice its rate."""
+FALLBACK_PERIODS = 1.5
+"""After a tick woken early, the grid's next deadline is this many periods away: a wake-up a little
+late (the sender's jitter) still comes before the fallback tick, which is for when none comes."""
 
 
 class RateLimiter:
@@ -33,7 +42,12 @@ class RateLimiter:
         self._warn_every_s = warn_every_s
         self._last_warn = 0.0
 
-    def sleep(self) -> None:
+    def sleep(self, wake: threading.Event | None = None) -> bool:
+        """Wait for the next tick of the grid. With ``wake``: or until it is set, but not sooner than
+        :data:`EARLIEST_FRACTION` of a period after the last tick; a tick so woken restarts the grid
+        from now (the next deadline :data:`FALLBACK_PERIODS` away). True when woken."""
+        if wake is not None and self._woken(wake):
+            return True
         now = time.perf_counter()
         self.slack_s = self._next - now
         if self.slack_s > 0:
@@ -51,6 +65,19 @@ class RateLimiter:
                     f"({self.overruns} overruns, {self.dropped_ticks} ticks dropped so far)"
                 )
         self._stamps.append(time.perf_counter())
+        return False
+
+    def _woken(self, wake: threading.Event) -> bool:
+        if self._stamps:
+            _precise_sleep(self._stamps[-1] + EARLIEST_FRACTION * self.period_s)
+        remaining = self._next - time.perf_counter()
+        if remaining <= 0 or not wake.wait(remaining):
+            return False
+        now = time.perf_counter()
+        self.slack_s = self._next - now
+        self._next = now + FALLBACK_PERIODS * self.period_s
+        self._stamps.append(now)
+        return True
 
     @property
     def achieved_hz(self) -> float:
