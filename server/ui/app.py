@@ -6,9 +6,16 @@ settings, then the virtual operator of emulated leaders. A second panel
 (docked left) holds the live traces and the status.
 
 Three threads drive the page, none of them on the control path:
-the scene at ``scene_rate_hz`` (30 Hz: poses, drag handle), the traces and the
-status at ``panel_rate_hz`` (10 Hz), and a 1 Hz sync that asks the coordinator
-for its settings (a Zenoh query) so the widgets show what is in force.
+the scene at ``scene_rate_hz`` (20 Hz: poses, drag handle), the status and the
+banner at ``panel_rate_hz`` (10 Hz) and the traces at ``trace_rate_hz`` (5 Hz), and
+a 1 Hz sync that asks the coordinator for its settings (a Zenoh query) so the
+widgets show what is in force.
+
+Light on the rig (docs/performance.md, "UI impact on the rig"): viser's page renders the 3D
+view on demand (each scene update keeps it drawing for 250 ms, then a 1 Hz heartbeat), so the
+UI process decides how often the page draws. It sends an arm's pose only when a joint moved
+more than ``pose_threshold_rad``, one batch per tick (``server.atomic()``), and while the rig
+is slowed (server/ui/health.py) at ``slowed_scene_rate_hz`` and ``slowed_trace_rate_hz`` only.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from agents import messages as wire
 from agents import resources
 from agents.config import RigConfig
 from server.ui.controls import ControlPublisher, Controls
+from server.ui.health import RigHealth
 from server.ui.inputs import PageInputs
 from server.ui.link_panel import LinkPanel
 from server.ui.operator import LeaderOperator
@@ -45,8 +53,18 @@ BRAND_RGB: tuple[int, int, int] = (int(LEADER_RGB[0] * 255), int(LEADER_RGB[1] *
 class UiOptions(msgspec.Struct, frozen=True, kw_only=True):
     host: str = "127.0.0.1"
     port: int = 8080
-    scene_rate_hz: float = 30.0
+    scene_rate_hz: float = 20.0
+    """How often the 3D poses are sent at most (each send keeps the page drawing for 250 ms)."""
     panel_rate_hz: float = 10.0
+    """The status panel, the rig-slowed banner, the link and recording panels."""
+    trace_rate_hz: float = 5.0
+    """How often the trace chart gets the newest window (the whole 10 s each time)."""
+    pose_threshold_rad: float = 0.003
+    """A pose is sent again only when a joint moved more than this (0: any change of 0.1 mrad)."""
+    slowed_scene_rate_hz: float = 2.0
+    """The pose rate while the rig is slowed (the banner is up): the page's renderer then idles."""
+    slowed_trace_rate_hz: float = 1.0
+    """The trace rate while the rig is slowed."""
     sync_period_s: float = 1.0
     placements: dict[str, Placement] = msgspec.field(default_factory=dict)
     """Per arm: where its base stands (UI only; default: a row, see server.ui.scene)."""
@@ -113,7 +131,7 @@ class UiApp:
         self.mode_shown = rig.coordinator.mode
         self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)
-        self.scene = RigScene(server, rig, opts.placements)
+        self.scene = RigScene(server, rig, opts.placements, pose_threshold_rad=opts.pose_threshold_rad)
         gui = server.gui
         server.gui.main_panel.dock_right()
         self.header = gui.add_markdown(self._header(rig.coordinator.mode, False))
@@ -121,6 +139,8 @@ class UiApp:
             "STOP", color="red", icon=viser.Icon.HAND_STOP, hint="every arm into its safe hold"
         )
         self.release_button = gui.add_button("Release stop", color="green", icon=viser.Icon.PLAYER_PLAY)
+        self.health = RigHealth(server, rig, self.telemetry)
+        """The "rig is slowed" banner (server/ui/health.py)."""
         self.inputs = inputs = PageInputs()
         """The page's refused messages (server/ui/inputs.py)."""
         inputs.install(server)
@@ -153,6 +173,7 @@ class UiApp:
         self._token = session.liveliness().declare_token(wire.key(rig.name, "alive", "ui"))
         self._stop = threading.Event()
         self.rates = {"scene": 0, "panels": 0, "sync": 0}
+        self._last_sent = {"scene": -1e9, "traces": -1e9}
         """Loop iterations so far, per thread (for tests and the benchmark)."""
         self._threads = [
             threading.Thread(target=self._loop, args=(name, period, fn), name=f"ui-{name}", daemon=True)
@@ -185,15 +206,28 @@ class UiApp:
             next_t = max(next_t + period_s, time.monotonic() - period_s)
             self._stop.wait(max(next_t - time.monotonic(), 0.0))
 
+    def _due(self, what: str, rate_hz: float) -> bool:
+        """Whether ``what`` may be sent again at ``rate_hz`` (and if so, count it as sent now)."""
+        now = time.monotonic()
+        if rate_hz <= 0.0 or now - self._last_sent[what] < 0.999 / rate_hz:
+            return False
+        self._last_sent[what] = now
+        return True
+
     def _scene_tick(self) -> None:
-        with self.telemetry.lock:
-            states = dict(self.telemetry.store.states)
-        self.scene.update(states)
+        opts = self.options
+        if self._due("scene", opts.slowed_scene_rate_hz if self.health.slowed else opts.scene_rate_hz):
+            with self.telemetry.lock:
+                states = dict(self.telemetry.store.states)
+            self.scene.update(states)
         for op in self.operators:
             op.update()
 
     def _panel_tick(self) -> None:
-        self.traces.update()
+        opts = self.options
+        self.health.update()
+        if self._due("traces", opts.slowed_trace_rate_hz if self.health.slowed else opts.trace_rate_hz):
+            self.traces.update()
         self.status.update()
         self.link.update()
         self.recording.update()

@@ -111,21 +111,33 @@ class ArmView:
                 cfg[i] = q_rad[k]
         return cfg
 
-    def pose(self, q_rad, goal_rad=None) -> bool:
-        """Pose the arm at ``q_rad`` (bus order) and its ghost at ``goal_rad``; False if unchanged."""
+    def pose(self, q_rad, goal_rad=None, threshold_rad: float = 0.0) -> bool:
+        """Pose the arm at ``q_rad`` (bus order) and its ghost at ``goal_rad``; False if unchanged.
+
+        A pose whose joints all moved at most ``threshold_rad`` from the one last sent is not sent
+        (0: any change of 0.1 mrad or more is): a still arm costs the page no frame.
+        """
         changed = False
         q = tuple(round(float(v), 4) for v in q_rad)
-        if q != self._last_q:
+        if _moved(q, self._last_q, threshold_rad):
             self.view.update_cfg(self._cfg(q_rad))
             self._last_q = q
             changed = True
         if self.ghost is not None and goal_rad is not None:
             g = tuple(round(float(v), 4) for v in goal_rad)
-            if g != self._last_goal:
+            if _moved(g, self._last_goal, threshold_rad):
                 self.ghost.update_cfg(self._cfg(goal_rad))
                 self._last_goal = g
                 changed = True
         return changed
+
+
+def _moved(q: tuple, last: tuple | None, threshold_rad: float) -> bool:
+    if last is None or len(q) != len(last):
+        return True
+    if threshold_rad <= 0.0:
+        return q != last
+    return max((abs(a - b) for a, b in zip(q, last)), default=0.0) > threshold_rad
 
 
 def _single_link_walls(rig: RigConfig, name: str, urdf: yourdfpy.URDF) -> list[tuple[np.ndarray, np.ndarray, tuple]]:
@@ -230,9 +242,15 @@ class RigScene:
     """All arms of a rig that have a URDF; :meth:`update` poses them from the telemetry."""
 
     def __init__(
-        self, server: viser.ViserServer, rig: RigConfig, placements: dict[str, Placement] | None = None
+        self,
+        server: viser.ViserServer,
+        rig: RigConfig,
+        placements: dict[str, Placement] | None = None,
+        pose_threshold_rad: float = 0.0,
     ) -> None:
         self.server = server
+        self.pose_threshold_rad = pose_threshold_rad
+        """A joint must move more than this for the arm's pose to be sent again (0: any change)."""
         with_urdf = {a: rig.resolve(c.urdf) for a, c in rig.arms.items() if c.urdf is not None}
         sizes = {a: load_urdf(p) for a, p in with_urdf.items()}
         place = default_placements(rig, sizes)
@@ -254,6 +272,8 @@ class RigScene:
         self.missing = sorted(set(rig.arms) - set(with_urdf))
         """Arms without a URDF: not drawn (the status panel still lists them)."""
         self.updates = 0
+        self.sent = 0
+        """Arm poses sent to the page so far (an arm and its ghost count once)."""
 
     def _frame_camera(self, urdfs: dict[str, yourdfpy.URDF]) -> None:
         """Look at all arms from the front right, far enough to see them all."""
@@ -272,12 +292,13 @@ class RigScene:
     def update(self, states: dict) -> int:
         """Pose every arm from ``states`` (arm -> ArmState); how many arms changed."""
         changed = 0
-        with self.server.atomic():
+        with self.server.atomic():  # one batch per tick: the page applies all arms in one frame
             for name, view in self.arms.items():
                 st = states.get(name)
-                if st is not None and view.pose(st.q_rad, st.goal_position_rad):
+                if st is not None and view.pose(st.q_rad, st.goal_position_rad, self.pose_threshold_rad):
                     changed += 1
         self.updates += 1
+        self.sent += changed
         return changed
 
     def placement_of(self, arm: str) -> Placement:

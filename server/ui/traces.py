@@ -119,10 +119,19 @@ class TracePanel:
             aspect=1.3,
         )
         self.pushes = 0
+        self._last: tuple | None = None
 
     def selected(self) -> tuple[str, int]:
         return self.choices[self.joint.value]
 
-    def update(self) -> None:
-        self.plot.data = trace_arrays(self.telemetry, *self.selected())
+    def update(self) -> bool:
+        """Push the newest window if anything changed (a new sample or another joint); whether it did."""
+        selected = self.selected()
+        t, _ = self.telemetry.snapshot(*selected)
+        key = (selected, t.size, float(t[-1]) if t.size else None)
+        if key == self._last:
+            return False
+        self._last = key
+        self.plot.data = trace_arrays(self.telemetry, *selected)
         self.pushes += 1
+        return True

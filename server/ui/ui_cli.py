@@ -46,6 +46,11 @@ class UiConfig(msgspec.Struct, frozen=True, kw_only=True):
     """Lower CPU priority (os.nice increment): on a small machine the agents' loops come first."""
     allow_hosts: tuple[str, ...] = ()
     """More names the page may be reached by (server/ui/origin.py)."""
+    scene_rate_hz: float = 20.0
+    trace_rate_hz: float = 5.0
+    pose_threshold_rad: float = 0.003
+    slowed_scene_rate_hz: float = 2.0
+    slowed_trace_rate_hz: float = 1.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -84,6 +89,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=10,
         help="lower the UI's CPU priority by this much, 0..19 (default 10; the control loop comes first)",
     )
+    rates = p.add_argument_group("page load (how often the page is sent updates; docs/performance.md)")
+    rates.add_argument(
+        "--scene-rate",
+        type=cli_types.float_range(0.5, 120.0),
+        default=20.0,
+        metavar="HZ",
+        help="3D poses sent at most this often (default 20; each keeps the page drawing 250 ms)",
+    )
+    rates.add_argument(
+        "--trace-rate",
+        type=cli_types.float_range(0.5, 60.0),
+        default=5.0,
+        metavar="HZ",
+        help="trace chart updates per second (default 5)",
+    )
+    rates.add_argument(
+        "--pose-threshold",
+        type=cli_types.float_range(0.0, 0.5),
+        default=0.003,
+        metavar="RAD",
+        help="send an arm's pose again only when a joint moved more than this (default 0.003; 0: any change)",
+    )
+    rates.add_argument(
+        "--slowed-scene-rate",
+        type=cli_types.float_range(0.5, 120.0),
+        default=2.0,
+        metavar="HZ",
+        help="3D pose rate while the rig is slowed below 90 %% of its rate (default 2)",
+    )
+    rates.add_argument(
+        "--slowed-trace-rate",
+        type=cli_types.float_range(0.5, 60.0),
+        default=1.0,
+        metavar="HZ",
+        help="trace rate while the rig is slowed (default 1)",
+    )
     zenoh_options.add_arguments(p)
 
 
@@ -113,6 +154,11 @@ def run(args: argparse.Namespace) -> int:
             zenoh=zenoh_options.from_args(args),
             nice=args.nice,
             allow_hosts=tuple(args.allow_hosts),
+            scene_rate_hz=args.scene_rate,
+            trace_rate_hz=args.trace_rate,
+            pose_threshold_rad=args.pose_threshold,
+            slowed_scene_rate_hz=args.slowed_scene_rate,
+            slowed_trace_rate_hz=args.slowed_trace_rate,
         )
     )
 
@@ -233,7 +279,15 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
                 rig,
                 session,
                 UiOptions(
-                    host=config.host, port=config.port, placements=config.placements, allow_hosts=config.allow_hosts
+                    host=config.host,
+                    port=config.port,
+                    placements=config.placements,
+                    allow_hosts=config.allow_hosts,
+                    scene_rate_hz=config.scene_rate_hz,
+                    trace_rate_hz=config.trace_rate_hz,
+                    pose_threshold_rad=config.pose_threshold_rad,
+                    slowed_scene_rate_hz=config.slowed_scene_rate_hz,
+                    slowed_trace_rate_hz=config.slowed_trace_rate_hz,
                 ),
             )
         except OSError as exc:
