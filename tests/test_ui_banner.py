@@ -103,7 +103,7 @@ def test_the_banner_shows_on_a_sag_and_clears_one_second_after_the_rates_recover
     now = [100.0]
     states = {"leader": _state("leader", 1, 249.0), "follower": _state("follower", 1, 248.0)}
     server = _Server()
-    h = health.RigHealth(server, rig, FakeTelemetry(states), clock=lambda: now[0])  # type: ignore[arg-type]
+    h = health.RigHealth(server, rig, FakeTelemetry(states), clock=lambda: now[0])
     assert not h.update() and not server.element.visible
     states["follower"] = _state("follower", 2, 150.0)
     assert h.update() and server.element.visible
