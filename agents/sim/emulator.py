@@ -31,6 +31,9 @@ a machine too slow for ``edge_rate_hz``), the excess is skipped and counted in
 ``stats["skipped_steps"]``.
 With ``clock="manual"`` time only moves in :meth:`Emulator.advance`, for
 deterministic tests; packets are still answered at once.
+The physics step runs in a compiled core (agents/sim/_physics_core.c) with the numpy
+code as its reference and fallback: ``physics_core="c"`` / ``"numpy"``, or the
+``IGBT_PHYSICS_CORE`` environment variable (agents/sim/physics.py, ``CORE_ENV``).
 
 Wire timing (``wire_timing=True``): the pty moves bytes instantly, so the emulator
 keeps a model of the half-duplex bus: every instruction occupies it for 10 bits
@@ -59,7 +62,7 @@ from agents.dynamixel.table import BAUD_RATES, HardwareError, get_model
 from agents.errors import ConfigError, IgbtError
 from agents.sim.faults import Faults
 from agents.sim.instructions import BusLogic, Reply
-from agents.sim.physics import BusPhysics, World
+from agents.sim.physics import BusPhysics, PhysicsCore, World
 from agents.sim.protocol import PacketParser, build_fast_status, build_status
 from agents.sim.pty_port import PtyPort
 from agents.sim.servo import Servo
@@ -124,6 +127,7 @@ class Emulator:
         *,
         clock: Literal["realtime", "manual"] = "realtime",
         max_catchup_s: float = 0.05,
+        physics_core: PhysicsCore | None = None,
     ) -> None:
         if not servos:
             raise ConfigError("an emulated bus needs at least one servo; pass ServoSpec(dxl_id=1, ...)")
@@ -146,7 +150,9 @@ class Emulator:
             if by_bps[baud_rate_bps] > (servo.model.reg("baud_rate").maximum or 7):
                 raise ConfigError(f"{servo.model.name} does not support {baud_rate_bps} bps")
         joints = [s.joint_index if s.joint_index is not None else k for k, s in enumerate(servos)]
-        self.physics = BusPhysics(self.servos, joints, world, edge_rate_hz, servos_per_joint=[s.servos for s in servos])
+        self.physics = BusPhysics(
+            self.servos, joints, world, edge_rate_hz, servos_per_joint=[s.servos for s in servos], core=physics_core
+        )
         self.world = self.physics.world
         self.logic = BusLogic(self.servos, self.physics)
         self.faults = Faults(self)
