@@ -3,7 +3,7 @@
 Issue 17 part 2: the emulator runs this at its edge rate (``sim.edge_rate_hz``: 2 kHz for the
 xm430 pair, 500 Hz for Koch and ALOHA), so its cost per step times the rate is the emulator's
 CPU floor. For each rig's bus both implementations are built alike (torque on, every servo
-moving towards a goal 300 ticks away, with a profile on the first one) and stepped in
+moving towards a goal 300 ticks away, towards the middle of its range, with a profile on the first one) and stepped in
 alternating blocks in the same run, so a change of the machine's load hits both. Each step is
 timed alone; the figures are the median and p99 over all blocks. For the URDF worlds the world's
 own step (pinocchio, Python) is timed alone too: it stays Python, and it is most of what is
@@ -38,7 +38,8 @@ def build(rig: str, arm: str, core: str) -> Emulator:
         if k == 0:
             emu.write_register(s.dxl_id, "profile_velocity", 100)
         emu.write_register(s.dxl_id, "torque_enable", 1)
-        emu.write_register(s.dxl_id, "goal_position", emu.read_register(s.dxl_id, "present_position") + 300)
+        present = emu.read_register(s.dxl_id, "present_position")
+        emu.write_register(s.dxl_id, "goal_position", present + (300 if present < 2048 else -300))  # off a limit
     for _ in range(200):  # warm-up: caches, the first contact checks
         emu.physics.step()
     return emu

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from agents.errors import ConfigError, IgbtError
 from agents.sim.hand import Hand
-from agents.sim.world import ObstacleGeometry, coulomb_damping
+from agents.sim.world import ObstacleGeometry
 from agents.sim.world_config import CollisionSphereConfig, UrdfArmConfig, per_joint
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -109,6 +109,14 @@ class UrdfArmWorld:
             self.reset(np.asarray(cfg.q0_rad, dtype=np.float64))
         self._contact_torque = np.zeros(n)
         self._limit_torque = np.zeros(n)
+        # Scratch of step(), allocated once (numpy's per-call cost on 6-element arrays is most of a
+        # step; allocating each temporary adds to it). Every one is written before it is read.
+        self._tau = np.zeros(n)
+        self._b = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._tmp2 = np.zeros(n)
+        self._armature = self._dyn_model.armature
+        """pinocchio's armature vector of the dynamics copy, a view (its memory, not a copy)."""
         self._pushes: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         """Per obstacle in contact in the last step: sphere rows, force magnitudes, push directions."""
 
@@ -161,6 +169,8 @@ class UrdfArmWorld:
                 obstacle[row, j] = True
         self._stop_hi = hi
         self._stop_lo = lo
+        self._stop_hi_list: list[float] = hi.tolist()
+        self._stop_lo_list: list[float] = lo.tolist()
         self._stop_k = k.tolist()
         self._stop_c = c.tolist()
         self._stop_obstacle = obstacle.tolist()
@@ -319,17 +329,23 @@ class UrdfArmWorld:
         self._gap_check_m = nearest_gap
         self._q_check[:] = self.q_rad
 
+    def _moved_since_check(self) -> float:
+        """``sum(|q - q_check|)``, rad: how far the joints moved since the last contact check."""
+        moved = np.subtract(self.q_rad, self._q_check, out=self._tmp2)
+        return float(np.add.reduce(np.abs(moved, out=moved)))
+
     def _stops(self, tau: np.ndarray, b: np.ndarray, dt_s: float) -> list[tuple[int, float, float, bool]]:
         """Add the spring part of every engaged stop to ``tau`` and its implicit part to ``b``."""
-        q = self.q_rad
         v = self.dq_rad_s
+        hi, lo = self._stop_hi_list, self._stop_lo_list
         engaged = []
-        for j in np.flatnonzero((q > self._stop_hi) | (q < self._stop_lo)).tolist():
-            qj = float(q[j])
-            if qj > self._stop_hi[j]:
-                row, side, pen = 0, 1.0, qj - float(self._stop_hi[j])
+        for j, qj in enumerate(self.q_rad.tolist()):  # floats: cheaper than numpy for a few joints
+            if qj > hi[j]:
+                row, side, pen = 0, 1.0, qj - hi[j]
+            elif qj < lo[j]:
+                row, side, pen = 1, -1.0, lo[j] - qj
             else:
-                row, side, pen = 1, -1.0, float(self._stop_lo[j]) - qj
+                continue
             k = self._stop_k[row][j]
             c = self._stop_c[row][j]
             if k * pen + c * side * float(v[j]) < 0.0:
@@ -343,33 +359,50 @@ class UrdfArmWorld:
 
     def _accelerate(self, tau: np.ndarray, b: np.ndarray, dt_s: float) -> np.ndarray:
         """Solve ``(M + A + dt B) ddq = tau - h - B dq`` with one ABA call."""
+        tmp = self._tmp
         if b is not self._viscous or dt_s != self._armature_dt_s:
             # The implicit terms ride on the armature of the dynamics copy (see the module docstring).
-            self._dyn_model.armature[:] = self.armature_kg_m2 + dt_s * b
+            np.multiply(dt_s, b, out=tmp)
+            np.add(self.armature_kg_m2, tmp, out=self._armature)
             self._armature_dt_s = dt_s if b is self._viscous else math.nan
-        return pin.aba(self._dyn_model, self._data, self.q_rad, self.dq_rad_s, tau - b * self.dq_rad_s)
+        np.multiply(b, self.dq_rad_s, out=tmp)
+        return pin.aba(self._dyn_model, self._data, self.q_rad, self.dq_rad_s, np.subtract(tau, tmp, out=tmp))
+
+    def _coulomb_damping(self, dt_s: float) -> np.ndarray:
+        """:func:`agents.sim.world.coulomb_damping` for this step, in the scratch arrays."""
+        v = self.dq_rad_s
+        predicted = np.multiply(dt_s, self._ddq_last, out=self._tmp)
+        np.add(v, predicted, out=predicted)
+        sliding = np.multiply(predicted, v, out=self._tmp2) > 0.0
+        speed = np.abs(predicted, out=predicted)
+        speed *= sliding  # 0 where the predicted speed changes sign (the stiction coefficient)
+        np.maximum(speed, self._v_s, out=speed)
+        return np.divide(self._coulomb, speed, out=speed)
 
     def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
         """Advance by ``dt_s`` seconds under the motor torques (one per joint, N*m); the
         optional extra damping per joint (the motors' speed-linear part) is implicit."""
         q = self.q_rad
         v = self.dq_rad_s
-        tau = np.add(motor_torque_n_m, self.external_torque_n_m)
-        b = self._viscous if damping_n_m_s_per_rad is None else self._viscous + damping_n_m_s_per_rad
+        tau = np.add(motor_torque_n_m, self.external_torque_n_m, out=self._tau)
+        b = self._viscous
+        if damping_n_m_s_per_rad is not None:
+            b = np.add(b, damping_n_m_s_per_rad, out=self._b)
         if self.hand.active:
             tau += self.hand.spring(q)
-            b = b + self.hand.damping_n_m_s_per_rad
+            b = np.add(b, self.hand.damping_n_m_s_per_rad, out=self._b)
         if self._has_coulomb:
             # Coefficient from the predicted end-of-step speed, so that it renders Fc while sliding.
-            b = b + coulomb_damping(self._coulomb, v, self._ddq_last, dt_s, self._v_s)
+            b = np.add(b, self._coulomb_damping(dt_s), out=self._b)
         engaged = None
-        if self._has_stops and ((q > self._stop_hi) | (q < self._stop_lo)).any():
-            if b is self._viscous:
-                b = b.copy()
+        if self._has_stops and (np.count_nonzero(q > self._stop_hi) or np.count_nonzero(q < self._stop_lo)):
+            if b is self._viscous:  # the stops add to b
+                b = self._b
+                b[:] = self._viscous
             engaged = self._stops(tau, b, dt_s)
         self._contact_torque[:] = 0.0
         cartesian = self._has_cartesian and (
-            self._gap_check_m <= 0.0 or self._lever_m * float(np.abs(q - self._q_check).sum()) >= self._gap_check_m
+            self._gap_check_m <= 0.0 or self._lever_m * self._moved_since_check() >= self._gap_check_m
         )
         if self._has_cartesian and not cartesian:
             self._pushes.clear()
@@ -392,8 +425,8 @@ class UrdfArmWorld:
                     b[j] -= coeff
                 engaged = [e for e in engaged if e not in pulling]
                 ddq = self._accelerate(tau, b, dt_s)
-        v += dt_s * ddq
-        q += dt_s * v
+        v += np.multiply(dt_s, ddq, out=self._tmp2)
+        q += np.multiply(dt_s, v, out=self._tmp2)
         self._ddq_last[:] = ddq
         self._limit_torque[:] = 0.0
         if engaged:
