@@ -82,7 +82,12 @@ def test_3_a_sigkilled_agent_gates_the_pair_off_and_its_restart_attaches_without
         liveliness_lost_ms=t["alive"],
         restart_jerk_rad=jerk,
     )
-    assert t["gate"] <= deadman_ms, f"gated off after {t['gate']:.0f} ms, more than the deadman ({deadman_ms} ms)"
+    # The coordinator gates off once the state is stale_ms old; this observer sees it in the next
+    # status, up to one status period later.
+    seen_ms = run.rig.coordinator.stale_ms + 1e3 / run.rig.coordinator.status_rate_hz
+    assert t["gate"] <= seen_ms, (
+        f"gated off after {t['gate']:.0f} ms, more than stale_ms plus a status period ({seen_ms:.0f} ms)"
+    )
 
 
 def test_4_a_sigkilled_coordinator_leaves_each_agent_holding_on_its_own_deadman(run):
