@@ -118,14 +118,16 @@ def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) 
     for template in (REPO / "configs" / "zenoh").glob("*.json5"):
         assert f"igbt_configs/zenoh/{template.name}" in names
     assert "igbt_web_assets/logo.svg" in names
+    core = [n for n in names if n.startswith("agents/sim/_physics_core") and n.endswith(".so")]
+    assert core, "the wheel has no compiled physics core (agents/sim/_physics_core.c: a C compiler?)"
     assert not [n for n in names if "certs/" in n or ".calibration/" in n], "keys or calibrations in the wheel"
     probe = subprocess.run(
         [
             str(installed["py"]),
             "-c",
-            "import agents, server; from agents import resources; "
+            "import agents, server; from agents import resources; from agents.sim import _physics_core; "
             "print(agents.__file__); print(server.__file__); print(resources.configs_dir()); "
-            "print(resources.is_installed_data(resources.shipped_config('koch')))",
+            "print(_physics_core.__file__); print(resources.is_installed_data(resources.shipped_config('koch')))",
         ],
         cwd=installed["cwd"],
         env=installed["env"],
@@ -134,9 +136,9 @@ def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) 
         check=True,
     )
     lines = probe.stdout.split()
-    for path in lines[:3]:
+    for path in lines[:4]:
         assert path.startswith(str(installed["site"])), f"not the installed wheel: {probe.stdout}"
-    assert lines[3] == "True"
+    assert lines[4] == "True"
 
 
 def test_papersim_runs_from_the_wheel(installed) -> None:
@@ -222,3 +224,4 @@ def test_a_shipped_rig_runs_from_the_wheel_with_ui_and_recorder(installed) -> No
             rest, _ = demo.communicate()
         lines.append(rest or "")
     assert "Traceback" not in "".join(lines), "".join(lines)
+    assert "compiled physics core" not in "".join(lines), "the emulators fell back to numpy: " + "".join(lines)
