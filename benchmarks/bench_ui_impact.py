@@ -6,7 +6,7 @@ phases of ``--seconds`` each, reading every ArmState and CoordinatorStatus over 
 
 1. no UI process;
 2. page open, before: `igbt ui` with the update rates it had before issue 18 part 1
-   (:data:`LEGACY_UI`: poses at 30 Hz on any change, traces at 10 Hz) and a connected headless
+   (:data:`LEGACY_UI`: poses at 30 Hz on any change, traces at 10 Hz, shadows) and a connected headless
    chromium (Playwright; the 3D view, the traces and the status all live; chromium at nice +10,
    tests/support/chromium.py);
 3. `igbt ui` with its defaults, no page (page closed);
@@ -127,10 +127,10 @@ def fmt(name: str, v: np.ndarray, unit: str) -> str:
 
 LEGACY_UI = (
     "--scene-rate", "30", "--trace-rate", "10", "--pose-threshold", "0",
-    "--slowed-scene-rate", "30", "--slowed-trace-rate", "10",
+    "--slowed-scene-rate", "30", "--slowed-trace-rate", "10", "--shadows",
 )  # fmt: skip
-"""`igbt ui` as it was before issue 18 part 1: poses at 30 Hz on any 0.1 mrad change, traces at 10 Hz, no
-slow-down while the rig sags (the banner aside, which costs nothing while the rig keeps its rate)."""
+"""`igbt ui` as it was before issue 18 part 1: poses at 30 Hz on any 0.1 mrad change, traces at 10 Hz, shadows,
+no slow-down while the rig sags (the banner aside, which costs nothing while the rig keeps its rate)."""
 
 PHASES = ("no UI", "UI, no page", "page open, before", "page open, after")
 

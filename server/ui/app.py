@@ -14,8 +14,9 @@ widgets show what is in force.
 Light on the rig (docs/performance.md, "UI impact on the rig"): viser's page renders the 3D
 view on demand (each scene update keeps it drawing for 250 ms, then a 1 Hz heartbeat), so the
 UI process decides how often the page draws. It sends an arm's pose only when a joint moved
-more than ``pose_threshold_rad``, one batch per tick (``server.atomic()``), and while the rig
-is slowed (server/ui/health.py) at ``slowed_scene_rate_hz`` and ``slowed_trace_rate_hz`` only.
+more than ``pose_threshold_rad``, one batch per tick (``server.atomic()``), asks for no shadows
+(``shadows``: a cheaper frame), and while the rig is slowed (server/ui/health.py) sends at
+``slowed_scene_rate_hz`` and ``slowed_trace_rate_hz`` only.
 """
 
 from __future__ import annotations
@@ -65,6 +66,8 @@ class UiOptions(msgspec.Struct, frozen=True, kw_only=True):
     """The pose rate while the rig is slowed (the banner is up): the page's renderer then idles."""
     slowed_trace_rate_hz: float = 1.0
     """The trace rate while the rig is slowed."""
+    shadows: bool = False
+    """Whether viser's default lights cast shadows: off, a frame costs less (software WebGL above all)."""
     sync_period_s: float = 1.0
     placements: dict[str, Placement] = msgspec.field(default_factory=dict)
     """Per arm: where its base stands (UI only; default: a row, see server.ui.scene)."""
@@ -132,6 +135,7 @@ class UiApp:
         self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)
         self.scene = RigScene(server, rig, opts.placements, pose_threshold_rad=opts.pose_threshold_rad)
+        server.scene.configure_default_lights(True, cast_shadow=opts.shadows)
         gui = server.gui
         server.gui.main_panel.dock_right()
         self.header = gui.add_markdown(self._header(rig.coordinator.mode, False))

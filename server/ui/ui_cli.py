@@ -51,6 +51,7 @@ class UiConfig(msgspec.Struct, frozen=True, kw_only=True):
     pose_threshold_rad: float = 0.003
     slowed_scene_rate_hz: float = 2.0
     slowed_trace_rate_hz: float = 1.0
+    shadows: bool = False
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -125,6 +126,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="trace rate while the rig is slowed (default 1)",
     )
+    rates.add_argument(
+        "--shadows",
+        action="store_true",
+        help="let the 3D view's lights cast shadows (off by default: each frame costs less)",
+    )
     zenoh_options.add_arguments(p)
 
 
@@ -159,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
             pose_threshold_rad=args.pose_threshold,
             slowed_scene_rate_hz=args.slowed_scene_rate,
             slowed_trace_rate_hz=args.slowed_trace_rate,
+            shadows=args.shadows,
         )
     )
 
@@ -288,6 +295,7 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
                     pose_threshold_rad=config.pose_threshold_rad,
                     slowed_scene_rate_hz=config.slowed_scene_rate_hz,
                     slowed_trace_rate_hz=config.slowed_trace_rate_hz,
+                    shadows=config.shadows,
                 ),
             )
         except OSError as exc:
