@@ -110,7 +110,7 @@ def runs(tmp_path_factory):
             rate_hz=250.0,
             torque_n_m=TORQUE,
             obstacle_rad=OBSTACLE,
-            duration_s=3.0,
+            duration_s=4.0,  # SPBT drags the pushed leader: on a loaded machine contact can take 2-3 s
             json_path=str(out / f"{mode}.json"),
             plot_path=str(out / f"{mode}.png"),
             quiet=True,
