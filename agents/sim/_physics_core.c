@@ -69,8 +69,8 @@ typedef struct {
 
 /* ---- binding ------------------------------------------------------------------------------ */
 enum { LEN_SERVO, LEN_JOINT, LEN_FLAGS };
-enum { FOR_ALL = 7, FOR_BUILTIN = (1 << WORLD_LINK) | (1 << WORLD_SINGLE_LINK), FOR_LINK = 1 << WORLD_LINK,
-       FOR_SINGLE = 1 << WORLD_SINGLE_LINK };
+/* which world kinds need a field: a bit per kind */
+enum { FOR_SINGLE = 1 << WORLD_SINGLE_LINK, FOR_BUILTIN = (1 << WORLD_LINK) | FOR_SINGLE, FOR_ALL = 1 | FOR_BUILTIN };
 
 typedef struct {
     const char *key; /* the key in the dict BusPhysics._core_arrays() returns */
@@ -165,8 +165,8 @@ static int bind(Core *c, PyObject *arrays, const Field *f) {
     Py_ssize_t size = f->type == '?' ? 1 : 8;
     int type_ok = f->type == 'q' ? (fmt[0] == 'q' || (fmt[0] == 'l' && sizeof(long) == 8)) : fmt[0] == f->type;
     if (!type_ok || fmt[1] != '\0' || view->itemsize != size || view->ndim != 1 || view->shape[0] != want) {
-        PyErr_Format(PyExc_TypeError, "_physics_core: %s must be a contiguous 1-D array of %zd '%c' items, got '%s' x %zd",
-                     f->key, want, f->type, view->format, view->ndim == 1 ? view->shape[0] : -1);
+        PyErr_Format(PyExc_TypeError, "_physics_core: %s must be a contiguous 1-D array of %zd '%c' items, "
+                     "got '%s' x %zd", f->key, want, f->type, view->format, view->ndim == 1 ? view->shape[0] : -1);
         return -1;
     }
     *(void **)((char *)c + f->offset) = view->buf;
@@ -262,7 +262,7 @@ static inline int voltage_mode(int64_t mode) { /* _update_masks: _voltage_mode *
     return mode == MODE_POSITION || mode == MODE_EXT || mode == MODE_VELOCITY || mode == MODE_PWM;
 }
 
-/* BusPhysics._step_profile for servo s: the velocity-based trapezoidal profile. */
+/* BusPhysics._step_profile (physics.py:416) for servo s: the velocity-based trapezoidal profile. */
 static void step_profile(Core *c, Py_ssize_t s, double dt) {
     double pv = c->profile_ticks_s[s], acc = c->profile_acc_ticks_s2[s];
     double goal = c->goal_ticks[s], traj = c->traj_ticks[s], tv = c->traj_vel[s];
@@ -278,7 +278,8 @@ static void step_profile(Core *c, Py_ssize_t s, double dt) {
     c->traj_vel[s] = moving ? v : 0.0;
 }
 
-/* BusPhysics.step up to world.step, servo by servo; fills _torque_n_m and _damping_n_m_s_per_rad. */
+/* BusPhysics._step_numpy (physics.py:456-506) up to world.step, servo by servo; fills _torque_n_m and
+ * _damping_n_m_s_per_rad. The masks of _update_masks (physics.py:398) come from edge.mode. */
 static void before_world(Core *c) {
     const double dt = c->dt_s;
     const int64_t *flags = c->mode_flags;
@@ -291,7 +292,7 @@ static void before_world(Core *c) {
         const double dir = c->direction[s], rpt = c->rpt[s], i_stall = c->i_stall[s];
         const double y = dir * c->q[j] - c->turn_rad[s]; /* rad, servo frame, multi-turn */
         const double w = dir * c->dq[j];
-        /* goals: the profile, then the single-turn goal of Position mode within the present turn */
+        /* goals (physics.py:463-473): the profile, then Position mode's goal within the present turn */
         if (flags[ANY_PROFILE]) {
             step_profile(c, s, dt);
         } else {
@@ -305,7 +306,7 @@ static void before_world(Core *c) {
         c->e_goal_position_rad[s] = (goal_ticks - 2048.0) * rpt;
         c->e_goal_current_a[s] = c->goal_current_a[s];
 
-        /* EdgeController.step, derivative on the measurement, unfiltered, implicit derivative */
+        /* EdgeController.step (edge.py:167-202): derivative on the measurement, unfiltered, implicit */
         const double goal_current = c->e_goal_current_a[s], current_limit = c->e_current_limit_a[s];
         const double error = c->e_goal_position_rad[s] - y;
         const double derivative = (c->prev_position[s] - y) / dt;
@@ -331,7 +332,7 @@ static void before_world(Core *c) {
         c->u_a[s] = position ? u_position : mode == MODE_CURRENT ? u_current : 0.0;
         double u = c->u_a[s];
 
-        /* velocity mode: PI on the velocity, its output a voltage (as a current at stall) */
+        /* velocity mode (physics.py:475-478): PI on the velocity, its output a voltage (a current at stall) */
         if (flags[ANY_VEL]) {
             const double err = c->goal_velocity[s] - w;
             const int vel = mode == MODE_VELOCITY;
@@ -340,7 +341,8 @@ static void before_world(Core *c) {
                 u = clip(c->kvp[s] * err + c->vel_integral[s], -c->full[s], c->full[s]);
             }
         }
-        /* DC motor: i = I_stall (v - w / w_0), |v| <= PWM Limit; current-driven: u within the supply */
+        /* DC motor (physics.py:479-491): i = I_stall (v - w / w_0), |v| <= PWM Limit; current-driven
+         * modes: u within what the supply drives against the back-EMF */
         const double emf = w / c->w0[s];
         const double lim = c->pwm_limit[s];
         double v_cmd = u / i_stall;
@@ -354,7 +356,8 @@ static void before_world(Core *c) {
         const double b_servo = (c->e_damping[s] + c->emf_a_s_per_rad[s]) * on;
         c->i_drive[s] = i_drive;
         c->b_servo[s] = b_servo;
-        /* torque on the joint = direction * torque constant * current; the speed-linear part as damping */
+        /* joint torque = direction * torque constant * current, the speed-linear part as damping
+         * (physics.py:492-505: identity, unique or shared joints) */
         const double torque = dir * c->kt[s] * i_drive, damping = c->kt[s] * b_servo;
         if (c->joints == JOINTS_SHARED) { /* np.add.at */
             c->torque_n_m[j] += torque;
@@ -366,7 +369,7 @@ static void before_world(Core *c) {
     }
 }
 
-/* LinkPlant.step (plant.py) under LinkWorld.step: motor plus external torque, damping implicit. */
+/* LinkPlant.step (plant.py:34) under LinkWorld.step: motor plus external torque, damping implicit. */
 static void step_link_world(Core *c) {
     const double dt = c->dt_s;
     for (Py_ssize_t i = 0; i < c->n_joints; i++) {
@@ -378,7 +381,8 @@ static void step_link_world(Core *c) {
     }
 }
 
-/* SingleLinkWorld.step (single_link.py) with its Hand (hand.py): friction, gravity, the obstacle. */
+/* SingleLinkWorld.step (single_link.py:119) with Hand.spring (hand.py:75): friction, gravity, the
+ * obstacle. */
 static void step_single_link_world(Core *c, int hand_active) {
     const double dt = c->dt_s;
     for (Py_ssize_t i = 0; i < c->n_joints; i++) {
@@ -422,8 +426,9 @@ static void step_single_link_world(Core *c, int hand_active) {
     }
 }
 
-/* BusPhysics.step after world.step, and _protect up to its early return: 1 if a servo is a
- * candidate for a latch or the watchdog (_over, _wd, or a temperature above 60 C), else 0. */
+/* BusPhysics._step_numpy after world.step (physics.py:507-513) and _protect (physics.py:515) up to
+ * its _latch_candidates: 1 if a servo is a candidate for a latch or the watchdog (_over, _wd, or a
+ * temperature above 60 C), else 0. */
 static int after_world(Core *c, double t_s) {
     const double dt = c->dt_s;
     int candidate = 0;
