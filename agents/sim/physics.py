@@ -71,9 +71,9 @@ def _choose_core(core: PhysicsCore | None) -> Any:
         _warned_numpy = True
         logger.warning(
             "the emulator's compiled physics core (agents/sim/_physics_core.c) does not import (%s): its "
-            "physics runs in numpy, about 50 times the CPU per step (150-400 us instead of 3-8 us; "
-            "about a third of a core per emulated bus at 2 kHz). Reinstall with a C compiler present "
-            "(`pip install -e .` or `make venv`) to build it.",
+            "physics runs in numpy, 150-300 us per step instead of about 1 us (plus a URDF world's own "
+            "20-40 us); an idle emulated bus at 2 kHz takes half a core instead of a tenth. Reinstall with "
+            "a C compiler present (`pip install -e .` or `make venv`) to build it.",
             _core_error,
         )
     return module
