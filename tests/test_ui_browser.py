@@ -104,6 +104,21 @@ def _png(data: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
 
 
+NO_3D = "canvas:not(.uplot canvas) { display: none !important; }"
+
+
+def without_3d(page) -> None:
+    """Stop painting the 3D view (software WebGL costs the core that the rig and the clicks need).
+
+    Every test but the first needs no 3D. Each test calls this, so that it also holds when the test
+    runs alone (``-k``): a page still drawing its 3D view in software on a loaded machine is what
+    left Playwright's clicks waiting 60 s for the page's main thread (issue 18 part 1).
+    """
+    if not page.evaluate("() => !!document.getElementById('igbt-no-3d')"):
+        page.add_style_tag(content=NO_3D)
+        page.evaluate("() => { const s = document.querySelectorAll('style'); s[s.length - 1].id = 'igbt-no-3d'; }")
+
+
 def _select(page, label: str, option: str) -> None:
     page.get_by_role("combobox", name=label).click()
     page.get_by_role("option", name=option).click()
@@ -121,11 +136,11 @@ def test_page_loads_and_the_3d_canvas_renders_both_arms(page):
     orange = int(((r > b + 80) & (g > b + 20) & (r > g)).sum())  # the follower (orange)
     assert blue > 50 and orange > 50, f"arms not rendered: {blue} blue, {orange} orange pixels"
     assert "xm430_pair" in page.content()
-    # The rest needs no 3D: stop painting it (software WebGL costs a core the rig needs more).
-    page.add_style_tag(content="canvas:not(.uplot canvas) { display: none !important; }")
+    without_3d(page)  # the rest needs no 3D
 
 
 def test_choosing_frbt_in_the_dropdown_switches_the_coordinator(page, demo):
+    without_3d(page)
     alive(demo)
     obs = demo["observer"]
     _select(page, "Mode", "FRBT")
@@ -137,6 +152,7 @@ def test_choosing_frbt_in_the_dropdown_switches_the_coordinator(page, demo):
 
 
 def test_stop_button_holds_both_arms_and_release_resumes(page, demo):
+    without_3d(page)
     alive(demo)
     obs = demo["observer"]
     page.get_by_role("button", name="STOP", exact=True).click()
@@ -152,6 +168,7 @@ def test_stop_button_holds_both_arms_and_release_resumes(page, demo):
 
 
 def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
+    without_3d(page)
     alive(demo)
     demo["observer"].push("leader", [0.08])  # the leader moves: currents and positions change
     try:
@@ -174,6 +191,7 @@ def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
 
 
 def test_the_link_tab_shows_every_process_link(page, demo):
+    without_3d(page)
     alive(demo)
     page.get_by_role("tab", name="Link").click()
     shown = wait_for(lambda: all(t in page.content() for t in ("round trip", "<b>follower</b>", "<b>leader</b>")), 15)
@@ -194,6 +212,7 @@ def test_the_recording_panel_records_and_saves_an_episode(page, demo):
     """`igbt demo --record DS` runs a recorder; the panel's Record and Save buttons drive it."""
     from server.recording.dataset import open_dataset
 
+    without_3d(page)
     alive(demo)
     assert wait_for(lambda: "IDLE" in page.content(), 60), "the recording banner does not show the recorder"
     page.get_by_role("button", name="Record", exact=True).click()

@@ -133,11 +133,17 @@ class RecordingPanel:
         if text != self._shown:
             self.banner.content = self._shown = text
         phase = st.phase if st is not None else None
-        self.record.disabled = phase not in ("idle", "resetting")
-        self.next.disabled = phase not in ("recording", "resetting")
-        self.stop.disabled = phase not in ("recording", "resetting")
-        self.discard.disabled = phase != "recording"
-        self.failed.disabled = phase != "recording"
+        # Only on a change: viser sends every assignment, and five button updates at 10 Hz kept a
+        # starved page re-rendering the buttons under Playwright's clicks (issue 18 part 1).
+        for button, off in (
+            (self.record, phase not in ("idle", "resetting")),
+            (self.next, phase not in ("recording", "resetting")),
+            (self.stop, phase not in ("recording", "resetting")),
+            (self.discard, phase != "recording"),
+            (self.failed, phase != "recording"),
+        ):
+            if button.disabled != off:
+                button.disabled = off
 
     def close(self) -> None:
         for entity in (self._sub, self._pub):
