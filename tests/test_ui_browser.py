@@ -203,9 +203,9 @@ def test_the_link_tab_shows_every_process_link(page, demo):
 
 
 @pytest.mark.xfail(
-    reason="open bug (CHANGELOG Known gaps): on this 2-core machine the click on Record can hang 60 s in "
-    "Playwright ('waiting for scheduled navigations') on a page busy drawing in software WebGL; failed 2 of 2 "
-    "in one fresh-clone run and 5 of 5 alone, passed in another full run",
+    reason="open bug (CHANGELOG Known gaps): on this 2-core machine a click in the recording panel (Record, "
+    "Save & next) can wait 60 s in Playwright; after the page's own load was cut (issue 18 part 1) it still "
+    "failed 3 of 3 alone at a load average of 10-12 from other work (chromium at nice +10 is starved)",
     strict=False,
 )
 def test_the_recording_panel_records_and_saves_an_episode(page, demo):
