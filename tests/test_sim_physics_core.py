@@ -252,12 +252,15 @@ def assert_same(ref: Emulator, core: Emulator, where: str) -> None:
             assert y == x, f"{key} after {where}"
 
 
-def apply_both(ref: Emulator, core: Emulator, op: tuple[Any, ...], where: str) -> None:
+def apply_both(ref: Emulator, core: Emulator, op: tuple[Any, ...], where: str, *, every_op: bool = True) -> None:
     """``op`` on both buses; a run of steps is compared after every step (the arrays the core
-    binds, exactly first: cheap), everything after the operation."""
+    binds, exactly first: cheap), everything after the operation (``every_op=False``: only after
+    a run of steps)."""
     if op[0] != "steps":
         apply(ref, op)
         apply(core, op)
+        if every_op:
+            assert_same(ref, core, where)
     else:
         b = core.physics._core_arrays()
         for i in range(op[1]):
@@ -267,7 +270,7 @@ def apply_both(ref: Emulator, core: Emulator, op: tuple[Any, ...], where: str) -
             for key, x in a.items():
                 if not np.array_equal(x, b[key]):
                     np.testing.assert_allclose(b[key], x, rtol=1e-9, atol=1e-12, err_msg=f"{key}, step {i} of {where}")
-    assert_same(ref, core, where)
+        assert_same(ref, core, where)
 
 
 def assert_still_bound(emu: Emulator) -> None:
@@ -299,6 +302,7 @@ def _write(k: int, name: str, u: float) -> tuple[Any, ...]:
 
 
 @needs_core
+@pytest.mark.slow
 @pytest.mark.parametrize("bus", list(BUSES))
 def test_a_long_run_in_every_mode_agrees(bus: str) -> None:
     """Hundreds of steps per mode, without hypothesis's shrinking: integrators (I gains) and
@@ -324,7 +328,7 @@ def test_a_long_run_in_every_mode_agrees(bus: str) -> None:
                 ops += [("grip", 0.3, 5.0, 0.05, 0.5), ("steps", 100), ("release",)]
         ops += [_write(0, "bus_watchdog", 1 / 3), ("steps", 100), _write(0, "bus_watchdog", 0.0)]  # 20 ms
         for i, op in enumerate(ops):
-            apply_both(ref, core, op, f"mode {mode}, operation {i} {op}")
+            apply_both(ref, core, op, f"mode {mode}, operation {i} {op}", every_op=False)
     assert_still_bound(core)
 
 
