@@ -2,15 +2,16 @@
 
 Issue 17 part 2: the emulator runs this at its edge rate (``sim.edge_rate_hz``: 2 kHz for the
 xm430 pair, 500 Hz for Koch and ALOHA), so its cost per step times the rate is the emulator's
-CPU floor. For each rig's bus both implementations are built alike (torque on, every servo
-moving towards a goal 300 ticks away, towards the middle of its range, with a profile on the first one) and stepped in
-alternating blocks in the same run, so a change of the machine's load hits both. Each step is
-timed alone; the figures are the median and p99 over all blocks. For the URDF worlds the world's
-own step (pinocchio, Python) is timed alone too: it stays Python, and it is most of what is
-left.
+CPU floor. For each rig's bus both implementations are built alike: torque on, every servo
+moving towards a goal ``--offset`` ticks away (default -150: free motion, off the URDF limits
+and the obstacles; +300 presses Koch's follower into a joint limit, -300 onto its block), a
+profile on the first servo. They are stepped in alternating blocks in the same run, so a change
+of the machine's load hits both. Each step is timed alone; the figures are the median and p99
+over all blocks. For the URDF worlds the world's own step (pinocchio, Python) is timed alone
+too: it stays Python, and it is most of what is left.
 
 Usage:
-    .venv/bin/python benchmarks/bench_physics_step.py [--steps 2000] [--repeats 5]
+    .venv/bin/python benchmarks/bench_physics_step.py [--steps 2000] [--repeats 5] [--offset -150]
 """
 
 from __future__ import annotations
@@ -27,19 +28,20 @@ from agents.config import load_rig
 from agents.resources import shipped_config
 from agents.sim.emulator import Emulator
 from agents.sim.from_config import build_emulator
+from agents.sim.physics import PhysicsCore
 
+CORES: tuple[PhysicsCore, ...] = ("numpy", "c")
 CASES = [("xm430_pair", "follower"), ("koch", "follower"), ("koch", "leader"), ("aloha", "left_follower")]
 
 
-def build(rig: str, arm: str, core: str) -> Emulator:
+def build(rig: str, arm: str, core: PhysicsCore, offset: int) -> Emulator:
     emu = build_emulator(load_rig(shipped_config(rig)), arm, clock="manual", physics_core=core)
     assert emu.physics.implementation == core, f"{core} is not available: {emu.physics.implementation}"
     for k, s in enumerate(emu.servos):
         if k == 0:
             emu.write_register(s.dxl_id, "profile_velocity", 100)
         emu.write_register(s.dxl_id, "torque_enable", 1)
-        present = emu.read_register(s.dxl_id, "present_position")
-        emu.write_register(s.dxl_id, "goal_position", present + (300 if present < 2048 else -300))  # off a limit
+        emu.write_register(s.dxl_id, "goal_position", emu.read_register(s.dxl_id, "present_position") + offset)
     for _ in range(200):  # warm-up: caches, the first contact checks
         emu.physics.step()
     return emu
@@ -65,13 +67,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=2000, help="steps per block (default 2000)")
     parser.add_argument("--repeats", type=int, default=5, help="blocks per implementation (default 5)")
+    parser.add_argument("--offset", type=int, default=-150, help="goal minus start, ticks (default -150)")
     args = parser.parse_args()
     print(f"{platform.node()} {platform.machine()}, Python {platform.python_version()}; load average {loadavg()}")
-    print(f"{args.repeats} blocks of {args.steps} steps per implementation, alternating; us per step")
+    print(
+        f"{args.repeats} blocks of {args.steps} steps per implementation, alternating, goal offset {args.offset} ticks"
+    )
     print(f"{'bus':24s} {'servos':>6s} {'rate':>6s} {'numpy p50':>10s} {'p99':>7s} {'core p50':>9s} {'p99':>7s} "
           f"{'speed-up':>8s} {'world alone p50':>16s}")  # fmt: skip
     for rig, arm in CASES:
-        emus = {core: build(rig, arm, core) for core in ("numpy", "c")}
+        emus = {core: build(rig, arm, core, args.offset) for core in CORES}
         times: dict[str, list[np.ndarray]] = {core: [] for core in emus}
         for _ in range(args.repeats):
             for core, emu in emus.items():
