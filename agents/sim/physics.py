@@ -85,7 +85,6 @@ _EXT, _CBP, _PWM = (
     int(OperatingMode.CURRENT_BASED_POSITION),
     int(OperatingMode.PWM),
 )
-_POSITION_MODES = (_POSITION, _EXT, _CBP)
 
 OVERLOAD_FRACTION = 0.8
 """|current| above this fraction of the stall current feeds the overload integrator."""
@@ -313,9 +312,8 @@ class BusPhysics:
         s = self.servos[k]
         m = s.model
         self._present_at = -1
-        if lo < 64 or (lo < 116 and hi > 112):  # modes, limits, profile velocity
+        if lo < 64:  # EEPROM: mode, direction, offsets, limits (and the masks; a profile on or off: below)
             self._masks_dirty = True
-        if lo < 64:  # EEPROM: mode, direction, offsets, limits
             new_mode = s.get("operating_mode")
             self.direction[k] = -1.0 if s.get("drive_mode") & 1 else 1.0
             self.homing_ticks[k] = s.get("homing_offset")
@@ -358,7 +356,10 @@ class BusPhysics:
             if m.measures_current:
                 self.goal_current_a[k] = cur * m.current_unit_a
             self.goal_velocity[k] = vel * m.velocity_unit_rad_s
-            self.profile_ticks_s[k] = pvel * m.velocity_unit_rad_s / self.rpt[k]
+            profile = pvel * m.velocity_unit_rad_s / self.rpt[k]
+            if (profile > 0) != (self.profile_ticks_s[k] > 0):  # _any_profile may change
+                self._masks_dirty = True
+            self.profile_ticks_s[k] = profile
             self.profile_acc_ticks_s2[k] = pacc * _ACC_UNIT_RAD_S2 / self.rpt[k]
             if self.mode[k] == _POSITION:  # the firmware refuses goals outside the limits; clamp stale ones
                 goal = min(max(goal, s.get("min_position_limit")), s.get("max_position_limit"))
@@ -405,7 +406,7 @@ class BusPhysics:
         self._is_pwm = mode == _PWM
         self._any_pwm = bool(self._is_pwm.any())
         self._any_profile = bool((self.profile_ticks_s > 0).any())
-        self._pos_like = np.isin(mode, _POSITION_MODES)
+        self._pos_like = self._is_pos3 | (mode == _EXT) | (mode == _CBP)  # np.isin costs ~40 us here
         self._full[:] = self.i_stall * self.pwm_limit
         self._emf_a_s_per_rad[:] = np.where(self._voltage_mode, self.i_stall / self.w0, 0.0)
         self._mode_flags[:] = (self._any_profile, self._any_pos3, self._any_vel, self._any_pwm)
