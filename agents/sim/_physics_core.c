@@ -262,7 +262,7 @@ static inline int voltage_mode(int64_t mode) { /* _update_masks: _voltage_mode *
     return mode == MODE_POSITION || mode == MODE_EXT || mode == MODE_VELOCITY || mode == MODE_PWM;
 }
 
-/* BusPhysics._step_profile (physics.py:416) for servo s: the velocity-based trapezoidal profile. */
+/* BusPhysics._step_profile (physics.py:417) for servo s: the velocity-based trapezoidal profile. */
 static void step_profile(Core *c, Py_ssize_t s, double dt) {
     double pv = c->profile_ticks_s[s], acc = c->profile_acc_ticks_s2[s];
     double goal = c->goal_ticks[s], traj = c->traj_ticks[s], tv = c->traj_vel[s];
@@ -278,8 +278,8 @@ static void step_profile(Core *c, Py_ssize_t s, double dt) {
     c->traj_vel[s] = moving ? v : 0.0;
 }
 
-/* BusPhysics._step_numpy (physics.py:456-506) up to world.step, servo by servo; fills _torque_n_m and
- * _damping_n_m_s_per_rad. The masks of _update_masks (physics.py:398) come from edge.mode. */
+/* BusPhysics._step_numpy (physics.py:457-507) up to world.step, servo by servo; fills _torque_n_m and
+ * _damping_n_m_s_per_rad. The masks of _update_masks (physics.py:399) come from edge.mode. */
 static void before_world(Core *c) {
     const double dt = c->dt_s;
     const int64_t *flags = c->mode_flags;
@@ -292,7 +292,7 @@ static void before_world(Core *c) {
         const double dir = c->direction[s], rpt = c->rpt[s], i_stall = c->i_stall[s];
         const double y = dir * c->q[j] - c->turn_rad[s]; /* rad, servo frame, multi-turn */
         const double w = dir * c->dq[j];
-        /* goals (physics.py:463-473): the profile, then Position mode's goal within the present turn */
+        /* goals (physics.py:464-474): the profile, then Position mode's goal within the present turn */
         if (flags[ANY_PROFILE]) {
             step_profile(c, s, dt);
         } else {
@@ -332,7 +332,7 @@ static void before_world(Core *c) {
         c->u_a[s] = position ? u_position : mode == MODE_CURRENT ? u_current : 0.0;
         double u = c->u_a[s];
 
-        /* velocity mode (physics.py:475-478): PI on the velocity, its output a voltage (a current at stall) */
+        /* velocity mode (physics.py:476-479): PI on the velocity, its output a voltage (a current at stall) */
         if (flags[ANY_VEL]) {
             const double err = c->goal_velocity[s] - w;
             const int vel = mode == MODE_VELOCITY;
@@ -341,7 +341,7 @@ static void before_world(Core *c) {
                 u = clip(c->kvp[s] * err + c->vel_integral[s], -c->full[s], c->full[s]);
             }
         }
-        /* DC motor (physics.py:479-491): i = I_stall (v - w / w_0), |v| <= PWM Limit; current-driven
+        /* DC motor (physics.py:480-492): i = I_stall (v - w / w_0), |v| <= PWM Limit; current-driven
          * modes: u within what the supply drives against the back-EMF */
         const double emf = w / c->w0[s];
         const double lim = c->pwm_limit[s];
@@ -357,7 +357,7 @@ static void before_world(Core *c) {
         c->i_drive[s] = i_drive;
         c->b_servo[s] = b_servo;
         /* joint torque = direction * torque constant * current, the speed-linear part as damping
-         * (physics.py:492-505: identity, unique or shared joints) */
+         * (physics.py:493-506: identity, unique or shared joints) */
         const double torque = dir * c->kt[s] * i_drive, damping = c->kt[s] * b_servo;
         if (c->joints == JOINTS_SHARED) { /* np.add.at */
             c->torque_n_m[j] += torque;
@@ -426,7 +426,7 @@ static void step_single_link_world(Core *c, int hand_active) {
     }
 }
 
-/* BusPhysics._step_numpy after world.step (physics.py:507-513) and _protect (physics.py:515) up to
+/* BusPhysics._step_numpy after world.step (physics.py:508-514) and _protect (physics.py:516) up to
  * its _latch_candidates: 1 if a servo is a candidate for a latch or the watchdog (_over, _wd, or a
  * temperature above 60 C), else 0. */
 static int after_world(Core *c, double t_s) {
