@@ -69,7 +69,9 @@ class World(Protocol):
 
     def step(self, motor_torque_n_m: np.ndarray, dt_s: float, damping_n_m_s_per_rad: np.ndarray | None = None) -> None:
         """Advance by ``dt_s`` seconds under the given motor torques (one per joint) and the
-        motors' speed-linear torque ``-damping * dq``, taken implicitly (on the new speed)."""
+        motors' speed-linear torque ``-damping * dq``, taken implicitly (on the new speed).
+        The emulator passes the same two arrays at every step (BusPhysics reuses them): copy
+        them to keep them."""
         ...
 
     def contact_torque_n_m(self) -> np.ndarray:
