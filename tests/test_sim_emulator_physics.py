@@ -406,3 +406,16 @@ def test_a_light_link_at_factory_gains_holds_still_at_500_hz() -> None:
         assert max(speeds) < 0.01, f"the link chatters: up to {max(speeds):.2f} rad/s"
         assert max(loads) < 20, f"present load up to {max(loads) / 10:.1f} % while holding still"
         b.port.closePort()
+
+
+def test_a_current_past_the_register_reads_at_its_end_and_the_bus_keeps_answering(bus: Bus) -> None:
+    # A link teleported deep into a stiff obstacle can ask for more than Present Current's 2 bytes
+    # hold; the register saturates (it used to raise struct.error and silence the bus).
+    ph = bus.emu.physics
+    ph.current_a[:] = 1e4 * XM_CURRENT_UNIT_A * 10  # far past 32767 units
+    ph.invalidate_present()
+    assert bus.r("present_current") == 32767
+    ph.current_a[:] = -1e6
+    ph.invalidate_present()
+    assert bus.r("present_current") == -32767
+    assert bus.r("present_position") is not None  # still serving

@@ -95,6 +95,8 @@ THERMAL_TAU_S = 120.0
 
 _ACC_UNIT_RAD_S2 = 214.577 * 2.0 * math.pi / 3600.0  # Profile Acceleration: 214.577 rev/min^2 per unit
 _GOALS = struct.Struct("<hhiIIi")  # 100..119: goal pwm, goal current, goal velocity, profile acc/vel, goal position
+_INT16_MAX = 32767.0
+"""Present Current (and Present Load) is a signed 2-byte register: a current past it reads at its end."""
 _PRESENT = struct.Struct(
     "<HBBhhiiiiHB"
 )  # 120..146: tick, moving, moving status, pwm, current, vel, pos, vtraj, ptraj, volt, temp
@@ -582,7 +584,7 @@ class BusPhysics:
         vel = np.rint(self.direction * self.world.dq_rad_s[joint] / self.vel_unit)
         cur = np.where(
             self._measures,
-            np.rint(self.current_a / self._cur_unit),
+            np.rint(np.clip(self.current_a / self._cur_unit, -_INT16_MAX, _INT16_MAX)),  # a 2-byte register
             np.rint(np.clip(self.current_a / self.i_stall * 1000.0, -1000.0, 1000.0)),
         )
         pwm = np.rint(np.clip(self.voltage, -1.0, 1.0) * 885.0)
