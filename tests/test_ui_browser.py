@@ -93,7 +93,9 @@ def page(demo):
         page = browser.new_page(viewport={"width": 1280, "height": 760})
         page.set_default_timeout(60_000)  # software rendering on a busy 2-core machine
         page.goto(demo["url"])
-        page.get_by_role("button", name="STOP", exact=True).wait_for(timeout=30_000)
+        # A readiness wait, not a timing goal: on this 2-core machine under the suite's own load the
+        # first page load (viser's bundle, SwiftShader start-up) took 15-30 s and more.
+        page.get_by_role("button", name="STOP", exact=True).wait_for(timeout=90_000)
         yield page
         browser.close()
 
@@ -127,7 +129,7 @@ def _select(page, label: str, option: str) -> None:
 def test_page_loads_and_the_3d_canvas_renders_both_arms(page):
     ARTIFACTS.mkdir(exist_ok=True)
     canvas = page.locator("canvas").first
-    canvas.wait_for(timeout=30_000)
+    canvas.wait_for(timeout=90_000)
     time.sleep(3.0)  # a few frames of software rendering
     page.screenshot(path=str(ARTIFACTS / "ui_page.png"))
     img = _png(canvas.screenshot(path=str(ARTIFACTS / "ui_canvas.png")))
