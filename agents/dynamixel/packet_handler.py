@@ -18,30 +18,16 @@ from __future__ import annotations
 
 from dynamixel_sdk.protocol2_packet_handler import PKT_INSTRUCTION, PKT_LENGTH_H, PKT_LENGTH_L, Protocol2PacketHandler
 
+from agents.dynamixel.crc import crc16
+
 _STUFF_PATTERN = b"\xff\xff\xfd"
-
-
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        crc = i << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
 
 
 class FastPacketHandler(Protocol2PacketHandler):
     """``PacketHandler(2.0)`` with a cheap CRC and stuffing check (same bytes on the wire)."""
 
     def updateCRC(self, crc_accum: int, data_blk_ptr, data_blk_size: int) -> int:
-        table = _CRC_TABLE
-        for b in data_blk_ptr[:data_blk_size]:
-            crc_accum = ((crc_accum << 8) & 0xFFFF) ^ table[((crc_accum >> 8) ^ b) & 0xFF]
-        return crc_accum
+        return crc16(data_blk_ptr[:data_blk_size], crc_accum)
 
     def addStuffing(self, packet):
         length = packet[PKT_LENGTH_L] | packet[PKT_LENGTH_H] << 8

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agents.dynamixel.crc import CRC_TABLE, crc16  # noqa: F401 (CRC_TABLE: part of this module's API)
+
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
 STUFF_PATTERN = b"\xff\xff\xfd"
@@ -40,28 +42,6 @@ class Inst:
     BULK_READ = 0x92
     BULK_WRITE = 0x93
     FAST_BULK_READ = 0x9A
-
-
-def _make_crc_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        crc = i << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-CRC_TABLE = _make_crc_table()
-"""The ROBOTIS CRC-16 table (polynomial 0x8005), precomputed once."""
-
-
-def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
-    """CRC-16 of ``data`` continuing from ``crc`` (0 for a fresh packet)."""
-    table = CRC_TABLE
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ b) & 0xFF]
-    return crc
 
 
 def stuff(body: bytes) -> bytes:
