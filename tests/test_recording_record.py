@@ -28,6 +28,7 @@ from server.recording.features import rig_layout
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 FPS = 50
+STARTUP_S = 90.0  # the recorder's start, under the suite's load (see StatusWatch.wait)
 pytestmark = [pytest.mark.slow, pytest.mark.system]
 
 
@@ -100,6 +101,7 @@ class StatusWatch:
 
         self.sub = run.observer.session.declare_subscriber(wire.key(run.rig.name, "recorder", "status"), on)
         self.run, self.seq = run, 0
+        self.proc: subprocess.Popen | None = None
 
     def act(self, action: wire.RecorderAction, notes: str = "") -> None:
         self.seq += 1
@@ -109,11 +111,28 @@ class StatusWatch:
         )
 
     def wait(self, pred, timeout_s: float = 20.0) -> wire.RecorderStatus:
-        assert wait_for(lambda: self.latest is not None and pred(self.latest), timeout_s), (
-            f"recorder status never matched: {self.latest}"
+        """Wait for a status matching ``pred``.
+
+        The clock starts at the recorder's first status: its start (imports, session, dataset,
+        cameras) took more than 20 s under the suite's load on this 2-core machine, and that is
+        not what a step of a test measures. A recorder that exited fails the wait at once, with
+        its output.
+        """
+        started = wait_for(lambda: self.latest is not None or self._exited(), STARTUP_S)
+        assert started and self.latest is not None, self._why("never published a status")
+        assert wait_for(lambda: pred(self.latest) or self._exited(), timeout_s) and pred(self.latest), self._why(
+            f"status never matched: {self.latest}"
         )
-        assert self.latest is not None
         return self.latest
+
+    def _exited(self) -> bool:
+        return self.proc is not None and self.proc.poll() is not None
+
+    def _why(self, what: str) -> str:
+        if not self._exited():
+            return f"recorder {what}"
+        assert self.proc is not None and self.proc.stdout is not None
+        return f"recorder {what}; it exited with {self.proc.returncode}:\n{self.proc.stdout.read()}"
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -123,7 +142,7 @@ class StatusWatch:
 def recording(rig: RigRun, root: Path, *extra: str):
     """`igbt record` with a StatusWatch on it; both cleaned up whatever the test does."""
     watch = StatusWatch(rig)
-    proc = _record(rig, root, *extra)
+    proc = watch.proc = _record(rig, root, *extra)
     try:
         yield proc, watch
     finally:
