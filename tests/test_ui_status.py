@@ -82,7 +82,8 @@ def test_status_shows_liveliness_rates_latency_and_decoded_hardware_errors(rig_a
     assert "498 Hz" in html and "bus errors 3" in html
     assert "latency 2.50 ms" in html
     assert "joint1 (ID 1): overload" in html and "reboot" in html
-    assert "hold: stop button" in html
+    assert "follower</b> " in html and "held by STOP" in html  # STOP: the operator's state, no hold badge
+    assert "hold: stop button" not in html
     assert dict(process_rows(rig, tel))["follower"] is True
     pub_l.put(b"not msgpack")
     assert wait_for(lambda: "ui ArmState.invalid: 1" in status_html(rig, tel), 5)
