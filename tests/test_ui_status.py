@@ -208,3 +208,61 @@ def test_the_link_panel_shows_each_process_link_and_the_warnings(rig_and_telemet
     assert "25.0 ms one-way (IGBT gate shaped for it)" in html
     assert "deadman_ms is 50" in html and "leader" in html  # the leader has sent no state yet
     assert "deadman_ms is 50" in status_html(rig, tel)  # the Live tab repeats the warnings
+
+
+def test_a_faulted_arm_without_its_token_is_faulted_not_lost_and_its_fault_is_said_once(rig_and_telemetry):
+    rig, tel, sender = rig_and_telemetry
+    pty = "/tmp/tmpq1w2e3/follower.pty"
+    fault = (
+        f"BusCommunicationError: read Present Position on {pty} failed after 3 attempt(s): There is no "
+        f"status packet! from IDs [1]. Check the motors are powered (`igbt scan --port {pty}`), and the cable"
+    )
+    pub_f = sender.declare_publisher(wire.key(rig.name, "follower", "state"))
+    pub_s = sender.declare_publisher(wire.key(rig.name, "coordinator", "status"))
+    reason = f"follower: {fault}"
+    status = wire.CoordinatorStatus(
+        seq=1,
+        stamp_ns=time.time_ns(),
+        rig=rig.name,
+        mode="igbt",
+        feedforward=True,
+        stopped=False,
+        pairs=[
+            wire.PairStatus(
+                name="pair",
+                gate_a=[0.0],
+                feedforward_a=[0.0],
+                follower_current_a=[0.0],
+                leader_current_a=[0.0],
+                gated_off=True,
+                reason=reason,
+            )
+        ],
+        rate_hz=0.0,
+        state_age_ms={},
+        latency_ms={},
+        rejected={},
+        alive={},
+        faults=[f"pair: {reason}"],
+    )
+    # the agent withdrew its token on the fault, but still publishes (agents/agent.py wait_for_recovery)
+    msg = _state("follower", holding=True, hold_reason=fault, fault=fault, tick_rate_hz=231.0)
+    assert wait_for(
+        lambda: (
+            (pub_f.put(wire.encode(msg)) or True)
+            and (pub_s.put(wire.encode(status)) or True)
+            and tel.state("follower") is not None
+            and tel.status() is not None
+        ),
+        5,
+    )
+    page = status_html(rig, tel)
+    assert "follower faulted" in page and "follower lost" not in page
+    assert "231 Hz" not in page  # the rate from before the fault is blanked
+    assert page.count("failed after 3 attempt") == 2  # the one-line summary, and the full text folded once
+    folded = page[page.index("</summary>") : page.index("</details>")]
+    assert pty in folded  # the whole message, path included, only in the folded details
+    outside = page.replace(folded, "")
+    assert "bus lost: read Present Position on the pty" in outside and "/tmp" not in outside
+    assert "pair gated off: follower faulted" in page
+    assert "igbt emulate" in page  # the fault names a pty: an emulated bus, so no `igbt scan` on it
