@@ -604,6 +604,15 @@ class RecorderStatus(_Message):
     """Frames of the episode in progress sampled while an arm's state was older than stale_ms."""
     message: Text = ""
     """Last event or error, for the banner."""
+    late_frames: Count = 0
+    """Frames of the episode in progress the sampler reached late and filled from the newest data."""
+    fault_frames: Count = 0
+    """Frames of the episode in progress sampled while an arm (or the coordinator) reported a fault."""
+    max_stale_fraction: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
+    """Above this share of stale frames an episode is saved as not success (``--max-stale-fraction``)."""
+    quality: Text = ""
+    """Why the episode in progress will be saved as not success (stale frames, a fault); empty while
+    its frames are fine. An operator's mark_failed shows in ``success``, not here."""
 
 
 M = TypeVar("M", bound=_Message)

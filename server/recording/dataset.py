@@ -397,10 +397,14 @@ class DatasetWriter:
             e.abort()
         ep["stage"].remove()
 
-    def end_episode(self, success: bool = True, notes: str = "") -> int:
+    def end_episode(self, success: bool = True, notes: str = "", metadata: Mapping[str, Any] | None = None) -> int:
+        """Commit the episode; ``metadata`` is merged over what :meth:`begin_episode` was given
+        (what is known only at the end, such as the recorder's quality counts)."""
         ep = self._ep
         if ep is None:
             raise DatasetError("end_episode without an episode: call begin_episode(task=...) first")
+        if metadata:
+            ep["metadata"] = {**ep["metadata"], **checks.json_metadata(metadata, "episode")}
         length = ep.get("n", 0)
         if length == 0:
             self.discard_episode()

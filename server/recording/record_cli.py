@@ -29,6 +29,7 @@ from server.recording.cameras import open_cameras
 from server.recording.dataset import DatasetWriter
 from server.recording.features import NUMERIC_UNITS, rig_layout
 from server.recording.keys import HELP, KeyReader
+from server.recording.quality import DEFAULT_MAX_STALE_FRACTION
 from server.recording.recorder import Recorder, SessionPlan
 
 
@@ -45,6 +46,7 @@ class RecordOptions(msgspec.Struct, frozen=True, kw_only=True):
     notes: str = ""
     keyboard: bool = True
     force_action: bool | None = None
+    max_stale_fraction: float = DEFAULT_MAX_STALE_FRACTION
     zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
 
 
@@ -86,6 +88,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="also record the leader's currents as action.effort",
     )
+    p.add_argument(
+        "--max-stale-fraction",
+        type=cli_types.float_range(0.0, 1.0),
+        default=DEFAULT_MAX_STALE_FRACTION,
+        help="an episode with a larger share of frames sampled from stale states (or any frame during a "
+        f"fault) is saved with success = false (0..1, default {DEFAULT_MAX_STALE_FRACTION:g})",
+    )
     zenoh_options.add_arguments(p)
 
 
@@ -104,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             notes=args.notes,
             keyboard=args.keyboard,
             force_action=args.force_action,
+            max_stale_fraction=args.max_stale_fraction,
             zenoh=zenoh_options.from_args(args),
         )
     )
@@ -124,6 +134,8 @@ def progress_line(st: RecorderStatus, width: int = 24) -> str:
             f" {st.frames} frames"
             + ("" if st.success else " FAILED")
             + (f" ({st.stale_frames} stale)" if st.stale_frames else "")
+            + (f" ({st.fault_frames} faulted)" if st.fault_frames else "")
+            + (f" NOT SUCCESS: {st.quality}" if st.quality else "")
         )
     return head
 
@@ -158,6 +170,7 @@ def main(opts: RecordOptions, stop: threading.Event | None = None) -> int:
         reset_time_s=rec.reset_time_s if opts.reset_time_s is None else opts.reset_time_s,
         start_idle=opts.start_idle,
         notes=opts.notes,
+        max_stale_fraction=opts.max_stale_fraction,
     )
     root = Path(opts.dataset)
     if rec.nice > 0:

@@ -17,6 +17,10 @@ keyboard (:mod:`server.recording.keys`) or ``igbt/<rig>/recorder/control`` (the 
 - ``mark_failed``: the episode in progress is saved with ``success = false``;
 - ``quit``: save the episode in progress and end the session.
 
+Each episode's stale, late and faulted frames are counted live (``RecorderStatus``); an episode
+with more than ``max_stale_fraction`` of stale frames, or with a fault in it, is saved with
+``success = false`` and the save message says why (server/recording/quality.py).
+
 A write error (disk full, the folder gone) stops the session in phase ``error``: the episodes
 saved before stay intact, the one in progress is dropped, and the message says why.
 """
@@ -38,7 +42,8 @@ from agents.config import RigConfig
 from server.recording.cameras import Camera
 from server.recording.dataset import DatasetWriter
 from server.recording.features import Layout
-from server.recording.sampler import FrameSampler
+from server.recording.quality import DEFAULT_MAX_STALE_FRACTION, EpisodeQuality
+from server.recording.sampler import EpisodeClock, FrameSampler
 from server.ui.telemetry import Telemetry
 
 STATUS_PERIOD_S = 0.2
@@ -54,6 +59,8 @@ class SessionPlan(msgspec.Struct, frozen=True, kw_only=True):
     start_idle: bool = False
     """Wait for ``record`` before the first episode (the UI's Record button)."""
     notes: str = ""
+    max_stale_fraction: float = DEFAULT_MAX_STALE_FRACTION
+    """Above this share of stale frames an episode is saved as not success."""
 
 
 class Recorder:
@@ -92,6 +99,8 @@ class Recorder:
         self.error = ""
         self.frames = 0
         self.stale = 0
+        self.late = 0
+        self.faulted = 0
         self._seq = 0
         self._rejected = wire.WireDecoder(wire.RecorderControl)
         name = rig.name
@@ -133,7 +142,9 @@ class Recorder:
                     if failed:
                         self._results.put(("error", "the episode was not saved: a write failed before"))
                         continue
-                    self._results.put(("saved", self.writer.end_episode(success=item[1], notes=item[2])))
+                    self._results.put(
+                        ("saved", self.writer.end_episode(success=item[1], notes=item[2], metadata=item[3]))
+                    )
                 elif kind == "discard":
                     self._current = -1
                     if self.writer.in_episode:
@@ -176,7 +187,7 @@ class Recorder:
             self.publish()
             return
         self._episode_token += 1
-        self.success, self.frames, self.stale = True, 0, 0
+        self.success, self.frames, self.stale, self.late, self.faulted = True, 0, 0, 0, 0
         self._writes.put(("begin", self._episode_token, self._episode_metadata()))
         self.sampler.begin(self._episode_token)
         self._enter("recording", f"recording episode {self.writer.num_episodes}")
@@ -186,29 +197,42 @@ class Recorder:
         clock = self.sampler.end()
         if clock is None:
             return False
-        self.frames, self.stale = clock.next_k, clock.stale
+        self.frames, self.stale, self.late, self.faulted = clock.next_k, clock.stale, clock.late, clock.faulted
         if not save or clock.next_k == 0:
             self._writes.put(("discard",))
             self._wait_result()
             self.message = f"discarded episode {self.writer.num_episodes} ({clock.next_k} frames)"
             return False
         self._enter("saving")
-        notes = (
-            self.notes
-            if not clock.stale
-            else (f"{self.notes} [{clock.stale} frames sampled while an arm's state was stale]".strip())
-        )
-        self._writes.put(("end", self.success, notes))
+        quality = self._quality(clock)
+        success = self.success and not quality.flagged
+        said = [f"{clock.stale} frames sampled while an arm's state was stale"] if clock.stale else []
+        said += [f"{clock.faulted} frames during a fault ({clock.fault})"] if clock.faulted else []
+        notes = f"{self.notes} [{'; '.join(said)}]".strip() if said else self.notes
+        self._writes.put(("end", success, notes, {"quality": quality.metadata()}))
         kind, value = self._wait_result()
         if kind == "saved":
             self.saved.append(value)
-            self.message = (
-                f"saved episode {value}: {clock.next_k} frames, "
-                f"{'success' if self.success else 'FAILED'}"
-                + (f", {clock.late} late frames filled" if clock.late else "")
+            if quality.flagged:
+                verdict = "NOT success" + (" (marked failed)" if not self.success else "")
+            else:
+                verdict = "success" if self.success else "FAILED (marked failed)"
+            detail = quality.summary()
+            self.message = f"saved episode {value}: {clock.next_k} frames, {verdict}" + (
+                f": {detail}" if detail else ""
             )
             return True
         return False
+
+    def _quality(self, clock: EpisodeClock) -> EpisodeQuality:
+        return EpisodeQuality(
+            frames=clock.next_k,
+            stale=clock.stale,
+            late=clock.late,
+            faulted=clock.faulted,
+            fault=clock.fault,
+            max_stale_fraction=self.plan.max_stale_fraction,
+        )
 
     def _wait_result(self) -> tuple[str, Any]:
         kind, value = self._results.get()
@@ -300,6 +324,10 @@ class Recorder:
             success=self.success,
             stale_frames=clock.stale if clock is not None else self.stale,
             message=self.message,
+            late_frames=clock.late if clock is not None else self.late,
+            fault_frames=clock.faulted if clock is not None else self.faulted,
+            max_stale_fraction=self.plan.max_stale_fraction,
+            quality="; ".join(self._quality(clock).reasons()) if clock is not None else "",
         )
 
     def publish(self) -> None:

@@ -6,7 +6,9 @@ exactly ``k / fps``, as LeRobot expects, whatever the jitter of the sampler thre
 sampler that falls behind (a loaded machine) fills every grid slot it missed from the
 newest data and counts them as ``late``: an episode has no gaps and no bursts of stale
 frames at made-up times. A frame taken while an arm's newest state is older than
-``stale_s`` is counted as ``stale`` (the recorder stores the counts with the episode).
+``stale_s`` is counted as ``stale``, one taken while an arm reports a fault (or the coordinator
+lists one) as ``faulted`` (the recorder stores the counts with the episode and judges it by
+them: server/recording/quality.py).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents import messages as wire
 from server.recording.cameras import Camera
 from server.recording.features import Layout
 from server.ui.telemetry import Telemetry
@@ -33,10 +36,23 @@ class EpisodeClock:
     next_k: int = 0
     late: int = 0
     stale: int = 0
+    faulted: int = 0
+    fault: str = ""
+    """The first fault seen in the episode ("arm: text"), empty without one."""
 
     def due(self, now_s: float) -> int:
         """Frames due by ``now_s`` (the slot at now included)."""
         return max(0, int((now_s - self.t0_s) * self.fps + 1e-6) + 1 - self.next_k)
+
+
+def fault_text(states: dict[str, wire.ArmState], status: wire.CoordinatorStatus | None) -> str:
+    """The fault in force: the first arm's ``fault``, else the coordinator's first; empty when none."""
+    for arm, st in states.items():
+        if st.fault:
+            return f"{arm}: {st.fault}"
+    if status is not None and status.faults:
+        return status.faults[0]
+    return ""
 
 
 class FrameSampler:
@@ -94,8 +110,9 @@ class FrameSampler:
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
 
-    def snapshot(self) -> tuple[dict[str, np.ndarray], bool]:
-        """One frame from the newest data, and whether an arm's state was stale."""
+    def snapshot(self) -> tuple[dict[str, np.ndarray], bool, str]:
+        """One frame from the newest data, whether an arm's state was stale, and the fault an arm
+        (or the coordinator) reported then (empty without one)."""
         t = self.telemetry
         newest = {a: t.state(a) for a in self.telemetry.rig.arms}
         missing = [a for a, s in newest.items() if s is None]
@@ -105,13 +122,14 @@ class FrameSampler:
         for cam in self.cameras.values():
             for arm, st in states.items():
                 cam.update_state(arm, np.asarray(st.q_rad))
-        frame = self.layout.frame(states, t.status())
+        status = t.status()
+        frame = self.layout.frame(states, status)
         for name, cam in self.cameras.items():
             latest = cam.latest()
             frame[f"observation.images.{name}"] = latest.image if latest is not None else self._blank[name]
         ages = [t.state_age_s(a) for a in states]
         stale = any(age is None or age > self.stale_s for age in ages)
-        return frame, stale
+        return frame, stale, fault_text(states, status)
 
     def _run(self) -> None:
         period = 1.0 / self.fps
@@ -124,10 +142,13 @@ class FrameSampler:
                     clock.next_k += n_due
                     clock.late += n_due - 1
             if clock is not None and n_due:
-                frame, stale = self.snapshot()
-                if stale:
+                frame, stale, fault = self.snapshot()
+                if stale or fault:
                     with self._lock:
-                        clock.stale += n_due
+                        clock.stale += n_due if stale else 0
+                        if fault:
+                            clock.faulted += n_due
+                            clock.fault = clock.fault or fault
                 for k in range(first, first + n_due):
                     self.sink(clock.episode, k, k / self.fps, frame)
             with self._lock:

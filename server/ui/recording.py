@@ -40,10 +40,25 @@ def banner_text(st: wire.RecorderStatus | None, rig: RigConfig) -> str:
     )
     if st.phase == "recording":
         line += f" · {st.frames} frames" + ("" if st.success else " · **marked failed**")
-    out = f"{line}\n\n`{st.dataset}` · {st.task}"
+    out = line
+    if st.phase in ("recording", "saving"):
+        out += "\n\n" + quality_line(st)
+        if st.quality:
+            out += f"\n\n⚠️ **will be saved as not success:** {st.quality}"
+    out += f"\n\n`{st.dataset}` · {st.task}"
     if st.message:
-        out += f"\n\n{st.message}"
+        # An episode the recorder judged by its frames (stale, faulted) stands out from other events.
+        out += f"\n\n⚠️ **{st.message}**" if "NOT success" in st.message else f"\n\n{st.message}"
     return out
+
+
+def quality_line(st: wire.RecorderStatus) -> str:
+    """The live counts of the episode in progress: stale (with its share and the limit), late, faulted."""
+    share = st.stale_frames / st.frames if st.frames else 0.0
+    return (
+        f"stale {st.stale_frames} ({share:.0%} of {st.max_stale_fraction:.0%} allowed) "
+        f"· late {st.late_frames} · faulted {st.fault_frames}"
+    )
 
 
 def title_suffix(st: wire.RecorderStatus | None) -> str:

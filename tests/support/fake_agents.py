@@ -11,11 +11,13 @@ from agents import messages as wire
 
 class FakeAgents:
     """Publishes every arm's ArmState (``q(t)`` on every joint) and, with ``status``, a
-    CoordinatorStatus of the first pair at 50 Hz. Arms in :attr:`silent` publish nothing."""
+    CoordinatorStatus of the first pair at 50 Hz. Arms in :attr:`silent` publish nothing; an arm in
+    :attr:`faults` reports that text as its latched ``fault``."""
 
     def __init__(self, session, rig, q=lambda t: 0.3, status: bool = False) -> None:
         self.session, self.rig, self.q, self.status = session, rig, q, status
         self.silent: set[str] = set()
+        self.faults: dict[str, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -46,6 +48,7 @@ class FakeAgents:
                             goal_position_rad=q,
                             goal_current_a=[0.5] * n,
                             tick_rate_hz=200.0,
+                            fault=self.faults.get(arm, ""),
                         )
                     ),
                 )
