@@ -179,6 +179,7 @@ def test_retries_exhausted_raise_typed_error_naming_port_and_ids(emu):
             bus.read()
         assert emu.port_path in str(err.value) and err.value.ids == [1, 2]
         assert "There is no status packet" in err.value.result_text
+        assert "igbt emulate" in str(err.value) and "igbt scan" not in str(err.value)  # a pty: emulated
         bus.read()  # the bus recovers
         assert bus.stats().failures == 1
 
@@ -211,7 +212,7 @@ def test_vanished_device_raises_typed_error():
     bus.connect()
     bus.read()
     emu.stop()  # the pty goes away, like a USB adapter pulled out
-    with pytest.raises(BusCommunicationError, match="unplugged"):
+    with pytest.raises(BusCommunicationError, match="did its `igbt emulate` exit"):
         bus.read()
     bus.close()  # still closes cleanly
     assert not bus.connected

@@ -40,7 +40,7 @@ from dynamixel_sdk.robotis_def import BROADCAST_ID
 from agents.dynamixel.config import ErrorBudget
 from agents.dynamixel.errors import BusCommunicationError, ErrorBudgetExceeded, MotorStatusError
 from agents.dynamixel.packet_handler import FastPacketHandler
-from agents.dynamixel.port import present_serial_devices
+from agents.dynamixel.port import is_pty, present_serial_devices
 from agents.dynamixel.table import STATUS_ALERT_BIT, StatusError
 
 T = TypeVar("T")
@@ -81,6 +81,9 @@ class Transport:
     def __init__(self, port_handler, port_path: str, budget: ErrorBudget) -> None:
         self.port = port_handler
         self.port_path = port_path
+        self.emulated = is_pty(port_path)
+        """The port is a pty (an emulated bus, ``igbt emulate``), known while it is open: the errors'
+        hints fit it (a pty that vanished no longer says what it was)."""
         self.budget = budget
         self.ph = FastPacketHandler()  # the SDK's, with cheap CRC and stuffing loops
         self._window: collections.deque[int] = collections.deque()
@@ -161,9 +164,7 @@ class Transport:
                         f"{what} on {self.port_path}: {len(self._window)} bus errors in the last "
                         f"{self.budget.window_s:g} s exceed the error budget "
                         f"({self.budget.max_errors_in_window}); last: {exc.text} from IDs {exc.ids}. "
-                        "Check the cable and connectors of the daisy chain, the power supply, and "
-                        "that the USB latency timer is 1 ms (`igbt doctor --port "
-                        f"{self.port_path}`)",
+                        + self._hint_budget(),
                         self.port_path,
                         exc.ids,
                         exc.text,
@@ -173,8 +174,13 @@ class Transport:
                 self.last_error = f"{what}: {exc}"
                 present = ", ".join(present_serial_devices()) or "none"
                 raise BusCommunicationError(
-                    f"{what} on {self.port_path}: the serial device failed ({exc}); was the adapter "
-                    f"unplugged? Serial devices present now: {present}. Reconnect it and restart",
+                    f"{what} on {self.port_path}: the serial device failed ({exc}); "
+                    + (
+                        "this pty is an emulated bus: did its `igbt emulate` exit? Restart it, then this agent"
+                        if self.emulated
+                        else f"was the adapter unplugged? Serial devices present now: {present}. Reconnect it "
+                        "and restart"
+                    ),
                     self.port_path,
                     [],
                     str(exc),
@@ -183,11 +189,32 @@ class Transport:
         self.failures += 1
         raise BusCommunicationError(
             f"{what} on {self.port_path} failed after {tries} attempt(s): {last.text} from IDs "
-            f"{last.ids}. Check the motors are powered and daisy-chained, their IDs and baud rate "
-            f"(`igbt scan --port {self.port_path}`), and the cable",
+            f"{last.ids}. " + self._hint_no_answer(),
             self.port_path,
             last.ids,
             last.text,
+        )
+
+    def _hint_no_answer(self) -> str:
+        if self.emulated:
+            return (
+                "This pty is an emulated bus: is its `igbt emulate` still running, with the same rig "
+                "config? On a loaded machine it can starve for CPU and answer too late"
+            )
+        return (
+            "Check the motors are powered and daisy-chained, their IDs and baud rate "
+            f"(`igbt scan --port {self.port_path}`), and the cable"
+        )
+
+    def _hint_budget(self) -> str:
+        if self.emulated:
+            return (
+                "This pty is an emulated bus: its `igbt emulate` answers late or not at all, which on a "
+                "loaded machine means it starves for CPU; lower the load or the arms' rate_hz"
+            )
+        return (
+            "Check the cable and connectors of the daisy chain, the power supply, and that the USB "
+            f"latency timer is 1 ms (`igbt doctor --port {self.port_path}`)"
         )
 
     def _drain_late_replies(self) -> None:
