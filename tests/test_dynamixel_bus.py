@@ -229,6 +229,7 @@ def test_missing_and_wrong_motors_are_listed_with_the_port(emu):
         DynamixelBus(BusConfig(port=emu.port_path, joints=joints, ping_retries=0)).connect()
     text = str(err.value)
     assert emu.port_path in text and "ID 7" in text and "XM430-W350 (model number 1020)" in text
+    assert "igbt emulate" in text and "igbt scan" not in text  # a pty: an emulated bus
     assert err.value.missing == [7] and err.value.wrong == [1]
 
 

@@ -187,9 +187,15 @@ def check_motors(tx: Transport, cfg: BusConfig, models: Sequence[MotorModel], *,
         raise MotorMismatchError(
             f"motors on {where} do not match the config: "
             + "; ".join(problems)
-            + f". Answering on the bus: {on_bus}. Fix the joint IDs/models in the config or the "
-            f"motors' IDs (Dynamixel Wizard 2.0); check power and daisy-chain cables; list the bus "
-            f"with `igbt scan --port {cfg.port} --baud {cfg.baud_rate_bps}`",
+            + f". Answering on the bus: {on_bus}. "
+            + (
+                "This pty is an emulated bus: its `igbt emulate` serves the motors of the rig config "
+                "and --arm it was started with; start it with this agent's"
+                if tx.emulated
+                else "Fix the joint IDs/models in the config or the motors' IDs (Dynamixel Wizard 2.0); "
+                "check power and daisy-chain cables; list the bus with "
+                f"`igbt scan --port {cfg.port} --baud {cfg.baud_rate_bps}`"
+            ),
             cfg.port,
             missing,
             wrong,
