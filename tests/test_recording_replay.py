@@ -9,12 +9,15 @@ tests/test_recording_replay_drive.py; from `igbt record` to the replay: tests/te
 
 from __future__ import annotations
 
+import asyncio
 import os
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import viser
 from replay_data import CONFIG, FPS, ROOT, SINE_HZ, camera_image, sine_q, write_dataset
 
 from agents.config import load_rig
@@ -149,6 +152,80 @@ def test_play_advances_the_time_and_stops_at_the_end(app) -> None:
     assert app.timeline.playing and app.timeline.t_s < 0.5
     app.toggle()
     assert not app.timeline.playing
+
+
+def test_the_timeline_plays_pauses_and_a_seek_while_playing_goes_on_from_there() -> None:
+    from server.recording.replay_ui import Timeline
+
+    tl = Timeline(4.0, hold_s=1.0)
+    assert tl.slider_free(0.0), "nobody has touched the slider yet"
+    assert tl.toggle() and tl.playing
+    assert tl.advance(1.0) == pytest.approx(1.0)
+    tl.user_seek(3.0, now_s=100.0)  # typed while playing
+    assert tl.playing and tl.t_s == 3.0
+    assert tl.advance(0.5) == pytest.approx(3.5), "the player goes on from the typed time"
+    assert not tl.slider_free(100.5) and tl.slider_free(101.0)
+    assert not tl.toggle()
+    assert tl.advance(1.0) == pytest.approx(3.5), "paused: the time stands"
+    tl.user_seek(-2.0, now_s=102.0)
+    assert tl.t_s == 0.0 and not tl.playing, "a seek while paused stays paused (and is clipped)"
+    tl.seek(3.9)
+    tl.toggle()
+    assert tl.advance(1.0) == pytest.approx(4.0) and not tl.playing, "stops at the end"
+    assert tl.toggle() and tl.t_s == 0.0, "play at the end starts again from 0"
+
+
+def test_the_play_button_turns_into_pause_while_playing_and_back(app) -> None:
+    assert app.play.label == "Play" and not app.timeline.playing
+    try:
+        app.seek(0.0)
+        app.toggle()
+        assert app.play.label == "Pause" and app.play.icon == viser.Icon.PLAYER_PAUSE
+        app.toggle()
+        assert app.play.label == "Play" and app.play.icon == viser.Icon.PLAYER_PLAY
+        app.seek(app.model.duration_s)
+        app.toggle()  # from the end: plays from 0
+        assert app.play.label == "Pause"
+        app.timeline.seek(app.model.duration_s)
+        app.timeline.advance(0.1)  # the player reaches the end by itself
+        app._render()
+        assert not app.timeline.playing and app.play.label == "Play"
+    finally:
+        if app.timeline.playing:
+            app.toggle()
+
+
+def test_a_time_set_on_the_slider_while_playing_is_a_seek_the_player_goes_on_from(app) -> None:
+    tl = app.timeline
+    hold, speed = tl.hold_s, tl.speed
+    tl.hold_s, tl.speed = 1e6, 0.01  # the user's value holds however slow this machine is
+    try:
+        app.seek(0.4)
+        app._render()
+        app.toggle()
+        # The user's value lands in the slider as viser stores it (before its callback runs): the
+        # next render seeks there and does not write the player's time over it.
+        app.slider._impl.value = 2.5
+        app._render()
+        assert tl.playing and 2.5 <= tl.t_s < 2.6, tl.t_s
+        assert app.slider.value == 2.5, "the player overwrote the time being typed"
+        tl.advance(20.0)  # 0.2 s of episode time later: the player went on from 2.5
+        assert tl.t_s == pytest.approx(2.7, abs=0.05)
+        # The slider's callback, as viser runs it for a client's change.
+        app.slider._impl.value = 1.2
+        asyncio.run(app._on_slider(SimpleNamespace(client=object())))
+        assert tl.playing and 1.2 <= tl.t_s < 1.3, tl.t_s
+        app._render()
+        assert app.slider.value == 1.2 and 1.2 <= tl.t_s < 1.3, "the render seeked a second time"
+        tl.hold_s = 0.0  # the hold is over: the slider follows the player again
+        tl.advance(30.0)
+        app._render()
+        assert app.slider.value == pytest.approx(round(tl.t_s * FPS) / FPS, abs=1.0 / FPS)
+        assert app.slider.value > 1.25
+    finally:
+        tl.hold_s, tl.speed = hold, speed
+        if tl.playing:
+            app.toggle()
 
 
 def test_while_driving_the_page_follows_the_drive_clock_and_locks_its_controls(dataset: Path) -> None:

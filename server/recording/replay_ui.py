@@ -5,6 +5,11 @@ follower and leader positions; the follower's ghost at the recorded ``action``),
 gate traces of one joint around the current time with a cursor at it, the camera frames nearest
 the time, a time slider, play / pause, speed and the episode's info.
 
+The Play button turns into Pause while playing (and back at the end). A time set on the slider
+while playing, dragged or typed into its box, is a seek: the player goes on from there, and the
+page leaves the slider alone for :data:`USER_HOLD_S` after the user's last change, so the digits
+being typed are not overwritten by the player's time.
+
 One thread renders at ``render_rate_hz`` (poses, camera, slider) and pushes the traces at
 ``trace_rate_hz``; nothing is sent when the time has not moved. With ``--drive`` the page
 follows the drive's clock (server/recording/replay_drive.py) and its time controls are disabled
@@ -32,6 +37,8 @@ logger = logging.getLogger(__name__)
 
 SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 CURSOR_RGB = "#222222"
+USER_HOLD_S = 1.0
+"""After the user's last change of the time slider, the player does not write it for this long."""
 
 
 class ReplayOptions(msgspec.Struct, frozen=True, kw_only=True):
@@ -48,11 +55,13 @@ class ReplayOptions(msgspec.Struct, frozen=True, kw_only=True):
 class Timeline:
     """The replay clock: a time in [0, duration], playing or paused, at a speed (thread-safe)."""
 
-    def __init__(self, duration_s: float, speed: float = 1.0) -> None:
+    def __init__(self, duration_s: float, speed: float = 1.0, hold_s: float = USER_HOLD_S) -> None:
         self.duration_s = duration_s
         self.speed = speed
         self.playing = False
+        self.hold_s = hold_s
         self._t = 0.0
+        self._user_at: float | None = None
         self._lock = threading.Lock()
 
     @property
@@ -63,6 +72,26 @@ class Timeline:
     def seek(self, t_s: float) -> None:
         with self._lock:
             self._t = float(np.clip(t_s, 0.0, self.duration_s))
+
+    def toggle(self) -> bool:
+        """Play / pause; play at the end starts again from 0. Whether it plays now."""
+        with self._lock:
+            if not self.playing and self._t >= self.duration_s:
+                self._t = 0.0
+            self.playing = not self.playing
+            return self.playing
+
+    def user_seek(self, t_s: float, now_s: float) -> None:
+        """The user set the time (slider or its box) at ``now_s`` (``time.monotonic``): a seek that
+        keeps playing if it played; :meth:`slider_free` is false for ``hold_s`` after it."""
+        self.seek(t_s)
+        with self._lock:
+            self._user_at = now_s
+
+    def slider_free(self, now_s: float) -> bool:
+        """May the player write the time slider at ``now_s`` (the user has not just set it)?"""
+        with self._lock:
+            return self._user_at is None or now_s - self._user_at >= self.hold_s
 
     def advance(self, dt_s: float) -> float:
         """Move on by ``dt_s`` of wall time when playing; stops at the end. The new time."""
@@ -137,6 +166,9 @@ class ReplayApp:
             hint="drag to any instant of the episode",
         )
         self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, hint="play / pause")
+        self._play_shown = False
+        self._slider_written: float | None = None
+        """The last time the player wrote on the slider: another value there is the user's."""
         labels = tuple(SPEEDS)
         initial = next((k for k, v in SPEEDS.items() if v == opts.speed), None)
         if initial is None:
@@ -179,19 +211,40 @@ class ReplayApp:
         return f"http://{self.options.host}:{self.server.get_port()}"
 
     # -- controls ------------------------------------------------------------------------------
-    def _on_slider(self, event) -> None:
-        if event.client is None:  # our own update of the slider
+    async def _on_slider(self, event) -> None:
+        # A coroutine: viser runs it on its event loop right after storing the client's value, so
+        # the render thread has (almost) no chance to write the player's time over it first; and
+        # :meth:`_user_moved_slider` catches the value if it does run first.
+        if event.client is None or self.clock is not None:  # our own update of the slider, or driving
             return
-        self.timeline.seek(float(self.slider.value))
+        value = float(self.slider.value)
+        self._slider_written = value  # seen: :meth:`_user_moved_slider` need not seek again
+        self.timeline.user_seek(value, time.monotonic())
 
     def toggle(self) -> None:
-        tl = self.timeline
-        if not tl.playing and tl.t_s >= tl.duration_s:
-            tl.seek(0.0)
-        tl.playing = not tl.playing
+        self.timeline.toggle()
+        self._show_play()
 
     def seek(self, t_s: float) -> None:
         self.timeline.seek(t_s)
+
+    def _show_play(self) -> None:
+        """The button says what a click does: Pause while playing, Play otherwise."""
+        playing = self.timeline.playing
+        if playing != self._play_shown:
+            self._play_shown = playing
+            self.play.label = "Pause" if playing else "Play"
+            self.play.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
+
+    def _user_moved_slider(self, now_s: float) -> None:
+        """A slider value the player did not write is the user's: seek there (its callback may not
+        have run yet), so the next write of the player's time does not undo it."""
+        if self.clock is not None or self._slider_written is None:
+            return
+        value = float(self.slider.value)
+        if abs(value - self._slider_written) > 1e-9:
+            self._slider_written = value
+            self.timeline.user_seek(value, now_s)
 
     def release_clock(self) -> None:
         """The drive is over: the time controls are the user's again (from where the drive ended)."""
@@ -236,6 +289,8 @@ class ReplayApp:
         return self.timeline.t_s
 
     def _render(self, force: bool = False, traces: bool = True) -> None:
+        now = time.monotonic()
+        self._user_moved_slider(now)
         t = self._time()
         i = self.model.index_at(t)
         t0 = time.perf_counter()
@@ -258,8 +313,14 @@ class ReplayApp:
                     self._shown[cam.name] = got[0]
                     sent = True
         slider_t = round(i / self.model.fps, 6)
-        if abs(float(self.slider.value) - slider_t) > 0.5 / self.model.fps:
+        if abs(float(self.slider.value) - slider_t) > 0.5 / self.model.fps and (
+            self.clock is not None or self.timeline.slider_free(now)
+        ):
             self.slider.value = slider_t  # type: ignore[misc]  # viser: the value setter is not next to its getter
+            self._slider_written = slider_t
+        elif self._slider_written is None:
+            self._slider_written = float(self.slider.value)
+        self._show_play()
         text = self._status_text()
         if text != self.status.content:
             self.status.content = text
