@@ -104,3 +104,50 @@ def test_recover_is_enabled_by_a_faulted_arm_and_asks_for_exactly_those_arms(set
     assert not controls.recover_button.disabled
     controls.recover()
     assert pub.sent[-1].recover == ["follower"]
+
+
+def test_a_refused_torque_box_says_why_next_to_it(setup):
+    import time
+
+    from agents import messages as wire
+
+    rig, _coord, pub, controls = setup
+    controls.sync(pub.settings())
+    note = controls.torque_notes["follower"]
+    assert note.visible and "no state from follower yet" in note.content
+    assert not controls.settings_note.visible  # the coordinator answers
+    fault = "BusCommunicationError: read Present Position on /tmp/tmpz9/follower.pty failed after 3 attempt(s)"
+    faulted = wire.ArmState(
+        seq=1,
+        stamp_ns=time.time_ns(),
+        arm="follower",
+        q_rad=[0.0],
+        dq_rad_s=[0.0],
+        current_a=[0.0],
+        hardware_error=[0],
+        servo=["position"],
+        torque_on=[False],
+        goal_position_rad=[0.0],
+        goal_current_a=[0.0],
+        holding=True,
+        hold_reason="fault",
+        fault=fault,
+    )
+    key = wire.key(rig.name, "follower", "state")
+    # published until seen, so the state is fresh when the controls look (no token: the agent withdrew it)
+    assert wait_for(
+        lambda: pub.session.put(key, wire.encode(faulted)) or controls.sync(None) or "faulted" in note.content, 5
+    )
+    assert note.visible and "torque on is refused while follower is faulted" in note.content
+    assert "Recover" in note.content and "/tmp" not in note.content
+    controls.torque["follower"].value = True  # the operator re-ticks: the request still goes out
+    assert pub.sent[-1].torque == {"follower": True}
+    assert wait_for(
+        lambda: (
+            pub.session.put(key, wire.encode(faulted)) or controls.sync(None) or not controls.torque["follower"].value
+        ),
+        5,
+    )  # snapped back to what the arm reports, with the note saying why
+    assert note.visible and "faulted" in note.content
+    assert controls.settings_note.visible and "no coordinator answers" in controls.settings_note.content
+    assert "faulted" not in controls.torque_notes["leader"].content

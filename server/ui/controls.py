@@ -8,6 +8,8 @@
 - Recover: ``recover=[arms with a latched fault]`` (reboot a motor with a hardware error, or
   re-arm a bus that answers again; Goal = Present before torque on). Disabled while no arm
   reports a fault.
+- A control the rig refuses says why in a note under it (server/ui/refusals.py): a faulted
+  arm's torque box, the settings while no coordinator answers.
 
 The widgets show what is in force: :meth:`Controls.sync` reads the coordinator's
 settings (a query on the same key) and the arms' states, and updates the widgets
@@ -26,7 +28,9 @@ import zenoh
 from agents import delivery, rig_clock
 from agents import messages as wire
 from agents.config import RigConfig
+from server.ui import refusals
 from server.ui.inputs import PageInputs
+from server.ui.status import arm_facts
 from server.ui.telemetry import Telemetry
 
 MODES = {"IGBT": "igbt", "FRBT": "frbt", "SPBT": "spbt"}
@@ -87,6 +91,8 @@ class Controls:
             "Mode", tuple(MODES), initial_value=rig.coordinator.mode.upper(), hint="control law, switched live"
         )
         self.mode.on_update(inputs.dropdown(self.mode, lambda _: self._send(mode=MODES[self.mode.value])))
+        self.settings_note = gui.add_html("", visible=False)
+        """Under the mode: why the settings may not take (no coordinator answers)."""
         self.feedforward = gui.add_checkbox(
             "Gravity feedforward", True, hint="i_ff from the follower's URDF (pinocchio)"
         )
@@ -103,11 +109,14 @@ class Controls:
         )
         self.recover_button.on_click(inputs.button(self.recover_button, lambda _: self.recover()))
         self.torque: dict[str, viser.GuiCheckboxHandle] = {}
+        self.torque_notes: dict[str, viser.GuiHtmlHandle] = {}
+        """Under each arm's torque box: why the arm refuses it (faulted, no fresh state)."""
         with gui.add_folder("Torque"):
             for arm in rig.arms:
                 box = gui.add_checkbox(f"{arm} torque", True, hint="off: the motors go limp")
                 box.on_update(inputs.checkbox(box, lambda _, arm=arm, box=box: self._send(torque={arm: box.value})))
                 self.torque[arm] = box
+                self.torque_notes[arm] = gui.add_html("", visible=False)
         self.alpha: dict[str, list] = {}
         self.beta: dict[str, list] = {}
         for pair in rig.pairs:
@@ -194,3 +203,17 @@ class Controls:
             st = self.telemetry.state(arm)
             if st is not None:
                 self._set(box, all(st.torque_on))
+        self.show_refusals(settings is not None)
+
+    def show_refusals(self, coordinator_answers: bool) -> None:
+        """Say, under each control the rig would refuse, why (only sent when the text changed)."""
+        alive = self.telemetry.alive()
+        notes = [(self.settings_note, refusals.settings_note(coordinator_answers))]
+        for arm, note in self.torque_notes.items():
+            notes.append((note, refusals.torque_note(arm_facts(self.rig, self.telemetry, arm, alive.get(arm, False)))))
+        for handle, text in notes:
+            content = refusals.note_html(text) if text else ""
+            if handle.content != content:
+                handle.content = content
+            if handle.visible != bool(text):
+                handle.visible = bool(text)
