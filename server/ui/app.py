@@ -39,6 +39,7 @@ from server.ui.inputs import PageInputs
 from server.ui.link_panel import LinkPanel
 from server.ui.operator import LeaderOperator
 from server.ui.origin import OriginGuard, guarded, require_hooked
+from server.ui.page_title import PageTitle
 from server.ui.placement import Placement
 from server.ui.recording import RecordingPanel, title_suffix
 from server.ui.scene import LEADER_RGB, RigScene
@@ -85,9 +86,17 @@ def logo_data_uri() -> str | None:
 _GUARDS: dict[int, OriginGuard] = {}
 
 
+_TITLES: dict[int, PageTitle] = {}
+
+
 def origin_guard(server: viser.ViserServer) -> OriginGuard:
     """The Origin/Host check in front of a server made by :func:`themed_server`."""
     return _GUARDS[id(server)]
+
+
+def page_title(server: viser.ViserServer) -> PageTitle:
+    """The browser tab's title of a server made by :func:`themed_server` (its label at first)."""
+    return _TITLES[id(server)]
 
 
 def themed_server(host: str, port: int, label: str, allow_hosts: tuple[str, ...] = ()) -> viser.ViserServer:
@@ -114,6 +123,7 @@ def themed_server(host: str, port: int, label: str, allow_hosts: tuple[str, ...]
         show_share_button=False,
         brand_color=BRAND_RGB,
     )
+    _TITLES[id(server)] = PageTitle(server, label)
     return server
 
 
@@ -249,6 +259,7 @@ class UiApp:
         if label != self.label_shown:
             self.mode_shown, self.label_shown = mode, label
             self.server.gui.set_panel_label(label)
+            page_title(self.server).text = label  # the tab: rig, mode and ● REC while recording
 
     def close(self) -> None:
         self._stop.set()
@@ -266,3 +277,4 @@ class UiApp:
         self.inputs.uninstall()
         self.server.stop()
         _GUARDS.pop(id(self.server), None)
+        _TITLES.pop(id(self.server), None)
