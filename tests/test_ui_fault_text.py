@@ -152,3 +152,19 @@ def test_hardware_errors_are_summarised_once_with_their_fixes_folded():
     assert "hardware error: joint1 (ID 1): overload" in _summary_line(page)
     assert page.count("reboot the motor") == 1  # the decoded fix, not the agent's text again
     assert "Recover" in page
+
+
+def test_torque_notes_say_why_the_arm_refuses_and_nothing_when_it_does_not():
+    from server.ui import refusals
+
+    note = refusals.torque_note(ArmFacts("leader", "faulted", fault=BUS_LOST))
+    assert "torque on is refused while leader is faulted" in note and "Recover" in note and "/tmp" not in note
+    assert len(note) < 200  # a note, not the whole message
+    assert "no fresh state" in refusals.torque_note(ArmFacts("leader", "lost"))
+    assert "no fresh state" in refusals.torque_note(ArmFacts("leader", "stale"))
+    assert "no state from leader yet" in refusals.torque_note(ArmFacts("leader", "waiting"))
+    assert refusals.torque_note(ArmFacts("leader", "alive")) == ""
+    assert refusals.torque_note(ArmFacts("leader", "stopped")) == ""  # torque works under STOP
+    assert refusals.settings_note(True) == "" and "no coordinator" in refusals.settings_note(False)
+    page = refusals.note_html(refusals.torque_note(ArmFacts("<img src=x>", "faulted", fault="<b>x</b>")))
+    assert "<img" not in page and "<b>x" not in page and "&lt;img src=x&gt;" in page
