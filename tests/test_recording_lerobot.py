@@ -108,3 +108,26 @@ def test_lerobot_loads_recovered_numeric_only(tmp_path: Path) -> None:
     np.testing.assert_allclose(
         last["numeric"]["observation.state"], synth.numeric(2, last["frame_index"])["observation.state"], rtol=1e-6
     )
+
+
+def test_lerobot_loads_an_episode_the_recorder_flagged_for_its_stale_frames(tmp_path: Path) -> None:
+    """The quality counts (issue 18 part 5) ride in the igbt/metadata JSON column: no new columns."""
+    from server.recording.quality import EpisodeQuality
+
+    root = tmp_path / "ds"
+    quality = EpisodeQuality(frames=60, stale=40, late=2).metadata()
+    with DatasetWriter.create(
+        root, repo_id="local/test", fps=synth.FPS, features=synth.features(False), robot_type="koch"
+    ) as w:
+        synth.record(w, 0, 50, False)
+        w.begin_episode(task="push the block", metadata={"mode": "igbt"})
+        for i in range(60):
+            w.add_frame(synth.frame(1, i, False), timestamp_s=i / synth.FPS)
+        w.end_episode(
+            success=False, notes="[40 frames sampled while an arm's state was stale]", metadata={"quality": quality}
+        )
+    out = lerobot_load(root)
+    assert (out["num_episodes"], out["num_frames"]) == (2, 110)
+    ep = open_dataset(root).episodes[1]
+    assert ep["success"] is False and ep["metadata"]["quality"] == quality and ep["metadata"]["mode"] == "igbt"
+    assert "quality" not in open_dataset(root).episodes[0]["metadata"]

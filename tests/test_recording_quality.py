@@ -126,3 +126,16 @@ def test_the_max_stale_fraction_reaches_the_options(monkeypatch):
     monkeypatch.setattr(record_cli, "main", lambda opts: seen.append(opts) or 0)
     assert record_cli.run(args) == 0
     assert seen[0].max_stale_fraction == 0.2
+
+
+def test_the_replay_info_shows_the_stored_counts_and_why_the_episode_was_flagged():
+    from server.recording.replay_model import EpisodeInfo, quality_text
+
+    flagged = quality_text(EpisodeQuality(frames=897, stale=711, late=6).metadata())
+    assert flagged.startswith("711 stale (79%), 6 late, 0 faulted · **flagged**: 711 of 897 frames stale")
+    assert quality_text(EpisodeQuality(frames=100, stale=1).metadata()) == "1 stale (1%), 0 late, 0 faulted"
+    assert quality_text(None) == "" and quality_text({"stale_frames": "x"}) == ""  # older or odd episodes
+    info = EpisodeInfo(index=0, task="t", success=False, mode="igbt", length=897, fps=30, duration_s=29.9)
+    assert "frames:" not in info.markdown()
+    shown = EpisodeInfo(**{**info.__dict__, "quality": flagged}).markdown()
+    assert "success: **no**" in shown and "frames: 711 stale (79%)" in shown

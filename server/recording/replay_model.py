@@ -49,6 +49,8 @@ class EpisodeInfo:
     notes: str = ""
     recovered: bool = False
     recorded_at: str | None = None
+    quality: str = ""
+    """The recorder's counts of stale, late and faulted frames, and why it flagged the episode."""
 
     def markdown(self) -> str:
         ok = {True: "yes", False: "no", None: "?"}[self.success]
@@ -61,6 +63,8 @@ class EpisodeInfo:
         ]
         if self.recovered:
             lines.append("recovered after an interrupted recording")
+        if self.quality:
+            lines.append(f"frames: {self.quality}")
         if self.notes:
             lines.append(f"notes: {self.notes}")
         if self.recorded_at:
@@ -143,6 +147,7 @@ class EpisodeModel:
             notes=ep.get("notes") or "",
             recovered=bool(ep.get("recovered")),
             recorded_at=ep.get("recorded_at"),
+            quality=quality_text((ep.get("metadata") or {}).get("quality")),
         )
 
     # -- time -------------------------------------------------------------------------------
@@ -343,6 +348,25 @@ def load_episode(
     model = EpisodeModel(dataset, episode, rig)
     cams = [CameraFrames(dataset, episode, key) for key in dataset.video_keys]
     return model, cams
+
+
+def quality_text(quality: Any) -> str:
+    """One line from an episode's ``metadata["quality"]`` (server/recording/quality.py); empty
+    for an episode recorded before the counts were stored."""
+    if not isinstance(quality, dict):
+        return ""
+    try:
+        share = float(quality.get("stale_fraction", 0.0))
+        text = (
+            f"{int(quality.get('stale_frames', 0))} stale ({share:.0%}), {int(quality.get('late_frames', 0))} late, "
+            f"{int(quality.get('fault_frames', 0))} faulted"
+        )
+    except (TypeError, ValueError):
+        return ""
+    reasons = quality.get("reasons")
+    if quality.get("flagged") and isinstance(reasons, list) and reasons:
+        text += " · **flagged**: " + "; ".join(str(r) for r in reasons)
+    return text
 
 
 def describe(model: EpisodeModel) -> dict[str, Any]:
