@@ -212,7 +212,10 @@ def test_a_sigkill_mid_episode_leaves_every_finished_episode_loadable(rig, tmp_p
 
 def test_the_uis_actions_record_mark_failed_discard_and_quit(rig, tmp_path):
     root = tmp_path / "ds"
-    with recording(rig, root, "--start-idle", "--episode-time", "0", "--reset-time", "30") as (proc, watch):
+    # Success here is the operator's mark alone: a stale frame or two of a short episode on a loaded
+    # machine must not flag it (the recorder's own verdict: tests/test_recording_recorder.py).
+    flags = ("--start-idle", "--episode-time", "0", "--reset-time", "30", "--max-stale-fraction", "1")
+    with recording(rig, root, *flags) as (proc, watch):
         watch.wait(lambda s: s.phase == "idle")
         watch.act("record")
         watch.wait(lambda s: s.phase == "recording" and s.frames > 10)
