@@ -12,7 +12,7 @@ from agents import messages as wire
 from agents.config import load_rig, shipped_config
 from server.recording.quality import EpisodeQuality
 from server.recording.record_cli import progress_line
-from server.recording.sampler import fault_text
+from server.recording.sampler import FAULT_TEXT_CHARS, fault_text
 from server.ui.recording import banner_text, title_suffix
 
 
@@ -79,6 +79,8 @@ def test_the_fault_text_is_the_first_arm_fault_else_the_coordinator_s():
     states = {"leader": state("leader"), "follower": state("follower", "bus lost")}
     assert fault_text(states, None) == "follower: bus lost"
     assert fault_text({"leader": state("leader")}, None) == ""
+    long = fault_text({"follower": state("follower", "bus lost: " + "x" * 5000 + "\nsecond line")}, None)
+    assert long.startswith("follower: bus lost: x") and long.endswith("…") and len(long) == FAULT_TEXT_CHARS
 
 
 def test_the_panel_shows_the_live_counts_and_warns_before_a_flagged_episode_is_saved():

@@ -45,14 +45,19 @@ class EpisodeClock:
         return max(0, int((now_s - self.t0_s) * self.fps + 1e-6) + 1 - self.next_k)
 
 
+FAULT_TEXT_CHARS = 160
+"""A fault's text in the counts is its first line cut to this: the status and the save message stay
+short (a bus error's full text runs to thousands of characters, and wire texts end at 4096)."""
+
+
 def fault_text(states: dict[str, wire.ArmState], status: wire.CoordinatorStatus | None) -> str:
     """The fault in force: the first arm's ``fault``, else the coordinator's first; empty when none."""
-    for arm, st in states.items():
-        if st.fault:
-            return f"{arm}: {st.fault}"
-    if status is not None and status.faults:
-        return status.faults[0]
-    return ""
+    text = next((f"{arm}: {st.fault}" for arm, st in states.items() if st.fault), "")
+    if not text and status is not None and status.faults:
+        text = status.faults[0]
+    lines = text.strip().splitlines()
+    first = lines[0] if lines else ""
+    return first if len(first) <= FAULT_TEXT_CHARS else first[: FAULT_TEXT_CHARS - 1] + "…"
 
 
 class FrameSampler:
