@@ -607,7 +607,7 @@ class RecorderStatus(_Message):
     late_frames: Count = 0
     """Frames of the episode in progress the sampler reached late and filled from the newest data."""
     fault_frames: Count = 0
-    """Frames of the episode in progress sampled while an arm (or the coordinator) reported a fault."""
+    """Frames of the episode in progress sampled while an arm reported a latched fault."""
     max_stale_fraction: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.05
     """Above this share of stale frames an episode is saved as not success (``--max-stale-fraction``)."""
     quality: Text = ""

@@ -56,7 +56,7 @@ def test_an_episode_above_the_stale_threshold_or_with_a_fault_is_flagged_and_say
     assert not clean.flagged and clean.summary() == "" and clean.reasons() == []
 
 
-def test_the_fault_text_is_the_first_arm_fault_else_the_coordinator_s():
+def test_the_fault_text_is_the_first_arm_s_latched_fault_on_one_short_line():
     rig = load_rig(shipped_config("xm430_pair"))
 
     def state(arm: str, fault: str = "") -> wire.ArmState:
@@ -77,9 +77,9 @@ def test_the_fault_text_is_the_first_arm_fault_else_the_coordinator_s():
         )
 
     states = {"leader": state("leader"), "follower": state("follower", "bus lost")}
-    assert fault_text(states, None) == "follower: bus lost"
-    assert fault_text({"leader": state("leader")}, None) == ""
-    long = fault_text({"follower": state("follower", "bus lost: " + "x" * 5000 + "\nsecond line")}, None)
+    assert fault_text(states) == "follower: bus lost"
+    assert fault_text({"leader": state("leader")}) == ""
+    long = fault_text({"follower": state("follower", "bus lost: " + "x" * 5000 + "\nsecond line")})
     assert long.startswith("follower: bus lost: x") and long.endswith("…") and len(long) == FAULT_TEXT_CHARS
 
 

@@ -5,7 +5,9 @@ The sampler (:mod:`server.recording.sampler`) counts, per episode:
 - ``stale``: frames taken while an arm's newest state was older than the coordinator's
   ``stale_ms`` (the frame holds an old position, not what the arm did);
 - ``late``: grid slots the sampler reached late and filled from the newest data;
-- ``faulted``: frames taken while an arm reported a latched fault or the coordinator listed one.
+- ``faulted``: frames taken while an arm reported a latched fault (``ArmState.fault``: a hardware
+  error, a lost bus). The coordinator's gate-off reasons are not faults here: a stale state is
+  counted as stale, and STOP is the operator's.
 
 An episode whose stale fraction is above ``max_stale_fraction`` (``igbt record
 --max-stale-fraction``, default 0.05), or with any faulted frame, is saved with

@@ -6,9 +6,9 @@ exactly ``k / fps``, as LeRobot expects, whatever the jitter of the sampler thre
 sampler that falls behind (a loaded machine) fills every grid slot it missed from the
 newest data and counts them as ``late``: an episode has no gaps and no bursts of stale
 frames at made-up times. A frame taken while an arm's newest state is older than
-``stale_s`` is counted as ``stale``, one taken while an arm reports a fault (or the coordinator
-lists one) as ``faulted`` (the recorder stores the counts with the episode and judges it by
-them: server/recording/quality.py).
+``stale_s`` is counted as ``stale``, one taken while an arm reports a latched fault as
+``faulted`` (the recorder stores the counts with the episode and judges it by them:
+server/recording/quality.py).
 """
 
 from __future__ import annotations
@@ -50,11 +50,10 @@ FAULT_TEXT_CHARS = 160
 short (a bus error's full text runs to thousands of characters, and wire texts end at 4096)."""
 
 
-def fault_text(states: dict[str, wire.ArmState], status: wire.CoordinatorStatus | None) -> str:
-    """The fault in force: the first arm's ``fault``, else the coordinator's first; empty when none."""
+def fault_text(states: dict[str, wire.ArmState]) -> str:
+    """The fault in force: the first arm's latched ``fault``; empty when none. (Not the coordinator's
+    ``faults``: they are its gate-off reasons, stale states and STOP among them.)"""
     text = next((f"{arm}: {st.fault}" for arm, st in states.items() if st.fault), "")
-    if not text and status is not None and status.faults:
-        text = status.faults[0]
     lines = text.strip().splitlines()
     first = lines[0] if lines else ""
     return first if len(first) <= FAULT_TEXT_CHARS else first[: FAULT_TEXT_CHARS - 1] + "…"
@@ -117,7 +116,7 @@ class FrameSampler:
 
     def snapshot(self) -> tuple[dict[str, np.ndarray], bool, str]:
         """One frame from the newest data, whether an arm's state was stale, and the fault an arm
-        (or the coordinator) reported then (empty without one)."""
+        reported then (empty without one)."""
         t = self.telemetry
         newest = {a: t.state(a) for a in self.telemetry.rig.arms}
         missing = [a for a, s in newest.items() if s is None]
@@ -127,14 +126,13 @@ class FrameSampler:
         for cam in self.cameras.values():
             for arm, st in states.items():
                 cam.update_state(arm, np.asarray(st.q_rad))
-        status = t.status()
-        frame = self.layout.frame(states, status)
+        frame = self.layout.frame(states, t.status())
         for name, cam in self.cameras.items():
             latest = cam.latest()
             frame[f"observation.images.{name}"] = latest.image if latest is not None else self._blank[name]
         ages = [t.state_age_s(a) for a in states]
         stale = any(age is None or age > self.stale_s for age in ages)
-        return frame, stale, fault_text(states, status)
+        return frame, stale, fault_text(states)
 
     def _run(self) -> None:
         period = 1.0 / self.fps
