@@ -10,8 +10,9 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# setup.py and the C file: an edited physics core (agents/sim/_physics_core.c) is rebuilt in place.
-$(STAMP): pyproject.toml setup.py agents/sim/_physics_core.c
+# setup.py and the C files: an edited compiled core (agents/sim/_physics_core.c,
+# agents/dynamixel/_wire_core.c) is rebuilt in place.
+$(STAMP): pyproject.toml setup.py agents/sim/_physics_core.c agents/dynamixel/_wire_core.c
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'

@@ -1,4 +1,7 @@
-"""The one C extension of igbt-teleop; everything else is configured in pyproject.toml.
+"""The C extensions of igbt-teleop; everything else is configured in pyproject.toml.
+
+agents/dynamixel/_wire_core.c is the Protocol 2.0 CRC-16 of the bus driver and the emulator, with
+agents/dynamixel/crc.py as its reference and fallback (the same optional build as below).
 
 agents/sim/_physics_core.c is the emulator's compiled physics core: plain C on the CPython API (no
 numpy headers), built by pip with the C compiler present, editable installs included. It is optional:
@@ -11,11 +14,12 @@ from setuptools import Extension, setup
 
 setup(
     ext_modules=[
+        Extension("agents.dynamixel._wire_core", sources=["agents/dynamixel/_wire_core.c"], optional=True),
         Extension(
             "agents.sim._physics_core",
             sources=["agents/sim/_physics_core.c"],
             extra_compile_args=["-ffp-contract=off"],
             optional=True,
-        )
+        ),
     ]
 )

@@ -120,14 +120,18 @@ def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) 
     assert "igbt_web_assets/logo.svg" in names
     core = [n for n in names if n.startswith("agents/sim/_physics_core") and n.endswith(".so")]
     assert core, "the wheel has no compiled physics core (agents/sim/_physics_core.c: a C compiler?)"
+    wire = [n for n in names if n.startswith("agents/dynamixel/_wire_core") and n.endswith(".so")]
+    assert wire, "the wheel has no compiled CRC (agents/dynamixel/_wire_core.c: a C compiler?)"
     assert not [n for n in names if "certs/" in n or ".calibration/" in n], "keys or calibrations in the wheel"
     probe = subprocess.run(
         [
             str(installed["py"]),
             "-c",
             "import agents, server; from agents import resources; from agents.sim import _physics_core; "
+            "from agents.dynamixel import _wire_core; "
             "print(agents.__file__); print(server.__file__); print(resources.configs_dir()); "
-            "print(_physics_core.__file__); print(resources.is_installed_data(resources.shipped_config('koch')))",
+            "print(_physics_core.__file__); print(_wire_core.__file__); "
+            "print(resources.is_installed_data(resources.shipped_config('koch')))",
         ],
         cwd=installed["cwd"],
         env=installed["env"],
@@ -136,9 +140,9 @@ def test_the_wheel_carries_rigs_urdfs_zenoh_templates_and_web_assets(installed) 
         check=True,
     )
     lines = probe.stdout.split()
-    for path in lines[:4]:
+    for path in lines[:5]:
         assert path.startswith(str(installed["site"])), f"not the installed wheel: {probe.stdout}"
-    assert lines[4] == "True"
+    assert lines[5] == "True"
 
 
 def test_papersim_runs_from_the_wheel(installed) -> None:

@@ -77,10 +77,12 @@ class Block:
         return groups
 
 
-def sync_payload(ids: np.ndarray, rows: np.ndarray, block_bytes: np.ndarray, lo: int, hi: int, start: int) -> bytes:
-    """Sync Write parameters ``[ID, data...]`` for ``rows`` of an (n, length) byte view."""
+def sync_payload(
+    ids: np.ndarray, rows: slice | np.ndarray, block_bytes: np.ndarray, lo: int, hi: int, start: int
+) -> bytes:
+    """Sync Write parameters ``[ID, data...]`` for ``rows`` (a slice or indices) of an (n, length) byte view."""
     part = block_bytes[rows, lo - start : hi - start]
-    out = np.empty((len(rows), 1 + hi - lo), dtype=np.uint8)
+    out = np.empty((part.shape[0], 1 + hi - lo), dtype=np.uint8)
     out[:, 0] = ids[rows]
     out[:, 1:] = part
     return out.tobytes()

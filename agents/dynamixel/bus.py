@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 import msgspec
 import numpy as np
@@ -77,6 +77,22 @@ class JointState:
     stamp_ns: int  # time.monotonic_ns() when the reply was complete
 
 
+class _SyncWrite(NamedTuple):
+    """One Sync Write of a tick: the motors' IDs, the address run [lo, hi), their rows in the block."""
+
+    ids: list[int]
+    lo: int
+    hi: int
+    rows: slice | np.ndarray
+
+
+def _row_selector(rows: list[int]) -> slice | np.ndarray:
+    """A slice when the rows are consecutive (a view, no copy), else an index array."""
+    if rows == list(range(rows[0], rows[-1] + 1)):
+        return slice(rows[0], rows[-1] + 1)
+    return np.asarray(rows)
+
+
 class DynamixelBus:
     """Driver of the motors on one serial port; see the module docstring."""
 
@@ -93,7 +109,7 @@ class DynamixelBus:
         self._goal = self._goal_block.zeros(self.n)  # cached goals, raw, one row per motor
         self._goal_bytes = self._goal.view(np.uint8).reshape(self.n, self._goal_block.length)
         self._ids_u8 = np.array(self.ids, dtype=np.uint8)
-        self._runs: dict[tuple[int, int], dict[tuple[int, int], list[int]]] = {}
+        self._writes: dict[tuple[int, int], list[_SyncWrite]] = {}
         self._pos_limit_raw = np.zeros((2, self.n), dtype=np.int64)  # Min/Max Position Limit
         self._tx: Transport | None = None
         self._last_tx: Transport | None = None
@@ -558,17 +574,17 @@ class DynamixelBus:
             return
         lo = min(a for a, _ in spans)
         hi = max(a + n for a, n in spans)
-        runs = self._runs.get((lo, hi))
-        if runs is None:
-            runs = self._runs[(lo, hi)] = self._goal_block.runs(lo, hi)
-        start = self._goal_block.start
-        for (a, b), rows in runs.items():  # one entry unless models with gaps share the bus
-            tx.sync_write(
-                [self.ids[k] for k in rows],
-                a,
-                b - a,
-                sync_payload(self._ids_u8, np.asarray(rows), self._goal_bytes, a, b, start),
-            )
+        plan = self._writes.get((lo, hi))
+        if plan is None:
+            plan = self._writes[(lo, hi)] = [
+                _SyncWrite([self.ids[k] for k in rows], a, b, _row_selector(rows))
+                for (a, b), rows in self._goal_block.runs(lo, hi).items()
+            ]
+        start, ids_u8, goal_bytes = self._goal_block.start, self._ids_u8, self._goal_bytes
+        # One Sync Write unless models with gaps share the bus; all of them leave in one write.
+        tx.sync_writes(
+            [(w.ids, w.lo, w.hi - w.lo, sync_payload(ids_u8, w.rows, goal_bytes, w.lo, w.hi, start)) for w in plan]
+        )
 
     def goal_q_rad(self) -> np.ndarray:
         """The goal positions last written (or read at connect), rad."""

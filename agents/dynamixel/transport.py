@@ -11,7 +11,10 @@ text. A vanished device (pyserial raises: USB unplugged) is raised at once.
 Sync reads return the raw bytes of each motor plus its status error byte (whose
 bit 7 is the ALERT flag: a latched hardware error). Fast Sync Read is parsed here
 rather than by ``GroupSyncRead`` so that the error bytes are kept and a byte-stuffed
-reply (the SDK does not un-stuff fast replies) is decoded correctly.
+reply (the SDK does not un-stuff fast replies) is decoded correctly. The two per-tick
+transactions (Fast Sync Read, Sync Write) build and parse their frames in
+agents/dynamixel/frames.py, the same bytes as the SDK's at a fraction of its CPU; the tick's
+Sync Writes leave in one ``write``.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from typing import TypeVar
 
 import msgspec
 import serial
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, COMM_TX_FAIL
 from dynamixel_sdk.protocol2_packet_handler import (
     INST_PING,
     INST_READ,
@@ -37,6 +40,7 @@ from dynamixel_sdk.protocol2_packet_handler import (
 )
 from dynamixel_sdk.robotis_def import BROADCAST_ID
 
+from agents.dynamixel import frames
 from agents.dynamixel.config import ErrorBudget
 from agents.dynamixel.errors import BusCommunicationError, ErrorBudgetExceeded, MotorStatusError
 from agents.dynamixel.packet_handler import FastPacketHandler
@@ -94,6 +98,8 @@ class Transport:
         self.other_errors = 0
         self.failures = 0
         self.last_error = ""
+        self._requests: dict[tuple[tuple[int, ...], int, int], bytes] = {}
+        """Fast Sync Read request packets, built once per (IDs, address, length)."""
         self.settle_s = _SETTLE_S
         """How long a failed attempt waits for a late answer before the retry (longer while a slow
         bus is being contacted: see DynamixelBus.patient)."""
@@ -360,23 +366,22 @@ class Transport:
         return datas, errors
 
     def _fast_sync_read(self, ids: Sequence[int], address: int, length: int) -> tuple[list[bytes], list[int]]:
-        ids = list(ids)
-        result = self.ph.syncReadTx(self.port, address, length, ids, len(ids), True)
-        if result != COMM_SUCCESS:
-            raise _Attempt(result, self.result_text(result), ids)
-        packet, result = self.ph.rxPacket(self.port, True)
-        if result != COMM_SUCCESS:
-            raise _Attempt(result, self.result_text(result), ids)
+        key = (tuple(ids), address, length)
+        request = self._requests.get(key)
+        if request is None:
+            request = self._requests[key] = frames.fast_sync_read_packet(address, length, key[0])
+        ids = list(key[0])
+        self.port.clearPort()  # a late answer to an earlier request must not be taken for this one
+        self._send(request, ids)
+        self.port.setPacketTimeout(frames.fast_sync_read_timeout_bytes(length, len(ids)))
+        packet = self._receive(BROADCAST_ID, ids)
         if packet[_PKT_ID] != BROADCAST_ID:
             raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply from ID {packet[_PKT_ID]}", ids)
         seg = length + 4  # error, id, data, per-motor CRC (the last one is the packet CRC)
         expected = seg * len(ids) - 2
-        n_param = packet[_PKT_LEN_L] + 256 * packet[_PKT_LEN_H] - 3  # minus inst + packet CRC
-        if n_param > expected:
-            # A byte-stuffed reply (FF FF FD -> FF FF FD FD); the SDK leaves fast replies stuffed.
-            packet = self.ph.removeStuffing(list(packet))
-            n_param = packet[_PKT_LEN_L] + 256 * packet[_PKT_LEN_H] - 3
-        body = bytes(packet[_PKT_PARAM0 : _PKT_PARAM0 + n_param])
+        if packet[_PKT_LEN_L] + 256 * packet[_PKT_LEN_H] - 3 > expected:
+            packet = frames.unstuff_packet(packet)  # a byte-stuffed reply (FF FF FD -> FF FF FD FD)
+        body = packet[_PKT_PARAM0:-2]
         if (len(body) + 2) % seg:
             raise _Attempt(COMM_RX_CORRUPT, f"fast sync read reply of {len(body)} bytes, expected {expected}", ids)
         slots: dict[int, tuple[int, bytes]] = {}
@@ -394,13 +399,41 @@ class Transport:
             )
         return [slots[i][1] for i in ids], [slots[i][0] for i in ids]
 
+    def _send(self, packet: bytes, ids: Sequence[int]) -> None:
+        if self.port.writePort(packet) != len(packet):
+            raise _Attempt(COMM_TX_FAIL, self.result_text(COMM_TX_FAIL), ids)
+
+    def _receive(self, max_id: int, ids: Sequence[int]) -> bytes:
+        """One status packet within the port's packet timeout, by the SDK's rules (frames.StatusScan)."""
+        port, scan, received = self.port, frames.StatusScan(max_id), False
+        while True:
+            data = port.readPort(scan.missing)
+            if data:
+                received = True
+                packet = scan.feed(data)
+                if packet is not None:
+                    break
+            if port.isPacketTimeout():
+                result = COMM_RX_CORRUPT if received else COMM_RX_TIMEOUT
+                raise _Attempt(result, self.result_text(result), ids)
+        if not scan.crc_ok(packet):
+            raise _Attempt(COMM_RX_CORRUPT, self.result_text(COMM_RX_CORRUPT), ids)
+        return packet
+
     def sync_write(self, ids: Sequence[int], address: int, length: int, param: bytes) -> None:
         """One Sync Write (no status packets); ``param`` is ``[ID, length data bytes]`` per motor."""
-        label = f"sync write of {length} bytes at {address}"
+        self.sync_writes([(ids, address, length, param)])
 
-        def attempt() -> None:
-            result = self.ph.syncWriteTxOnly(self.port, address, length, param, len(param))
-            if result != COMM_SUCCESS:
-                raise _Attempt(result, self.result_text(result), list(ids))
+    def sync_writes(self, writes: Sequence[tuple[Sequence[int], int, int, bytes]]) -> None:
+        """Sync Writes back to back in one ``write`` (a bus of mixed models needs two or three a tick).
 
-        self._run(label, attempt)
+        On the wire this is the same bytes as writing them one after the other: a Sync Write has
+        no status packet, so nothing answers in between.
+        """
+        if len(writes) == 1:
+            label = f"sync write of {writes[0][2]} bytes at {writes[0][1]}"
+        else:
+            label = "sync writes of " + ", ".join(f"{n} bytes at {a}" for _, a, n, _ in writes)
+        data = b"".join(frames.sync_write_packet(a, n, param) for _, a, n, param in writes)
+        ids = sorted({i for w in writes for i in w[0]})
+        self._run(label, lambda: self._send(data, ids))

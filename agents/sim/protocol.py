@@ -17,11 +17,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from agents.dynamixel.crc import CRC_TABLE, crc16  # noqa: F401 (CRC_TABLE: part of this module's API)
-
-HEADER = b"\xff\xff\xfd\x00"
-BROADCAST_ID = 0xFE
-STUFF_PATTERN = b"\xff\xff\xfd"
-STUFFED = b"\xff\xff\xfd\xfd"
+from agents.dynamixel.frames import (  # noqa: F401 (one framing for the bus and the emulator; part of this API)
+    BROADCAST_ID,
+    HEADER,
+    STUFF_PATTERN,
+    STUFFED,
+    build_packet,
+    stuff,
+    unstuff,
+)
 
 
 class Inst:
@@ -42,30 +46,6 @@ class Inst:
     BULK_READ = 0x92
     BULK_WRITE = 0x93
     FAST_BULK_READ = 0x9A
-
-
-def stuff(body: bytes) -> bytes:
-    """Insert 0xFD after each FF FF FD in the instruction+parameter bytes."""
-    if STUFF_PATTERN in body:
-        return body.replace(STUFF_PATTERN, STUFFED)
-    return body
-
-
-def unstuff(body: bytes) -> bytes:
-    """Remove the stuffing byte of each FF FF FD FD."""
-    if STUFFED in body:
-        return body.replace(STUFFED, STUFF_PATTERN)
-    return body
-
-
-def build_packet(dxl_id: int, body: bytes) -> bytes:
-    """Frame ``body`` (instruction byte + unstuffed parameters) for ``dxl_id``."""
-    body = stuff(body)
-    n = len(body) + 2
-    head = HEADER + bytes((dxl_id, n & 0xFF, n >> 8))
-    pkt = head + body
-    crc = crc16(pkt)
-    return pkt + bytes((crc & 0xFF, crc >> 8))
 
 
 def build_instruction(dxl_id: int, inst: int, params: bytes = b"") -> bytes:
