@@ -552,6 +552,11 @@ class SimWorldState(_Message):
     contact_torque_n_m: Floats
     external_torque_n_m: Floats
     sim_time_s: float
+    contact_force_n: Floats = msgspec.field(default_factory=list)
+    """Total force (x, y, z, N, the arm's base frame) the Cartesian obstacles exert on the arm in
+    the last step; empty for a world without them (the single link)."""
+    contact_frame: Text = ""
+    """The collision sphere's frame that carries most of that force ("" while nothing touches)."""
 
 
 RecorderAction = Literal["record", "next", "stop", "discard", "mark_failed", "quit"]

@@ -40,6 +40,20 @@ class ServeArmConfig(msgspec.Struct, frozen=True, kw_only=True):
     world_rate_hz: float = 50.0
 
 
+def contact_force(world: object) -> tuple[list[float], str]:
+    """The total force the Cartesian obstacles exert on the arm (base frame, N) and the collision
+    frame that carries most of it; ([], "") for a world without such obstacles."""
+    per_sphere = getattr(world, "contact_force_n", None)
+    if per_sphere is None:
+        return [], ""
+    rows = np.asarray(per_sphere(), dtype=float).reshape(-1, 3)
+    if rows.size == 0:
+        return [0.0, 0.0, 0.0], ""
+    norms = np.linalg.norm(rows, axis=1)
+    frame = getattr(world, "collision_frames", [""] * len(rows))[int(np.argmax(norms))] if norms.max() > 0 else ""
+    return rows.sum(axis=0).tolist(), frame
+
+
 class ArmSideChannel:
     """Operator input in, ground truth out, for one emulated arm."""
 
@@ -104,6 +118,7 @@ class ArmSideChannel:
                 ext = ext + hand.torque_n_m(world.dq_rad_s)
             ext = ext.tolist()
             t = float(self.emu.time_s)
+            force, frame = contact_force(world)
         self._pub.put(
             wire.encode(
                 wire.SimWorldState(
@@ -115,6 +130,8 @@ class ArmSideChannel:
                     contact_torque_n_m=contact,
                     external_torque_n_m=ext,
                     sim_time_s=t,
+                    contact_force_n=force,
+                    contact_frame=frame,
                 )
             )
         )
