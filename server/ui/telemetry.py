@@ -4,7 +4,7 @@ The UI is its own process and only listens (plus the puts of its controls): the
 agents' states, the coordinator's status, the emulated worlds and the
 liveliness tokens ``igbt/<rig>/alive/**``. Callbacks run on Zenoh's threads and
 only store the latest message under a lock; a sampler thread appends to the
-rolling trace buffers (:class:`TraceBuffer`, default 10 s at 50 Hz) so the
+rolling trace buffers (:class:`TraceBuffer`, 30 s at 50 Hz for the UI's window choices) so the
 traces have one shared time axis whatever rate each sender has.
 
 Nothing here ever blocks a sender: Zenoh delivers to the UI like to any other
@@ -82,7 +82,7 @@ class Telemetry:
     """Subscribe to one rig over an open Zenoh session; :meth:`close` undeclares everything."""
 
     def __init__(
-        self, rig: RigConfig, session: zenoh.Session, *, window_s: float = 10.0, trace_rate_hz: float = 50.0
+        self, rig: RigConfig, session: zenoh.Session, *, window_s: float = 30.0, trace_rate_hz: float = 50.0
     ) -> None:
         self.rig = rig
         self.session = session
