@@ -61,6 +61,7 @@ class BenchConfig(msgspec.Struct, frozen=True, kw_only=True):
     seconds: float = 5.0
     warmup_s: float = 2.0
     json_path: str | None = None
+    flame_dir: str | None = None
 
 
 def with_rate(rig: RigConfig, rate_hz: float) -> RigConfig:
@@ -83,7 +84,9 @@ def _served_packets(lines: list[str]) -> int | None:
     return None
 
 
-def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) -> CaseResult:
+def run_case(
+    rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float, flame_dir: Path | None = None
+) -> CaseResult:
     rig = with_rate(rig, rate_hz)
     with RigHarness(rig, emulators="processes") as h:
         rec = h.recorder
@@ -94,11 +97,19 @@ def run_case(rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float) ->
         procs = {c.name: c.proc.pid for _, c in h.launcher.children if c.proc.poll() is None}
         buses = {c.name: c for kind, c in h.launcher.children if kind == "emulate"}
         cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
+        flames = None
+        if flame_dir is not None:
+            from server.flamegraphs import FlameGraphs
+
+            flames = FlameGraphs(flame_dir, f"{rig.name}-{rate_hz:g}Hz", procs, seconds)
         t0 = time.monotonic()
         rec.start_recording()
         time.sleep(seconds)
         rec.stop_recording()
         span = time.monotonic() - t0
+        if flames is not None:
+            for svg in flames.wait():
+                print(f"flame graph: {svg}", flush=True)
         cpu_s = {n: _cpu_s(p) - cpu0[n] for n, p in procs.items() if os.path.exists(f"/proc/{p}")}
         states = {a: list(v) for a, v in rec.states.items()}
         statuses = list(rec.statuses)
@@ -186,7 +197,8 @@ def main(config: BenchConfig) -> list[CaseResult]:
     for rig_name in config.rigs:
         rig = load_rig(shipped_config(rig_name) if not rig_name.endswith(".toml") else Path(rig_name))
         for rate in config.rates_hz:
-            r = run_case(rig, rate, config.seconds, config.warmup_s)
+            flames = Path(config.flame_dir) if config.flame_dir else None
+            r = run_case(rig, rate, config.seconds, config.warmup_s, flames)
             print(format_case(r), flush=True)
             results.append(r)
     if config.json_path:
@@ -219,6 +231,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "ours, on one emulated bus per rig, and the ratio (server/bench_peer.py)",
     )
     p.add_argument("--json", dest="json_path", metavar="PATH", help="write the results as JSON")
+    p.add_argument(
+        "--flamegraphs",
+        dest="flame_dir",
+        metavar="DIR",
+        help="also record a py-spy flame graph of each process over the window, as DIR/<rig>-<rate>Hz-<process>.svg "
+        "(py-spy takes CPU: publish rates from a run without it)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -242,6 +261,7 @@ def run(args: argparse.Namespace) -> int:
             rates_hz=tuple(args.rates or d.rates_hz),
             seconds=args.seconds,
             json_path=args.json_path,
+            flame_dir=args.flame_dir,
         )
     )
     return 0
