@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import math
 import os
 import signal
 import socket
@@ -222,6 +223,8 @@ STOP_GRACE_S = 10.0
 """After SIGTERM / SIGINT the UI has this long to close cleanly, then it exits anyway."""
 START_GRACE_S = 2.0
 """The same while it is still starting."""
+ALARM_EXTRA_S = 3.0
+"""The kernel's backstop (SIGALRM, default action) fires this long after the grace timer."""
 
 
 class _StopSignals:
@@ -230,7 +233,8 @@ class _StopSignals:
     The first signal asks for a clean stop (``stop``); while the UI is still starting (a
     blocking Zenoh open or viser's start-up) it also interrupts that with KeyboardInterrupt.
     If the process is still there STOP_GRACE_S later (START_GRACE_S while starting), or at a
-    second signal, it exits at once.
+    second signal, it exits at once; if even that cannot run (a native call holding the GIL),
+    SIGALRM ends it ALARM_EXTRA_S later.
     """
 
     def __init__(self, stop: threading.Event) -> None:
@@ -249,6 +253,11 @@ class _StopSignals:
         timer = threading.Timer(grace, self._force, args=(signum, grace))
         timer.daemon = True
         timer.start()
+        # The timer needs the GIL; a native call that holds it while it waits (a Zenoh close
+        # waiting for a callback) would keep the process alive past its grace. SIGALRM with its
+        # default action ends the process in the kernel, GIL or not, a little later.
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(math.ceil(grace + ALARM_EXTRA_S))
         if not self.serving:
             raise KeyboardInterrupt
 
