@@ -28,6 +28,7 @@ a slow contact; docs/contact.md gives the error measured on the emulator.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -105,25 +106,25 @@ class ContactEstimator:
             depth += 1
         return depth
 
-    def _set_q(self, q_rad: np.ndarray) -> np.ndarray:
+    def _set_q(self, q_rad: Any) -> np.ndarray:
         self._q[self.idx_q] = np.asarray(q_rad, dtype=float)
         return self._q
 
-    def jacobian(self, q_rad: np.ndarray) -> np.ndarray:
+    def jacobian(self, q_rad: Any) -> np.ndarray:
         """3 x n linear Jacobian of the end effector at ``q_rad`` (bus order columns), m/rad."""
         full = pin.computeFrameJacobian(self.model, self.data, self._set_q(q_rad), self.frame, _LWA)
         return np.asarray(full).reshape(6, -1)[:3, self.idx_v]
 
-    def position_m(self, q_rad: np.ndarray) -> np.ndarray:
+    def position_m(self, q_rad: Any) -> np.ndarray:
         """The end effector's position in the arm's base frame, m."""
         pin.framesForwardKinematics(self.model, self.data, self._set_q(q_rad))
         return np.asarray(self.data.oMf[self.frame].translation, dtype=float).copy()
 
-    def push_torque_n_m(self, current_a: np.ndarray, feedforward_a: np.ndarray) -> np.ndarray:
+    def push_torque_n_m(self, current_a: Any, feedforward_a: Any) -> np.ndarray:
         """``kt (i_f - i_ff)`` per joint."""
         return self.kt * (np.asarray(current_a, dtype=float) - np.asarray(feedforward_a, dtype=float))
 
-    def estimate_force(self, q_rad: np.ndarray, current_a: np.ndarray, feedforward_a: np.ndarray) -> np.ndarray:
+    def estimate_force(self, q_rad: Any, current_a: Any, feedforward_a: Any) -> np.ndarray:
         """The force (N, base frame) the environment exerts on the end effector."""
         return force_from_torque(self.jacobian(q_rad), self.push_torque_n_m(current_a, feedforward_a), self.damping_m)
 

@@ -6,7 +6,7 @@ settings, then the virtual operator of emulated leaders. A second panel
 (docked left) holds the live traces and the status.
 
 Three threads drive the page, none of them on the control path:
-the scene at ``scene_rate_hz`` (20 Hz: poses, drag handle), the status and the
+the scene at ``scene_rate_hz`` (20 Hz: poses, the contact arrow and gate discs, drag handle), the status and the
 banner at ``panel_rate_hz`` (10 Hz) and the traces at ``trace_rate_hz`` (5 Hz), and
 a 1 Hz sync that asks the coordinator for its settings (a Zenoh query) so the
 widgets show what is in force.
@@ -33,6 +33,7 @@ import zenoh
 from agents import messages as wire
 from agents import resources
 from agents.config import RigConfig
+from server.ui.contact_view import ContactView
 from server.ui.controls import ControlPublisher, Controls
 from server.ui.health import RigHealth
 from server.ui.inputs import PageInputs
@@ -145,6 +146,8 @@ class UiApp:
         self.label_shown = title_text(rig, rig.coordinator.mode)
         self.publisher = ControlPublisher(rig, session)
         self.scene = RigScene(server, rig, opts.placements, pose_threshold_rad=opts.pose_threshold_rad)
+        self.contact = ContactView(server, rig, self.scene)
+        """The follower's tip-force arrow and the leader's gate discs (server/ui/contact_view.py)."""
         server.scene.configure_default_lights(True, cast_shadow=opts.shadows)
         gui = server.gui
         server.gui.main_panel.dock_right()
@@ -233,7 +236,10 @@ class UiApp:
         if self._due("scene", opts.slowed_scene_rate_hz if self.health.slowed else opts.scene_rate_hz):
             with self.telemetry.lock:
                 states = dict(self.telemetry.store.states)
+                worlds = dict(self.telemetry.store.worlds)
+                status = self.telemetry.store.status
             self.scene.update(states)
+            self.contact.update(states, status, worlds)
         for op in self.operators:
             op.update()
 
