@@ -70,7 +70,7 @@ def test_two_charts_one_time_axis_positions_on_their_own_chart():
     assert "rad" not in sc_i and "A" not in sc_q
     cursor = traces.chart_cursor()
     assert cursor["sync"]["key"] == traces.SYNC_KEY and cursor["drag"]["x"] and not cursor["drag"]["y"]
-    ax_i, ax_q = traces.chart_axes("current (A)", "A"), traces.chart_axes("position (rad)", "rad")
+    ax_i, ax_q = traces.chart_axes("A", "A", time_label=False), traces.chart_axes("rad", "rad", time_label=True)
     assert ax_i[1]["size"] == ax_q[1]["size"], "equal y-axis widths keep the two plotting areas aligned in x"
     # each joint's band joins its own gate + and gate - series
     for k, band in enumerate(current_bands(TWO)):
@@ -84,7 +84,8 @@ def test_line_styles_say_the_role_and_colours_say_the_joint():
     lead, foll, gate = by_label["a i_l"], by_label["a i_f - i_ff"], by_label["a gate ±"]
     assert "dash" not in lead and foll["dash"] != gate["dash"] and len(foll["dash"]) == 2
     assert {lead["class"], foll["class"], gate["class"]} == {"igbt-solid", "igbt-dashed", "igbt-dotted"}
-    assert "igbt-nolegend" in by_label["a gate -"]["class"]
+    assert by_label["a gate -"]["class"] == "igbt-nolegend"  # one token: uPlot's classList.add refuses spaces
+    assert all(" " not in s["class"] for s in (*cur, *position_series(TWO)))
     assert by_label["a i_l"]["stroke"] != by_label["b i_l"]["stroke"]
     assert cur[0]["class"] == traces.X_CLASS and traces.X_CLASS in traces.SCRIPT
     pos = position_series(TWO)
@@ -171,7 +172,7 @@ def test_pause_freezes_the_charts_and_the_exports_while_the_buffers_fill(panel_o
     assert panel.update() and not panel.update(), "nothing new, nothing sent"
     before = panel.currents.data[3].copy()
     panel.toggle_pause()
-    assert panel.paused and panel.pause_button.label == "Resume" and "Paused" in panel.note.content
+    assert panel.paused and panel.actions.options == ("Resume", "CSV", "PNG") and "Paused" in panel.note.content
     _append(tel, "pair", 300, 2.0)  # the buffers keep filling: 8 s in all
     assert tel.traces["pair"].appended == 400
     assert not panel.update(), "paused: nothing new is sent"
@@ -181,7 +182,7 @@ def test_pause_freezes_the_charts_and_the_exports_while_the_buffers_fill(panel_o
     panel.window.value = "5 s"  # changing the window while paused re-cuts the frozen data
     assert panel.positions.data[0][0] >= -5.0 and panel.positions.data[0].size == 100
     panel.toggle_pause()
-    assert not panel.paused and panel.pause_button.label == "Pause"
+    assert not panel.paused and panel.actions.options[0] == "Pause"
     assert panel.positions.data[0].size == 5 * 50 + 1, "resumed: the newest 5 s"
     name, live_csv = panel.export("csv")
     assert name.endswith(".csv") and live_csv != frozen_csv

@@ -52,6 +52,8 @@ WINDOWS_S = {"2 s": 2.0, "5 s": 5.0, "10 s": 10.0, "30 s": 30.0}
 MAX_POINTS = 600
 """Points per series sent to the page; a longer window is decimated (the exports are not)."""
 NONE = "(none)"
+ACTIONS = ("Pause", "CSV", "PNG")
+RESUME = "Resume"
 SYNC_KEY = "igbt-live-traces"
 X_CLASS = "igbt-trace-x"
 """The x series' class: how :data:`SCRIPT` finds the two live charts."""
@@ -151,7 +153,9 @@ def current_series(shown: Sequence[Shown]) -> tuple[vu.Series, ...]:
     for k, s in enumerate(shown):
         c = JOINT_COLOURS[k]
         gate_minus = _line(f"{s.label} gate -", c, "dotted", "A", 1.0)
-        gate_minus["class"] = "igbt-dotted igbt-nolegend"  # the band has one legend entry, gate +
+        gate_minus["class"] = (
+            "igbt-nolegend"  # the band has one legend entry, gate + (one class: uPlot adds it as a token)
+        )
         out += [
             _line(f"{s.label} gate ±", c, "dotted", "A", 1.0),
             gate_minus,
@@ -189,11 +193,10 @@ def chart_scales(window_s: float, unit: str, soft_half: float) -> dict[str, vu.S
     }
 
 
-def chart_axes(unit_label: str, unit: str) -> tuple[vu.Axis, ...]:
-    return (
-        vu.Axis(side=2, label="time (s, 0 = now)"),
-        vu.Axis(label=unit_label, scale=unit, side=3, size=Y_AXIS_PX),
-    )
+def chart_axes(unit_label: str, unit: str, *, time_label: bool) -> tuple[vu.Axis, ...]:
+    """The time axis (labelled on the lower chart only) and the y axis, of fixed width."""
+    x = vu.Axis(side=2, label="time (s, 0 = now)") if time_label else vu.Axis(side=2, size=28)
+    return (x, vu.Axis(label=unit_label, scale=unit, side=3, size=Y_AXIS_PX))
 
 
 def chart_cursor() -> vu.Cursor:
@@ -404,9 +407,12 @@ class TracePanel:
             initial_value="10 s" if "10 s" in windows else windows[-1],
             hint="how many seconds the charts and the exports cover",
         )
-        self.pause_button = gui.add_button("Pause", hint="freeze the charts (the traces keep recording)")
-        self.csv_button = gui.add_button("Export CSV", hint="download what the charts show, at 50 Hz")
-        self.png_button = gui.add_button("Export PNG", hint="download both charts as an image")
+        self.actions = gui.add_button_group(
+            "Traces",
+            ACTIONS,
+            hint="Pause freezes the charts and the exports (the traces keep recording); CSV and PNG "
+            "download what the charts show (the CSV at the full 50 Hz)",
+        )
         self.frozen: Frozen | None = None
         self.paused_at: float | None = None
         self._lock = threading.Lock()
@@ -419,30 +425,28 @@ class TracePanel:
             series=current_series(shown),
             bands=current_bands(shown),
             scales=chart_scales(window_s, "A", 0.1),
-            axes=chart_axes("current (A)", "A"),
+            axes=chart_axes("A", "A", time_label=False),
             cursor=chart_cursor(),
             legend=vu.Legend(live=True),
             title="Currents (A) and the IGBT gate",
-            aspect=1.6,
+            aspect=1.5,
         )
         self.positions = gui.add_uplot(
             data=pos,
             series=position_series(shown),
             scales=chart_scales(window_s, "rad", 0.1),
-            axes=chart_axes("position (rad)", "rad"),
+            axes=chart_axes("rad", "rad", time_label=True),
             cursor=chart_cursor(),
             legend=vu.Legend(live=True),
             title="Positions (rad)",
-            aspect=2.2,
+            aspect=1.8,
         )
         self.note = gui.add_markdown(self._note())
         gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=SCRIPT))
         self.pushes = 0
         self._layout: tuple = (tuple(shown), window_s)
         self._last: tuple | None = None
-        self.pause_button.on_click(lambda _: self.toggle_pause())
-        self.csv_button.on_click(lambda e: self._send(e.client, "csv"))
-        self.png_button.on_click(lambda e: self._send(e.client, "png"))
+        self.actions.on_click(lambda e: self._on_action(e.client, e.target.value))
         for p in (*self.pickers, self.window):
             p.on_update(lambda _: self._refresh())
 
@@ -486,11 +490,11 @@ class TracePanel:
             if self.frozen is None:
                 self.frozen = Frozen(self.telemetry)
                 self.paused_at = time.time()
-                self.pause_button.label = "Resume"
+                self.actions.options = (RESUME, *ACTIONS[1:])
             else:
                 self.frozen = None
                 self.paused_at = None
-                self.pause_button.label = "Pause"
+                self.actions.options = ACTIONS
             self._last = None
         self.note.content = self._note()
         self.update()
@@ -499,10 +503,7 @@ class TracePanel:
         if self.paused_at is not None:
             at = time.strftime("%H:%M:%S", time.localtime(self.paused_at))
             return f"**Paused** at {at}: the charts and the exports hold that moment (the traces keep recording)."
-        return (
-            f"Live. Drag across a chart to zoom in time, double-click to zoom out. "
-            f"Up to {MAX_JOINTS} joints: solid = leader, dashed = follower, dotted band = gate."
-        )
+        return "Live: drag across a chart to zoom in time, double-click to zoom out."
 
     def export(self, kind: str) -> tuple[str, bytes]:
         """The file name and the bytes of a CSV or PNG of what is shown."""
@@ -514,9 +515,11 @@ class TracePanel:
         title = f"{self.rig.name}: the last {self.window_s():g} s" + (" (paused)" if self.paused else "")
         return name, export_png(x, fields, shown, title)
 
-    def _send(self, client: viser.ClientHandle | None, kind: str) -> None:
-        name, content = self.export(kind)
-        if client is not None:
+    def _on_action(self, client: viser.ClientHandle | None, action: str) -> None:
+        if action in (ACTIONS[0], RESUME):
+            self.toggle_pause()
+        elif action in ACTIONS[1:] and client is not None:
+            name, content = self.export(action.lower())
             client.send_file_download(name, content, save_immediately=True)
 
     def _refresh(self) -> None:
