@@ -53,5 +53,7 @@ class FlameGraphs:
             if proc.returncode == 0 and svg.exists():
                 written.append(svg)
             else:
-                log.warning("no flame graph %s: %s", svg.name, (err or "").strip().splitlines()[-1:] or "")
+                svg.unlink(missing_ok=True)  # py-spy may leave an empty graph behind
+                last = (err or "").strip().splitlines()[-1:] or ["no output"]
+                log.warning("no flame graph %s: py-spy said %s", svg.name, last[0].strip())
         return written

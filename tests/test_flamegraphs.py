@@ -20,5 +20,6 @@ def test_a_running_process_gets_an_svg_naming_its_hot_function(tmp_path) -> None
         target.kill()
         target.wait()
     assert svgs == [tmp_path / "case-spinner.svg"], "one SVG for the live process, none for the missing one"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["case-spinner.svg"], "no empty graph left behind"
     text = svgs[0].read_text()
     assert text.startswith("<?xml") and "spin_here" in text
