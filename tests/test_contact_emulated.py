@@ -51,7 +51,8 @@ GRIP_N_M_S_PER_RAD = 0.6
 HAND_MAX_N_M = 0.4
 
 
-def _config(tmp: Path, coulomb_n_m: float | None) -> Path:
+def config_for(tmp: Path, coulomb_n_m: float | None = None) -> Path:
+    """The shipped config with test slack (and the follower's Coulomb friction, if given) in ``tmp``."""
     raw = msgspec.toml.decode((CONFIGS / "openmanipulator_x.toml").read_bytes())
     if coulomb_n_m is not None:
         raw["arms"]["follower"]["sim"]["urdf_arm"]["friction"]["coulomb_n_m"] = coulomb_n_m
@@ -73,17 +74,10 @@ about 5 mrad/s, agents/sim/world.py.)"""
 
 @pytest.fixture(scope="module", params=list(FRICTION))
 def rig(request, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp(f"contact-{request.param}")
-    run = RigRun(
-        _config(tmp, FRICTION[request.param]),
-        f"tcp/127.0.0.1:{free_tcp_port()}",
-        emulator_processes=True,
-        emulator_priority=-5,
-        engage_timeout_s=40,
-    )
+    config = config_for(tmp_path_factory.mktemp(f"contact-{request.param}"), FRICTION[request.param])
+    run = start_rig(config)
     coulomb = run.rig.arm("follower").sim.urdf_arm
     assert coulomb is not None
-    run.__enter__()
     yield run, float(np.max(coulomb.friction.coulomb(5)))
     run.__exit__()
 
@@ -108,13 +102,19 @@ def _grip(run: RigRun, torque: list[float], stiffness: list[float], damping: lis
     )
 
 
-def test_the_estimated_tip_force_matches_the_emulators_contact_force(rig):
-    run, coulomb_n_m = rig
+def start_rig(config: Path) -> RigRun:
+    run = RigRun(
+        config, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True, emulator_priority=-5, engage_timeout_s=40
+    )
+    run.__enter__()
+    return run
+
+
+def settle_at_start(run: RigRun) -> None:
+    """The hand takes the leader to START; returns once the pair is engaged and the follower still."""
     obs = run.observer
     n = len(START)
-    follower = run.rig.arm("follower")
-    est = ContactEstimator(run.rig.resolve(follower.urdf), follower.joint_names, [j.model for j in follower.bus.joints])
-    _grip(run, [0.0] * n, [GRIP_N_M_PER_RAD] * n, [GRIP_N_M_S_PER_RAD] * n)  # to the start pose
+    _grip(run, [0.0] * n, [GRIP_N_M_PER_RAD] * n, [GRIP_N_M_S_PER_RAD] * n)
     assert wait_for(lambda: "follower" in obs.worlds and obs.status is not None, 10.0)
 
     def engaged() -> bool:
@@ -130,6 +130,37 @@ def test_the_estimated_tip_force_matches_the_emulators_contact_force(rig):
         return bool(near and np.max(np.abs(world.dq_rad_s)) < 0.05)
 
     assert wait_for(still_at_start, 15.0), f"the follower never came to rest at the start: {obs.worlds['follower']}"
+
+
+def lean_onto_block(run: RigRun) -> None:
+    """The hand pushes the leader's shoulder forward (the other joints held at START) until the
+    follower presses on the block, then lets the contact settle."""
+    obs = run.observer
+    n = len(START)
+    torque = [0.0] * n
+    torque[PUSH_JOINT] = PUSH_N_M
+    stiffness = [GRIP_N_M_PER_RAD] * n
+    stiffness[PUSH_JOINT] = 0.0
+    damping = [GRIP_N_M_S_PER_RAD] * n
+    damping[PUSH_JOINT] = 0.5 * GRIP_N_M_S_PER_RAD
+    _grip(run, torque, stiffness, damping)
+    assert wait_for(lambda: bool(np.linalg.norm(obs.worlds["follower"].contact_force_n or [0.0]) > 0.5), 10.0), (
+        f"the follower never pressed on the block: {obs.worlds['follower']}"
+    )
+    time.sleep(0.5)  # the contact settles
+
+
+def let_go(run: RigRun) -> None:
+    n = len(START)
+    _grip(run, [0.0] * n, [GRIP_N_M_PER_RAD] * n, [GRIP_N_M_S_PER_RAD] * n)
+
+
+def test_the_estimated_tip_force_matches_the_emulators_contact_force(rig):
+    run, coulomb_n_m = rig
+    obs = run.observer
+    follower = run.rig.arm("follower")
+    est = ContactEstimator(run.rig.resolve(follower.urdf), follower.joint_names, [j.model for j in follower.bus.joints])
+    settle_at_start(run)
     time.sleep(1.0)
     free = []  # hands off at the start pose: no contact, the estimate should read little
     t_end = time.monotonic() + 1.0
@@ -137,17 +168,7 @@ def test_the_estimated_tip_force_matches_the_emulators_contact_force(rig):
         fs, ps = obs.states["follower"], obs.status.pairs[0]
         free.append(np.linalg.norm(est.estimate_force(fs.q_rad, fs.current_a, ps.feedforward_a)))
         time.sleep(0.05)
-    torque = [0.0] * n
-    torque[PUSH_JOINT] = PUSH_N_M
-    stiffness = [GRIP_N_M_PER_RAD] * n
-    stiffness[PUSH_JOINT] = 0.0
-    damping = [GRIP_N_M_S_PER_RAD] * n
-    damping[PUSH_JOINT] = 0.5 * GRIP_N_M_S_PER_RAD
-    _grip(run, torque, stiffness, damping)  # lean forward onto the block
-    assert wait_for(lambda: np.linalg.norm(obs.worlds["follower"].contact_force_n or [0.0]) > 0.5, 10.0), (
-        f"the follower never pressed on the block: {obs.worlds['follower']}"
-    )
-    time.sleep(0.5)  # the contact settles
+    lean_onto_block(run)
     truth, estimate, frames, bounds = [], [], [], []
     t_end = time.monotonic() + 2.0
     while time.monotonic() < t_end:
@@ -158,7 +179,7 @@ def test_the_estimated_tip_force_matches_the_emulators_contact_force(rig):
             frames.append(world.contact_frame)
             bounds.append(friction_bound_n(est, fs.q_rad, coulomb_n_m))
         time.sleep(0.02)
-    _grip(run, [0.0] * n, [GRIP_N_M_PER_RAD] * n, [GRIP_N_M_S_PER_RAD] * n)
+    let_go(run)
     assert len(truth) > 20, f"only {len(truth)} samples while pressing"
     t, e = np.array(truth), np.array(estimate)
     tn, en = np.linalg.norm(t, axis=1), np.linalg.norm(e, axis=1)

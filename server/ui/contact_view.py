@@ -64,11 +64,14 @@ def _arrow_points(tip_m: np.ndarray, force_n: np.ndarray) -> np.ndarray:
     return np.array([[tip_m - ARROW_M_PER_N * force_n, tip_m]], dtype=np.float32)
 
 
+_PLACEHOLDER = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.01]]], dtype=np.float32)
+
+
 class _Arrow:
     def __init__(self, server: viser.ViserServer, node: str, rgb: tuple[float, float, float], shaft_m: float) -> None:
         self.handle = server.scene.add_arrows(
             node,
-            np.zeros((1, 2, 3), dtype=np.float32),
+            _PLACEHOLDER,  # not of zero length: the page cannot orient one
             colors=rgb,
             shaft_radius=shaft_m,
             head_radius=2.5 * shaft_m,
