@@ -192,6 +192,72 @@ def test_traces_change_over_time_and_status_shows_the_processes(page, demo):
     assert ok, f"status does not show all of {names}: ...{html[max(0, i - 300) : i + 900]}"
 
 
+CHARTS_JS = """() => Object.values((window.__viserTestpoints || {}).uplots || {})
+    .map((r) => r.chart).filter((u) => u.root.isConnected && u.series[0].class === "igbt-trace-x")
+    .map((u) => ({title: u.root.querySelector(".u-title").textContent, min: u.scales.x.min, max: u.scales.x.max,
+                  n: u.data[0].length, last: Array.from(u.data[1].slice(-3))}))"""
+
+
+def test_traces_two_charts_live_legend_synced_zoom_pause_and_csv(page, demo):
+    """Issue 18 part 3: currents and positions on two charts that share the time axis, legend values
+    without hovering, line-style markers, drag-to-zoom on both, Pause, and a CSV download."""
+    without_3d(page)
+    alive(demo)
+    page.get_by_role("tab", name="Live").click()
+    demo["observer"].push("leader", [0.08])
+    try:
+        page.locator(".uplot").nth(1).wait_for(timeout=30_000)
+        page.mouse.move(5, 5)  # off the charts
+        assert wait_for(lambda: len(page.evaluate(CHARTS_JS)) == 2, 15), page.evaluate(CHARTS_JS)
+        titles = sorted(c["title"] for c in page.evaluate(CHARTS_JS))
+        assert titles == ["Currents (A) and the IGBT gate", "Positions (rad)"]
+        values_js = "() => [...document.querySelectorAll('.u-legend .u-series:not(.igbt-nolegend) .u-value')]"
+        values_js += ".map((e) => e.textContent)"
+        assert wait_for(lambda: all(v not in ("", "--") for v in page.evaluate(values_js)), 15), page.evaluate(
+            values_js
+        )
+        styles = page.evaluate(
+            "() => [...document.querySelectorAll('.u-legend .u-series[class*=igbt-] .u-marker')]"
+            ".map((m) => getComputedStyle(m).borderBottomStyle)"
+        )
+        assert {"solid", "dashed", "dotted"} <= set(styles), styles
+        over = page.locator(".uplot .u-over").first
+        box = over.bounding_box()
+        y = box["y"] + box["height"] / 2
+        page.mouse.move(box["x"] + box["width"] * 0.5, y)
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] * 0.9, y, steps=6)
+        page.mouse.up()
+
+        def zoomed_in(charts) -> bool:
+            return all(-6.0 < c["min"] < -4.0 and c["max"] < -0.5 for c in charts)
+
+        assert wait_for(lambda: zoomed_in(page.evaluate(CHARTS_JS)), 10), page.evaluate(CHARTS_JS)
+        zoomed = page.evaluate(CHARTS_JS)
+        assert zoomed[0]["min"] == zoomed[1]["min"] and zoomed[0]["max"] == zoomed[1]["max"], zoomed
+        over.dblclick(position={"x": box["width"] / 2, "y": box["height"] / 2})
+        assert wait_for(lambda: all((c["min"], c["max"]) == (-10, 0) for c in page.evaluate(CHARTS_JS)), 10), (
+            page.evaluate(CHARTS_JS)
+        )
+        page.get_by_role("button", name="Pause", exact=True).click()
+        page.get_by_role("button", name="Resume", exact=True).wait_for(timeout=15_000)
+        frozen = page.evaluate(CHARTS_JS)
+        time.sleep(1.5)  # several trace pushes would have arrived
+        assert page.evaluate(CHARTS_JS) == frozen, "Pause did not freeze the charts"
+        with page.expect_download(timeout=30_000) as download:
+            page.get_by_role("button", name="CSV", exact=True).click()
+        rows = Path(download.value.path()).read_text().splitlines()
+        assert download.value.suggested_filename.endswith(".csv")
+        assert rows[0].startswith("t_s,joint1/leader_current_a,"), rows[0]
+        assert len(rows) > 50 and float(rows[-1].split(",")[0]) == 0.0
+        page.locator(".uplot").nth(1).screenshot(path=str(ARTIFACTS / "ui_traces_positions.png"))
+        page.get_by_role("button", name="Resume", exact=True).click()
+        page.get_by_role("button", name="Pause", exact=True).wait_for(timeout=15_000)
+    finally:
+        demo["observer"].push("leader", [0.0])
+    alive(demo)
+
+
 def test_the_link_tab_shows_every_process_link(page, demo):
     without_3d(page)
     alive(demo)

@@ -486,18 +486,18 @@ class TracePanel:
         return self.frozen is not None
 
     def toggle_pause(self) -> None:
+        """Freeze (or follow again); the charts get the frozen data before the button says Resume."""
         with self._lock:
             if self.frozen is None:
                 self.frozen = Frozen(self.telemetry)
                 self.paused_at = time.time()
-                self.actions.options = (RESUME, *ACTIONS[1:])
             else:
                 self.frozen = None
                 self.paused_at = None
-                self.actions.options = ACTIONS
             self._last = None
-        self.note.content = self._note()
         self.update()
+        self.actions.options = (RESUME, *ACTIONS[1:]) if self.paused else ACTIONS
+        self.note.content = self._note()
 
     def _note(self) -> str:
         if self.paused_at is not None:
