@@ -18,7 +18,7 @@ from agents import messages as wire
 from agents.config import load_rig
 from server.contact import ContactEstimator
 from server.gravity import GravityModel, full_current_limit_a
-from server.ui.contact_view import ARROW_M_PER_N, GATE_STEPS, ContactView, joint_node
+from server.ui.contact_view import ARROW_M_PER_N, GATE_MIN_SCALE, GATE_STEPS, ContactView, joint_node
 from server.ui.scene import RigScene
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -171,7 +171,8 @@ def test_the_gate_discs_grow_with_the_gate_relative_to_the_limit(server, rig):
     assert steps[0] == 0 and steps[3] == 0 and steps[4] == 0  # closed or under 2 %: hidden
     assert steps[1] == round(np.sqrt(0.1) * GATE_STEPS) and steps[2] == GATE_STEPS
     assert not gates.discs[0].visible and gates.discs[1].visible
-    assert gates.discs[2].scale == pytest.approx(1.0) and gates.discs[1].scale < 0.4
+    assert gates.discs[2].scale == pytest.approx(1.0)
+    assert gates.discs[1].scale == pytest.approx(GATE_MIN_SCALE + (1 - GATE_MIN_SCALE) * steps[1] / GATE_STEPS)
     red, green, _ = gates.discs[2].color
     assert red > green  # wide open: red
     assert view.update(states, status, {}) == 0  # unchanged: nothing sent

@@ -11,9 +11,10 @@ Per pair, on the follower (docs/contact.md):
   (``SimWorldState.contact_force_n``), drawn the same way, so the two can be compared.
 
 On the leader, a disc at each joint (its URDF joint origin) shows how far the IGBT gate
-``|alpha (i_f - i_ff)|`` is open relative to that joint's full current limit: its radius grows with
-the square root of the fraction (a gate a tenth open is a third of the full disc) and its colour
-goes from green to red. A gate under 2 % of the limit hides the disc.
+``|alpha (i_f - i_ff)|`` is open relative to that joint's full current limit: with ``s`` the square
+root of the fraction, its radius is ``GATE_RADIUS_M (0.35 + 0.65 s)`` (3.5 cm when fully open; a
+gate a tenth open gives 2 cm, sticking out of the link) and its colour goes from green to red. A
+gate under 2 % of the limit hides the disc.
 
 Rate: like the poses (server/ui/scene.py), an arrow is sent again only when an end moved more
 than ``threshold_m`` (3 mm; a force change of 0.15 N at 2 cm/N), a disc only when its size or
@@ -38,8 +39,10 @@ SHOW_ABOVE_N = 0.5
 openmanipulator_x, docs/contact.md)."""
 ESTIMATE_RGB = (0.85, 0.12, 0.35)
 TRUTH_RGB = (0.10, 0.65, 0.30)
-GATE_RADIUS_M = 0.02
+GATE_RADIUS_M = 0.035
 """The leader's gate disc at a fully open gate (the joint's whole current limit)."""
+GATE_MIN_SCALE = 0.35
+"""The smallest disc shown, as a fraction of GATE_RADIUS_M (it must stick out of the link)."""
 GATE_SHOW_ABOVE = 0.02
 GATE_STEPS = 20
 """The disc changes in this many steps of size (and colour) from closed to fully open."""
@@ -141,7 +144,7 @@ class _GateDiscs:
                 disc.visible = False
             else:
                 s = step / GATE_STEPS
-                disc.scale = s
+                disc.scale = GATE_MIN_SCALE + (1.0 - GATE_MIN_SCALE) * s
                 disc.color = (int(255 * min(1.0, 2 * s)), int(255 * min(1.0, 2 * (1 - s))), 60)
                 if self._steps[k] == 0:
                     disc.visible = True
@@ -166,9 +169,10 @@ class _PairContact:
                 rig.resolve(foll.urdf), foll.joint_names, [j.model for j in foll.bus.joints]
             )
             root = f"{self.follower.root}/contact"
-            self.estimate = _Arrow(server, f"{root}/estimate", ESTIMATE_RGB, 0.004)
+            self.estimate = _Arrow(server, f"{root}/estimate", ESTIMATE_RGB, 0.0025)
             self.estimate.label = server.scene.add_label(f"{root}/estimate_label", "", visible=False)
-            self.truth = _Arrow(server, f"{root}/truth", TRUTH_RGB, 0.002)
+            # Wider than the estimate: where the two agree, the green shows around the crimson.
+            self.truth = _Arrow(server, f"{root}/truth", TRUTH_RGB, 0.005)
         lead = rig.arm(pair.leader)
         view = scene.arms.get(pair.leader)
         limit = full_current_limit_a([j.model for j in lead.bus.joints], [j.servos for j in lead.bus.joints])
