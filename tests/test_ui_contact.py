@@ -109,7 +109,7 @@ def _inputs(rig, force_n: np.ndarray) -> tuple[dict, wire.CoordinatorStatus]:
     return {"follower": _state("follower", Q, current.tolist())}, _status([0.0] * 5, ff.tolist())
 
 
-def test_the_arrow_shows_the_tip_force_with_its_head_at_the_tip(server, rig):
+def test_the_arrow_shows_the_tip_force_from_the_tip(server, rig):
     scene = RigScene(server, rig)
     view = ContactView(server, rig, scene)
     force = np.array([0.5, -1.0, 2.0])
@@ -120,7 +120,7 @@ def test_the_arrow_shows_the_tip_force_with_its_head_at_the_tip(server, rig):
     assert arrow.visible
     tail, head = np.asarray(arrow.points[0], dtype=float)
     tip = view.pairs["pair"].estimator.position_m(Q)
-    assert np.allclose(head, tip, atol=1e-6)
+    assert np.allclose(tail, tip, atol=1e-6)
     assert np.allclose((head - tail) / ARROW_M_PER_N, force, rtol=0.02, atol=0.02)  # 2 cm per newton
     assert view.pairs["pair"].estimate.label.text == f"{np.linalg.norm(force):.1f} N"
     assert not view.pairs["pair"].truth.handle.visible  # no world: no ground truth

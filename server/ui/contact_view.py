@@ -4,8 +4,8 @@ Per pair, on the follower (docs/contact.md):
 
 - an orange-red arrow at the gripper tip (``ee_link``) for the force the environment exerts on
   it, estimated from the follower's currents minus the gravity feedforward through its
-  Jacobian (server/contact.py). Its head touches the tip and it points the way the contact
-  pushes; :data:`ARROW_M_PER_N` metres per newton (2 cm/N), with a label giving the newtons.
+  Jacobian (server/contact.py). It starts at the tip and points the way the contact pushes
+  (out of the obstacle); :data:`ARROW_M_PER_N` metres per newton (2 cm/N), with a label giving the newtons.
   It is hidden below ``show_above_n`` (0.5 N).
 - on an emulated follower, a thin green arrow for the emulator's true contact force
   (``SimWorldState.contact_force_n``), drawn the same way, so the two can be compared.
@@ -63,8 +63,9 @@ def joint_node(view: ArmView, joint: str) -> str | None:
 
 
 def _arrow_points(tip_m: np.ndarray, force_n: np.ndarray) -> np.ndarray:
-    """(1, 2, 3): from tail to head, the head at the tip, pointing along the force."""
-    return np.array([[tip_m - ARROW_M_PER_N * force_n, tip_m]], dtype=np.float32)
+    """(1, 2, 3): from tail to head, the tail at the tip, pointing along the force (away from
+    what pushes, so that the arrow stays outside the obstacle)."""
+    return np.array([[tip_m, tip_m + ARROW_M_PER_N * force_n]], dtype=np.float32)
 
 
 _PLACEHOLDER = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.01]]], dtype=np.float32)
@@ -103,7 +104,7 @@ class _Arrow:
             return False
         self.handle.points = points
         if self.label is not None:
-            self.label.position = points[0, 0].astype(float)
+            self.label.position = points[0, 1].astype(float)
             self.label.text = f"{np.linalg.norm(force_n):.1f} N"
         if not self._visible:
             self.handle.visible = True
