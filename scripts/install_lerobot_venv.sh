@@ -14,7 +14,12 @@
 #   - for lerobot.motors.dynamixel (DynamixelMotorsBus) and lerobot.robots.koch_follower
 #     (KochFollower), again only what they import, within lerobot's bounds: pyserial, deepdiff,
 #     draccus (robot configs and calibration files), einops (lerobot.processor, which robots import)
-#     and lerobot's "dynamixel" extra, dynamixel-sdk <3.9 (our .venv has 4.1, with the Easy SDK).
+#     and lerobot's "dynamixel" extra, dynamixel-sdk <3.9 (our .venv has 4.1, with the Easy SDK);
+#   - for the plugin (integrations/lerobot, docs/lerobot.md) and LeRobot's CLIs lerobot-teleoperate and
+#     lerobot-record: what their imports reach, within lerobot's bounds (rerun-sdk, opencv-python-headless,
+#     gymnasium, imageio, termcolor, jsonlines, diffusers), the plugin's transport at the versions .venv
+#     resolves (eclipse-zenoh, msgspec), this checkout with --no-deps (agents.messages owns the wire) and
+#     the plugin itself, both editable.
 # Rerunning it on a built venv only checks the pins and imports (about 40 s).
 # Usage: scripts/install_lerobot_venv.sh [VENV_DIR]   (default .venv-lerobot)
 set -euo pipefail
@@ -45,8 +50,20 @@ fi
     "av>=15.0.0,<16.0.0" "packaging>=24.2,<26.0" pandas pyarrow "$TORCHCODEC"
 "${PIP[@]}" "pyserial>=3.5,<4.0" "deepdiff>=7.0.1,<9.0.0" "draccus==0.10.0" "einops>=0.8.0,<0.9.0" \
     "dynamixel-sdk>=3.7.31,<3.9.0"
+"${PIP[@]}" "rerun-sdk>=0.24.0,<0.27.0" "opencv-python-headless>=4.9.0,<4.13.0" "gymnasium>=1.1.1,<2.0.0" \
+    "imageio>=2.34.0,<3.0.0" "termcolor>=2.4.0,<4.0.0" "jsonlines>=4.0.0,<5.0.0" "diffusers>=0.27.2,<0.36.0" \
+    "eclipse-zenoh>=1.0,<2" "msgspec>=0.18,<1"
+HERE=$(cd "$(dirname "$0")/.." && pwd)
+"${PIP[@]}" --no-deps -e "$HERE"
+"${PIP[@]}" --no-deps -e "$HERE/integrations/lerobot"
 HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
     "from torchcodec.decoders import VideoDecoder; from lerobot.datasets.lerobot_dataset import LeRobotDataset"
 HF_HUB_OFFLINE=1 "$VENV/bin/python" -c \
     "from lerobot.motors.dynamixel import DynamixelMotorsBus; from lerobot.robots.koch_follower import KochFollower"
-echo "$VENV ready: lerobot 0.4.4 loads datasets offline and imports its Dynamixel bus and KochFollower (pip's resolver complaints above, that lerobot pins other torch/torchvision/torchcodec versions and packages left out, are expected)"
+HF_HUB_OFFLINE=1 "$VENV/bin/python" -c "import lerobot.scripts.lerobot_teleoperate, lerobot.scripts.lerobot_record
+from lerobot.robots import RobotConfig
+from lerobot.teleoperators import TeleoperatorConfig
+from lerobot.utils.import_utils import register_third_party_plugins
+register_third_party_plugins()
+assert 'igbt_follower' in RobotConfig.get_known_choices() and 'igbt_leader' in TeleoperatorConfig.get_known_choices()"
+echo "$VENV ready: lerobot 0.4.4 loads datasets offline, imports its Dynamixel bus and KochFollower, and its CLIs find the igbt plugin (pip's resolver complaints above, that lerobot pins other torch/torchvision/torchcodec versions and packages left out, are expected)"

@@ -1,0 +1,27 @@
+"""The configuration of ``igbt_follower`` (``--robot.type=igbt_follower``), docs/lerobot.md."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.cameras import CameraConfig
+from lerobot.robots import RobotConfig
+
+
+@RobotConfig.register_subclass("igbt_follower")
+@dataclass(kw_only=True)
+class IgbtFollowerConfig(RobotConfig):
+    rig_config: str = "xm430_pair"
+    """The running rig's config: a shipped rig's name (xm430_pair, koch, aloha, ...) or a TOML path.
+    It names the rig's keys and the joints; it must be the file the rig runs with."""
+    endpoint: str = "tcp/127.0.0.1:7447"
+    """The rig's Zenoh router (`igbt demo` listens on tcp/127.0.0.1:7447)."""
+    arms: list[str] = field(default_factory=list)
+    """The follower arms to observe; empty: every pair's follower. With more than one arm the
+    features are named ``<arm>_<joint>.pos`` etc., with one ``<joint>.pos``."""
+    max_state_age_s: float = 0.5
+    """get_observation raises when an arm's state or the coordinator's status is older than this."""
+    connect_timeout_s: float = 10.0
+    """connect() waits this long for the first state of every arm and the coordinator's status."""
+    cameras: dict[str, CameraConfig] = field(default_factory=dict)
+    """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes."""

@@ -1,0 +1,118 @@
+"""``igbt_follower``: the follower side of a running igbt rig as a LeRobot ``Robot``.
+
+A Zenoh client, nothing more: the rig's coordinator drives the follower from the leader under the
+IGBT law (or SPBT/FRBT) at the agents' own rate, 100 Hz-1 kHz, and sends the force feedback to the
+leader. LeRobot's loop (lerobot-teleoperate, lerobot-record) only samples the rig at its fps.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lerobot.cameras.utils import make_cameras_from_configs
+from lerobot.robots import Robot
+
+from .config_igbt_follower import IgbtFollowerConfig
+from .rig_client import Joint, RigClient, RigStateError, pair_of, rig_from, side_joints
+
+
+class IgbtFollower(Robot):
+    """Observations: per joint ``.pos`` (rad), ``.vel`` (rad/s), ``.cur`` (A, Present Current) and
+    ``.gate`` (A, the IGBT gate of the joint's pair: how much of the follower's force the leader
+    feels), plus one image per camera. Actions: per joint ``.pos`` (rad)."""
+
+    config_class = IgbtFollowerConfig
+    name = "igbt_follower"
+
+    def __init__(self, config: IgbtFollowerConfig) -> None:
+        super().__init__(config)
+        self.config = config
+        self.rig = rig_from(config.rig_config)
+        self.joints: list[Joint] = side_joints(self.rig, "follower", config.arms)
+        self.arm_names = list(dict.fromkeys(j.arm for j in self.joints))
+        self.pairs = {arm: pair_of(self.rig, arm) for arm in self.arm_names}
+        self.client = RigClient(self.rig, config.endpoint, self.arm_names)
+        self.cameras = make_cameras_from_configs(config.cameras)
+
+    @property
+    def _joint_features(self) -> dict[str, type]:
+        return {f"{j.feature}.{q}": float for j in self.joints for q in ("pos", "vel", "cur", "gate")}
+
+    @property
+    def observation_features(self) -> dict[str, Any]:
+        cams = {name: (c.height, c.width, 3) for name, c in self.config.cameras.items()}
+        return {**self._joint_features, **cams}
+
+    @property
+    def action_features(self) -> dict[str, type]:
+        return {f"{j.feature}.pos": float for j in self.joints}
+
+    @property
+    def is_connected(self) -> bool:
+        return self.client.is_open and all(c.is_connected for c in self.cameras.values())
+
+    def connect(self, calibrate: bool = True) -> None:
+        """Opens the Zenoh session to the rig and waits for its first states; connects the cameras."""
+        if self.client.is_open:
+            raise RuntimeError(f"{self} is already connected")
+        self.client.open(self.config.connect_timeout_s)
+        for cam in self.cameras.values():
+            cam.connect()
+
+    @property
+    def is_calibrated(self) -> bool:
+        """Always True: the rig's agents calibrate the arms (`igbt calibrate`), not LeRobot."""
+        return True
+
+    def calibrate(self) -> None:
+        """A no-op: the rig calibrates itself."""
+
+    def configure(self) -> None:
+        """A no-op: the rig's config configures the servos."""
+
+    def get_observation(self) -> dict[str, Any]:
+        """The newest state of each follower arm and the gate of its pair.
+
+        Raises RigStateError when a state or the coordinator's status is older than max_state_age_s.
+        """
+        if not self.client.is_open:
+            raise RuntimeError(f"{self} is not connected")
+        age = self.config.max_state_age_s
+        states = {arm: self.client.state(arm, age) for arm in self.arm_names}
+        status = self.client.status(age)
+        gates = {p.name: p.gate_a for p in status.pairs}
+        obs: dict[str, Any] = {}
+        for j in self.joints:
+            st = states[j.arm]
+            gate = gates.get(self.pairs[j.arm])
+            if gate is None:
+                raise RigStateError(f"the coordinator's status has no pair {self.pairs[j.arm]}")
+            obs[f"{j.feature}.pos"] = float(st.q_rad[j.index])
+            obs[f"{j.feature}.vel"] = float(st.dq_rad_s[j.index])
+            obs[f"{j.feature}.cur"] = float(st.current_a[j.index])
+            obs[f"{j.feature}.gate"] = float(gate[j.index])
+        for name, cam in self.cameras.items():
+            obs[name] = cam.async_read()
+        return obs
+
+    def send_action(self, action: dict[str, Any]) -> dict[str, Any]:
+        """Returns the action the follower actually executes; sends nothing.
+
+        In teleoperation the rig's coordinator already drives the follower from the leader at the
+        agents' rate, so the action LeRobot computed from the leader (``igbt_leader``) is not sent:
+        sending it would fight the coordinator. What comes back is the follower's goal position
+        as its agent wrote it this tick (after its clamps), which is what lerobot-record stores as
+        the frame's action. Driving the follower from a policy is not part of this version.
+        """
+        if not self.client.is_open:
+            raise RuntimeError(f"{self} is not connected")
+        age = self.config.max_state_age_s
+        states = {arm: self.client.state(arm, age) for arm in self.arm_names}
+        return {f"{j.feature}.pos": float(states[j.arm].goal_position_rad[j.index]) for j in self.joints}
+
+    def disconnect(self) -> None:
+        if not self.client.is_open:
+            raise RuntimeError(f"{self} is not connected")
+        self.client.close()
+        for cam in self.cameras.values():
+            cam.disconnect()

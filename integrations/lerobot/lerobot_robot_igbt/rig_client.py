@@ -1,0 +1,167 @@
+"""A thin Zenoh client of a running igbt rig: the latest state of some arms and the coordinator's status.
+
+No LeRobot here: the Robot and the Teleoperator of this plugin wrap it. It only listens. The rig's
+own processes (agents, coordinator) run the IGBT law at the rig's rate; this client samples what
+they publish whenever LeRobot's loop asks, at LeRobot's fps. Every message is decoded by the
+product's own wire module, agents/messages.py (docs/protocol.md), so a message this client takes is
+one the coordinator would take too.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from agents import resources
+from agents.config import RigConfig, load_rig
+from agents.messages import ArmState, CoordinatorStatus, WireDecoder, key
+
+
+class RigStateError(RuntimeError):
+    """The rig's state is missing or too old to act on (an agent or the coordinator is down)."""
+
+
+def rig_from(config: str) -> RigConfig:
+    """A rig config from a shipped rig's name (``koch``) or a TOML path."""
+    path = Path(config)
+    if path.suffix == ".toml" or path.exists():
+        return load_rig(path)
+    return load_rig(resources.shipped_config(config))
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint as LeRobot names it: ``<joint>`` on a one-arm side, ``<arm>_<joint>`` on several."""
+
+    feature: str
+    arm: str
+    index: int
+
+
+def side_joints(rig: RigConfig, side: str, arms: list[str]) -> list[Joint]:
+    """The joints of the chosen arms of one side (``leader`` or ``follower``) of the rig's pairs.
+
+    ``arms`` empty: every pair's arm of that side, in the pairs' order.
+    """
+    chosen = list(arms) or [getattr(p, side) for p in rig.pairs]
+    for arm in chosen:
+        if arm not in rig.arms:
+            raise ValueError(f"rig {rig.name} has no arm {arm!r}; its arms are {', '.join(rig.arms)}")
+    prefix = len(chosen) > 1
+    return [
+        Joint(f"{arm}_{name}" if prefix else name, arm, i)
+        for arm in chosen
+        for i, name in enumerate(rig.arms[arm].joint_names)
+    ]
+
+
+def pair_of(rig: RigConfig, arm: str) -> str:
+    """The name of the pair the arm belongs to."""
+    for p in rig.pairs:
+        if arm in (p.leader, p.follower):
+            return p.name
+    raise ValueError(f"arm {arm!r} is in no pair of rig {rig.name}")
+
+
+class RigClient:
+    """Subscribes to ``igbt/<rig>/<arm>/state`` of the given arms and ``igbt/<rig>/coordinator/status``."""
+
+    def __init__(self, rig: RigConfig, endpoint: str, arms: list[str]) -> None:
+        self.rig = rig
+        self.endpoint = endpoint
+        self.arms = list(dict.fromkeys(arms))
+        self._lock = threading.Lock()
+        self._states: dict[str, tuple[ArmState, float]] = {}
+        self._status: tuple[CoordinatorStatus, float] | None = None
+        self._session: zenoh.Session | None = None
+        self._subs: list[zenoh.Subscriber] = []
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    def open(self, timeout_s: float) -> None:
+        """Connect to the rig's router and wait until every arm and the coordinator have published."""
+        conf = zenoh.Config.from_json5(json.dumps({"mode": "client", "connect": {"endpoints": [self.endpoint]}}))
+        self._session = session = zenoh.open(conf)
+        for arm in self.arms:
+            decoder = WireDecoder(ArmState, n_joints=len(self.rig.arms[arm].joint_names))
+            on_state = functools.partial(self._on_state, arm, decoder)
+            self._subs.append(session.declare_subscriber(key(self.rig.name, arm, "state"), on_state))
+        status = WireDecoder(CoordinatorStatus)
+        self._subs.append(
+            session.declare_subscriber(
+                key(self.rig.name, "coordinator", "status"), lambda s: self._on_status(status, s)
+            )
+        )
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._status is not None and all(a in self._states for a in self.arms):
+                    return
+            time.sleep(0.02)
+        with self._lock:
+            missing = [a for a in self.arms if a not in self._states] + (
+                ["coordinator"] if self._status is None else []
+            )
+        self.close()
+        raise RigStateError(
+            f"no state from {', '.join(missing)} of rig {self.rig.name} at {self.endpoint} within {timeout_s:g} s: "
+            f"is the rig running (`igbt demo --config {self.rig.name}`, or its router, coordinator and agents)?"
+        )
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs.clear()
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def _on_state(self, arm: str, decoder: WireDecoder[ArmState], sample: zenoh.Sample) -> None:
+        msg = decoder.try_decode(sample.payload.to_bytes())
+        if msg is not None and msg.arm == arm:
+            with self._lock:
+                self._states[arm] = (msg, time.monotonic())
+
+    def _on_status(self, decoder: WireDecoder[CoordinatorStatus], sample: zenoh.Sample) -> None:
+        msg = decoder.try_decode(sample.payload.to_bytes())
+        if msg is not None and msg.rig == self.rig.name:
+            with self._lock:
+                self._status = (msg, time.monotonic())
+
+    def state(self, arm: str, max_age_s: float) -> ArmState:
+        """The arm's newest state; :class:`RigStateError` when there is none newer than ``max_age_s``."""
+        with self._lock:
+            got = self._states.get(arm)
+        if got is None:
+            raise RigStateError(f"no state from arm {arm} of rig {self.rig.name} yet")
+        msg, arrived = got
+        age = time.monotonic() - arrived
+        if age > max_age_s:
+            raise RigStateError(
+                f"the state of arm {arm} of rig {self.rig.name} is {age * 1e3:.0f} ms old "
+                f"(max_state_age_s = {max_age_s:g}): its agent or the link to {self.endpoint} is down"
+            )
+        return msg
+
+    def status(self, max_age_s: float) -> CoordinatorStatus:
+        """The coordinator's newest status; :class:`RigStateError` when it is older than ``max_age_s``."""
+        with self._lock:
+            got = self._status
+        if got is None:
+            raise RigStateError(f"no status from the coordinator of rig {self.rig.name} yet")
+        msg, arrived = got
+        age = time.monotonic() - arrived
+        if age > max_age_s:
+            raise RigStateError(
+                f"the coordinator status of rig {self.rig.name} is {age * 1e3:.0f} ms old "
+                f"(max_state_age_s = {max_age_s:g}): the coordinator or the link to {self.endpoint} is down"
+            )
+        return msg

@@ -1,0 +1,116 @@
+"""Runs in .venv-lerobot: LeRobot 0.4.4 finds the igbt plugin and reads a running rig through it.
+
+tests/test_lerobot_plugin.py starts the rig (real processes, emulated buses) and runs this script;
+it prints one JSON line of what LeRobot saw. Steps: register_third_party_plugins() (LeRobot's own
+discovery), make_robot_from_config / make_teleoperator_from_config from the registered config
+classes, connect, 20 observations and actions, then the emulated operator's hand grips the leader
+at a new pose and the script waits (bounded) until get_action and the follower's observation show it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+from lerobot.robots import RobotConfig, make_robot_from_config
+from lerobot.teleoperators import TeleoperatorConfig, make_teleoperator_from_config
+from lerobot.utils.import_utils import register_third_party_plugins
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--endpoint", required=True)
+    ap.add_argument("--rig-config", required=True)
+    ap.add_argument("--calibration-dir", required=True)
+    ap.add_argument("--push-rad", type=float, default=0.4)
+    args = ap.parse_args()
+
+    register_third_party_plugins()
+    out: dict = {
+        "robot_types": sorted(RobotConfig.get_known_choices()),
+        "teleop_types": sorted(TeleoperatorConfig.get_known_choices()),
+    }
+    robot_cfg = RobotConfig.get_choice_class("igbt_follower")(
+        rig_config=args.rig_config, endpoint=args.endpoint, calibration_dir=Path(args.calibration_dir)
+    )
+    teleop_cfg = TeleoperatorConfig.get_choice_class("igbt_leader")(
+        rig_config=args.rig_config, endpoint=args.endpoint, calibration_dir=Path(args.calibration_dir)
+    )
+    robot = make_robot_from_config(robot_cfg)
+    teleop = make_teleoperator_from_config(teleop_cfg)
+    out["robot_class"] = type(robot).__module__ + "." + type(robot).__name__
+    out["teleop_class"] = type(teleop).__module__ + "." + type(teleop).__name__
+    out["observation_features"] = {k: getattr(v, "__name__", str(v)) for k, v in robot.observation_features.items()}
+    out["action_features"] = {k: v.__name__ for k, v in robot.action_features.items()}
+    out["teleop_action_features"] = {k: v.__name__ for k, v in teleop.action_features.items()}
+    out["connected_before"] = [robot.is_connected, teleop.is_connected]
+    teleop.connect()
+    robot.connect()
+    out["connected"] = [robot.is_connected, teleop.is_connected]
+    out["calibrated"] = [robot.is_calibrated, teleop.is_calibrated]
+    observations, actions, sent = [], [], []
+    for _ in range(20):
+        observations.append(robot.get_observation())
+        action = teleop.get_action()
+        actions.append(action)
+        sent.append(robot.send_action(action))
+        teleop.send_feedback({})
+        time.sleep(1 / 30)
+    out["observations"], out["actions"], out["sent"] = observations, actions, sent
+
+    # The emulated operator grips the leader at a new pose (SimOperatorInput, docs/protocol.md).
+    import zenoh
+
+    from agents.messages import SimOperatorInput, encode, key
+
+    leader = teleop.arm_names[0]
+    joint = teleop.joints[0].feature
+    start = actions[-1][f"{joint}.pos"]
+    target = start + args.push_rad
+    n = len(teleop.joints)
+    session = teleop.client._session
+    assert isinstance(session, zenoh.Session)
+    session.put(
+        key(teleop.rig.name, leader, "sim", "operator"),
+        encode(
+            SimOperatorInput(
+                seq=1,
+                stamp_ns=time.time_ns(),
+                arm=leader,
+                torque_n_m=[0.0] * n,
+                hold_q_rad=[target, *list(actions[-1].values())[1:]],
+                stiffness_n_m_per_rad=[6.0] * n,
+                damping_n_m_s_per_rad=[0.6] * n,
+                max_torque_n_m=[0.4] * n,
+            )
+        ),
+    )
+    deadline = time.monotonic() + 20.0
+    pushed_action = pushed_obs = None
+    while time.monotonic() < deadline:
+        action = teleop.get_action()
+        obs = robot.get_observation()
+        if abs(action[f"{joint}.pos"] - target) < 0.05 and abs(obs[f"{joint}.pos"] - target) < 0.1:
+            pushed_action, pushed_obs = action, obs
+            break
+        time.sleep(1 / 30)
+    out["push"] = {
+        "joint": joint,
+        "start": start,
+        "target": target,
+        "action": pushed_action or teleop.get_action(),
+        "observation": pushed_obs or robot.get_observation(),
+        "reached": pushed_action is not None,
+    }
+    robot.disconnect()
+    teleop.disconnect()
+    out["connected_after"] = [robot.is_connected, teleop.is_connected]
+    out["finite"] = all(math.isfinite(v) for o in observations for v in o.values())
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
