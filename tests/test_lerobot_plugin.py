@@ -8,7 +8,8 @@ product's .venv never gets LeRobot). Two ways in, both as LeRobot's code runs th
 - tests/support/lerobot_plugin_check.py: LeRobot's register_third_party_plugins() finds the
   plugin, make_robot_from_config / make_teleoperator_from_config build igbt_follower and
   igbt_leader, 20 observations and actions, and the emulated hand pushes the leader;
-- the `lerobot-teleoperate` CLI, as a user types it, for a few seconds (--teleop_time_s).
+- the `lerobot-teleoperate` CLI, as a user types it, for a few seconds (--teleop_time_s), and
+  `lerobot-record` for one 3 s episode, whose dataset `igbt dataset info` then reads.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 import math
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -152,3 +154,47 @@ def test_lerobot_teleoperate_cli(rig: RigRun, tmp_path: Path) -> None:
     # Its logged config holds the plugin's own options, parsed from the flags by draccus.
     assert f"'rig_config': '{CONFIG}'" in text
     assert f"'endpoint': '{rig.endpoint}'" in text
+
+
+def test_lerobot_record_cli_and_igbt_dataset_info(rig: RigRun, tmp_path: Path) -> None:
+    root = tmp_path / "dataset"
+    _run(
+        [
+            str(LEROBOT_BIN / "lerobot-record"),
+            "--robot.type=igbt_follower",
+            f"--robot.rig_config={CONFIG}",
+            f"--robot.endpoint={rig.endpoint}",
+            f"--robot.calibration_dir={tmp_path / 'cal'}",
+            "--teleop.type=igbt_leader",
+            f"--teleop.rig_config={CONFIG}",
+            f"--teleop.endpoint={rig.endpoint}",
+            f"--teleop.calibration_dir={tmp_path / 'cal'}",
+            "--dataset.repo_id=local/igbt_plugin",
+            f"--dataset.root={root}",
+            "--dataset.single_task=hold still",
+            "--dataset.fps=30",
+            "--dataset.num_episodes=1",
+            "--dataset.episode_time_s=3",
+            "--dataset.reset_time_s=0",
+            "--dataset.push_to_hub=false",
+            "--play_sounds=false",
+        ],
+        tmp_path,
+    )
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "igbt_follower"
+    assert info["total_episodes"] == 1 and info["total_frames"] > 10
+    assert info["features"]["observation.state"]["names"] == ["joint1.pos", "joint1.vel", "joint1.cur", "joint1.gate"]
+    assert info["features"]["action"]["names"] == ["joint1.pos"]
+    # The product's own reader takes what LeRobot wrote.
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "dataset", "info", str(root)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "robot type  igbt_follower" in out.stdout
+    assert "joint1.pos, joint1.vel, joint1.cur, joint1.gate" in out.stdout
