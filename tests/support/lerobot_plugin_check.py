@@ -34,10 +34,16 @@ def main() -> None:
         "teleop_types": sorted(TeleoperatorConfig.get_known_choices()),
     }
     robot_cfg = RobotConfig.get_choice_class("igbt_follower")(
-        rig_config=args.rig_config, endpoint=args.endpoint, calibration_dir=Path(args.calibration_dir)
+        rig_config=args.rig_config,
+        endpoint=args.endpoint,
+        calibration_dir=Path(args.calibration_dir),
+        connect_timeout_s=60.0,
     )
     teleop_cfg = TeleoperatorConfig.get_choice_class("igbt_leader")(
-        rig_config=args.rig_config, endpoint=args.endpoint, calibration_dir=Path(args.calibration_dir)
+        rig_config=args.rig_config,
+        endpoint=args.endpoint,
+        calibration_dir=Path(args.calibration_dir),
+        connect_timeout_s=60.0,
     )
     robot = make_robot_from_config(robot_cfg)
     teleop = make_teleoperator_from_config(teleop_cfg)
@@ -47,6 +53,18 @@ def main() -> None:
     out["action_features"] = {k: v.__name__ for k, v in robot.action_features.items()}
     out["teleop_action_features"] = {k: v.__name__ for k, v in teleop.action_features.items()}
     out["connected_before"] = [robot.is_connected, teleop.is_connected]
+    try:
+        check_connected(robot, teleop, args, out)
+    finally:
+        # Zenoh's callback threads keep the interpreter alive while a session is open.
+        for dev in (robot, teleop):
+            if dev.is_connected:
+                dev.disconnect()
+    out["connected_after"] = [robot.is_connected, teleop.is_connected]
+    print(json.dumps(out))
+
+
+def check_connected(robot, teleop, args, out: dict) -> None:
     teleop.connect()
     robot.connect()
     out["connected"] = [robot.is_connected, teleop.is_connected]
@@ -105,11 +123,7 @@ def main() -> None:
         "observation": pushed_obs or robot.get_observation(),
         "reached": pushed_action is not None,
     }
-    robot.disconnect()
-    teleop.disconnect()
-    out["connected_after"] = [robot.is_connected, teleop.is_connected]
     out["finite"] = all(math.isfinite(v) for o in observations for v in o.values())
-    print(json.dumps(out))
 
 
 if __name__ == "__main__":
