@@ -54,12 +54,16 @@ def write_drive_dataset(root: Path, config: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def follower_rig(tmp_path_factory):
-    """Router + the follower's emulated bus (a thread) + the follower's agent (a process); no coordinator."""
+    """Router + the follower's emulated bus + the follower's agent (processes); no coordinator.
+
+    The emulated bus is a process of its own at the emulators' priority: as a thread inside the
+    test process it shared the GIL with the drive under test, and under the suite's load it
+    stopped answering long enough to fault the follower (a fresh-clone run of session 8).
+    """
     from rig_runner import RigRun, free_tcp_port
     from ui_rig import lenient_config
 
-    from agents.sim.serve_arm import ServeArmConfig, serve
-    from agents.zenoh_session import ZenohConfig
+    from server.launcher import set_priority
 
     folder = tmp_path_factory.mktemp("rig")
     config = lenient_config(CONFIG, folder, rate_hz=250.0)
@@ -68,14 +72,14 @@ def follower_rig(tmp_path_factory):
     try:
         run.start_router()
         link = str(folder / "follower.pty")
-        up = threading.Event()
-        cfg = ServeArmConfig(
-            rig=run.rig, arm="follower", link=link, zenoh=ZenohConfig(mode="client", connect=(endpoint,))
+        run.launcher.start(
+            "emulate",
+            "emu-follower",
+            ["emulate", "--config", str(config), "--arm", "follower", "--link", link, "--connect", endpoint],
+            lambda line: line.strip() == link,
         )
-        t = threading.Thread(target=serve, args=(cfg, run._stop, lambda *_: up.set()), daemon=True)
-        t.start()
-        assert up.wait(15), "the follower's emulated bus did not come up"
-        run._threads.append(t)
+        if run.emulator_priority is not None:
+            set_priority(run.child("emu-follower").proc.pid, run.emulator_priority)
         run.links["follower"] = link
         run.start_agent("follower")
         yield {
