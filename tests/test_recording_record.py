@@ -270,7 +270,10 @@ def test_14_recording_through_a_killed_and_restarted_follower_agent_loses_no_fin
     notes = [e["notes"] for e in ds.episodes]
     assert any("stale" in n for n in notes), notes
     assert lerobot_load(root)["num_episodes"] == ds.num_episodes
-    assert wait_for(lambda: rig.observer.states["follower"].holding is False, 20)
+    # A readiness wait: the restarted agent's first contact with its bus retries with backoff, and
+    # under the suite's load it held more than 20 s (a fresh-clone run of session 8).
+    obs = rig.observer
+    assert wait_for(lambda: obs.states["follower"].holding is False, 60), obs.states["follower"].hold_reason
     record(
         14,
         "recording while the follower agent is SIGKILLed and restarted",
