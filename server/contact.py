@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from agents.dynamixel.table import get_model
 from agents.errors import ConfigError
+from server.gravity import load_urdf_dynamics
 
 DAMPING_M = 0.01
 """``lambda`` of the damped least squares, metres of end-effector motion per radian."""
@@ -69,21 +69,8 @@ class ContactEstimator:
         ee_frame: str | None = None,
         damping_m: float = DAMPING_M,
     ) -> None:
-        try:
-            self.model = pin.buildModelFromUrdf(urdf_path)
-        except (RuntimeError, ValueError, OSError) as exc:
-            raise ConfigError(f"could not load the URDF {urdf_path} for the contact estimate: {exc}") from None
-        self.data = self.model.createData()
-        names = [self.model.names[j] for j in range(1, self.model.njoints)]
-        missing = [n for n in joint_names if n not in names]
-        if missing:
-            raise ConfigError(
-                f"{urdf_path}: joints {missing} of the config are not in the URDF; its joints are {names}"
-            )
-        ids = [self.model.getJointId(n) for n in joint_names]
-        self.idx_q = np.array([self.model.joints[i].idx_q for i in ids], dtype=int)
-        self.idx_v = np.array([self.model.joints[i].idx_v for i in ids], dtype=int)
-        self.kt = np.array([get_model(m).torque_constant_n_m_per_a for m in motor_models], dtype=float)
+        arm = load_urdf_dynamics(urdf_path, joint_names, motor_models, "the contact estimate")
+        self.model, self.data, self.idx_q, self.idx_v, self.kt = arm
         self.frame = self._pick_frame(ee_frame)
         self.frame_name = self.model.frames[self.frame].name
         self.damping_m = damping_m

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -20,25 +21,44 @@ from agents.dynamixel.table import get_model
 from agents.errors import ConfigError
 
 
+class UrdfDynamics(NamedTuple):
+    """An arm's URDF in pinocchio, with its bus joints' indices and torque constants (bus order)."""
+
+    model: pin.Model
+    data: pin.Data
+    idx_q: np.ndarray
+    idx_v: np.ndarray
+    kt: np.ndarray
+
+
+def load_urdf_dynamics(
+    urdf_path: str, joint_names: Sequence[str], motor_models: Sequence[str], purpose: str
+) -> UrdfDynamics:
+    """Load ``urdf_path`` for ``purpose`` (said in the error); every config joint must be in it."""
+    try:
+        model = pin.buildModelFromUrdf(urdf_path)
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise ConfigError(f"could not load the URDF {urdf_path} for {purpose}: {exc}") from None
+    names = [model.names[j] for j in range(1, model.njoints)]
+    missing = [n for n in joint_names if n not in names]
+    if missing:
+        raise ConfigError(f"{urdf_path}: joints {missing} of the config are not in the URDF; its joints are {names}")
+    ids = [model.getJointId(n) for n in joint_names]
+    return UrdfDynamics(
+        model,
+        model.createData(),
+        np.array([model.joints[i].idx_q for i in ids], dtype=int),
+        np.array([model.joints[i].idx_v for i in ids], dtype=int),
+        np.array([get_model(m).torque_constant_n_m_per_a for m in motor_models], dtype=float),
+    )
+
+
 class GravityModel:
     def __init__(
         self, urdf_path: str, joint_names: Sequence[str], motor_models: Sequence[str], max_current_a: float = 2.0
     ) -> None:
-        try:
-            self.model = pin.buildModelFromUrdf(urdf_path)
-        except (RuntimeError, ValueError, OSError) as exc:
-            raise ConfigError(f"could not load the URDF {urdf_path} for gravity feedforward: {exc}") from None
-        self.data = self.model.createData()
-        names = [self.model.names[j] for j in range(1, self.model.njoints)]
-        missing = [n for n in joint_names if n not in names]
-        if missing:
-            raise ConfigError(
-                f"{urdf_path}: joints {missing} of the config are not in the URDF; its joints are {names}"
-            )
-        ids = [self.model.getJointId(n) for n in joint_names]
-        self.idx_q = np.array([self.model.joints[i].idx_q for i in ids])
-        self.idx_v = np.array([self.model.joints[i].idx_v for i in ids])
-        self.kt = np.array([get_model(m).torque_constant_n_m_per_a for m in motor_models], dtype=float)
+        arm = load_urdf_dynamics(urdf_path, joint_names, motor_models, "gravity feedforward")
+        self.model, self.data, self.idx_q, self.idx_v, self.kt = arm
         self.max_current_a = max_current_a
         self._q = pin.neutral(self.model)
         self.faults = 0
