@@ -124,8 +124,17 @@ def test_observations_and_actions_in_si_units(check: dict) -> None:
 def test_pushed_leader_shows_in_get_action_and_follower(check: dict) -> None:
     push = check["push"]
     assert push["reached"], f"the leader or follower never reached the pushed pose: {push}"
+    assert push["why"]["pairs"], push
     assert abs(push["action"]["joint1.pos"] - push["start"]) > 0.3
     assert abs(push["observation"]["joint1.pos"] - push["target"]) < 0.1
+
+
+def test_connect_refuses_a_stopped_rig_with_the_reason(check: dict) -> None:
+    stopped = check["stopped_connect"]
+    assert stopped["refused"].startswith("RigStateError: "), stopped
+    assert "not following" in stopped["refused"] and "stop" in stopped["refused"], stopped
+    assert stopped["connected_after_refusal"] is False
+    assert stopped["following_again"], stopped
 
 
 def test_lerobot_teleoperate_cli(rig: RigRun, tmp_path: Path) -> None:

@@ -106,7 +106,7 @@ def check_connected(robot, teleop, args, out: dict) -> None:
             )
         ),
     )
-    deadline = time.monotonic() + 20.0
+    deadline = time.monotonic() + 30.0
     pushed_action = pushed_obs = None
     while time.monotonic() < deadline:
         action = teleop.get_action()
@@ -122,8 +122,58 @@ def check_connected(robot, teleop, args, out: dict) -> None:
         "action": pushed_action or teleop.get_action(),
         "observation": pushed_obs or robot.get_observation(),
         "reached": pushed_action is not None,
+        "why": _why_not_following(robot),
     }
     out["finite"] = all(math.isfinite(v) for o in observations for v in o.values())
+    out["stopped_connect"] = _connect_while_stopped(robot, session, args)
+
+
+def _connect_while_stopped(robot, session, args) -> dict:
+    """Stop the rig (as its UI's Stop does), connect a second igbt_follower: its connect() must
+    refuse with the hold's reason. Release the stop; a third connects once the rig follows again."""
+    from lerobot.robots import RobotConfig, make_robot_from_config
+
+    from agents.messages import ControlRequest, encode, key
+
+    def put(seq: int, stop: bool) -> None:
+        session.put(key(robot.rig.name, "control"), encode(ControlRequest(seq=seq, stamp_ns=time.time_ns(), stop=stop)))
+
+    def follower(timeout_s: float):
+        cfg = RobotConfig.get_choice_class("igbt_follower")(
+            rig_config=args.rig_config,
+            endpoint=args.endpoint,
+            calibration_dir=Path(args.calibration_dir),
+            connect_timeout_s=timeout_s,
+        )
+        return make_robot_from_config(cfg)
+
+    out: dict = {}
+    put(time.time_ns() // 1000, True)
+    held = follower(3.0)
+    try:
+        held.connect()
+        out["refused"] = ""
+        held.disconnect()
+    except Exception as exc:  # noqa: BLE001 - the test reads the type and the message
+        out["refused"] = f"{type(exc).__name__}: {exc}"
+    out["connected_after_refusal"] = held.is_connected
+    put(time.time_ns() // 1000, False)
+    again = follower(60.0)
+    again.connect()
+    out["following_again"] = robot.client.not_following(robot.pairs) == ""
+    again.disconnect()
+    return out
+
+
+def _why_not_following(robot) -> dict:
+    """What the follower's agent and the coordinator said at the end of the push (for a failure)."""
+    out: dict = {}
+    for arm in robot.arm_names:
+        st = robot.client.state(arm, 60.0)
+        out[arm] = {"holding": st.holding, "hold_reason": st.hold_reason, "fault": st.fault, "torque_on": st.torque_on}
+    status = robot.client.status(60.0)
+    out["pairs"] = {p.name: {"gated_off": p.gated_off, "reason": p.reason} for p in status.pairs}
+    return out
 
 
 if __name__ == "__main__":

@@ -22,6 +22,10 @@ class IgbtFollowerConfig(RobotConfig):
     max_state_age_s: float = 0.5
     """get_observation raises when an arm's state or the coordinator's status is older than this."""
     connect_timeout_s: float = 10.0
-    """connect() waits this long for the first state of every arm and the coordinator's status."""
+    """connect() waits this long for the first state of every arm and the coordinator's status (and,
+    with wait_following, for the follower to be driven)."""
+    wait_following: bool = True
+    """connect() also waits until no follower arm holds and the coordinator gates none of their pairs
+    off (a rig still starting, or stopped from its UI); False: connect to a held rig too."""
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
     """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes."""

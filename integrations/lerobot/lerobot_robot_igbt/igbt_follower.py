@@ -7,6 +7,7 @@ leader. LeRobot's loop (lerobot-teleoperate, lerobot-record) only samples the ri
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from lerobot.cameras.utils import make_cameras_from_configs
@@ -52,10 +53,22 @@ class IgbtFollower(Robot):
         return self.client.is_open and all(c.is_connected for c in self.cameras.values())
 
     def connect(self, calibrate: bool = True) -> None:
-        """Opens the Zenoh session to the rig and waits for its first states; connects the cameras."""
+        """Opens the Zenoh session to the rig, waits for its first states and (``wait_following``)
+        until the coordinator drives every follower arm; connects the cameras.
+
+        Both waits share ``connect_timeout_s``; a rig that is up but holds raises RigStateError
+        with the hold's reason, and the session is closed again.
+        """
         if self.client.is_open:
             raise RuntimeError(f"{self} is already connected")
+        deadline = time.monotonic() + self.config.connect_timeout_s
         self.client.open(self.config.connect_timeout_s)
+        if self.config.wait_following:
+            try:
+                self.client.wait_following(self.pairs, max(0.0, deadline - time.monotonic()))
+            except RigStateError:
+                self.client.close()
+                raise
         for cam in self.cameras.values():
             cam.connect()
 

@@ -151,6 +151,46 @@ class RigClient:
             )
         return msg
 
+    def not_following(self, pairs: dict[str, str]) -> str:
+        """Why the given arms (arm -> its pair's name) are not being driven yet; "" when they are.
+
+        An arm's agent that holds (start-up, deadman, fault, stop) or a pair the coordinator gated
+        off (stale state, a mode switch under way) is not following.
+        """
+        with self._lock:
+            states = {a: self._states.get(a) for a in pairs}
+            status = self._status
+        for arm, got in states.items():
+            if got is None:
+                return f"no state from arm {arm} yet"
+            if got[0].fault:
+                return f"arm {arm} has a fault: {got[0].fault}"
+        if status is None:
+            return "no status from the coordinator yet"
+        by_name = {p.name: p for p in status[0].pairs}
+        for pair in pairs.values():  # before the arms' holds: the coordinator says why it asked for them
+            ps = by_name.get(pair)
+            if ps is None:
+                return f"the coordinator's status has no pair {pair}"
+            if ps.gated_off or ps.reason:
+                return f"pair {pair} is held by the coordinator: {ps.reason or 'gated off'}"
+        for arm, got in states.items():
+            assert got is not None
+            if got[0].holding:
+                return f"arm {arm} holds: {got[0].hold_reason or 'no reason given'}"
+        return ""
+
+    def wait_following(self, pairs: dict[str, str], timeout_s: float) -> None:
+        """Wait until :meth:`not_following` is empty; :class:`RigStateError` with the reason after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while (why := self.not_following(pairs)) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if why:
+            raise RigStateError(
+                f"rig {self.rig.name} is up but its follower is not following after {timeout_s:g} s: {why} "
+                "(see the rig's UI or `igbt status`; start the rig's control there, or raise connect_timeout_s)"
+            )
+
     def status(self, max_age_s: float) -> CoordinatorStatus:
         """The coordinator's newest status; :class:`RigStateError` when it is older than ``max_age_s``."""
         with self._lock:
