@@ -122,6 +122,8 @@ class Agent:
         # position mode with Goal PWM as the gate; their current is estimated from Present Load.
         self.measures_current = np.array([m.measures_current for m in bus.models], dtype=bool)
         self.stall_a = np.array([m.stall_current_a for m in bus.models], dtype=float) * bus.units.servos
+        self._all_sense_current = bool(self.measures_current.all())  # asked every tick: a bool, not an array
+        self._any_sense_current = bool(self.measures_current.any())
         self.counts: Counter = Counter()
         self.slot = CommandSlot(arm_name, self.n, self.counts)
         self.shaper: GoalShaper | None = None
@@ -212,11 +214,11 @@ class Agent:
     def _write(self, goals: Goals) -> None:
         """One bus write of the goals; PWM-gated joints get their gate as a PWM fraction."""
         i = goals.goal_current_a
-        if self.measures_current.all():
+        if self._all_sense_current:
             self.bus.write(q_rad=goals.goal_position_rad, current_a=i)
             return
         pwm = np.where(self.measures_current, np.nan, i / self.stall_a)
-        cur = np.where(self.measures_current, i, np.nan) if self.measures_current.any() else None
+        cur = np.where(self.measures_current, i, np.nan) if self._any_sense_current else None
         self.bus.write(q_rad=goals.goal_position_rad, current_a=cur, pwm_frac=pwm)
 
     # -- the loop ---------------------------------------------------------------------------
@@ -422,8 +424,9 @@ class Agent:
             holding, reason = True, self.fault
         else:
             holding, reason = goals is None, "starting" if goals is None else ""
-        estimate = finite_or_zero(js.load_percent) / 100.0 * self.stall_a  # Present Load -> current
-        current = np.where(self.measures_current, finite_or_zero(js.current_a), estimate)
+        current = finite_or_zero(js.current_a)
+        if not self._all_sense_current:  # Present Load -> current where it is not measured
+            current = np.where(self.measures_current, current, finite_or_zero(js.load_percent) / 100.0 * self.stall_a)
         msg = wire.ArmState(
             seq=self.seq,
             stamp_ns=read_ns,

@@ -151,6 +151,32 @@ def test_position_goal_reaches_the_motor(emu):
         assert bus.goal_q_rad()[0] == pytest.approx((4095 - 2048) * 2 * math.pi / 4096)
 
 
+def test_huge_finite_goals_clamp_to_the_limit_on_their_side(emu):
+    """1e300 rad or A is finite, well-formed and hostile: it must land on its own limit, not wrap
+    around int64 to the opposite one. Sign -1 joints clamp to the mirrored tick."""
+    emu.write_register(1, "current_limit", 500)
+    emu.write_register(2, "current_limit", 500)
+    joints = (JointConfig(name="j1", dxl_id=1, model=XM), JointConfig(name="j2", dxl_id=2, model=XM, sign=-1))
+    with DynamixelBus(BusConfig(port=emu.port_path, joints=joints, baud_rate_bps=57600)) as bus:
+        bus.set_operating_mode(OperatingMode.POSITION)
+        bus.write(q_rad=np.array([1e300, 1e300]))
+        bus.read()
+        assert emu.read_register(1, "goal_position") == 4095  # +pi, then Max Position Limit
+        assert emu.read_register(2, "goal_position") == 0  # +pi on a sign -1 joint: motor at -pi
+        bus.write(q_rad=np.array([-1e300, -1e300]))
+        bus.read()
+        assert emu.read_register(1, "goal_position") == 0
+        assert emu.read_register(2, "goal_position") == 4095
+        bus.write(q_rad=np.array([float("nan"), float("inf")]))  # not finite: both keep their goal
+        bus.read()
+        assert [emu.read_register(i, "goal_position") for i in (1, 2)] == [0, 4095]
+        bus.set_operating_mode(OperatingMode.CURRENT)
+        bus.write(current_a=np.array([1e300, -1e300]))
+        bus.read()
+        assert emu.read_register(1, "goal_current") == 500
+        assert emu.read_register(2, "goal_current") == 500  # -1e300 A on a sign -1 joint: +limit
+
+
 def test_dropped_and_corrupted_replies_are_retried_and_counted(emu):
     with DynamixelBus(_config(emu.port_path)) as bus:
         bus.read()

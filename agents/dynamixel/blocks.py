@@ -77,12 +77,15 @@ class Block:
         return groups
 
 
-def sync_payload(
-    ids: np.ndarray, rows: slice | np.ndarray, block_bytes: np.ndarray, lo: int, hi: int, start: int
-) -> bytes:
-    """Sync Write parameters ``[ID, data...]`` for ``rows`` (a slice or indices) of an (n, length) byte view."""
-    part = block_bytes[rows, lo - start : hi - start]
-    out = np.empty((part.shape[0], 1 + hi - lo), dtype=np.uint8)
-    out[:, 0] = ids[rows]
-    out[:, 1:] = part
-    return out.tobytes()
+def sync_payload_index(n: int, length: int, rows: Sequence[int], lo: int, hi: int, start: int) -> np.ndarray:
+    """Where a Sync Write's parameters ``[ID, data[lo:hi]...]`` per row sit in a bus's wire buffer.
+
+    The buffer holds the ``n`` motor IDs (one byte each) followed by the ``n`` rows of a block of
+    ``length`` bytes starting at address ``start``; ``buffer.take(index).tobytes()`` is then the
+    whole parameter field, one numpy call a tick.
+    """
+    out: list[int] = []
+    for k in rows:
+        row = n + k * length + lo - start
+        out += [k, *range(row, row + hi - lo)]
+    return np.array(out, dtype=np.intp)

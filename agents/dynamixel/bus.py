@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 
 from agents.dynamixel import hardware_errors
-from agents.dynamixel.blocks import Block, sync_payload
+from agents.dynamixel.blocks import Block, sync_payload_index
 from agents.dynamixel.config import BusConfig
 from agents.dynamixel.errors import BusCommunicationError, MotorMismatchError
 from agents.dynamixel.modes import OperatingMode
@@ -78,19 +78,13 @@ class JointState:
 
 
 class _SyncWrite(NamedTuple):
-    """One Sync Write of a tick: the motors' IDs, the address run [lo, hi), their rows in the block."""
+    """One Sync Write of a tick: the motors' IDs, the address run [lo, hi), where its parameters
+    sit in the bus's wire buffer (blocks.sync_payload_index)."""
 
     ids: list[int]
     lo: int
     hi: int
-    rows: slice | np.ndarray
-
-
-def _row_selector(rows: list[int]) -> slice | np.ndarray:
-    """A slice when the rows are consecutive (a view, no copy), else an index array."""
-    if rows == list(range(rows[0], rows[-1] + 1)):
-        return slice(rows[0], rows[-1] + 1)
-    return np.asarray(rows)
+    param_index: np.ndarray
 
 
 class DynamixelBus:
@@ -106,9 +100,12 @@ class DynamixelBus:
         self.n = len(self.ids)
         self._read = Block(self.models, ["present_current", "present_load", *_STATE_REGS])
         self._goal_block = Block(self.models, _GOAL_REGS)
-        self._goal = self._goal_block.zeros(self.n)  # cached goals, raw, one row per motor
-        self._goal_bytes = self._goal.view(np.uint8).reshape(self.n, self._goal_block.length)
-        self._ids_u8 = np.array(self.ids, dtype=np.uint8)
+        # The IDs, then the cached goals (raw, one row per motor): a tick's Sync Write parameters
+        # are one take() from this buffer.
+        self._wire = np.zeros(self.n * (1 + self._goal_block.length), dtype=np.uint8)
+        self._wire[: self.n] = self.ids
+        self._goal = self._wire[self.n :].view(self._goal_block.dtype)
+        self._pos_bounds_raw: tuple[np.ndarray, np.ndarray] | None = None  # see _position_bounds
         self._writes: dict[tuple[int, int], list[_SyncWrite]] = {}
         self._pos_limit_raw = np.zeros((2, self.n), dtype=np.int64)  # Min/Max Position Limit
         self._tx: Transport | None = None
@@ -421,6 +418,17 @@ class DynamixelBus:
     def _set_mode(self, k: int, value: int) -> None:
         self.operating_modes[k] = _mode(int(value))
         self._in_position_mode[k] = int(value) == OperatingMode.POSITION
+        self._pos_bounds_raw = None
+
+    def _position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Goal Position bounds in ticks: the joint limits, and Min/Max Position Limit in Position mode."""
+        if self._pos_bounds_raw is None:
+            lo, hi = self.units.raw_bounds(self.units.min_rad, self.units.max_rad)
+            pos = self._in_position_mode
+            lo = np.where(pos, np.clip(lo, self._pos_limit_raw[0], self._pos_limit_raw[1]), lo)
+            hi = np.where(pos, np.clip(hi, self._pos_limit_raw[0], self._pos_limit_raw[1]), hi)
+            self._pos_bounds_raw = (lo, hi)
+        return self._pos_bounds_raw
 
     def _reg(self, k: int, name: str) -> Register:
         return self.models[k].reg(name)
@@ -455,6 +463,7 @@ class DynamixelBus:
         self._pwm_limit_raw[k] = self._read_reg(k, "pwm_limit")
         self._pos_limit_raw[0, k] = self._read_reg(k, "min_position_limit")
         self._pos_limit_raw[1, k] = self._read_reg(k, "max_position_limit")
+        self._pos_bounds_raw = None
         if m.has("current_limit"):
             self._current_limit_raw[k] = self._read_reg(k, "current_limit")
             self.current_limit_a[k] = self._current_limit_raw[k] * self.units.current_unit_a[k]
@@ -521,16 +530,18 @@ class DynamixelBus:
             q_rad=u.ticks_to_rad(rec["present_position"]),
             dq_rad_s=u.raw_to_rad_s(rec["present_velocity"]),
             current_a=u.raw_to_current_a(sense),
-            load_percent=np.where(u.measures_current, np.nan, u.raw_to_load_percent(sense)),
-            alert=(np.asarray(errors) & STATUS_ALERT_BIT) != 0,
+            load_percent=u.raw_to_load_percent_unsensed(sense),
+            alert=np.array([(e & STATUS_ALERT_BIT) != 0 for e in errors]),
             stamp_ns=stamp,
         )
 
     def _set_goal(self, name: str, raw: np.ndarray, wanted: np.ndarray) -> tuple[int, int]:
         """Store ``raw`` where ``wanted`` is finite; the register's (address, size)."""
         r = self._goal_block.regs[name]
-        finite = np.isfinite(wanted)
-        self._goal[name] = raw if finite.all() else np.where(finite, raw, self._goal[name])
+        if all(map(math.isfinite, wanted.tolist())):  # on a few joints a third of np.isfinite(...).all()
+            self._goal[name] = raw
+        else:
+            self._goal[name] = np.where(np.isfinite(wanted), raw, self._goal[name])
         return r.address, r.size
 
     def write(
@@ -554,7 +565,7 @@ class DynamixelBus:
         spans: list[tuple[int, int]] = []
         if pwm_frac is not None:
             want = np.asarray(pwm_frac, dtype=float)
-            raw = np.clip(u.pwm_frac_to_raw(finite_or_zero(want)), -self._pwm_limit_raw, self._pwm_limit_raw)
+            raw = u.pwm_frac_to_raw_within(want, self._pwm_limit_raw)
             spans.append(self._set_goal("goal_pwm", raw, want))
         if current_a is not None:
             if "goal_current" not in self._goal_block.regs:
@@ -563,12 +574,12 @@ class DynamixelBus:
                     f"({[m.name for m in self.models]}); command pwm_frac instead"
                 )
             want = np.asarray(current_a, dtype=float)
-            raw = np.clip(u.current_a_to_raw(want), -self._current_limit_raw, self._current_limit_raw)
+            raw = u.current_a_to_raw_within(want, self._current_limit_raw)
             spans.append(self._set_goal("goal_current", raw, want))
         if q_rad is not None:
             want = np.asarray(q_rad, dtype=float)
-            raw = u.rad_to_ticks(u.clamp_rad(finite_or_zero(want)))
-            raw = np.where(self._in_position_mode, np.clip(raw, self._pos_limit_raw[0], self._pos_limit_raw[1]), raw)
+            # Clamping in ticks is clamping in radians first (units.raw_bounds).
+            raw = u.rad_to_ticks_within(finite_or_zero(want), *self._position_bounds())
             spans.append(self._set_goal("goal_position", raw, want))
         if not spans:
             return
@@ -576,15 +587,16 @@ class DynamixelBus:
         hi = max(a + n for a, n in spans)
         plan = self._writes.get((lo, hi))
         if plan is None:
+            blk = self._goal_block
             plan = self._writes[(lo, hi)] = [
-                _SyncWrite([self.ids[k] for k in rows], a, b, _row_selector(rows))
-                for (a, b), rows in self._goal_block.runs(lo, hi).items()
+                _SyncWrite(
+                    [self.ids[k] for k in rows], a, b, sync_payload_index(self.n, blk.length, rows, a, b, blk.start)
+                )
+                for (a, b), rows in blk.runs(lo, hi).items()
             ]
-        start, ids_u8, goal_bytes = self._goal_block.start, self._ids_u8, self._goal_bytes
         # One Sync Write unless models with gaps share the bus; all of them leave in one write.
-        tx.sync_writes(
-            [(w.ids, w.lo, w.hi - w.lo, sync_payload(ids_u8, w.rows, goal_bytes, w.lo, w.hi, start)) for w in plan]
-        )
+        wire = self._wire
+        tx.sync_writes([(w.ids, w.lo, w.hi - w.lo, wire.take(w.param_index).tobytes()) for w in plan])
 
     def goal_q_rad(self) -> np.ndarray:
         """The goal positions last written (or read at connect), rad."""

@@ -17,6 +17,7 @@ import os
 import pwd
 import select
 import stat
+import time
 
 import serial
 from dynamixel_sdk import PortHandler
@@ -54,6 +55,11 @@ class LockedPortHandler(PortHandler):
     rx_bytes = 0
     """Bytes received so far (read or discarded): tells a bus that answers, however badly, from a
     silent one."""
+
+    def getCurrentTime(self):
+        """Milliseconds on the monotonic clock. The SDK reads the wall clock, which NTP, a clock step
+        or faketime moves: a step back would stretch a packet's timeout, a step forward cut it."""
+        return time.monotonic_ns() / 1e6
 
     def setPacketTimeout(self, packet_length):
         super().setPacketTimeout(packet_length)

@@ -69,17 +69,43 @@ class JointUnits:
         )
         self.pwm_unit_frac = np.array([float(m.pwm_unit_percent) / 100.0 for m in models])
         self.measures_current = ~np.isnan(self.current_unit_a)
+        # The tick's conversions folded into one multiply (and one add) each: a numpy operation on
+        # a few joints costs about 2 us here, whatever its size (docs/performance.md).
+        self._rad_per_raw = self.sign * self.rad_per_tick
+        self._rad_at_raw0 = -self.sign * (self.zero_tick * self.rad_per_tick + self.offset_rad)
+        self._raw_per_rad = self.sign / self.rad_per_tick
+        self._raw_at_rad0 = self.offset_rad / self.rad_per_tick + self.zero_tick
+        self._rad_s_per_raw = self.sign * self.velocity_unit_rad_s
+        self._a_per_raw = self.sign * self.current_unit_a
+        sensed_unit_a = np.where(self.measures_current, self.current_unit_a, 1.0)
+        self._raw_per_a = np.where(self.measures_current, self.sign / sensed_unit_a, 0.0)  # 0: no current control
+        self._percent_per_raw = self.sign * self.load_unit_percent
+        self._percent_per_raw_unsensed = np.where(self.measures_current, np.nan, self._percent_per_raw)
+        self._raw_per_pwm_frac = self.sign / self.pwm_unit_frac
 
     # -- position -------------------------------------------------------------
     def ticks_to_rad(self, ticks: np.ndarray) -> np.ndarray:
         """Present/Goal Position ticks (signed) -> joint angle, rad."""
-        motor_rad = (np.asarray(ticks, dtype=float) - self.zero_tick) * self.rad_per_tick
-        return self.sign * (motor_rad - self.offset_rad)
+        return np.asarray(ticks) * self._rad_per_raw + self._rad_at_raw0
 
     def rad_to_ticks(self, q_rad: np.ndarray) -> np.ndarray:
         """Joint angle, rad -> nearest position tick (int64, may be negative in extended mode)."""
-        motor_rad = self.sign * np.asarray(q_rad, dtype=float) + self.offset_rad
-        return np.rint(motor_rad / self.rad_per_tick + self.zero_tick).astype(np.int64)
+        return np.rint(np.asarray(q_rad, dtype=float) * self._raw_per_rad + self._raw_at_rad0).astype(np.int64)
+
+    def rad_to_ticks_within(self, q_rad: np.ndarray, lo_raw: np.ndarray, hi_raw: np.ndarray) -> np.ndarray:
+        """``rad_to_ticks`` clamped to [lo_raw, hi_raw], clamped before the integer conversion (a huge
+        angle must not wrap around int64 to the other limit)."""
+        t = np.asarray(q_rad, dtype=float) * self._raw_per_rad + self._raw_at_rad0
+        return np.rint(np.minimum(np.maximum(t, lo_raw), hi_raw)).astype(np.int64)
+
+    def raw_bounds(self, lo_rad: np.ndarray, hi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tick bounds of joint angles in [lo_rad, hi_rad] (ordered: a sign -1 joint swaps them).
+
+        ``rad_to_ticks`` is monotonic per joint, so clamping in ticks to these bounds is clamping in
+        radians first: ``rad_to_ticks(clip(q, lo, hi)) == clip(rad_to_ticks(q), *raw_bounds(lo, hi))``.
+        """
+        a, b = self.rad_to_ticks(lo_rad), self.rad_to_ticks(hi_rad)
+        return np.minimum(a, b), np.maximum(a, b)
 
     def clamp_rad(self, q_rad: np.ndarray) -> np.ndarray:
         """Clamp joint angles to the configured joint limits."""
@@ -88,7 +114,7 @@ class JointUnits:
     # -- velocity -------------------------------------------------------------
     def raw_to_rad_s(self, raw: np.ndarray) -> np.ndarray:
         """Present Velocity (signed units) -> joint velocity, rad/s."""
-        return self.sign * np.asarray(raw, dtype=float) * self.velocity_unit_rad_s
+        return np.asarray(raw) * self._rad_s_per_raw
 
     def rad_s_to_raw(self, dq_rad_s: np.ndarray) -> np.ndarray:
         return np.rint(self.sign * np.asarray(dq_rad_s, dtype=float) / self.velocity_unit_rad_s).astype(np.int64)
@@ -96,17 +122,24 @@ class JointUnits:
     # -- current / load -------------------------------------------------------
     def raw_to_current_a(self, raw: np.ndarray) -> np.ndarray:
         """Present/Goal Current (signed units) -> amperes; NaN where the motor has no sensing."""
-        return self.sign * np.asarray(raw, dtype=float) * self.current_unit_a
+        return np.asarray(raw) * self._a_per_raw
 
     def current_a_to_raw(self, current_a: np.ndarray) -> np.ndarray:
         """Amperes -> Goal Current units (0 for motors without current control)."""
-        unit = np.where(self.measures_current, self.current_unit_a, 1.0)
-        raw = np.rint(self.sign * finite_or_zero(current_a) / unit)
-        return np.where(self.measures_current, raw, 0).astype(np.int64)
+        return np.rint(finite_or_zero(current_a) * self._raw_per_a).astype(np.int64)
+
+    def current_a_to_raw_within(self, current_a: np.ndarray, limit_raw: np.ndarray) -> np.ndarray:
+        """``current_a_to_raw`` clamped to +-limit_raw before the integer conversion (NaN -> 0)."""
+        raw = finite_or_zero(current_a) * self._raw_per_a
+        return np.rint(np.minimum(np.maximum(raw, -limit_raw), limit_raw)).astype(np.int64)
 
     def raw_to_load_percent(self, raw: np.ndarray) -> np.ndarray:
         """Present Load (signed units) -> percent of the maximum torque; NaN where not reported."""
-        return self.sign * np.asarray(raw, dtype=float) * self.load_unit_percent
+        return np.asarray(raw) * self._percent_per_raw
+
+    def raw_to_load_percent_unsensed(self, raw: np.ndarray) -> np.ndarray:
+        """Present Load -> percent on the joints without current sensing; NaN on the others."""
+        return np.asarray(raw) * self._percent_per_raw_unsensed
 
     # -- PWM ------------------------------------------------------------------
     def raw_to_pwm_frac(self, raw: np.ndarray) -> np.ndarray:
@@ -114,4 +147,9 @@ class JointUnits:
         return self.sign * np.asarray(raw, dtype=float) * self.pwm_unit_frac
 
     def pwm_frac_to_raw(self, pwm_frac: np.ndarray) -> np.ndarray:
-        return np.rint(self.sign * np.asarray(pwm_frac, dtype=float) / self.pwm_unit_frac).astype(np.int64)
+        return np.rint(np.asarray(pwm_frac, dtype=float) * self._raw_per_pwm_frac).astype(np.int64)
+
+    def pwm_frac_to_raw_within(self, pwm_frac: np.ndarray, limit_raw: np.ndarray) -> np.ndarray:
+        """``pwm_frac_to_raw`` clamped to +-limit_raw before the integer conversion (NaN -> 0)."""
+        raw = finite_or_zero(pwm_frac) * self._raw_per_pwm_frac
+        return np.rint(np.minimum(np.maximum(raw, -limit_raw), limit_raw)).astype(np.int64)
