@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint venv test-deps bench clean lerobot-venv
+.PHONY: demo test test-fast lint venv test-deps bench clean lerobot-venv lerobot-rigs
 
 venv: $(STAMP)
 
@@ -41,6 +41,11 @@ $(LEROBOT_STAMP): scripts/install_lerobot_venv.sh
 
 test: venv test-deps $(LEROBOT_STAMP)
 	$(PY) -m pytest
+
+# LeRobot 0.4.4's own CLIs through the igbt plugin on the koch and bimanual ALOHA rigs, one rig at a
+# time (tests/test_lerobot_rigs.py, docs/lerobot.md; about 5 minutes). `make test` runs its koch smoke only.
+lerobot-rigs: venv test-deps $(LEROBOT_STAMP)
+	IGBT_LEROBOT_RIGS=all $(PY) -m pytest -p no:rerunfailures -q tests/test_lerobot_rigs.py
 
 # Static checks (.ci/run runs them before the tests): ruff lint and format, mypy on the whole tree.
 lint: venv

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from agents.config import RigConfig, load_rig
+from server.recording import plugin_dataset
 from server.recording.features import MODES, Layout, rig_layout
 from server.recording.lerobot_meta import DatasetError
 from server.recording.reader import Dataset
@@ -75,6 +76,8 @@ class EpisodeInfo:
 def rig_for(dataset: Dataset, config: str | Path | None = None) -> RigConfig:
     """The rig that recorded ``dataset``: ``config`` if given, else the one its metadata names."""
     path = config or dataset.metadata.get("config")
+    if not path and plugin_dataset.is_plugin_dataset(dataset):
+        raise DatasetError(plugin_dataset.plugin_rig_hint(dataset))
     if not path:
         raise DatasetError(
             f"{dataset.root} does not say which rig config recorded it (meta/igbt.json has no "
@@ -117,24 +120,29 @@ class EpisodeModel:
         self.dataset = dataset
         self.episode = episode
         self.rig = rig
-        self.layout = rig_layout(rig, force_action="action.effort" in dataset.features, camera_shapes={})
-        _check_layout(dataset, self.layout, rig)
-        frames = dataset.frames(episode)
         self.fps = dataset.fps
-        self.t_s = np.asarray(frames["timestamp"], dtype=float)
-        self.n = len(self.t_s)
-        if self.n == 0:
-            raise DatasetError(f"episode {episode} of {dataset.root} has no frames")
-        self.data: dict[str, np.ndarray] = {
-            k: np.asarray(frames[k], dtype=float).reshape(self.n, -1)
-            for k, f in self.layout.features.items()
-            if not f.is_video
-        }
+        self.from_plugin = plugin_dataset.is_plugin_dataset(dataset)
+        """Written by lerobot-record through the igbt LeRobot plugin (server/recording/plugin_dataset.py)."""
+        if self.from_plugin:
+            self.layout, self.data, self.t_s = plugin_dataset.plugin_episode(dataset, episode, rig)
+            self.n = len(self.t_s)
+        else:
+            self.layout = rig_layout(rig, force_action="action.effort" in dataset.features, camera_shapes={})
+            _check_layout(dataset, self.layout, rig)
+            frames = dataset.frames(episode)
+            self.t_s = np.asarray(frames["timestamp"], dtype=float)
+            self.n = len(self.t_s)
+            if self.n == 0:
+                raise DatasetError(f"episode {episode} of {dataset.root} has no frames")
+            self.data = {
+                k: np.asarray(frames[k], dtype=float).reshape(self.n, -1)
+                for k, f in self.layout.features.items()
+                if not f.is_video
+            }
         self.duration_s = float(self.t_s[-1])
         ep = dataset.episodes[episode]
         mode_meta = (ep.get("metadata") or {}).get("mode")
-        modes = self.data["observation.mode"][:, 0]
-        mode = str(mode_meta) if mode_meta else MODES[int(np.clip(np.rint(modes[0]), 0, len(MODES) - 1))]
+        mode = str(mode_meta) if mode_meta else self._mode_name(self.data["observation.mode"][0, 0])
         tasks = ep.get("tasks") or [""]
         self.info = EpisodeInfo(
             index=episode,
@@ -185,7 +193,12 @@ class EpisodeModel:
         return self.data["action"][:, ps.start : ps.stop].copy()
 
     def mode_at(self, t_s: float) -> str:
-        v = self.data["observation.mode"][self.index_at(t_s), 0]
+        return self._mode_name(self.data["observation.mode"][self.index_at(t_s), 0])
+
+    @staticmethod
+    def _mode_name(v: float) -> str:
+        if not np.isfinite(v):  # a dataset without the mode (the LeRobot plugin's)
+            return plugin_dataset.NOT_RECORDED
         return MODES[int(np.clip(np.rint(v), 0, len(MODES) - 1))]
 
     # -- traces ---------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ class IgbtFollowerConfig(RobotConfig):
     """The rig's Zenoh router (`igbt demo` listens on tcp/127.0.0.1:7447)."""
     arms: list[str] = field(default_factory=list)
     """The follower arms to observe; empty: every pair's follower. With more than one arm the
-    features are named ``<arm>_<joint>.pos`` etc., with one ``<joint>.pos``."""
+    features are named ``<pair>_<joint>.pos`` etc. (ALOHA: ``left_waist.pos``), with one
+    ``<joint>.pos``: the same keys as igbt_leader's actions with the matching leader arms."""
     max_state_age_s: float = 0.5
     """get_observation raises when an arm's state or the coordinator's status is older than this."""
     connect_timeout_s: float = 10.0
@@ -28,4 +29,5 @@ class IgbtFollowerConfig(RobotConfig):
     """connect() also waits until no follower arm holds and the coordinator gates none of their pairs
     off (a rig still starting, or stopped from its UI); False: connect to a held rig too."""
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
-    """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes."""
+    """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes; each
+    needs width and height. An opencv camera may be a video file or named pipe (docs/lerobot.md)."""

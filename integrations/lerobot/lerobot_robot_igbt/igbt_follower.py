@@ -7,9 +7,14 @@ leader. LeRobot's loop (lerobot-teleoperate, lerobot-record) only samples the ri
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import stat
 import time
+from pathlib import Path
 from typing import Any
 
+from lerobot.cameras import CameraConfig
 from lerobot.cameras.utils import make_cameras_from_configs
 from lerobot.robots import Robot
 
@@ -33,7 +38,13 @@ class IgbtFollower(Robot):
         self.arm_names = list(dict.fromkeys(j.arm for j in self.joints))
         self.pairs = {arm: pair_of(self.rig, arm) for arm in self.arm_names}
         self.client = RigClient(self.rig, config.endpoint, self.arm_names)
-        self.cameras = make_cameras_from_configs(config.cameras)
+        for name, cam in config.cameras.items():
+            if not cam.width or not cam.height:
+                raise ValueError(
+                    f"camera {name!r} needs width and height: they are the shape of its images in the "
+                    "features (and the dataset), known before it connects"
+                )
+        self.cameras = make_cameras_from_configs({n: camera_source_config(c) for n, c in config.cameras.items()})
 
     @property
     def _joint_features(self) -> dict[str, type]:
@@ -69,8 +80,21 @@ class IgbtFollower(Robot):
             except RigStateError:
                 self.client.close()
                 raise
-        for cam in self.cameras.values():
-            cam.connect()
+        try:
+            for name, cam in self.cameras.items():
+                cam.connect()
+                want = self.config.cameras[name]
+                if (cam.width, cam.height) != (want.width, want.height):
+                    raise ValueError(
+                        f"camera {name!r} ({cam}) gives {cam.width}x{cam.height} images, its config says "
+                        f"{want.width}x{want.height}: set width and height to the source's size"
+                    )
+        except BaseException:
+            for cam in self.cameras.values():
+                if cam.is_connected:
+                    cam.disconnect()
+            self.client.close()
+            raise
 
     @property
     def is_calibrated(self) -> bool:
@@ -129,3 +153,28 @@ class IgbtFollower(Robot):
         self.client.close()
         for cam in self.cameras.values():
             cam.disconnect()
+
+
+def _is_file_source(path: Any) -> bool:
+    """A video file or named pipe, not a device (/dev/video0 is a character device)."""
+    if isinstance(path, int):
+        return False
+    try:
+        mode = os.stat(Path(path)).st_mode
+    except (OSError, TypeError, ValueError):
+        return False
+    return stat.S_ISREG(mode) or stat.S_ISFIFO(mode)
+
+
+def camera_source_config(cfg: CameraConfig) -> CameraConfig:
+    """The config LeRobot's camera class gets.
+
+    LeRobot's OpenCVCamera sets the size and rate it is given on the capture and refuses to connect
+    when that fails, which it always does on a video file or a named pipe (cv2's ``set()`` returns
+    False there). For such a source the camera gets the config with width, height and fps unset, so
+    that it takes the source's own; the given width and height still name the features' image
+    shape, and connect() checks the source's size against them. Every other config goes as it is.
+    """
+    if cfg.type == "opencv" and _is_file_source(getattr(cfg, "index_or_path", None)):
+        return dataclasses.replace(cfg, width=None, height=None, fps=None)
+    return cfg

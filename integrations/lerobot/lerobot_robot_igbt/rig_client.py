@@ -37,28 +37,40 @@ def rig_from(config: str) -> RigConfig:
 
 @dataclass(frozen=True)
 class Joint:
-    """One joint as LeRobot names it: ``<joint>`` on a one-arm side, ``<arm>_<joint>`` on several."""
+    """One joint as LeRobot names it: ``<joint>`` on a one-arm side, ``<pair>_<joint>`` on several.
+
+    ``<joint>`` is the follower's joint name on both sides, so that igbt_leader's actions and
+    igbt_follower's features are the same keys; ``beta`` is the pair's position scale of the
+    joint (follower = beta * leader)."""
 
     feature: str
     arm: str
     index: int
+    beta: float = 1.0
 
 
 def side_joints(rig: RigConfig, side: str, arms: list[str]) -> list[Joint]:
     """The joints of the chosen arms of one side (``leader`` or ``follower``) of the rig's pairs.
 
-    ``arms`` empty: every pair's arm of that side, in the pairs' order.
+    ``arms`` empty: every pair's arm of that side, in the pairs' order. With several arms each
+    feature is prefixed with its pair's name (ALOHA: ``left_waist``, ``right_waist``), the same on
+    both sides and the same as the product's own recorder (server/recording/features.py).
     """
-    chosen = list(arms) or [getattr(p, side) for p in rig.pairs]
+    of_side = {getattr(p, side): p for p in rig.pairs}
+    chosen = list(dict.fromkeys(arms)) or list(of_side)
     for arm in chosen:
-        if arm not in rig.arms:
-            raise ValueError(f"rig {rig.name} has no arm {arm!r}; its arms are {', '.join(rig.arms)}")
+        if arm not in of_side:
+            raise ValueError(f"rig {rig.name} has no {side} arm {arm!r}; its {side} arms are {', '.join(of_side)}")
     prefix = len(chosen) > 1
-    return [
-        Joint(f"{arm}_{name}" if prefix else name, arm, i)
-        for arm in chosen
-        for i, name in enumerate(rig.arms[arm].joint_names)
-    ]
+    out = []
+    for arm in chosen:
+        pair = of_side[arm]
+        names = rig.arms[pair.follower].joint_names
+        beta = list(pair.beta) if pair.beta is not None else [1.0] * len(names)
+        out += [
+            Joint(f"{pair.name}_{name}" if prefix else name, arm, i, float(beta[i])) for i, name in enumerate(names)
+        ]
+    return out
 
 
 def pair_of(rig: RigConfig, arm: str) -> str:

@@ -15,7 +15,8 @@ class IgbtLeaderConfig(TeleoperatorConfig):
     endpoint: str = "tcp/127.0.0.1:7447"
     """The rig's Zenoh router."""
     arms: list[str] = field(default_factory=list)
-    """The leader arms to read; empty: every pair's leader (features ``<arm>_<joint>.pos`` with more than one)."""
+    """The leader arms to read; empty: every pair's leader (features ``<pair>_<joint>.pos`` with more
+    than one, named after the follower's joints: the keys igbt_follower expects)."""
     max_state_age_s: float = 0.5
     """get_action raises when a leader's state is older than this."""
     connect_timeout_s: float = 10.0

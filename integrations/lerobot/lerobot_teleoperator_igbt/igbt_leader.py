@@ -11,11 +11,14 @@ from .config_igbt_leader import IgbtLeaderConfig
 
 
 class IgbtLeader(Teleoperator):
-    """Actions: per joint ``.pos`` (rad), the leader's present position.
+    """Actions: per joint ``.pos`` (rad), the leader's present position in the follower's space:
+    ``beta * q_leader``, the goal the rig's coordinator derives for the follower from the leader
+    (before the follower agent's clamps), with the pair's ``beta`` from the rig config.
 
-    The follower's joint names match (``<joint>.pos``), so lerobot-teleoperate and lerobot-record
-    pair igbt_leader with igbt_follower without a processor. The leader's joint positions are
-    reported as they are; the rig's pair maps them to the follower with its ``beta``.
+    The keys are igbt_follower's (the follower's joint names, ``<pair>_<joint>.pos`` with several
+    arms) and so are the units, so lerobot-teleoperate and lerobot-record pair igbt_leader with
+    igbt_follower without a processor, and a dataset's ``action`` is a follower goal (Koch's
+    gripper: beta 2.04) that a policy can send back and ``igbt replay --drive`` can drive.
     """
 
     config_class = IgbtLeaderConfig
@@ -60,11 +63,12 @@ class IgbtLeader(Teleoperator):
         """A no-op: the rig's config configures the servos."""
 
     def get_action(self) -> dict[str, float]:
-        """The leader's newest joint positions (rad); RigStateError when older than max_state_age_s."""
+        """The leader's newest joint positions times the pair's beta (rad, the follower's goal);
+        RigStateError when older than max_state_age_s."""
         if not self.client.is_open:
             raise RuntimeError(f"{self} is not connected")
         states = {arm: self.client.state(arm, self.config.max_state_age_s) for arm in self.arm_names}
-        return {f"{j.feature}.pos": float(states[j.arm].q_rad[j.index]) for j in self.joints}
+        return {f"{j.feature}.pos": j.beta * float(states[j.arm].q_rad[j.index]) for j in self.joints}
 
     def disconnect(self) -> None:
         if not self.client.is_open:
