@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -279,7 +280,8 @@ class Coordinator:
         required = self.mode.leader_servo
         leader_ready = all(kind == required for kind in lead.servo)
         cmd = l_cmd if target == "leader" else f_cmd
-        if not (np.isfinite(cmd.goal_position_rad).all() and np.isfinite(cmd.goal_current_a).all()):
+        goal_q, goal_i = cmd.goal_position_rad.tolist(), cmd.goal_current_a.tolist()
+        if not all(map(math.isfinite, goal_q + goal_i)):  # lists: a few joints check faster than an array
             raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
         if target == "leader":
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))
@@ -292,8 +294,8 @@ class Coordinator:
                 instance=self.instance,
                 arm=arm,
                 servo=cmd.servo,
-                goal_position_rad=cmd.goal_position_rad.tolist(),
-                goal_current_a=cmd.goal_current_a.tolist(),
+                goal_position_rad=goal_q,
+                goal_current_a=goal_i,
                 source_stamp_ns=source.stamp_ns,
                 hold=(target == "follower" and not leader_ready),
             ),
