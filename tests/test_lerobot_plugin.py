@@ -57,7 +57,9 @@ def _run(cmd: list[str], tmp: Path, timeout: float = 420) -> subprocess.Complete
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory):
-    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}") as run:
+    # The emulated buses as processes at the emulators' priority: as threads of this process they
+    # starved under the suite's load (both buses stopped answering, the agents latched a fault).
+    with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True) as run:
         yield run
 
 
@@ -135,6 +137,33 @@ def test_connect_refuses_a_stopped_rig_with_the_reason(check: dict) -> None:
     assert "not following" in stopped["refused"] and "stop" in stopped["refused"], stopped
     assert stopped["connected_after_refusal"] is False
     assert stopped["following_again"], stopped
+
+
+EXIT_WHILE_CONNECTED = """
+import sys
+from pathlib import Path
+from lerobot.teleoperators import TeleoperatorConfig, make_teleoperator_from_config
+from lerobot.utils.import_utils import register_third_party_plugins
+register_third_party_plugins()
+cfg = TeleoperatorConfig.get_choice_class("igbt_leader")(
+    rig_config=sys.argv[1], endpoint=sys.argv[2], calibration_dir=Path(sys.argv[3]), connect_timeout_s=60.0
+)
+teleop = make_teleoperator_from_config(cfg)
+teleop.connect()
+teleop.get_action()
+sys.exit(3)  # as lerobot-teleoperate does when robot.connect() raises: the teleoperator stays connected
+"""
+
+
+def test_a_cli_that_fails_while_connected_still_exits(rig: RigRun, tmp_path: Path) -> None:
+    # Zenoh callbacks in Python threads kept the interpreter alive: lerobot-teleoperate hung at exit
+    # after its robot's connect() raised. The plugin's subscriptions are polled channels now.
+    cmd = [str(LEROBOT_PY), "-c", EXIT_WHILE_CONNECTED, str(CONFIG), rig.endpoint, str(tmp_path / "cal")]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(tmp_path), timeout=180, check=False)
+    except subprocess.TimeoutExpired:
+        pytest.fail("a LeRobot process with a connected igbt_leader did not exit within 180 s of sys.exit")
+    assert proc.returncode == 3, proc.stderr[-2000:]
 
 
 def test_lerobot_teleoperate_cli(rig: RigRun, tmp_path: Path) -> None:

@@ -9,7 +9,6 @@ one the coordinator would take too.
 
 from __future__ import annotations
 
-import functools
 import json
 import threading
 import time
@@ -21,6 +20,9 @@ import zenoh
 from agents import resources
 from agents.config import RigConfig, load_rig
 from agents.messages import ArmState, CoordinatorStatus, WireDecoder, key
+
+STATUS = "/status"
+"""The status subscription's name among the arms' (an arm's name has no slash: it is a key chunk)."""
 
 
 class RigStateError(RuntimeError):
@@ -82,17 +84,24 @@ def pair_of(rig: RigConfig, arm: str) -> str:
 
 
 class RigClient:
-    """Subscribes to ``igbt/<rig>/<arm>/state`` of the given arms and ``igbt/<rig>/coordinator/status``."""
+    """Subscribes to ``igbt/<rig>/<arm>/state`` of the given arms and ``igbt/<rig>/coordinator/status``.
+
+    Each subscription is a one-sample ring channel that the client drains whenever it is asked
+    (no callbacks): zenoh-python runs a Python callback in a thread of its own, which keeps the
+    interpreter from exiting while the session is open, so a LeRobot CLI that failed after
+    connecting one device hung at exit instead of reporting the error. A message's arrival time is
+    the time of the first poll that saw it (LeRobot polls at its fps).
+    """
 
     def __init__(self, rig: RigConfig, endpoint: str, arms: list[str]) -> None:
         self.rig = rig
         self.endpoint = endpoint
         self.arms = list(dict.fromkeys(arms))
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # LeRobot may read the robot and the teleoperator from two threads
         self._states: dict[str, tuple[ArmState, float]] = {}
         self._status: tuple[CoordinatorStatus, float] | None = None
         self._session: zenoh.Session | None = None
-        self._subs: list[zenoh.Subscriber] = []
+        self._subs: dict[str, tuple[zenoh.Subscriber, WireDecoder]] = {}
 
     @property
     def is_open(self) -> bool:
@@ -104,16 +113,13 @@ class RigClient:
         self._session = session = zenoh.open(conf)
         for arm in self.arms:
             decoder = WireDecoder(ArmState, n_joints=len(self.rig.arms[arm].joint_names))
-            on_state = functools.partial(self._on_state, arm, decoder)
-            self._subs.append(session.declare_subscriber(key(self.rig.name, arm, "state"), on_state))
-        status = WireDecoder(CoordinatorStatus)
-        self._subs.append(
-            session.declare_subscriber(
-                key(self.rig.name, "coordinator", "status"), lambda s: self._on_status(status, s)
-            )
-        )
+            sub = session.declare_subscriber(key(self.rig.name, arm, "state"), zenoh.handlers.RingChannel(1))
+            self._subs[arm] = (sub, decoder)
+        sub = session.declare_subscriber(key(self.rig.name, "coordinator", "status"), zenoh.handlers.RingChannel(1))
+        self._subs[STATUS] = (sub, WireDecoder(CoordinatorStatus))
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            self._poll()
             with self._lock:
                 if self._status is not None and all(a in self._states for a in self.arms):
                     return
@@ -129,27 +135,31 @@ class RigClient:
         )
 
     def close(self) -> None:
-        for sub in self._subs:
+        for sub, _ in self._subs.values():
             sub.undeclare()
         self._subs.clear()
         if self._session is not None:
             self._session.close()
             self._session = None
 
-    def _on_state(self, arm: str, decoder: WireDecoder[ArmState], sample: zenoh.Sample) -> None:
-        msg = decoder.try_decode(sample.payload.to_bytes())
-        if msg is not None and msg.arm == arm:
-            with self._lock:
-                self._states[arm] = (msg, time.monotonic())
-
-    def _on_status(self, decoder: WireDecoder[CoordinatorStatus], sample: zenoh.Sample) -> None:
-        msg = decoder.try_decode(sample.payload.to_bytes())
-        if msg is not None and msg.rig == self.rig.name:
-            with self._lock:
-                self._status = (msg, time.monotonic())
+    def _poll(self) -> None:
+        """Take what arrived since the last poll: the newest usable message of each subscription."""
+        now = time.monotonic()
+        with self._lock:
+            for name, (sub, decoder) in self._subs.items():
+                sample = sub.try_recv()
+                if sample is None:
+                    continue
+                msg = decoder.try_decode(sample.payload.to_bytes())  # counts and drops what is unusable
+                if name == STATUS:
+                    if isinstance(msg, CoordinatorStatus) and msg.rig == self.rig.name:
+                        self._status = (msg, now)
+                elif isinstance(msg, ArmState) and msg.arm == name:
+                    self._states[name] = (msg, now)
 
     def state(self, arm: str, max_age_s: float) -> ArmState:
         """The arm's newest state; :class:`RigStateError` when there is none newer than ``max_age_s``."""
+        self._poll()
         with self._lock:
             got = self._states.get(arm)
         if got is None:
@@ -169,6 +179,7 @@ class RigClient:
         An arm's agent that holds (start-up, deadman, fault, stop) or a pair the coordinator gated
         off (stale state, a mode switch under way) is not following.
         """
+        self._poll()
         with self._lock:
             states = {a: self._states.get(a) for a in pairs}
             status = self._status
@@ -205,6 +216,7 @@ class RigClient:
 
     def status(self, max_age_s: float) -> CoordinatorStatus:
         """The coordinator's newest status; :class:`RigStateError` when it is older than ``max_age_s``."""
+        self._poll()
         with self._lock:
             got = self._status
         if got is None:
