@@ -23,7 +23,6 @@ import yourdfpy
 from viser.extras import ViserUrdf
 
 from agents.config import ArmConfig, RigConfig
-from server.ui import framing
 from server.ui.placement import Placement
 
 LEADER_RGB = (0.23, 0.47, 0.90)
@@ -32,8 +31,6 @@ FOLLOWER_RGB = (0.96, 0.55, 0.16)
 """Follower arms: orange."""
 GHOST_OPACITY = 0.22
 OBSTACLE_RGB = (0.86, 0.16, 0.16)
-VIEW_DIRECTION = (-0.9, 0.35, -0.5)
-"""The opening camera looks along this (world frame): from the front right (+x, -y), above."""
 
 
 def role_rgb(arm: ArmConfig) -> tuple[float, float, float]:
@@ -271,35 +268,25 @@ class RigScene:
             position=(0.0, 0.0, -0.001),
         )
         self.arms = {a: ArmView(server, rig, a, place[a]) for a in with_urdf}
-        self._frame_camera()
+        self._frame_camera(sizes)
         self.missing = sorted(set(rig.arms) - set(with_urdf))
         """Arms without a URDF: not drawn (the status panel still lists them)."""
         self.updates = 0
         self.sent = 0
         """Arm poses sent to the page so far (an arm and its ghost count once)."""
 
-    def arm_points_m(self) -> np.ndarray:
-        """Corners of every arm's bounding box at its zero pose and its label, in the world frame."""
-        out = []
-        for name, view in self.arms.items():
-            bounds = view.urdf.scene.bounds if view.urdf.scene is not None else np.array([[-0.05] * 3, [0.05] * 3])
-            corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]])
-            corners = np.vstack([corners, [0.0, 0.0, view.top_m + 0.06]])  # the label above it
-            p = self.placements[name]
-            yaw = np.deg2rad(p.yaw_deg)
-            rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-            out.append(corners @ rot.T + np.asarray(p.xyz_m))
-        return np.vstack(out)
-
-    def _frame_camera(self) -> None:
-        """Look at all arms from the front right, every arm beside the control panel at both of the
-        UI's design sizes (server/ui/framing.py)."""
+    def _frame_camera(self, urdfs: dict[str, yourdfpy.URDF]) -> None:
+        """Look at all arms from the front right, far enough to see them all."""
         if not self.arms:
             return
-        position, look_at = framing.frame(self.arm_points_m(), VIEW_DIRECTION)
+        xyz = np.array([self.placements[a].xyz_m for a in self.arms])
+        reach = max(_reach_m(u) for u in urdfs.values())
+        top = max(v.top_m for v in self.arms.values())
+        center = xyz.mean(axis=0) + np.array([0.0, 0.0, 0.35 * top])
+        extent = max(float(np.ptp(xyz[:, 1])) + 2 * reach, float(np.ptp(xyz[:, 0])) + 2 * reach, 2 * top)
         cam = self.server.initial_camera
-        cam.look_at = look_at
-        cam.position = position
+        cam.look_at = center
+        cam.position = center + extent * np.array([0.9, -0.35, 0.5])
         cam.up = (0.0, 0.0, 1.0)
 
     def update(self, states: dict) -> int:
