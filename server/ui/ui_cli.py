@@ -230,8 +230,10 @@ ALARM_EXTRA_S = 3.0
 class _StopSignals:
     """SIGINT / SIGTERM always end the UI.
 
-    The first signal asks for a clean stop (``stop``); while the UI is still starting (a
-    blocking Zenoh open or viser's start-up) it also interrupts that with KeyboardInterrupt.
+    The first signal asks for a clean stop (``stop``); start-up checks it between its steps and
+    waits for the Zenoh open in Python (``_open_or_stop``), so the handler runs at once. No
+    KeyboardInterrupt is raised: one raised inside a native module's initialisation (nanobind's,
+    under trimesh, while the UI imports) is a "Critical nanobind error" with a traceback.
     If the process is still there STOP_GRACE_S later (START_GRACE_S while starting), or at a
     second signal, it exits at once; if even that cannot run (a native call holding the GIL),
     SIGALRM ends it ALARM_EXTRA_S later.
@@ -258,13 +260,49 @@ class _StopSignals:
         # default action ends the process in the kernel, GIL or not, a little later.
         signal.signal(signal.SIGALRM, signal.SIG_DFL)
         signal.alarm(math.ceil(grace + ALARM_EXTRA_S))
-        if not self.serving:
-            raise KeyboardInterrupt
 
     @staticmethod
     def _force(signum: int, grace_s: float) -> None:
         logger.error("still not stopped %g s after the stop signal; exiting now", grace_s)
         os._exit(128 + signum)
+
+
+def _open_or_stop(cfg, stop: threading.Event):
+    """The Zenoh session, or None if ``stop`` is set first.
+
+    zenoh.open blocks in native code until its router answers or its timeout (about 10 s against
+    a listener that never speaks Zenoh), and Python runs a signal handler only between bytecodes
+    of the main thread. So the open runs in a thread and the main thread waits here, in Python.
+    A session that opens after the wait gave up is closed by that thread.
+    """
+    done = threading.Event()
+    lock = threading.Lock()
+    result: dict = {}
+
+    def opening() -> None:
+        try:
+            session = open_session(cfg)
+        except Exception as exc:  # noqa: BLE001 - re-raised in the main thread
+            result["error"] = exc
+            done.set()
+            return
+        with lock:
+            if result.get("abandoned"):
+                session.close()
+            else:
+                result["session"] = session
+                done.set()
+
+    threading.Thread(target=opening, name="zenoh-open", daemon=True).start()
+    while not done.wait(0.05):
+        if stop.is_set():
+            with lock:
+                if not done.is_set():
+                    result["abandoned"] = True
+                    return None
+    if "error" in result:
+        raise result["error"]
+    return result["session"]  # if stop is set by now, main's clean-up closes it
 
 
 def main(config: UiConfig, stop: threading.Event | None = None) -> int:
@@ -288,7 +326,11 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
         warning = host_warning(config.host)
         if warning:
             logger.warning("%s", warning)
-        session = open_session(zenoh_options.session_config(rig.zenoh, config.zenoh))
+        if stop.is_set():
+            return 0
+        session = _open_or_stop(zenoh_options.session_config(rig.zenoh, config.zenoh), stop)
+        if session is None or stop.is_set():
+            return 0
         clock = clock_sync.start_client(session, rig.name)  # rig time from the coordinator's clock
         try:
             app = UiApp(
@@ -317,6 +359,8 @@ def main(config: UiConfig, stop: threading.Event | None = None) -> int:
                 f"port {config.port} on {config.host} was taken while the UI started (viser moved "
                 f"to {app.server.get_port()}): stop the other process or pick another port with --port"
             )
+        if stop.is_set():
+            return 0
         signals.serving = True
         # The ready line (igbt demo and the tests wait for it): on stdout.
         print(f"[ui] serving {app.url} (rig {rig.name!r})", flush=True)
