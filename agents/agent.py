@@ -124,6 +124,7 @@ class Agent:
         self.stall_a = np.array([m.stall_current_a for m in bus.models], dtype=float) * bus.units.servos
         self._all_sense_current = bool(self.measures_current.all())  # asked every tick: a bool, not an array
         self._any_sense_current = bool(self.measures_current.any())
+        self._bus_modes: dict[str, list[int]] = {}
         self.counts: Counter = Counter()
         self.slot = CommandSlot(arm_name, self.n, self.counts)
         self.shaper: GoalShaper | None = None
@@ -187,8 +188,12 @@ class Agent:
 
     # -- start-up ------------------------------------------------------------------------
     def bus_modes(self, servo: wire.ServoIntent) -> list[int]:
-        """Per joint, the Operating Mode that realises the servo intent on that joint's motor."""
-        return [int(mode_for(servo, bool(c))) for c in self.measures_current]
+        """Per joint, the Operating Mode that realises the servo intent on that joint's motor
+        (asked every tick: computed once per intent)."""
+        modes = self._bus_modes.get(servo)
+        if modes is None:
+            modes = self._bus_modes[servo] = [int(mode_for(servo, bool(c))) for c in self.measures_current]
+        return modes
 
     def current_limit_a(self) -> np.ndarray:
         """Full current limit per joint; for PWM-gated joints the current-equivalent of the PWM limit."""
@@ -360,7 +365,7 @@ class Agent:
             goals = self._armed().hold(js.q_rad, "torque is off")
         else:
             goals = self._shape(js, cmd, why)
-        if not goals.holding and self.bus_modes(goals.servo) != [int(m) for m in self.bus.operating_modes]:
+        if not goals.holding and self.bus_modes(goals.servo) != self.bus.operating_modes:  # IntEnum == int
             if time.monotonic() - self._last_mode_switch < MODE_DWELL_S:
                 self.counts["ArmCommand.mode_switch_too_soon"] += 1
                 goals = self._armed().hold(

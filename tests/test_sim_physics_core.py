@@ -215,8 +215,9 @@ def apply(emu: Emulator, op: tuple[Any, ...]) -> None:
         raise AssertionError(op)
 
 
-SCRATCH = {"world._jac_buffer"}
-"""Scratch space, not state (UrdfArmWorld fills its rows before it reads them; np.empty)."""
+SCRATCH = {"world._jac_buffer", "_present_raw"}
+"""Scratch space, not state (UrdfArmWorld fills its rows before it reads them; np.empty; the
+compiled core's present values, compared through the control tables that ``state`` packs)."""
 
 
 def arrays_of(obj: object, prefix: str) -> dict[str, np.ndarray]:
@@ -268,7 +269,7 @@ def apply_both(ref: Emulator, core: Emulator, op: tuple[Any, ...], where: str, *
             core.physics.step()
             a = ref.physics._core_arrays()  # (the reference's EdgeController.step rebinds its arrays)
             for key, x in a.items():
-                if not np.array_equal(x, b[key]):
+                if key not in SCRATCH and not np.array_equal(x, b[key]):
                     np.testing.assert_allclose(b[key], x, rtol=1e-9, atol=1e-12, err_msg=f"{key}, step {i} of {where}")
         assert_same(ref, core, where)
 
@@ -362,3 +363,36 @@ def test_without_the_extension_numpy_runs_with_one_warning(
     assert "no module named" in warnings[0].getMessage() and "numpy" in warnings[0].getMessage()
     with pytest.raises(ConfigError, match="does not import"):
         BUSES["single_link"]("c")
+
+
+@needs_core
+@pytest.mark.parametrize("bus", list(BUSES))
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    values=st.lists(
+        st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e4, 1e4)), min_size=6, max_size=6
+    ),
+    mode=st.sampled_from(MODES),
+)
+def test_present_values_agree_on_any_state(bus: str, values: list[float], mode: int) -> None:
+    """The compiled present values (one call per read) equal the numpy reference on states no
+    physics run reaches: NaN, infinities, huge positions, currents and voltages; a value that is
+    not a number reads 0 in both."""
+    ref, core = BUSES[bus]("numpy"), BUSES[bus]("c")
+    for emu in (ref, core):
+        ph = emu.physics
+        for s in emu.servos:
+            emu.write_register(s.dxl_id, "torque_enable", 0)
+            emu.write_register(s.dxl_id, "operating_mode", mode)
+            emu.write_register(s.dxl_id, "torque_enable", 1)
+        q, dq, cur, volt, temp, traj = values
+        ph.world.q_rad[:] = q
+        ph.world.dq_rad_s[:] = dq
+        ph.current_a[:] = cur
+        ph.voltage[:] = volt
+        ph.temperature_c[:] = temp
+        ph.traj_vel[:] = traj
+        ph.invalidate_present()
+    expected, got = ref.physics._present(), core.physics._present()
+    assert got == expected
+    assert all(type(v) is int for row in got for v in row)

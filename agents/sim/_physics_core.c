@@ -61,6 +61,10 @@ typedef struct {
     double *q, *dq, *torque_n_m, *damping_n_m_s_per_rad, *external_n_m;
     double *inertia_kg_m2, *viscous_n_m_s_per_rad, *coulomb_n_m, *contact_n_m, *ddq_last;
     double *hold_q_rad, *hand_k, *hand_d, *hand_max_n_m, *hand_spring_n_m;
+    /* per servo: what only the present values need (BusPhysics._present) */
+    double *homing_ticks, *vel_unit, *supply_v, *cur_unit;
+    int64_t *mode, *present_raw;
+    unsigned char *measures;
     /* scratch per servo, kept from before_world to after_world */
     double *i_drive, *b_servo;
     Py_buffer *views;
@@ -68,7 +72,9 @@ typedef struct {
 } Core;
 
 /* ---- binding ------------------------------------------------------------------------------ */
-enum { LEN_SERVO, LEN_JOINT, LEN_FLAGS };
+enum { LEN_SERVO, LEN_JOINT, LEN_FLAGS, LEN_PRESENT };
+/* The rows of BusPhysics._present_raw, in the order _present returns them. */
+enum { P_POS, P_VEL, P_CUR, P_PWM, P_STATUS, P_PTRAJ, P_VOLT, P_TEMP, P_VTRAJ, N_PRESENT };
 /* which world kinds need a field: a bit per kind */
 enum { FOR_SINGLE = 1 << WORLD_SINGLE_LINK, FOR_BUILTIN = (1 << WORLD_LINK) | FOR_SINGLE, FOR_ALL = 1 | FOR_BUILTIN };
 
@@ -109,6 +115,13 @@ static const Field FIELDS[] = {
     F("watchdog_s", 'd', LEN_SERVO, FOR_ALL, watchdog_s),
     F("last_comm_s", 'd', LEN_SERVO, FOR_ALL, last_comm_s),
     F("joint", 'q', LEN_SERVO, FOR_ALL, joint),
+    F("homing_ticks", 'd', LEN_SERVO, FOR_ALL, homing_ticks),
+    F("vel_unit", 'd', LEN_SERVO, FOR_ALL, vel_unit),
+    F("supply_v", 'd', LEN_SERVO, FOR_ALL, supply_v),
+    F("_cur_unit", 'd', LEN_SERVO, FOR_ALL, cur_unit),
+    F("mode", 'q', LEN_SERVO, FOR_ALL, mode),
+    F("_present_raw", 'q', LEN_PRESENT, FOR_ALL, present_raw),
+    F("_measures", '?', LEN_SERVO, FOR_ALL, measures),
     F("_mode_flags", 'q', LEN_FLAGS, FOR_ALL, mode_flags),
     F("torque_on", '?', LEN_SERVO, FOR_ALL, torque_on),
     F("watchdog_tripped", '?', LEN_SERVO, FOR_ALL, watchdog_tripped),
@@ -157,7 +170,10 @@ static int bind(Core *c, PyObject *arrays, const Field *f) {
         return -1;
     }
     c->n_views++;
-    Py_ssize_t want = f->len == LEN_SERVO ? c->n : f->len == LEN_JOINT ? c->n_joints : N_FLAGS;
+    Py_ssize_t want = f->len == LEN_SERVO     ? c->n
+                      : f->len == LEN_JOINT   ? c->n_joints
+                      : f->len == LEN_PRESENT ? N_PRESENT * c->n
+                                              : N_FLAGS;
     const char *fmt = view->format;
     if (fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@') {
         fmt++;
@@ -454,6 +470,60 @@ static int after_world(Core *c, double t_s) {
     return candidate;
 }
 
+/* ---- present values (BusPhysics._present) ------------------------------------------------- */
+/* numpy's float remainder (np.mod): the sign of the divisor. */
+static double np_mod(double a, double b) {
+    double m = fmod(a, b);
+    if (m != 0.0) {
+        if ((b < 0.0) != (m < 0.0)) {
+            m += b;
+        }
+    } else {
+        m = copysign(0.0, b);
+    }
+    return m;
+}
+
+#define INT16_MAX_D 32767.0
+#define INT32_MAX_D 2147483647.0
+
+/* A register's raw value from a rounded one: within a 4-byte register, NaN as 0 (no register
+ * holds a NaN, and an infinity or a NaN must not reach the cast). */
+static int64_t raw(double x) { return isnan(x) ? 0 : (int64_t)clip(x, -INT32_MAX_D, INT32_MAX_D); }
+
+static void present(Core *c) {
+    Py_ssize_t n = c->n;
+    int64_t *out = c->present_raw;
+    for (Py_ssize_t s = 0; s < n; s++) {
+        int64_t j = c->joint[s];
+        int64_t mode = c->mode[s];
+        double actual = 2048.0 + (c->direction[s] * c->q[j] - c->turn_rad[s]) / c->rpt[s];
+        if (mode == MODE_POSITION) {
+            actual = np_mod(actual, 4096.0);
+        }
+        double cur = c->measures[s] ? nearbyint(clip(c->current_a[s] / c->cur_unit[s], -INT16_MAX_D, INT16_MAX_D))
+                                    : nearbyint(clip(c->current_a[s] / c->i_stall[s] * 1000.0, -1000.0, 1000.0));
+        int pos_like = mode == MODE_POSITION || mode == MODE_EXT || mode == MODE_CBP;
+        int in_pos = c->torque_on[s] && fabs(c->goal_ticks[s] - actual) < 20.0 && pos_like;
+        int ongoing = c->torque_on[s] && c->traj_ticks[s] != c->goal_ticks[s];
+        out[P_POS * n + s] = raw(clip(nearbyint(actual + c->homing_ticks[s]), -INT32_MAX_D, INT32_MAX_D));
+        out[P_VEL * n + s] = raw(clip(nearbyint(c->direction[s] * c->dq[j] / c->vel_unit[s]), -INT32_MAX_D, INT32_MAX_D));
+        out[P_CUR * n + s] = raw(cur);
+        out[P_PWM * n + s] = raw(nearbyint(clip(c->voltage[s], -1.0, 1.0) * 885.0));
+        out[P_STATUS * n + s] = (int64_t)in_pos | ((int64_t)ongoing << 1);
+        out[P_PTRAJ * n + s] = raw(clip(nearbyint(c->traj_ticks[s] + c->homing_ticks[s]), -INT32_MAX_D, INT32_MAX_D));
+        out[P_VOLT * n + s] = raw(nearbyint(c->supply_v[s] * 10.0));
+        out[P_TEMP * n + s] = raw(nearbyint(c->temperature_c[s]));
+        out[P_VTRAJ * n + s] =
+            raw(clip(nearbyint(c->traj_vel[s] * c->rpt[s] / c->vel_unit[s]), -INT32_MAX_D, INT32_MAX_D));
+    }
+}
+
+static PyObject *core_present(Core *c, PyObject *Py_UNUSED(ignored)) {
+    present(c);
+    Py_RETURN_NONE;
+}
+
 static PyObject *core_before_world(Core *c, PyObject *Py_UNUSED(ignored)) {
     before_world(c);
     Py_RETURN_NONE;
@@ -496,6 +566,9 @@ static PyObject *core_step(Core *c, PyObject *const *args, Py_ssize_t nargs) {
 static PyMethodDef core_methods[] = {
     {"step", (PyCFunction)(void (*)(void))core_step, METH_FASTCALL,
      "step(t_s, hand_active) -> bool: a whole step with the world in C; True: a latch candidate."},
+    {"present", (PyCFunction)core_present, METH_NOARGS,
+     "Fill _present_raw (9 rows of n: position, velocity, current, PWM, moving status, position and "
+     "velocity trajectory, voltage, temperature) as BusPhysics._present computes them."},
     {"before_world", (PyCFunction)core_before_world, METH_NOARGS,
      "The step up to world.step: fills the torque and damping arrays."},
     {"after_world", (PyCFunction)core_after_world, METH_O,

@@ -230,6 +230,7 @@ class BusPhysics:
         self._mode_flags = z(4, dtype=np.int64)  # any servo with a profile, in mode 3, 1, 16
         self._over = z(n, dtype=bool)  # the overload integrator is past OVERLOAD_TRIP_S
         self._wd = z(n, dtype=bool)  # the Bus Watchdog's period passed without an instruction
+        self._present_raw = z(9 * n, dtype=np.int64)  # _present's rows, filled by the compiled core
         self._torque_n_m = z(world.n_joints)  # what the step hands to world.step (reused)
         self._damping_n_m_s_per_rad = z(world.n_joints)
         for k in range(n):
@@ -267,6 +268,7 @@ class BusPhysics:
                 "current_a", "voltage", "temperature_c", "overload_s", "watchdog_s", "last_comm_s",
                 "joint", "_mode_flags", "torque_on", "watchdog_tripped", "_over", "_wd",
                 "_torque_n_m", "_damping_n_m_s_per_rad",
+                "homing_ticks", "vel_unit", "supply_v", "_cur_unit", "mode", "_present_raw", "_measures",
             )
         }  # fmt: skip
         for name in (
@@ -574,9 +576,32 @@ class BusPhysics:
 
     # ---- arrays -> control table -------------------------------------------------
     def _present(self) -> tuple[list, ...]:
-        """Present values of every servo as raw ints, recomputed once per physics step."""
+        """Present values of every servo as raw ints, recomputed once per physics step: position,
+        velocity, current, PWM, moving status, position and velocity trajectory, voltage,
+        temperature. The compiled core computes them when it steps (one call instead of ~30 numpy
+        operations on a few servos); :meth:`_present_numpy` is the reference."""
         if self._present_at == self.steps:
             return self._present_cache
+        core = self._core
+        if core is None:
+            cache = self._present_numpy()
+        else:
+            if self._masks_dirty:  # as _present_numpy's _position_like(): the same state after it
+                self._update_masks()
+            core.present()
+            n = self.n
+            flat = self._present_raw.tolist()
+            cache = tuple(flat[r * n : (r + 1) * n] for r in range(9))
+        self._present_cache = cache
+        self._present_at = self.steps
+        return cache
+
+    def _present_numpy(self) -> tuple[list, ...]:
+        """:meth:`_present` in numpy (a value that is not a number reads 0)."""
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # NaN / inf read 0 / the limit
+            return self._present_rows()
+
+    def _present_rows(self) -> tuple[list, ...]:
         joint = self.joint
         actual = 2048.0 + (self.direction * self.world.q_rad[joint] - self._turn_rad) / self.rpt
         actual = np.where(self._is_pos3_now(), np.mod(actual, 4096.0), actual)
@@ -596,23 +621,10 @@ class BusPhysics:
         temp = np.rint(self.temperature_c)
         lim = 2.0**31 - 1
         status = in_pos.astype(np.int64) | (ongoing.astype(np.int64) << 1)
-        cache = tuple(
-            a.tolist()
-            for a in (
-                np.clip(pos, -lim, lim),
-                np.clip(vel, -lim, lim),
-                cur,
-                pwm,
-                status,
-                np.clip(ptraj, -lim, lim),
-                volt,
-                temp,
-                np.clip(vtraj, -lim, lim),
-            )
-        )
-        self._present_cache = cache
-        self._present_at = self.steps
-        return cache
+        rows = np.array([pos, vel, cur, pwm, status, ptraj, volt, temp, vtraj], dtype=float)
+        np.clip(rows, -lim, lim, out=rows)  # the 4-byte registers (the others are within already)
+        rows[np.isnan(rows)] = 0.0
+        return tuple(rows.astype(np.int64).tolist())
 
     def invalidate_present(self) -> None:
         """Forget the cached present values (the world may have been changed from outside)."""
