@@ -3,7 +3,7 @@
 Each case runs a whole rig on emulated buses (router, coordinator, one agent and
 one ``igbt emulate`` process per arm, all real processes over loopback Zenoh,
 via :class:`server.experiments.harness.RigHarness`) with every arm's loop rate
-set to the case's rate, pushes the leaders so that commands flow, and measures
+set to the case's rate, pushes the leaders to and fro so that commands flow, and measures
 over a window:
 
 - achieved loop rate per arm: states published per second (one per tick);
@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -47,7 +48,7 @@ class CaseResult(msgspec.Struct, frozen=True):
     latency_p99_ms: float
     cpu_percent: dict[str, float]
     holds: dict[str, int]
-    """Ticks per arm in which the agent held (deadman, stale) during the window."""
+    """Ticks per arm in which the agent held (deadman, stale, a refused goal) during the window."""
     agent_us_per_tick: dict[str, float] = {}
     coordinator_us_per_command: float = float("nan")
     emulator_us_per_packet: dict[str, float] = {}
@@ -84,15 +85,34 @@ def _served_packets(lines: list[str]) -> int | None:
     return None
 
 
+PUSH_N_M = 0.05
+"""The virtual operator's torque on each leader's first joint while a case runs."""
+SWAY_HALF_PERIOD_S = 0.5
+"""The push changes sign this often: the leader sways about where it started. A constant push winds
+a joint without gravity (Koch's shoulder pan) to its limit, and the follower then holds
+("ramp refused": the goal is outside its limits), so no commands flowed in the window."""
+
+
+def _sway(rec, rig: RigConfig, done: threading.Event) -> None:
+    sign = 1.0
+    while True:
+        for pair in rig.pairs:
+            n = rig.arm(pair.leader).n_joints
+            rec.push(pair.leader, [sign * PUSH_N_M] + [0.0] * (n - 1))
+        if done.wait(SWAY_HALF_PERIOD_S):
+            return
+        sign = -sign
+
+
 def run_case(
     rig: RigConfig, rate_hz: float, seconds: float, warmup_s: float, flame_dir: Path | None = None
 ) -> CaseResult:
     rig = with_rate(rig, rate_hz)
     with RigHarness(rig, emulators="processes") as h:
         rec = h.recorder
-        for pair in rig.pairs:
-            n = rig.arm(pair.leader).n_joints
-            rec.push(pair.leader, [0.05] + [0.0] * (n - 1))
+        swaying = threading.Event()
+        sway = threading.Thread(target=_sway, args=(rec, rig, swaying), name="sway", daemon=True)
+        sway.start()
         time.sleep(warmup_s)
         procs = {c.name: c.proc.pid for _, c in h.launcher.children if c.proc.poll() is None}
         buses = {c.name: c for kind, c in h.launcher.children if kind == "emulate"}
@@ -106,6 +126,8 @@ def run_case(
         rec.start_recording()
         time.sleep(seconds)
         rec.stop_recording()
+        swaying.set()
+        sway.join()
         span = time.monotonic() - t0
         if flames is not None:
             for svg in flames.wait():

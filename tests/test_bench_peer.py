@@ -40,3 +40,16 @@ def test_the_budget_line_names_each_unit_of_work():
     assert "leader 612 us/tick" in line or "leader 613 us/tick" in line
     assert "coordinator 310 us/command" in line and "leader 250 (2.0 packets/tick) us/packet" in line
     assert "router 9 % of a core" in line
+
+
+def test_a_koch_case_measures_teleop_not_a_holding_follower():
+    """The push sways the leader: a constant one wound Koch's shoulder pan to +3.14 rad, beyond the
+    follower's limits, and the follower held ("ramp refused") through every window measured."""
+    from server.bench import run_case
+
+    seconds = 4.0
+    r = run_case(load_rig("configs/koch.toml"), 100.0, seconds, 2.0)
+    ticks = r.rate_hz["follower"] * seconds
+    assert ticks > 0, r
+    assert r.holds["follower"] < 0.5 * ticks, r
+    assert r.agent_us_per_tick["follower"] > 0, r
