@@ -59,6 +59,8 @@ SENDER_SILENCE_S = 1.0
 message from the current one (a restarted agent or coordinator, ``igbt replay --drive``)."""
 
 ModeName = Literal["spbt", "frbt", "igbt"]
+DriveSource = Literal["teleop", "policy"]
+"""What drives a pair's follower: its leader (teleoperation) or a policy (:class:`PolicyAction`)."""
 ServoIntent = Literal["position", "current"]
 """What a command asks of an arm's servos: ``position``, a position servo whose current is limited
 to ``goal_current_a`` (SPBT's full limit, IGBT's gate); ``current``, a current servo driven to
@@ -313,6 +315,10 @@ class ControlRequest(_Message):
     recover: Annotated[list[Name], msgspec.Meta(max_length=MAX_JOINTS)] | None = None
     """Arms to recover from a latched fault: reboot the motors with a hardware error (or wait for a
     lost bus to answer again), Goal Position = Present Position, torque on. Never automatic."""
+    source: DriveSource | None = None
+    """What drives the follower of ``pair`` (None: every pair): ``teleop`` (its leader, under the
+    law in force) or ``policy`` (:class:`PolicyAction` on ``igbt/<rig>/<follower>/policy``, the
+    leader mirroring the follower with a low current limit)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -335,6 +341,8 @@ class PairSettings(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     follower: Name
     alpha: Floats
     beta: Floats
+    source: DriveSource = "teleop"
+    """What drives the follower: ``teleop`` or ``policy``."""
 
 
 class ControlSettings(_Message):
@@ -360,6 +368,11 @@ class PairStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     gated_off: bool
     """True while the pair's gate is forced shut (stale state, fault, stop)."""
     reason: Text = ""
+    source: DriveSource = "teleop"
+    """What drives the follower: ``teleop`` (its leader) or ``policy`` (:class:`PolicyAction`)."""
+    policy: Text = ""
+    """In ``policy`` source: what the policy input does ("tracking at 30 Hz", "ramping to the first
+    target", "deadman: no policy action for 260 ms"...); empty in ``teleop``."""
 
 
 class LinkStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_defaults=True):
@@ -501,6 +514,34 @@ class SimOperatorInput(_Message):
     def grips(self) -> bool:
         """True when the input holds or damps any joint."""
         return any(self.stiffness_n_m_per_rad) or any(self.damping_n_m_s_per_rad)
+
+
+class PolicyAction(_Message):
+    """``igbt/<rig>/<follower>/policy``: a policy's target for one follower arm (``igbt rollout``,
+    the LeRobot plugin's ``igbt_follower.send_action``).
+
+    The coordinator takes it only while the follower's pair is in ``policy`` source
+    (``ControlRequest.source``), interpolates between the policy's targets at its own rate
+    (server/control/policy.py) and sends the result as the follower's command, through the
+    follower agent's clamps. No fresh action within the policy deadman: the follower holds.
+    """
+
+    wire_required: ClassVar[tuple[str, ...]] = ("*",)
+
+    arm: Name
+    """The follower arm this target is for."""
+    goal_position_rad: Joints
+    """The policy's target per joint (rad, the follower's joint space)."""
+    rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=1e4)] = 0.0
+    """The policy's rate, which sets the interpolation's period (0: the coordinator estimates it
+    from the arrivals)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_finite("goal_position_rad", self.goal_position_rad)
+
+    def joint_fields(self) -> dict[str, list]:
+        return {"goal_position_rad": self.goal_position_rad}
 
 
 SimFaultName = Literal[

@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("server.recording.record_cli", "record demonstrations into a LeRobot dataset"),
     "dataset": ("server.recording.dataset_cli", "inspect a recorded LeRobot dataset (info)"),
     "replay": ("server.recording.replay_cli", "replay a recorded episode in the browser (and on the follower)"),
+    "rollout": ("server.rollout", "roll a scripted policy out on a rig's follower, through the agents' safety"),
 }
 
 LOGGED_COMMANDS = frozenset(
@@ -51,6 +52,7 @@ LOGGED_COMMANDS = frozenset(
         "emulate",
         "record",
         "replay",
+        "rollout",
         "demo",
         "soak",
         "bench",

@@ -9,6 +9,13 @@ liveliness token, that reports a fault, or that is stopped gets hold commands:
 the follower holds, the leader's gate closes. Settings change live through
 ``igbt/<rig>/control``; status goes out on ``igbt/<rig>/coordinator/status``.
 
+A pair's follower is driven by its leader (``teleop``, the default) or by a policy (``policy``,
+``ControlRequest.source``): then the follower's goal is the path server/control/policy.py makes
+of the ``PolicyAction`` targets on ``igbt/<rig>/<follower>/policy`` (interpolated, start-pose
+guarded, a policy deadman), and the leader mirrors the follower (goal ``y_f / beta``) with a low
+current limit, so the operator sees and feels what the policy does. Handing back to ``teleop``
+ramps the follower's goal to the leader's at the follower's ``ramp_speed_rad_s``.
+
 Its clock is the rig's (agents/rig_clock.py): it answers ``igbt/<rig>/clock`` and every other
 process stamps with its estimate of this clock, so the age checks hold across machines whose
 wall clocks disagree.
@@ -33,6 +40,7 @@ from agents.clock_sync import ClockServer
 from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
+from server.control.policy import Approach, FollowerLimits, PolicySettings, PolicyTrack
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
 from server.link_monitor import LinkMonitor
 
@@ -42,7 +50,7 @@ logger = logging.getLogger(__name__)
 class PairRuntime:
     """One leader-follower pair: its settings, latest states and derived quantities."""
 
-    def __init__(self, rig: RigConfig, cfg: PairConfig, counts: Counter) -> None:
+    def __init__(self, rig: RigConfig, cfg: PairConfig, counts: Counter, policy: PolicySettings | None = None) -> None:
         self.cfg = cfg
         self.name = cfg.name
         lead, foll = rig.arm(cfg.leader), rig.arm(cfg.follower)
@@ -71,6 +79,19 @@ class PairRuntime:
         self.feedforward_a = np.zeros(self.n)
         self.gated_off = True
         self.reason = "waiting for both arms"
+        # -- policy source (server/control/policy.py) --
+        self.policy_settings = policy or PolicySettings()
+        self.source: wire.DriveSource = "teleop"
+        self.track = PolicyTrack(FollowerLimits.of(foll), self.policy_settings)
+        self.policy_decoder = wire.WireDecoder(wire.PolicyAction, foll.n_joints, counts)
+        self.policy_guard = wire.SenderGuard()
+        self.policy_leader_current_a = np.nan_to_num(
+            self.leader_limit_a * self.policy_settings.leader_current_fraction, nan=0.0, posinf=0.0
+        )
+        self.ramp_speed_rad_s = float(min(foll.ramp_speed_rad_s, foll.max_speed_rad_s))
+        self.handback: Approach | None = None
+        """After a policy handed back: the follower's teleop goal, ramped from where it was."""
+        self.handback_pending = False
 
     @property
     def alpha(self) -> np.ndarray:
@@ -93,7 +114,7 @@ class PairRuntime:
 
 
 class Coordinator:
-    def __init__(self, rig: RigConfig, session: zenoh.Session) -> None:
+    def __init__(self, rig: RigConfig, session: zenoh.Session, policy: PolicySettings | None = None) -> None:
         self.rig = rig
         self.session = session
         self.mode = ControlMode.parse(rig.coordinator.mode)
@@ -101,7 +122,7 @@ class Coordinator:
         self.stopped = False
         self.stale_s = rig.coordinator.stale_ms / 1e3
         self.counts: Counter = Counter()
-        self.pairs = [PairRuntime(rig, p, self.counts) for p in rig.pairs]
+        self.pairs = [PairRuntime(rig, p, self.counts, policy) for p in rig.pairs]
         self._by_arm: dict[str, tuple[PairRuntime, str]] = {}
         for pr in self.pairs:
             self._by_arm[pr.cfg.leader] = (pr, "leader")
@@ -120,6 +141,12 @@ class Coordinator:
             for a in rig.arms
         ]
         self._subs.append(session.declare_subscriber(wire.key(rig.name, "control"), self._on_control))
+        self._subs += [
+            session.declare_subscriber(
+                wire.key(rig.name, pr.cfg.follower, "policy"), functools.partial(self._on_policy, pr)
+            )
+            for pr in self.pairs
+        ]
         self._queryable = session.declare_queryable(wire.key(rig.name, "control"), self._on_query)
         self._live_sub = session.liveliness().declare_subscriber(
             wire.key(rig.name, "alive", "**"), self._on_liveliness, history=True
@@ -155,7 +182,49 @@ class Coordinator:
             if taken.latency_ns >= 0:
                 self.latency_ms[arm] = taken.latency_ns / 1e6
             if self.rig.coordinator.rate_hz is None:
-                self._command(pr, "leader" if role == "follower" else "follower")
+                if pr.source == "policy":  # both from the follower's tick: one new goal per tick, no beat
+                    if role == "follower":
+                        self._command(pr, "follower")
+                        self._command(pr, "leader")
+                else:
+                    self._command(pr, "leader" if role == "follower" else "follower")
+
+    def _on_policy(self, pr: PairRuntime, sample: zenoh.Sample) -> None:
+        try:
+            self._take_policy(pr, sample)
+        except Exception as exc:  # noqa: BLE001 - no decoded message may break the subscriber
+            self.counts["PolicyAction.unusable"] += 1
+            self._note_error("policy action", exc)
+
+    def _take_policy(self, pr: PairRuntime, sample: zenoh.Sample) -> None:
+        """A policy's target for ``pr``'s follower: checked like every message, then also refused
+        (and counted) when the pair is not in policy source, when it names another arm, when it is
+        older than the policy deadman by its stamp, or by the start-pose guard."""
+        msg = pr.policy_decoder.try_decode(sample.payload.to_bytes())  # outside the lock
+        if msg is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            if msg.arm != pr.cfg.follower:
+                self.counts["PolicyAction.wrong_arm"] += 1
+                return
+            if pr.source != "policy":
+                self.counts["PolicyAction.not_policy_source"] += 1
+                return
+            refused = pr.policy_guard.check(msg, now)
+            if refused:
+                self.counts[f"PolicyAction.{refused}"] += 1
+                return
+            if (rig_clock.now_ns() - msg.stamp_ns) / 1e9 > pr.policy_settings.timeout_s:
+                self.counts["PolicyAction.late"] += 1
+                return
+            foll = pr.follower.msg
+            if foll is None:
+                self.counts["PolicyAction.no_state"] += 1
+                return
+            why = pr.track.offer(msg.goal_position_rad, msg.rate_hz, now, np.asarray(foll.q_rad, dtype=float))
+            if why:
+                self.counts[f"PolicyAction.{why}"] += 1
 
     def _note_error(self, where: str, exc: Exception) -> None:
         """One log line per kind of error (a flood of the same bad input must not flood the log)."""
@@ -185,6 +254,8 @@ class Coordinator:
             for pr in self.pairs:
                 if msg.pair not in (None, pr.name):
                     continue
+                if msg.source is not None and msg.source != pr.source:
+                    self._switch_source(pr, msg.source)
                 for name in ("alpha", "beta"):
                     v = getattr(msg, name)
                     if v is None:
@@ -193,6 +264,16 @@ class Coordinator:
                         self.counts["ControlRequest.joint_count"] += 1
                         continue
                     setattr(pr, name, np.array(v, dtype=float))
+
+    def _switch_source(self, pr: PairRuntime, source: wire.DriveSource) -> None:
+        """``teleop`` -> ``policy``: the follower holds until the policy's first target (start-pose
+        guard); ``policy`` -> ``teleop``: the follower's goal ramps to the leader's."""
+        logger.info("pair %s: %s -> %s", pr.name, pr.source, source)
+        pr.source = source
+        pr.track.reset()
+        pr.policy_guard = wire.SenderGuard()
+        pr.handback = None
+        pr.handback_pending = source == "teleop"
 
     def _on_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, wire.encode(self.settings()))
@@ -247,21 +328,12 @@ class Coordinator:
         if why:
             pr.gated_off, pr.reason = True, why
             pr.gate_a[:] = 0.0
-            own = (pr.leader if target == "leader" else pr.follower).msg
-            q = own.q_rad if own is not None else [0.0] * pr.n
-            self._publish(
-                arm,
-                wire.ArmCommand(
-                    seq=self._next_seq(),
-                    stamp_ns=rig_clock.now_ns(),
-                    instance=self.instance,
-                    arm=arm,
-                    servo=(self.mode.leader_servo if target == "leader" else FOLLOWER_SERVO),
-                    goal_position_rad=list(q),
-                    goal_current_a=[0.0] * pr.n,
-                    hold=True,
-                ),
-            )
+            if pr.source == "policy":  # after the hold the path starts again from the follower's pose
+                pr.track.interrupt()
+            self._publish_hold(pr, target, arm)
+            return
+        if pr.source == "policy":
+            self._policy_command(pr, target, arm, now)
             return
         lead, foll = pr.leader.msg, pr.follower.msg
         if lead is None or foll is None:  # not reached: _why_not gates on both states
@@ -285,6 +357,14 @@ class Coordinator:
             raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
         if target == "leader":
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))
+        elif pr.handback_pending or pr.handback is not None:  # a policy handed back: no jump to the leader
+            if pr.handback_pending:
+                pr.handback = Approach(np.array(foll.goal_position_rad), pr.ramp_speed_rad_s, now)
+                pr.handback_pending = False
+            assert pr.handback is not None
+            goal_q = pr.handback.step(np.array(goal_q), now).tolist()
+            if pr.handback.done:
+                pr.handback = None
         pr.gated_off, pr.reason = False, "" if leader_ready else "leader switching mode"
         self._publish(
             arm,
@@ -298,6 +378,65 @@ class Coordinator:
                 goal_current_a=goal_i,
                 source_stamp_ns=source.stamp_ns,
                 hold=(target == "follower" and not leader_ready),
+            ),
+        )
+
+    def _publish_hold(self, pr: PairRuntime, target: str, arm: str) -> None:
+        """The hold command of ``target``: the follower holds where it is, the leader's gate closes."""
+        own = (pr.leader if target == "leader" else pr.follower).msg
+        q = own.q_rad if own is not None else [0.0] * pr.n
+        self._publish(
+            arm,
+            wire.ArmCommand(
+                seq=self._next_seq(),
+                stamp_ns=rig_clock.now_ns(),
+                instance=self.instance,
+                arm=arm,
+                servo=(self.mode.leader_servo if target == "leader" and pr.source == "teleop" else FOLLOWER_SERVO),
+                goal_position_rad=list(q),
+                goal_current_a=[0.0] * pr.n,
+                hold=True,
+            ),
+        )
+
+    def _policy_command(self, pr: PairRuntime, target: str, arm: str, now: float) -> None:
+        """Policy source: the follower's goal from the policy's path (or its hold: no action yet, the
+        policy deadman, a refused start), the leader's the follower's position with a low limit."""
+        lead, foll = pr.leader.msg, pr.follower.msg
+        if lead is None or foll is None:  # not reached: _why_not gates on both states
+            raise RuntimeError("no state to compute the command from")
+        pr.gated_off = False
+        if target == "follower":
+            goal, why = pr.track.goal(now, np.asarray(foll.q_rad, dtype=float))
+            pr.reason = why
+            if goal is None:
+                self._publish_hold(pr, target, arm)
+                return
+            goal_q, goal_i = goal.tolist(), pr.follower_limit_a.tolist()
+            servo: wire.ServoIntent = FOLLOWER_SERVO
+            source_stamp = -1  # from no peer state: the agent judges its age by its own stamp
+        else:
+            if self.feedforward and pr.feedforward_enabled and pr.gravity is not None:
+                pr.feedforward_a = pr.gravity.current_a(np.array(foll.q_rad))
+            else:
+                pr.feedforward_a = np.zeros(pr.n)
+            goal_q = (np.array(foll.q_rad) / pr.beta).tolist()
+            goal_i = pr.policy_leader_current_a.tolist()
+            pr.gate_a = pr.policy_leader_current_a.copy()
+            servo, source_stamp = "position", foll.stamp_ns
+        if not all(map(math.isfinite, goal_q + goal_i)):
+            raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
+        self._publish(
+            arm,
+            wire.ArmCommand(
+                seq=self._next_seq(),
+                stamp_ns=rig_clock.now_ns(),
+                instance=self.instance,
+                arm=arm,
+                servo=servo,
+                goal_position_rad=goal_q,
+                goal_current_a=goal_i,
+                source_stamp_ns=source_stamp,
             ),
         )
 
@@ -327,6 +466,7 @@ class Coordinator:
                         follower=p.cfg.follower,
                         alpha=p.alpha.tolist(),
                         beta=p.beta.tolist(),
+                        source=p.source,
                     )
                     for p in self.pairs
                 ],
@@ -368,6 +508,8 @@ class Coordinator:
                         leader_current_a=list(p.leader.msg.current_a) if p.leader.msg else [0.0] * p.n,
                         gated_off=p.gated_off,
                         reason=p.reason,
+                        source=p.source,
+                        policy=p.track.describe(now) if p.source == "policy" else "",
                     )
                     for p in self.pairs
                 ],

@@ -117,6 +117,9 @@ SAMPLES: dict[type, wire._Message] = {
     ),
     wire.ClockRequest: wire.ClockRequest(seq=1, stamp_ns=NOW, origin_ns=12345),
     wire.ClockReply: wire.ClockReply(seq=1, stamp_ns=NOW + 10, receive_ns=NOW, transmit_ns=NOW + 10, origin_ns=12345),
+    wire.PolicyAction: wire.PolicyAction(
+        seq=1, stamp_ns=NOW, arm="follower", goal_position_rad=[0.1, -0.2], rate_hz=30.0
+    ),
     wire.SimOperatorInput: wire.SimOperatorInput(seq=1, stamp_ns=NOW, arm="leader", torque_n_m=[0.1, 0.0]),
     wire.SimFaultRequest: wire.SimFaultRequest(
         seq=1, stamp_ns=NOW, arm="leader", fault="freeze", dxl_id=1, duration_ms=20.0

@@ -28,6 +28,22 @@ class IgbtFollowerConfig(RobotConfig):
     wait_following: bool = True
     """connect() also waits until no follower arm holds and the coordinator gates none of their pairs
     off (a rig still starting, or stopped from its UI); False: connect to a held rig too."""
+    drive: str = "teleop"
+    """What drives the follower while LeRobot runs: ``teleop`` (the rig's leader, under its law;
+    send_action sends nothing) or ``policy`` (connect() switches the pairs to the coordinator's
+    policy source, send_action sends each action as the follower's target, through the agents'
+    safety, and the leader mirrors the follower with a low current limit; disconnect() hands back
+    to teleop)."""
+    policy_rate_hz: float = 0.0
+    """With drive=policy: the rate send_action is called at (LeRobot's --fps), which sets the
+    coordinator's interpolation period; 0: the coordinator estimates it from the arrivals."""
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
     """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes; each
     needs width and height. An opencv camera may be a video file or named pipe (docs/lerobot.md)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.drive not in ("teleop", "policy"):
+            raise ValueError(f"drive must be 'teleop' or 'policy', got {self.drive!r}")
+        if not (0.0 <= self.policy_rate_hz <= 1e4):
+            raise ValueError(f"policy_rate_hz must be within 0..10000, got {self.policy_rate_hz}")

@@ -3,11 +3,18 @@
 A Zenoh client, nothing more: the rig's coordinator drives the follower from the leader under the
 IGBT law (or SPBT/FRBT) at the agents' own rate, 100 Hz-1 kHz, and sends the force feedback to the
 leader. LeRobot's loop (lerobot-teleoperate, lerobot-record) only samples the rig at its fps.
+
+With ``drive="policy"`` a policy drives the follower instead (LeRobot's policy loop,
+``lerobot-record --policy.path=...``): connect() switches the follower's pairs to the coordinator's
+policy source, send_action publishes each action as a ``PolicyAction`` (the coordinator
+interpolates between them, guards the start pose and holds the follower when they stop), and
+disconnect() hands back to teleop.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import stat
 import time
@@ -20,6 +27,9 @@ from lerobot.robots import Robot
 
 from .config_igbt_follower import IgbtFollowerConfig
 from .rig_client import Joint, RigClient, RigStateError, pair_of, rig_from, side_joints
+
+SOURCE_SWITCH_TIMEOUT_S = 5.0
+"""How long connect() / disconnect() wait for the coordinator to report the pairs' new source."""
 
 
 class IgbtFollower(Robot):
@@ -38,6 +48,13 @@ class IgbtFollower(Robot):
         self.arm_names = list(dict.fromkeys(j.arm for j in self.joints))
         self.pairs = {arm: pair_of(self.rig, arm) for arm in self.arm_names}
         self.client = RigClient(self.rig, config.endpoint, self.arm_names)
+        self._limits = {
+            arm: (
+                [j.min_rad for j in self.rig.arms[arm].bus.joints],
+                [j.max_rad for j in self.rig.arms[arm].bus.joints],
+            )
+            for arm in self.arm_names
+        }
         for name, cam in config.cameras.items():
             if not cam.width or not cam.height:
                 raise ValueError(
@@ -78,6 +95,13 @@ class IgbtFollower(Robot):
             try:
                 self.client.wait_following(self.pairs, max(0.0, deadline - time.monotonic()))
             except RigStateError:
+                self.client.close()
+                raise
+        if self.config.drive == "policy":
+            try:
+                self._switch("policy", max(SOURCE_SWITCH_TIMEOUT_S, deadline - time.monotonic()))
+            except BaseException:
+                self._hand_back()
                 self.client.close()
                 raise
         try:
@@ -132,24 +156,72 @@ class IgbtFollower(Robot):
             obs[name] = cam.async_read()
         return obs
 
+    def _pair_names(self) -> list[str]:
+        return list(dict.fromkeys(self.pairs.values()))
+
+    def _switch(self, source: str, timeout_s: float) -> None:
+        for pair in self._pair_names():
+            self.client.control(pair=pair, source=source)
+        if not self.client.wait_source(self._pair_names(), source, timeout_s):
+            raise RigStateError(
+                f"the coordinator of rig {self.rig.name} did not switch pairs {', '.join(self._pair_names())} "
+                f"to the {source} source within {timeout_s:g} s (now: {self.client.sources()})"
+            )
+
+    def _hand_back(self) -> None:
+        """Back to teleop (best effort: a rig that is gone has nothing to hand back to)."""
+        try:
+            self._switch("teleop", SOURCE_SWITCH_TIMEOUT_S)
+        except Exception:  # noqa: BLE001 - disconnecting must not fail on a rig that is already gone
+            pass
+
     def send_action(self, action: dict[str, Any]) -> dict[str, Any]:
-        """Returns the action the follower actually executes; sends nothing.
+        """``drive="teleop"``: returns the action the follower actually executes; sends nothing.
+        ``drive="policy"``: sends the action as the follower's target and returns what was sent.
 
         In teleoperation the rig's coordinator already drives the follower from the leader at the
         agents' rate, so the action LeRobot computed from the leader (``igbt_leader``) is not sent:
         sending it would fight the coordinator. What comes back is the follower's goal position
         as its agent wrote it this tick (after its clamps), which is what lerobot-record stores as
-        the frame's action. Driving the follower from a policy is not part of this version.
+        the frame's action.
+
+        With a policy, every ``<joint>.pos`` of the action (rad) is clamped to the follower's joint
+        limits and published as a ``PolicyAction`` per follower arm; the coordinator makes a path
+        of them at the agents' rate (no steps), guards the start pose, and holds the follower when
+        no action came within its policy deadman (0.25 s). A missing joint or a non-finite value
+        raises ValueError and sends nothing for that call.
         """
         if not self.client.is_open:
             raise RuntimeError(f"{self} is not connected")
+        if self.config.drive == "policy":
+            return self._send_policy_action(action)
         age = self.config.max_state_age_s
         states = {arm: self.client.state(arm, age) for arm in self.arm_names}
         return {f"{j.feature}.pos": float(states[j.arm].goal_position_rad[j.index]) for j in self.joints}
 
+    def _send_policy_action(self, action: dict[str, Any]) -> dict[str, Any]:
+        targets: dict[str, list[float]] = {arm: [0.0] * len(self._limits[arm][0]) for arm in self.arm_names}
+        sent: dict[str, Any] = {}
+        for j in self.joints:
+            name = f"{j.feature}.pos"
+            if name not in action:
+                raise ValueError(f"the action has no {name!r} (igbt_follower's actions: {list(self.action_features)})")
+            value = float(action[name])
+            if not math.isfinite(value):
+                raise ValueError(f"the action's {name!r} is {value}, not a finite angle in rad; nothing sent")
+            lo, hi = self._limits[j.arm][0][j.index], self._limits[j.arm][1][j.index]
+            value = min(max(value, lo), hi)
+            targets[j.arm][j.index] = value
+            sent[name] = value
+        for arm, target in targets.items():
+            self.client.act(arm, target, self.config.policy_rate_hz)
+        return sent
+
     def disconnect(self) -> None:
         if not self.client.is_open:
             raise RuntimeError(f"{self} is not connected")
+        if self.config.drive == "policy":
+            self._hand_back()
         self.client.close()
         for cam in self.cameras.values():
             cam.disconnect()

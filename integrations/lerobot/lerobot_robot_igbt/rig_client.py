@@ -19,7 +19,17 @@ import zenoh
 
 from agents import resources
 from agents.config import RigConfig, load_rig
-from agents.messages import ArmState, CoordinatorStatus, WireDecoder, key
+from agents.messages import (
+    ArmState,
+    ClockReply,
+    ControlRequest,
+    CoordinatorStatus,
+    PolicyAction,
+    WireDecoder,
+    encode,
+    key,
+    new_instance,
+)
 
 STATUS = "/status"
 """The status subscription's name among the arms' (an arm's name has no slash: it is a key chunk)."""
@@ -102,6 +112,12 @@ class RigClient:
         self._status: tuple[CoordinatorStatus, float] | None = None
         self._session: zenoh.Session | None = None
         self._subs: dict[str, tuple[zenoh.Subscriber, WireDecoder]] = {}
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self.instance = new_instance()
+        self._seq = 0
+        self._clock_offset_ns: int | None = None
+        """Rig time minus this machine's monotonic clock (one clock exchange at open; None: none
+        answered, stamps are the wall clock, right on the coordinator's machine)."""
 
     @property
     def is_open(self) -> bool:
@@ -117,6 +133,7 @@ class RigClient:
             self._subs[arm] = (sub, decoder)
         sub = session.declare_subscriber(key(self.rig.name, "coordinator", "status"), zenoh.handlers.RingChannel(1))
         self._subs[STATUS] = (sub, WireDecoder(CoordinatorStatus))
+        self._sync_clock(min(2.0, timeout_s))
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self._poll()
@@ -134,10 +151,108 @@ class RigClient:
             f"is the rig running (`igbt demo --config {self.rig.name}`, or its router, coordinator and agents)?"
         )
 
+    def _sync_clock(self, timeout_s: float) -> None:
+        """One exchange with the coordinator's clock (docs/protocol.md, "Rig time"), NTP style; a
+        blocking query, no callback (see the class docstring)."""
+        assert self._session is not None
+        decoder = WireDecoder(ClockReply)
+        best: tuple[int, int] | None = None  # (round trip, offset)
+        for _ in range(3):
+            t0 = time.monotonic_ns()
+            try:
+                replies = list(self._session.get(key(self.rig.name, "clock"), timeout=timeout_s))
+            except Exception:  # noqa: BLE001 - no answer: stamps stay the wall clock
+                return
+            t3 = time.monotonic_ns()
+            for r in replies:
+                if r.ok is None:
+                    continue
+                msg = decoder.try_decode(r.ok.payload.to_bytes())
+                if msg is None:
+                    continue
+                rtt = (t3 - t0) - (msg.transmit_ns - msg.receive_ns)
+                offset = ((msg.receive_ns - t0) + (msg.transmit_ns - t3)) // 2
+                if best is None or rtt < best[0]:
+                    best = (rtt, offset)
+        if best is not None:
+            self._clock_offset_ns = best[1]
+
+    def rig_now_ns(self) -> int:
+        """This machine's estimate of rig time (the coordinator's clock)."""
+        if self._clock_offset_ns is None:
+            return time.time_ns()
+        return time.monotonic_ns() + self._clock_offset_ns
+
+    def _put(self, name: str, payload: bytes, *, reliable: bool) -> None:
+        if self._session is None:
+            raise RuntimeError("the rig client is not open")
+        pub = self._pubs.get(name)
+        if pub is None:
+            if reliable:  # as agents/delivery.py publishes requests and samples
+                pub = self._session.declare_publisher(
+                    name,
+                    reliability=zenoh.Reliability.RELIABLE,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=zenoh.Priority.INTERACTIVE_HIGH,
+                    express=True,
+                )
+            else:
+                pub = self._session.declare_publisher(
+                    name,
+                    reliability=zenoh.Reliability.BEST_EFFORT,
+                    congestion_control=zenoh.CongestionControl.DROP,
+                    priority=zenoh.Priority.REAL_TIME,
+                    express=True,
+                )
+            self._pubs[name] = pub
+        pub.put(payload)
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def control(self, **fields) -> None:
+        """Put a ControlRequest on ``igbt/<rig>/control`` (e.g. ``pair=..., source="policy"``)."""
+        msg = ControlRequest(seq=self._next_seq(), stamp_ns=self.rig_now_ns(), instance=self.instance, **fields)
+        self._put(key(self.rig.name, "control"), encode(msg), reliable=True)
+
+    def act(self, arm: str, target_rad: list[float], rate_hz: float) -> None:
+        """Publish a PolicyAction for the follower ``arm``."""
+        msg = PolicyAction(
+            seq=self._next_seq(),
+            stamp_ns=self.rig_now_ns(),
+            instance=self.instance,
+            arm=arm,
+            goal_position_rad=target_rad,
+            rate_hz=rate_hz,
+        )
+        self._put(key(self.rig.name, arm, "policy"), encode(msg), reliable=False)
+
+    def sources(self) -> dict[str, str]:
+        """Per pair: what drives its follower now, by the coordinator's newest status."""
+        self._poll()
+        with self._lock:
+            status = self._status
+        return {p.name: p.source for p in status[0].pairs} if status is not None else {}
+
+    def wait_source(self, pairs: list[str], source: str, timeout_s: float) -> bool:
+        """Wait until the coordinator reports every pair of ``pairs`` in ``source``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            got = self.sources()
+            if all(got.get(p) == source for p in pairs):
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+
     def close(self) -> None:
         for sub, _ in self._subs.values():
             sub.undeclare()
         self._subs.clear()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._pubs.clear()
         if self._session is not None:
             self._session.close()
             self._session = None
