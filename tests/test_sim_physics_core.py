@@ -396,3 +396,32 @@ def test_present_values_agree_on_any_state(bus: str, values: list[float], mode: 
     expected, got = ref.physics._present(), core.physics._present()
     assert got == expected
     assert all(type(v) is int for row in got for v in row)
+
+
+@needs_core
+@pytest.mark.parametrize("bus", list(BUSES))
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=st.lists(OPS, min_size=5, max_size=25))
+def test_a_batch_of_steps_is_the_same_steps_one_by_one(bus: str, ops: list[tuple[Any, ...]]) -> None:
+    """``advance(n)`` (one compiled call for a world in C, stopping at each latch candidate for the
+    Python decision) leaves every array and register as n calls of ``step()`` do."""
+    one, batch = BUSES[bus]("c"), BUSES[bus]("c")
+    for emu in (one, batch):
+        for s in emu.servos:
+            emu.write_register(s.dxl_id, "torque_enable", 1)
+    ops = [*ops, ("overload", 0, 3.0), ("steps", 300), ("heat", 1, 80.0), ("steps", 300)]
+    for i, op in enumerate(ops):
+        if op[0] == "steps":
+            for _ in range(op[1]):
+                one.physics.step()
+            batch.physics.advance(op[1])
+        else:
+            apply(one, op)
+            apply(batch, op)
+        a, b = state(one), state(batch)
+        for key, x in a.items():
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(b[key], x, err_msg=f"{key} after operation {i} {op}")
+            else:
+                assert b[key] == x, f"{key} after operation {i} {op}"
+    assert_still_bound(batch)

@@ -563,7 +563,54 @@ static PyObject *core_step(Core *c, PyObject *const *args, Py_ssize_t nargs) {
     return PyBool_FromLong(after_world(c, t_s));
 }
 
+/* steps(n, t_s, dt_s, hand_active) -> (steps run, t_s after them, candidate): up to n whole steps with the
+ * world in C, t_s advanced by dt_s each (as BusPhysics.step adds it); it stops after a step that
+ * flags a latch candidate, which Python decides before the next step. */
+static PyObject *core_steps(Core *c, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "steps(n, t_s, dt_s, hand_active) takes 4 arguments");
+        return NULL;
+    }
+    Py_ssize_t n = PyLong_AsSsize_t(args[0]);
+    if (n == -1 && PyErr_Occurred()) {
+        return NULL;
+    }
+    double t_s = PyFloat_AsDouble(args[1]);
+    if (t_s == -1.0 && PyErr_Occurred()) {
+        return NULL;
+    }
+    double dt_s = PyFloat_AsDouble(args[2]);
+    if (dt_s == -1.0 && PyErr_Occurred()) {
+        return NULL;
+    }
+    int hand_active = PyObject_IsTrue(args[3]);
+    if (hand_active < 0) {
+        return NULL;
+    }
+    if (c->world_kind == WORLD_PYTHON) {
+        PyErr_SetString(PyExc_RuntimeError, "steps(): this world steps in Python; call before_world/after_world");
+        return NULL;
+    }
+    Py_ssize_t done = 0;
+    int candidate = 0;
+    while (done < n && !candidate) {
+        t_s = t_s + dt_s;
+        before_world(c);
+        if (c->world_kind == WORLD_LINK) {
+            step_link_world(c);
+        } else {
+            step_single_link_world(c, hand_active);
+        }
+        candidate = after_world(c, t_s);
+        done++;
+    }
+    return Py_BuildValue("(ndO)", done, t_s, candidate ? Py_True : Py_False);
+}
+
 static PyMethodDef core_methods[] = {
+    {"steps", (PyCFunction)(void (*)(void))core_steps, METH_FASTCALL,
+     "steps(n, t_s, dt_s, hand_active) -> (steps run, t_s, candidate): up to n steps, stopping after a "
+     "latch candidate."},
     {"step", (PyCFunction)(void (*)(void))core_step, METH_FASTCALL,
      "step(t_s, hand_active) -> bool: a whole step with the world in C; True: a latch candidate."},
     {"present", (PyCFunction)core_present, METH_NOARGS,

@@ -16,11 +16,15 @@ does not match the baud the client set on the port ignore the traffic.
 Clock. The physics (agents/sim/physics.py: one EdgeController per bus at
 ``edge_rate_hz``, the motor model, the world) runs on the emulator's own clock.
 With ``clock="realtime"`` the clock follows the wall clock, in whole edge steps,
-but never ahead of an answer: a packet is answered with the physics as it is
-(at most a step or two old on a machine that keeps up), and the steps that came
-due run afterwards, one at a time, with a look at the pty (``select`` with no
-wait) before each, so an instruction that arrives meanwhile waits for at most
-the step under way. A starved emulator (a CPU hog beside it) thus answers with
+but never ahead of an answer. Where the world steps in Python (the URDF arms), a
+packet is answered with the physics as it is (at most a step or two old on a
+machine that keeps up), and the steps that came due run afterwards, one at a time,
+with a look at the pty (``select`` with no wait) before each, so an instruction
+that arrives meanwhile waits for at most the step under way. Where the world is in
+C too (``BusPhysics.batches``), up to ``_PRE_REPLY_BATCH_STEPS`` due steps run
+before the answer in one compiled call (microseconds), the rest after it in calls
+of ``_BATCH_STEPS``, and the loop wakes for packets and every ``_IDLE_TICK_S``
+instead of every edge step. A starved emulator (a CPU hog beside it) thus answers with
 physics a few ms old instead of running a backlog first and timing the client
 out; what is left of its answer time is the OS's (scheduling, the pty's kernel
 work queue: docs/performance.md, "Emulator answer time under load").
@@ -73,8 +77,17 @@ __all__ = ["Emulator", "ServoSpec"]
 
 _IDLE_TICK_S = 0.002
 _PRE_REPLY_STEPS = 0
-"""Physics steps an answer may wait for: none; the steps due run after the answer is out
-(one step of the URDF arms costs 0.2-0.4 ms of CPU, more on a loaded machine)."""
+"""Physics steps an answer may wait for where the world steps in Python: none; the steps due run
+after the answer is out (one step of the URDF arms costs 0.2-0.4 ms of CPU, more on a loaded
+machine)."""
+_PRE_REPLY_BATCH_STEPS = 8
+"""The same where the world is in C too (``BusPhysics.batches``): up to this many due steps run
+before the answer, in one compiled call of about 0.4 us a step, so the answer carries the physics
+of now and the serving loop need not wake for every edge step (a wake costs ~40 us of CPU: at
+2 kHz that was 8 % of a core on an idle bus)."""
+_BATCH_STEPS = 64
+"""After the answers, the due steps of a world in C run in calls of at most this many, with a
+look at the pty between two calls (64 steps: ~25 us)."""
 _COALESCE_S = 0.0003
 _SPIN_S = 0.0002
 _HIST_BIN_S = 0.0001
@@ -355,9 +368,10 @@ class Emulator:
 
     def _catch_up(self, limit: int | None = None, yield_to: list[int] | None = None) -> bool:
         """Run the physics up to the wall clock: at most ``limit`` steps, and with ``yield_to``
-        (file descriptors) only while none of them is readable, checked before every step.
-        The steps not run stay due for a later call. True if it stopped for input. Takes the
-        lock per step, so the side channel's threads get in between steps."""
+        (file descriptors) only while none of them is readable, checked before every step (every
+        call of up to ``_BATCH_STEPS`` steps for a world in C). The steps not run stay due for a
+        later call. True if it stopped for input. Takes the lock per step (per call), so the side
+        channel's threads get in between."""
         if self.clock != "realtime" or self._thread is None:
             return False
         ph = self.physics
@@ -366,13 +380,20 @@ class Emulator:
             if limit is not None and n > limit:
                 self.stats["deferred_steps"] += n - limit
                 n = limit
-        for _ in range(n):
+        chunk = _BATCH_STEPS if ph.batches else 1
+        while n > 0:
             if yield_to and select.select(yield_to, [], [], 0)[0]:
                 return True
             with self._lock:
-                if (time.monotonic() - self._wall0) - ph.t_s < ph.dt_s:
+                due = int(((time.monotonic() - self._wall0) - ph.t_s) / ph.dt_s)
+                if due < 1:
                     return False  # another thread caught up meanwhile (read_register)
-                ph.step()
+                k = min(n, chunk, due)
+                if k == 1:
+                    ph.step()
+                else:
+                    ph.advance(k)
+            n -= k
         return False
 
     def _next_step_in_s(self, cap_s: float) -> float:
@@ -399,11 +420,15 @@ class Emulator:
         assert port is not None
         master, wake = port.master_fd, self._wake_r
         watch = [master, wake]
-        idle_s = min(_IDLE_TICK_S, self.physics.dt_s) if self.clock == "realtime" else _IDLE_TICK_S
+        # A world in Python: wake when the next physics step is due (at least once per edge
+        # period), so the physics keeps up between packets and a packet finds at most a step or
+        # so due. A world in C: the steps due run in one call before each answer, so the loop
+        # wakes for packets and every _IDLE_TICK_S only.
+        batches = self.physics.batches
+        per_step = self.clock == "realtime" and not batches
+        idle_s = min(_IDLE_TICK_S, self.physics.dt_s) if per_step else _IDLE_TICK_S
         while not self._stop.is_set():
-            # Wake when the next physics step is due (at least once per edge period), so the
-            # physics keeps up between packets; a packet finds at most a step or so due.
-            ready, _, _ = select.select(watch, [], [], self._next_step_in_s(idle_s))
+            ready, _, _ = select.select(watch, [], [], self._next_step_in_s(idle_s) if per_step else idle_s)
             self._handling = master in ready  # before the read: advance() waits for what follows
             data = port.read() if master in ready else b""
             now = time.monotonic()
@@ -429,7 +454,7 @@ class Emulator:
             # No physics before the answer (the steps due run after it, in the serving loop):
             # a backlog of physics, e.g. after this process was starved of CPU, never makes
             # an answer late.
-            self._catch_up(limit=_PRE_REPLY_STEPS)
+            self._catch_up(limit=_PRE_REPLY_BATCH_STEPS if self.physics.batches else _PRE_REPLY_STEPS)
             self.stats["packets"] += 1
             if self.faults.unplugged:
                 return

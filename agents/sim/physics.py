@@ -458,6 +458,30 @@ class BusPhysics:
         if candidate:
             self._latch_candidates()
 
+    @property
+    def batches(self) -> bool:
+        """True when :meth:`advance` runs its steps in one compiled call (the world is in C too)."""
+        return self._core is not None and self._core_world
+
+    def advance(self, n: int) -> None:
+        """``n`` steps, as ``n`` calls of :meth:`step` do. With the world in C they run in one call
+        per latch candidate (a step costs 0.4 us there, its Python call about ten times that)."""
+        if not self.batches:
+            for _ in range(n):
+                self.step()
+            return
+        core, hand, edge = self._core, self._hand, self.edge
+        while n > 0:
+            if self._masks_dirty:
+                self._update_masks()
+            if not edge._primed:
+                edge.reset(self._edge_y())
+            done, self.t_s, candidate = core.steps(n, self.t_s, self.dt_s, hand is not None and hand.active)
+            self.steps += done
+            n -= done
+            if candidate:
+                self._latch_candidates()
+
     def _step_numpy(self) -> None:
         """The reference implementation of :meth:`step` (masks up to date)."""
         dt = self.dt_s
