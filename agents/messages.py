@@ -319,13 +319,23 @@ class ControlRequest(_Message):
     """What drives the follower of ``pair`` (None: every pair): ``teleop`` (its leader, under the
     law in force) or ``policy`` (:class:`PolicyAction` on ``igbt/<rig>/<follower>/policy``, the
     leader mirroring the follower with a low current limit)."""
+    takeover: bool | None = None
+    """True: the operator takes over the policy-driven follower of ``pair`` (a UI button or key):
+    teleop under the law in force, the follower's goal ramped to the leader's, marked as an
+    intervention until a hand-back (``source = "policy"``). False: nothing."""
+    takeover_current_a: Floats | None = None
+    """Per joint of ``pair``'s leader: a leader current above this (A) for 0.1 s while the policy
+    drives takes over as :attr:`takeover` does (the operator moves the leader against the policy);
+    0 turns a joint's detection off."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("alpha", "beta"):
+        for name in ("alpha", "beta", "takeover_current_a"):
             v = getattr(self, name)
             if v is not None:
                 _check_finite(name, v)
+        if self.takeover_current_a is not None and any(not 0.0 <= a <= 1e3 for a in self.takeover_current_a):
+            raise ValueError("takeover_current_a must be within 0..1000 A per joint")
         if self.beta is not None and any(b == 0 for b in self.beta):
             raise ValueError("beta must be non-zero per joint")
         # finite is not enough: beta 5e-324 made y_f / beta infinite, alpha 1e308 an infinite gate
@@ -373,6 +383,14 @@ class PairStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     policy: Text = ""
     """In ``policy`` source: what the policy input does ("tracking at 30 Hz", "ramping to the first
     target", "deadman: no policy action for 260 ms"...); empty in ``teleop``."""
+    intervention: bool = False
+    """True while the operator has taken over from the policy (``source`` is then ``teleop``),
+    until the hand-back."""
+    takeover: Text = ""
+    """While ``intervention``: how the operator took over (the leader's current, a request)."""
+    policy_action_rad: Floats = msgspec.field(default_factory=list)
+    """The policy's newest target per joint (also during an intervention, when it drives nothing);
+    empty before its first."""
 
 
 class LinkStatus(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_defaults=True):

@@ -40,7 +40,7 @@ from agents.clock_sync import ClockServer
 from agents.config import PairConfig, RigConfig
 from agents.receiver import LatestReceiver
 from server.control.laws import FOLLOWER_SERVO, ArmReading, ControlMode, CouplingParams, compute_commands
-from server.control.policy import Approach, FollowerLimits, PolicySettings, PolicyTrack
+from server.control.policy import Approach, FollowerLimits, PolicySettings, PolicyTrack, TakeoverDetector
 from server.gravity import GravityModel, default_alpha, full_current_limit_a
 from server.link_monitor import LinkMonitor
 
@@ -92,6 +92,16 @@ class PairRuntime:
         self.handback: Approach | None = None
         """After a policy handed back: the follower's teleop goal, ramped from where it was."""
         self.handback_pending = False
+        self.takeover_detector = TakeoverDetector(
+            self.policy_leader_current_a * self.policy_settings.takeover_fraction,
+            self.policy_settings.takeover_hold_s,
+            lead.joint_names,
+        )
+        self.intervention = False
+        """The operator took over from the policy (teleop until the hand-back)."""
+        self.takeover = ""
+        self.policy_target: list[float] = []
+        """The policy's newest target (kept during an intervention too: DAgger data)."""
 
     @property
     def alpha(self) -> np.ndarray:
@@ -209,6 +219,9 @@ class Coordinator:
                 self.counts["PolicyAction.wrong_arm"] += 1
                 return
             if pr.source != "policy":
+                if pr.intervention and not pr.policy_guard.check(msg, now):  # the policy runs on, unheard
+                    pr.policy_target = list(msg.goal_position_rad)
+                    return
                 self.counts["PolicyAction.not_policy_source"] += 1
                 return
             refused = pr.policy_guard.check(msg, now)
@@ -225,6 +238,8 @@ class Coordinator:
             why = pr.track.offer(msg.goal_position_rad, msg.rate_hz, now, np.asarray(foll.q_rad, dtype=float))
             if why:
                 self.counts[f"PolicyAction.{why}"] += 1
+            else:
+                pr.policy_target = list(msg.goal_position_rad)
 
     def _note_error(self, where: str, exc: Exception) -> None:
         """One log line per kind of error (a flood of the same bad input must not flood the log)."""
@@ -254,8 +269,15 @@ class Coordinator:
             for pr in self.pairs:
                 if msg.pair not in (None, pr.name):
                     continue
-                if msg.source is not None and msg.source != pr.source:
+                if msg.source is not None and (msg.source != pr.source or pr.intervention):
                     self._switch_source(pr, msg.source)
+                if msg.takeover and pr.source == "policy":
+                    self._take_over(pr, "the operator took over (a takeover request: UI button or key)")
+                if msg.takeover_current_a is not None:
+                    if len(msg.takeover_current_a) != pr.n:
+                        self.counts["ControlRequest.joint_count"] += 1
+                    else:
+                        pr.takeover_detector.threshold_a = np.array(msg.takeover_current_a, dtype=float)
                 for name in ("alpha", "beta"):
                     v = getattr(msg, name)
                     if v is None:
@@ -274,6 +296,17 @@ class Coordinator:
         pr.policy_guard = wire.SenderGuard()
         pr.handback = None
         pr.handback_pending = source == "teleop"
+        pr.intervention, pr.takeover = False, ""
+        pr.takeover_detector.reset()
+
+    def _take_over(self, pr: PairRuntime, why: str) -> None:
+        """The operator takes the policy's follower over: teleop, no jump, marked as an intervention;
+        the policy's actions are kept (not driven, not counted as rejected) until the hand-back."""
+        logger.info("pair %s: takeover: %s", pr.name, why)
+        guard = pr.policy_guard
+        self._switch_source(pr, "teleop")
+        pr.policy_guard = guard  # the same policy goes on sending
+        pr.intervention, pr.takeover = True, why
 
     def _on_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, wire.encode(self.settings()))
@@ -330,8 +363,14 @@ class Coordinator:
             pr.gate_a[:] = 0.0
             if pr.source == "policy":  # after the hold the path starts again from the follower's pose
                 pr.track.interrupt()
+            elif pr.handback is not None:  # a hand-back ramp starts again from where the hold left it
+                pr.handback, pr.handback_pending = None, True
             self._publish_hold(pr, target, arm)
             return
+        if pr.source == "policy" and pr.leader.msg is not None:
+            took = pr.takeover_detector.check(np.asarray(pr.leader.msg.current_a), now)
+            if took:
+                self._take_over(pr, took)
         if pr.source == "policy":
             self._policy_command(pr, target, arm, now)
             return
@@ -510,6 +549,9 @@ class Coordinator:
                         reason=p.reason,
                         source=p.source,
                         policy=p.track.describe(now) if p.source == "policy" else "",
+                        intervention=p.intervention,
+                        takeover=p.takeover,
+                        policy_action_rad=list(p.policy_target),
                     )
                     for p in self.pairs
                 ],

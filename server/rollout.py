@@ -16,6 +16,12 @@ follower's joint positions in rad (a sequence of floats, one per joint), clamped
 limits before they are sent. A LeRobot checkpoint is not taken here: run one with lerobot-record's
 ``--policy.path`` on the plugin's ``igbt_follower`` with ``drive=policy`` (docs/lerobot.md).
 
+Takeover (issue 19 part 3): the operator moves the leader against the policy (its current above
+the coordinator's threshold, ``--takeover-current-a``) or, with ``--keys``, types ``t`` and Enter:
+the pair goes to teleop without a jump and is marked as an intervention; the policy goes on being
+called (its actions are kept beside the executed ones, ``--csv``) but drives nothing. ``p`` and
+Enter hands back to the policy, through the start-pose guard.
+
 Examples:
   igbt rollout --config xm430_pair --policy examples/sine.py --rate-hz 30 --duration-s 10
   igbt rollout --config koch --policy mypkg.policies:reach --pair pair --csv rollout.csv
@@ -88,6 +94,10 @@ class RolloutConfig(msgspec.Struct, frozen=True, kw_only=True):
     """0: until the policy returns None or Ctrl+C."""
     keep_policy: bool = False
     csv: str | None = None
+    keys: bool = False
+    """Read ``t`` (take over) and ``p`` (hand back to the policy) lines from stdin."""
+    takeover_current_a: float | None = None
+    """The leader current that means a takeover (A, every joint; 0: off); None: the coordinator's."""
     connect_timeout_s: float = 15.0
     zenoh: zenoh_options.ZenohFlags = zenoh_options.ZenohFlags()
 
@@ -123,6 +133,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="write each action: t_s, stamp_ns (rig time), the targets sent, the follower's positions then",
     )
     p.add_argument(
+        "--keys",
+        action="store_true",
+        help="read lines from stdin: 't' takes over (teleop, an intervention), 'p' hands back to the policy",
+    )
+    p.add_argument(
+        "--takeover-current-a",
+        type=cli_types.non_negative_float,
+        metavar="A",
+        help="a leader current above this (A, per joint, for 0.1 s) takes over from the policy (0: off; "
+        "default: the coordinator's, 40%% of the leader's policy-source limit)",
+    )
+    p.add_argument(
         "--connect-timeout-s",
         type=cli_types.positive_float,
         default=15.0,
@@ -146,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration_s,
             keep_policy=args.keep_policy,
             csv=args.csv,
+            keys=args.keys,
+            takeover_current_a=args.takeover_current_a,
             connect_timeout_s=args.connect_timeout_s,
             zenoh=zenoh_options.from_args(args),
         )
@@ -283,6 +307,22 @@ class RolloutResult:
     duration_s: float = 0.0
     ended: str = ""
     handed_back: bool = False
+    takeovers: int = 0
+    handbacks: int = 0
+    intervention_actions: int = 0
+    """Actions computed while the operator had taken over (kept, not driven)."""
+
+
+def _read_keys(link: RigLink, pair: str, stop: threading.Event) -> None:
+    """``t``: take over; ``p``: hand back to the policy (one per line on stdin)."""
+    for line in sys.stdin:
+        if stop.is_set():
+            return
+        word = line.strip().lower()
+        if word in ("t", "takeover"):
+            link.control(pair=pair, takeover=True)
+        elif word in ("p", "policy", "h", "handback"):
+            link.control(pair=pair, source="policy")
 
 
 def rollout(
@@ -301,7 +341,16 @@ def rollout(
         if csv_file is not None:
             writer = csv.writer(csv_file)
             names = arm.joint_names
-            writer.writerow(["t_s", "stamp_ns", *[f"target_{n}" for n in names], *[f"q_{n}" for n in names]])
+            writer.writerow(
+                [
+                    "t_s",
+                    "stamp_ns",
+                    "intervention",
+                    *[f"target_{n}" for n in names],
+                    *[f"q_{n}" for n in names],
+                    *[f"executed_{n}" for n in names],
+                ]
+            )
         if not _wait(
             lambda: link.newest()[0] is not None and link.pair_status(pair.name) is not None,
             cfg.connect_timeout_s,
@@ -311,10 +360,16 @@ def rollout(
                 f"no state from {pair.follower} or no status from the coordinator of rig {rig.name} within "
                 f"{cfg.connect_timeout_s:g} s: is the rig running (`igbt demo --rig {rig.name}`)?"
             )
+        if cfg.takeover_current_a is not None:
+            link.control(pair=pair.name, takeover_current_a=[cfg.takeover_current_a] * arm.n_joints)
         link.control(pair=pair.name, source="policy")
         if not _wait(lambda: getattr(link.pair_status(pair.name), "source", "") == "policy", 5.0, stop):
             raise RolloutError(f"the coordinator did not switch pair {pair.name} to the policy source within 5 s")
         logger.info("pair %s in policy source: %s at %g Hz", pair.name, cfg.policy, cfg.rate_hz)
+        if cfg.keys:
+            threading.Thread(target=_read_keys, args=(link, pair.name, stop), daemon=True, name="keys").start()
+            logger.info("keys: 't' + Enter takes over, 'p' + Enter hands back to the policy")
+        intervening = False
         rate = RateLimiter(cfg.rate_hz)
         t0 = time.monotonic()
         start_q: np.ndarray | None = None
@@ -343,8 +398,32 @@ def rollout(
             stamp = link.act(sent, cfg.rate_hz)
             res.actions += 1
             step += 1
+            ps = link.pair_status(pair.name)
+            now_intervening = bool(ps is not None and ps.intervention)
+            if now_intervening != intervening:
+                if now_intervening:
+                    res.takeovers += 1
+                    logger.info("takeover: %s", ps.takeover if ps is not None else "")
+                elif ps is not None and ps.source == "policy":
+                    res.handbacks += 1
+                    logger.info("handed back to the policy")
+                intervening = now_intervening
+            if intervening:
+                res.intervention_actions += 1
+            elif ps is not None and ps.source != "policy":  # switched away by someone else (the UI, a script)
+                res.ended = f"pair {pair.name} was switched to {ps.source}"
+                break
             if writer is not None:
-                writer.writerow([f"{t:.6f}", stamp, *[f"{v:.6f}" for v in sent], *[f"{v:.6f}" for v in q]])
+                writer.writerow(
+                    [
+                        f"{t:.6f}",
+                        stamp,
+                        int(intervening),
+                        *[f"{v:.6f}" for v in sent],
+                        *[f"{v:.6f}" for v in q],
+                        *[f"{v:.6f}" for v in st.goal_position_rad],
+                    ]
+                )
             rate.sleep(stop)
         else:
             res.ended = "stopped"
@@ -384,6 +463,9 @@ def main(cfg: RolloutConfig, stop: threading.Event | None = None) -> int:
         print(
             json.dumps(
                 {
+                    "takeovers": res.takeovers,
+                    "handbacks": res.handbacks,
+                    "intervention_actions": res.intervention_actions,
                     "actions": res.actions,
                     "duration_s": round(res.duration_s, 3),
                     "ended": res.ended,

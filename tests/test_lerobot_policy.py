@@ -76,6 +76,25 @@ try:
         time.sleep(max(0.0, t0 + (len(loop)) / 30.0 - time.monotonic()))
     out["loop"] = loop
     out["policy_status"] = robot.client.status(1.0).pairs[0].policy
+    out["features"] = sorted(robot.observation_features)
+    out["obs_keys"] = sorted(robot.get_observation())
+    out["intervention_before"] = robot.get_observation()["intervention"]
+    # The operator takes over (a UI button or key sends this request) and hands back.
+    robot.client.control(pair="pair", takeover=True)
+    deadline = time.monotonic() + 10.0
+    while robot.get_observation()["intervention"] != 1.0 and time.monotonic() < deadline:
+        robot.send_action({"joint1.pos": q0})  # the policy goes on; nothing it sends drives now
+        time.sleep(1 / 30)
+    out["intervention_during"] = robot.get_observation()["intervention"]
+    robot.client.control(pair="pair", source="policy")
+    deadline = time.monotonic() + 10.0
+    while robot.get_observation()["intervention"] != 0.0 and time.monotonic() < deadline:
+        time.sleep(1 / 30)
+    out["intervention_after"] = robot.get_observation()["intervention"]
+    t1 = time.monotonic()
+    while time.monotonic() - t1 < 1.0:
+        robot.send_action({"joint1.pos": robot.get_observation()["joint1.pos"]})
+        time.sleep(1 / 30)
     # The policy stops (a crashed model, a stuck loop): the coordinator's deadman holds the follower.
     t_stop = time.monotonic()
     deadman = ""
@@ -136,6 +155,13 @@ def test_the_follower_tracks_the_policy_and_the_leader_feels_a_low_gate(loop: di
     assert np.ptp(q[keep]) > 0.4  # it moved with the 0.3 rad sine
     assert "tracking" in loop["policy_status"], loop["policy_status"]
     assert 0.0 < np.max(gate) < 0.2 * 3.3  # the leader's low current limit, shown as the gate
+
+
+def test_policy_observations_mark_interventions_and_the_executed_goal(loop: dict) -> None:
+    assert {"intervention", "joint1.executed"} <= set(loop["features"]) == set(loop["obs_keys"])
+    assert loop["intervention_before"] == 0.0
+    assert loop["intervention_during"] == 1.0
+    assert loop["intervention_after"] == 0.0
 
 
 def test_a_policy_that_stops_is_held_by_the_deadman(loop: dict) -> None:

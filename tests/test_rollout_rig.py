@@ -221,7 +221,7 @@ def test_a_sine_policy_is_tracked_without_steps_and_the_leader_mirrors(rig: RigR
         f"p99 {_p99(c_speed):.2f} rad/s (peak {peak:.2f})"
     )
     # A 20 Hz hold would move a quarter of the ticks at the 4 rad/s clamp (90th percentile 4 rad/s).
-    assert float(np.percentile(speed, 90)) < 2.0 * peak and float(np.percentile(c_speed, 90)) < 2.0 * peak
+    assert float(np.percentile(speed, 90)) < 3.0 and float(np.percentile(c_speed, 90)) < 2.0 * peak
     assert np.all(steps <= 4.0 * np.diff(t_f)[same] + 4.0 / 250 + 1e-6)  # never beyond the agent's own clamp
 
     # The leader mirrors the follower under a low current limit (the gate), so the operator feels it.
@@ -270,25 +270,27 @@ def test_the_policy_deadman_holds_the_follower_and_the_policy_resumes(rig: RigRu
 
 def test_a_far_first_target_ramps_at_the_followers_ramp_speed(rig: RigRun, traffic: Traffic, tmp_path: Path):
     q0 = rig.observer.states["follower"].q_rad[0]
+    sign = -1.0 if q0 > -1.0 else 1.0  # 1 rad toward the middle (the obstacle is at +0.8)
     t_start = time.time_ns()
-    proc = _rollout(rig, tmp_path, CONSTANT.format(offset=-1.0), "--rate-hz", "20", "--duration-s", "6")
+    proc = _rollout(rig, tmp_path, CONSTANT.format(offset=sign * 1.0), "--rate-hz", "20", "--duration-s", "6")
     assert wait_for(lambda: "ramping" in getattr(traffic.pair(), "policy", ""), 60), traffic.pair()
     res = _finish(proc)
     assert res["actions"] > 40
     foll = _states(rig, "follower", t_start)
-    q = np.array([m.q_rad[0] for m in foll])
+    q = sign * (np.array([m.q_rad[0] for m in foll]) - q0)  # the way travelled toward the target
     t = np.array([m.stamp_ns / 1e9 for m in foll])
-    assert np.min(q) < q0 - 0.95, "the follower never reached the policy's target"
+    assert np.max(q) > 0.95, "the follower never reached the policy's target"
     # 0.9 rad of the way at the ramp's 0.5 rad/s takes 1.8 s; load can only make it longer.
-    t_go = t[np.argmax(q < q0 - 0.05)]
-    t_far = t[np.argmax(q < q0 - 0.95)]
+    t_go = t[np.argmax(q > 0.05)]
+    t_far = t[np.argmax(q > 0.95)]
     print(f"\n[figures] start-pose ramp: 0.9 rad in {t_far - t_go:.2f} s (0.5 rad/s: 1.80 s)")
     assert t_far - t_go > 0.9 / 0.5 * 0.85
 
 
 def test_a_first_target_beyond_max_ramp_rad_is_refused(rig: RigRun, traffic: Traffic, tmp_path: Path):
     q0 = rig.observer.states["follower"].q_rad[0]
-    proc = _rollout(rig, tmp_path, CONSTANT.format(offset=-1.7), "--rate-hz", "20", "--duration-s", "3")
+    offset = 1.7 if q0 < -0.9 else -1.7  # within the joint limits (+-2.5), beyond max_ramp_rad (1.5)
+    proc = _rollout(rig, tmp_path, CONSTANT.format(offset=offset), "--rate-hz", "20", "--duration-s", "3")
     assert wait_for(lambda: "refused" in getattr(traffic.pair(), "reason", ""), 60), traffic.pair()
     reason = traffic.pair().reason  # type: ignore[union-attr]
     _finish(proc)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agents.config import load_rig
-from server.control.policy import Approach, FollowerLimits, PolicySettings, PolicyTrack
+from server.control.policy import Approach, FollowerLimits, PolicySettings, PolicyTrack, TakeoverDetector
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -144,3 +144,14 @@ def test_settings_are_checked() -> None:
         PolicySettings(timeout_s=0.0)
     with pytest.raises(ValueError):
         PolicySettings(leader_current_fraction=1.5)
+
+
+def test_takeover_needs_the_current_above_its_threshold_for_the_hold_time() -> None:
+    det = TakeoverDetector(np.array([0.2, 0.0]), 0.1, ["shoulder", "elbow"])
+    assert det.check(np.array([0.3, 5.0]), 0.0) == ""  # above, but not yet for 0.1 s
+    assert det.check(np.array([0.1, 5.0]), 0.05) == ""  # dropped below: starts over
+    assert det.check(np.array([-0.3, 0.0]), 0.06) == ""
+    assert det.check(np.array([-0.3, 0.0]), 0.15) == ""
+    why = det.check(np.array([-0.3, 0.0]), 0.17)
+    assert "shoulder" in why and "0.30 A above 0.20 A" in why
+    assert det.check(np.array([0.0, 9.0]), 1.0) == "" and det.check(np.array([0.0, 9.0]), 2.0) == ""  # 0: off

@@ -41,6 +41,11 @@ DEFAULT_LEADER_CURRENT_FRACTION = 0.15
 """In policy source the leader mirrors the follower with this share of its full current limit:
 enough to follow on a free arm, little enough for an operator's hand to stop it."""
 MIN_PERIOD_S = 1e-3
+DEFAULT_TAKEOVER_FRACTION = 0.4
+"""Takeover: a leader current above this share of its policy-source limit (the mirror's own
+current stays below a fifth of it on a free arm) ..."""
+TAKEOVER_HOLD_S = 0.1
+"""... for this long means the operator moves the leader against the policy."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,9 @@ class PolicySettings:
 
     timeout_s: float = DEFAULT_TIMEOUT_S
     leader_current_fraction: float = DEFAULT_LEADER_CURRENT_FRACTION
+    takeover_fraction: float = DEFAULT_TAKEOVER_FRACTION
+    """Of the leader's policy-source current limit: the takeover threshold (0: no detection)."""
+    takeover_hold_s: float = TAKEOVER_HOLD_S
 
     def __post_init__(self) -> None:
         if not 0.0 < self.timeout_s <= 10.0:
@@ -247,3 +255,34 @@ class PolicyTrack:
         if self._approach is not None:
             return f"ramping to the policy's first target at {self.limits.ramp_speed_rad_s:g} rad/s"
         return f"tracking at {self._rate_hz:.0f} Hz"
+
+
+class TakeoverDetector:
+    """The operator moving the leader against the policy: a joint's leader current above its
+    threshold for ``hold_s`` in a row (a threshold <= 0 never trips)."""
+
+    def __init__(self, threshold_a: np.ndarray, hold_s: float, names: tuple[str, ...] | list[str] = ()) -> None:
+        self.threshold_a = np.asarray(threshold_a, dtype=float)
+        self.names = tuple(names) or tuple(f"joint {k}" for k in range(self.threshold_a.size))
+        self.hold_s = hold_s
+        self._since: float | None = None
+
+    def reset(self) -> None:
+        self._since = None
+
+    def check(self, current_a: np.ndarray, t: float) -> str:
+        """ "" or why the operator took over."""
+        over = (self.threshold_a > 0) & (np.abs(np.asarray(current_a, dtype=float)) > self.threshold_a)
+        if not over.any():
+            self._since = None
+            return ""
+        if self._since is None:
+            self._since = t
+        if t - self._since < self.hold_s:
+            return ""
+        k = int(np.flatnonzero(over)[0])
+        amps = abs(float(current_a[k]))
+        return (
+            f"the operator moved the leader against the policy ({self.names[k]}: {amps:.2f} A above "
+            f"{self.threshold_a[k]:.2f} A for {self.hold_s * 1e3:.0f} ms)"
+        )

@@ -65,7 +65,11 @@ class IgbtFollower(Robot):
 
     @property
     def _joint_features(self) -> dict[str, type]:
-        return {f"{j.feature}.{q}": float for j in self.joints for q in ("pos", "vel", "cur", "gate")}
+        feats: dict[str, type] = {f"{j.feature}.{q}": float for j in self.joints for q in ("pos", "vel", "cur", "gate")}
+        if self.config.drive == "policy":  # DAgger data: who drove each frame, and what was executed
+            feats |= {f"{j.feature}.executed": float for j in self.joints}
+            feats["intervention"] = float
+        return feats
 
     @property
     def observation_features(self) -> dict[str, Any]:
@@ -152,6 +156,11 @@ class IgbtFollower(Robot):
             obs[f"{j.feature}.vel"] = float(st.dq_rad_s[j.index])
             obs[f"{j.feature}.cur"] = float(st.current_a[j.index])
             obs[f"{j.feature}.gate"] = float(gate[j.index])
+            if self.config.drive == "policy":
+                obs[f"{j.feature}.executed"] = float(st.goal_position_rad[j.index])
+        if self.config.drive == "policy":
+            pairs = {p.name: p for p in status.pairs}
+            obs["intervention"] = float(any(pairs[p].intervention for p in self._pair_names() if p in pairs))
         for name, cam in self.cameras.items():
             obs[name] = cam.async_read()
         return obs
