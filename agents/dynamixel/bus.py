@@ -31,12 +31,13 @@ from agents.dynamixel import hardware_errors
 from agents.dynamixel.blocks import Block, sync_payload_index
 from agents.dynamixel.config import BusConfig
 from agents.dynamixel.errors import BusCommunicationError, MotorMismatchError
+from agents.dynamixel.goal_codec import GoalCodec, codec, encode
 from agents.dynamixel.modes import OperatingMode
 from agents.dynamixel.port import LockedPortHandler, open_port
 from agents.dynamixel.probe import check_motors
 from agents.dynamixel.table import STATUS_ALERT_BIT, Register, get_model
 from agents.dynamixel.transport import BusStats, Transport
-from agents.dynamixel.units import JointUnits, finite_or_zero
+from agents.dynamixel.units import JointUnits
 from agents.errors import IgbtError
 
 _STATE_REGS = ("present_velocity", "present_position")
@@ -106,6 +107,7 @@ class DynamixelBus:
         self._wire[: self.n] = self.ids
         self._goal = self._wire[self.n :].view(self._goal_block.dtype)
         self._pos_bounds_raw: tuple[np.ndarray, np.ndarray] | None = None  # see _position_bounds
+        self._goal_codecs: dict[str, GoalCodec] | None = None  # see _codecs
         self._writes: dict[tuple[int, int], list[_SyncWrite]] = {}
         self._pos_limit_raw = np.zeros((2, self.n), dtype=np.int64)  # Min/Max Position Limit
         self._tx: Transport | None = None
@@ -419,6 +421,7 @@ class DynamixelBus:
         self.operating_modes[k] = _mode(int(value))
         self._in_position_mode[k] = int(value) == OperatingMode.POSITION
         self._pos_bounds_raw = None
+        self._goal_codecs = None
 
     def _position_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Goal Position bounds in ticks: the joint limits, and Min/Max Position Limit in Position mode."""
@@ -464,6 +467,7 @@ class DynamixelBus:
         self._pos_limit_raw[0, k] = self._read_reg(k, "min_position_limit")
         self._pos_limit_raw[1, k] = self._read_reg(k, "max_position_limit")
         self._pos_bounds_raw = None
+        self._goal_codecs = None
         if m.has("current_limit"):
             self._current_limit_raw[k] = self._read_reg(k, "current_limit")
             self.current_limit_a[k] = self._current_limit_raw[k] * self.units.current_unit_a[k]
@@ -535,14 +539,25 @@ class DynamixelBus:
             stamp_ns=stamp,
         )
 
-    def _set_goal(self, name: str, raw: np.ndarray, wanted: np.ndarray) -> tuple[int, int]:
-        """Store ``raw`` where ``wanted`` is finite; the register's (address, size)."""
-        r = self._goal_block.regs[name]
-        if all(map(math.isfinite, wanted.tolist())):  # on a few joints a third of np.isfinite(...).all()
-            self._goal[name] = raw
-        else:
-            self._goal[name] = np.where(np.isfinite(wanted), raw, self._goal[name])
-        return r.address, r.size
+    def _codecs(self) -> dict[str, GoalCodec]:
+        """How each goal register lands in the wire buffer, with its bounds: Goal Position the joint
+        limits (and Min/Max Position Limit in Position mode), Goal Current each motor's Current
+        Limit, Goal PWM its PWM Limit. Built once per mode or limit change, not per tick."""
+        if self._goal_codecs is None:
+            lo_pos, hi_pos = self._position_bounds()
+            bounds = {
+                "goal_position": (lo_pos, hi_pos),
+                "goal_current": (-self._current_limit_raw, self._current_limit_raw),
+                "goal_pwm": (-self._pwm_limit_raw, self._pwm_limit_raw),
+            }
+            blk, out = self._goal_block, {}
+            for name, (lo, hi) in bounds.items():
+                r = blk.regs.get(name)
+                if r is not None:
+                    gain, bias = self.units.goal_scale(name)
+                    out[name] = codec(gain, bias, lo, hi, self.n + r.address - blk.start, blk.length, r.size)
+            self._goal_codecs = out
+        return self._goal_codecs
 
     def write(
         self,
@@ -561,26 +576,21 @@ class DynamixelBus:
         that block, XL430's Goal Current, does that model get its own Sync Write.)
         """
         tx = self._transport()
-        u = self.units
+        codecs = self._codecs()
         spans: list[tuple[int, int]] = []
-        if pwm_frac is not None:
-            want = np.asarray(pwm_frac, dtype=float)
-            raw = u.pwm_frac_to_raw_within(want, self._pwm_limit_raw)
-            spans.append(self._set_goal("goal_pwm", raw, want))
-        if current_a is not None:
-            if "goal_current" not in self._goal_block.regs:
+        for name, values in (("goal_pwm", pwm_frac), ("goal_current", current_a), ("goal_position", q_rad)):
+            if values is None:
+                continue
+            c = codecs.get(name)
+            if c is None:
                 raise IgbtError(
-                    f"no motor on {self.port} has Goal Current "
-                    f"({[m.name for m in self.models]}); command pwm_frac instead"
+                    f"no motor on {self.port} has {name.replace('_', ' ').title()} "
+                    f"({[m.name for m in self.models]}); command "
+                    f"{'pwm_frac' if name == 'goal_current' else 'another goal'} instead"
                 )
-            want = np.asarray(current_a, dtype=float)
-            raw = u.current_a_to_raw_within(want, self._current_limit_raw)
-            spans.append(self._set_goal("goal_current", raw, want))
-        if q_rad is not None:
-            want = np.asarray(q_rad, dtype=float)
-            # Clamping in ticks is clamping in radians first (units.raw_bounds).
-            raw = u.rad_to_ticks_within(finite_or_zero(want), *self._position_bounds())
-            spans.append(self._set_goal("goal_position", raw, want))
+            encode(c, values, self._wire)  # clamped to its bounds; NaN keeps that joint's goal
+            r = self._goal_block.regs[name]
+            spans.append((r.address, r.size))
         if not spans:
             return
         lo = min(a for a, _ in spans)

@@ -92,12 +92,6 @@ class JointUnits:
         """Joint angle, rad -> nearest position tick (int64, may be negative in extended mode)."""
         return np.rint(np.asarray(q_rad, dtype=float) * self._raw_per_rad + self._raw_at_rad0).astype(np.int64)
 
-    def rad_to_ticks_within(self, q_rad: np.ndarray, lo_raw: np.ndarray, hi_raw: np.ndarray) -> np.ndarray:
-        """``rad_to_ticks`` clamped to [lo_raw, hi_raw], clamped before the integer conversion (a huge
-        angle must not wrap around int64 to the other limit)."""
-        t = np.asarray(q_rad, dtype=float) * self._raw_per_rad + self._raw_at_rad0
-        return np.rint(np.minimum(np.maximum(t, lo_raw), hi_raw)).astype(np.int64)
-
     def raw_bounds(self, lo_rad: np.ndarray, hi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tick bounds of joint angles in [lo_rad, hi_rad] (ordered: a sign -1 joint swaps them).
 
@@ -128,11 +122,6 @@ class JointUnits:
         """Amperes -> Goal Current units (0 for motors without current control)."""
         return np.rint(finite_or_zero(current_a) * self._raw_per_a).astype(np.int64)
 
-    def current_a_to_raw_within(self, current_a: np.ndarray, limit_raw: np.ndarray) -> np.ndarray:
-        """``current_a_to_raw`` clamped to +-limit_raw before the integer conversion (NaN -> 0)."""
-        raw = finite_or_zero(current_a) * self._raw_per_a
-        return np.rint(np.minimum(np.maximum(raw, -limit_raw), limit_raw)).astype(np.int64)
-
     def raw_to_load_percent(self, raw: np.ndarray) -> np.ndarray:
         """Present Load (signed units) -> percent of the maximum torque; NaN where not reported."""
         return np.asarray(raw) * self._percent_per_raw
@@ -149,7 +138,18 @@ class JointUnits:
     def pwm_frac_to_raw(self, pwm_frac: np.ndarray) -> np.ndarray:
         return np.rint(np.asarray(pwm_frac, dtype=float) * self._raw_per_pwm_frac).astype(np.int64)
 
-    def pwm_frac_to_raw_within(self, pwm_frac: np.ndarray, limit_raw: np.ndarray) -> np.ndarray:
-        """``pwm_frac_to_raw`` clamped to +-limit_raw before the integer conversion (NaN -> 0)."""
-        raw = finite_or_zero(pwm_frac) * self._raw_per_pwm_frac
-        return np.rint(np.minimum(np.maximum(raw, -limit_raw), limit_raw)).astype(np.int64)
+    # -- goals ------------------------------------------------------------------
+    def goal_scale(self, register: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(gain, bias)`` of a goal register: raw = value * gain + bias, rounded (clamped to the
+        register's bounds first: agents/dynamixel/goal_codec.py). Goal Position from radians,
+        Goal Current from amperes (gain 0 on joints without current control), Goal PWM from a
+        duty fraction; the same conversions as :meth:`rad_to_ticks`, :meth:`current_a_to_raw` and
+        :meth:`pwm_frac_to_raw`."""
+        zero = np.zeros(self.n)
+        if register == "goal_position":
+            return self._raw_per_rad, self._raw_at_rad0
+        if register == "goal_current":
+            return self._raw_per_a, zero
+        if register == "goal_pwm":
+            return self._raw_per_pwm_frac, zero
+        raise ValueError(f"no SI scale for register {register!r}: goal_position, goal_current or goal_pwm")
