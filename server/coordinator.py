@@ -88,6 +88,16 @@ class PairRuntime:
         self.policy_leader_current_a = np.nan_to_num(
             self.leader_limit_a * self.policy_settings.leader_current_fraction, nan=0.0, posinf=0.0
         )
+        self.leader_gravity: GravityModel | None = None
+        """The leader's own gravity in policy source (its URDF): the mirror's low limit is on top of it,
+        and the takeover looks at the current beyond it (a Koch leader would sag or trip otherwise)."""
+        if lead.urdf:
+            try:
+                self.leader_gravity = GravityModel(
+                    rig.resolve(lead.urdf), lead.joint_names, l_models, rig.coordinator.max_feedforward_a
+                )
+            except Exception as exc:  # noqa: BLE001 - without it the mirror runs without gravity
+                logger.warning("pair %s: no leader gravity model for the policy source: %s", cfg.name, exc)
         self.ramp_speed_rad_s = float(min(foll.ramp_speed_rad_s, foll.max_speed_rad_s))
         self.handback: Approach | None = None
         """After a policy handed back: the follower's teleop goal, ramped from where it was."""
@@ -96,6 +106,7 @@ class PairRuntime:
             self.policy_leader_current_a * self.policy_settings.takeover_fraction,
             self.policy_settings.takeover_hold_s,
             lead.joint_names,
+            self.policy_settings.takeover_gap_rad,
         )
         self.intervention = False
         """The operator took over from the policy (teleop until the hand-back)."""
@@ -367,8 +378,11 @@ class Coordinator:
                 pr.handback, pr.handback_pending = None, True
             self._publish_hold(pr, target, arm)
             return
-        if pr.source == "policy" and pr.leader.msg is not None:
-            took = pr.takeover_detector.check(np.asarray(pr.leader.msg.current_a), now)
+        if pr.source == "policy" and pr.leader.msg is not None and pr.follower.msg is not None:
+            lq = np.asarray(pr.leader.msg.q_rad)
+            gap = pr.beta * lq - np.asarray(pr.follower.msg.q_rad)
+            own = np.asarray(pr.leader.msg.current_a) - self._leader_gravity_a(pr, lq)
+            took = pr.takeover_detector.check(own, now, gap)
             if took:
                 self._take_over(pr, took)
         if pr.source == "policy":
@@ -460,8 +474,12 @@ class Coordinator:
             else:
                 pr.feedforward_a = np.zeros(pr.n)
             goal_q = (np.array(foll.q_rad) / pr.beta).tolist()
-            goal_i = pr.policy_leader_current_a.tolist()
-            pr.gate_a = pr.policy_leader_current_a.copy()
+            limit = np.minimum(
+                pr.policy_leader_current_a + np.abs(self._leader_gravity_a(pr, np.asarray(lead.q_rad))),
+                pr.leader_limit_a,
+            )
+            goal_i = limit.tolist()
+            pr.gate_a = limit
             servo, source_stamp = "position", foll.stamp_ns
         if not all(map(math.isfinite, goal_q + goal_i)):
             raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
@@ -478,6 +496,13 @@ class Coordinator:
                 source_stamp_ns=source_stamp,
             ),
         )
+
+    @staticmethod
+    def _leader_gravity_a(pr: PairRuntime, q_rad: np.ndarray) -> np.ndarray:
+        """The current the leader's servos need against gravity at ``q_rad`` (zeros without a model)."""
+        if pr.leader_gravity is None:
+            return np.zeros(pr.n)
+        return pr.leader_gravity.current_a(q_rad)
 
     def _next_seq(self) -> int:
         self.seq += 1

@@ -155,3 +155,16 @@ def test_takeover_needs_the_current_above_its_threshold_for_the_hold_time() -> N
     why = det.check(np.array([-0.3, 0.0]), 0.17)
     assert "shoulder" in why and "0.30 A above 0.20 A" in why
     assert det.check(np.array([0.0, 9.0]), 1.0) == "" and det.check(np.array([0.0, 9.0]), 2.0) == ""  # 0: off
+
+
+def test_takeover_needs_the_leader_away_from_the_follower_too() -> None:
+    det = TakeoverDetector(np.array([0.1]), 0.1, ["pan"], gap_rad=0.1)
+    # A leader that starts away from the follower and works to get there: not armed yet.
+    assert all(det.check(np.array([0.5]), t, np.array([0.3])) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert not det.armed
+    # A light leader working hard to keep up with the follower, close to it: no takeover.
+    assert all(det.check(np.array([0.15]), t, np.array([0.05])) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert det.armed
+    # Held 0.2 rad away by a hand: a takeover after 0.1 s.
+    assert det.check(np.array([0.15]), 2.0, np.array([0.2])) == ""
+    assert "pan" in det.check(np.array([0.15]), 2.11, np.array([-0.2]))

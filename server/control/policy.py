@@ -41,11 +41,15 @@ DEFAULT_LEADER_CURRENT_FRACTION = 0.15
 """In policy source the leader mirrors the follower with this share of its full current limit:
 enough to follow on a free arm, little enough for an operator's hand to stop it."""
 MIN_PERIOD_S = 1e-3
-DEFAULT_TAKEOVER_FRACTION = 0.4
-"""Takeover: a leader current above this share of its policy-source limit (the mirror's own
-current stays below a fifth of it on a free arm) ..."""
+DEFAULT_TAKEOVER_FRACTION = 0.9
+"""Takeover: a leader current beyond its gravity above this share of its policy-source limit (the
+mirror pushes nearly as hard as it may and still loses: a hand holds the leader; a free xm430
+leader mirrors with a fifth of it, Koch's lagging XL330s with about half) ..."""
 TAKEOVER_HOLD_S = 0.1
-"""... for this long means the operator moves the leader against the policy."""
+"""... for this long, while the leader is ..."""
+TAKEOVER_GAP_RAD = 0.1
+"""... this far from the follower (``|beta q_l - q_f|``) on the same joint, means the operator moves
+the leader against the policy (a leader that only works to keep up is close to the follower)."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,7 @@ class PolicySettings:
     takeover_fraction: float = DEFAULT_TAKEOVER_FRACTION
     """Of the leader's policy-source current limit: the takeover threshold (0: no detection)."""
     takeover_hold_s: float = TAKEOVER_HOLD_S
+    takeover_gap_rad: float = TAKEOVER_GAP_RAD
 
     def __post_init__(self) -> None:
         if not 0.0 < self.timeout_s <= 10.0:
@@ -258,21 +263,40 @@ class PolicyTrack:
 
 
 class TakeoverDetector:
-    """The operator moving the leader against the policy: a joint's leader current above its
-    threshold for ``hold_s`` in a row (a threshold <= 0 never trips)."""
+    """The operator moving the leader against the policy: on one joint the leader's current above
+    its threshold while the leader is more than ``gap_rad`` from the follower, for ``hold_s`` in a
+    row (a threshold <= 0 never trips). Armed only once the leader has come within ``gap_rad`` of
+    the follower on every joint after a :meth:`reset` (a source switch): a leader that starts away
+    from the follower works hard to get there, and that is no takeover."""
 
-    def __init__(self, threshold_a: np.ndarray, hold_s: float, names: tuple[str, ...] | list[str] = ()) -> None:
+    def __init__(
+        self,
+        threshold_a: np.ndarray,
+        hold_s: float,
+        names: tuple[str, ...] | list[str] = (),
+        gap_rad: float = TAKEOVER_GAP_RAD,
+    ) -> None:
         self.threshold_a = np.asarray(threshold_a, dtype=float)
         self.names = tuple(names) or tuple(f"joint {k}" for k in range(self.threshold_a.size))
         self.hold_s = hold_s
+        self.gap_rad = gap_rad
         self._since: float | None = None
+        self.armed = False
 
     def reset(self) -> None:
         self._since = None
+        self.armed = False
 
-    def check(self, current_a: np.ndarray, t: float) -> str:
-        """ "" or why the operator took over."""
+    def check(self, current_a: np.ndarray, t: float, gap_rad: np.ndarray | None = None) -> str:
+        """ "" or why the operator took over; ``gap_rad``: the leader's distance from the follower
+        per joint (in the follower's space; None: not checked)."""
         over = (self.threshold_a > 0) & (np.abs(np.asarray(current_a, dtype=float)) > self.threshold_a)
+        if gap_rad is not None:
+            far = np.abs(np.asarray(gap_rad, dtype=float)) > self.gap_rad
+            if not self.armed:
+                self.armed = not far.any()
+                return ""
+            over &= far
         if not over.any():
             self._since = None
             return ""
@@ -284,5 +308,6 @@ class TakeoverDetector:
         amps = abs(float(current_a[k]))
         return (
             f"the operator moved the leader against the policy ({self.names[k]}: {amps:.2f} A above "
-            f"{self.threshold_a[k]:.2f} A for {self.hold_s * 1e3:.0f} ms)"
+            f"{self.threshold_a[k]:.2f} A, more than {self.gap_rad:g} rad from the follower, for "
+            f"{self.hold_s * 1e3:.0f} ms)"
         )
