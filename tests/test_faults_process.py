@@ -177,12 +177,14 @@ def test_8_commands_that_jump_or_leave_the_limits_are_clamped_and_the_sent_goal_
             time.sleep(0.004)
         hist = obs.history["follower"][n0:]
         seen = [h.goal_position_rad[0] for h in hist]
-        # Published goals of consecutive ticks (seq k and k + 1) differ by at most max_step_rad.
+        # Published goals of consecutive ticks (seq k and k + 1) differ by at most max_step_rad,
+        # save a tick that enters a hold (a command late under load: the deadman): a follower holds
+        # where it is measured, which is where a lagging arm is, not a step of the motor.
         steps = np.array(
             [
                 abs(b.goal_position_rad[0] - a.goal_position_rad[0])
                 for a, b in itertools.pairwise(hist)
-                if b.seq == a.seq + 1
+                if b.seq == a.seq + 1 and not (b.holding and not a.holding)
             ]
         )
         assert max(seen) <= joint.max_rad + 1e-6, f"goal {max(seen)} beyond max_rad {joint.max_rad}"
