@@ -47,6 +47,12 @@ class PeerResult(msgspec.Struct, frozen=True, kw_only=True):
 
 def _serve(rig: RigConfig, arm: str, conn) -> None:
     """Child process: the arm's emulated bus, like real motors outside the drivers' process."""
+    import gc
+
+    # A forked child inherits the parent's whole heap (a test process's: hundreds of MB of objects);
+    # a full collection walking it would stall the bus for tens of ms. Those objects are never freed
+    # here, so they leave the collector's view.
+    gc.freeze()
     from agents.sim.serve_arm import build_emulator
 
     with build_emulator(rig, arm) as emu:

@@ -13,7 +13,11 @@ def test_both_loops_drive_the_same_emulated_bus_and_the_ratio_is_printed():
     rig = load_rig("configs/xm430_pair.toml")
     r = run_peer(rig, "follower", 0.5)
     assert r.peer_hz > 0 and r.ours_hz > 0, r  # both loops exchanged (a rate goal would flake under load)
-    assert r.peer_errors == 0 and r.ours_errors == 0, r
+    # No transaction fails, save a stall of the machine (stop 24's CI: one timeout in each loop of
+    # ~1750 exchanges at the start of the suite; never in 25 runs alone, nor under stress-ng --cpu 2).
+    # A protocol fault fails them all.
+    for errors, hz in ((r.peer_errors, r.peer_hz), (r.ours_errors, r.ours_hz)):
+        assert errors <= max(1, 0.002 * hz * r.seconds), r
     assert math.isclose(r.ratio, r.ours_hz / r.peer_hz)
     text = format_peer(r)
     assert "LeRobot's way" in text and "Present_Position" in text and "Goal Current and Goal Position" in text
