@@ -89,8 +89,8 @@ class PairRuntime:
             self.leader_limit_a * self.policy_settings.leader_current_fraction, nan=0.0, posinf=0.0
         )
         self.leader_gravity: GravityModel | None = None
-        """The leader's own gravity in policy source (its URDF): the mirror's low limit is on top of it,
-        and the takeover looks at the current beyond it (a Koch leader would sag or trip otherwise)."""
+        """The leader's own gravity in policy source (its URDF): the mirror's low limit is on top of it
+        (a Koch leader would sag otherwise), and so is the takeover's threshold."""
         if lead.urdf:
             try:
                 self.leader_gravity = GravityModel(
@@ -103,7 +103,7 @@ class PairRuntime:
         """After a policy handed back: the follower's teleop goal, ramped from where it was."""
         self.handback_pending = False
         self.takeover_detector = TakeoverDetector(
-            self.policy_leader_current_a * self.policy_settings.takeover_fraction,
+            self.policy_settings.takeover_fraction,
             self.policy_settings.takeover_hold_s,
             lead.joint_names,
             self.policy_settings.takeover_gap_rad,
@@ -374,6 +374,7 @@ class Coordinator:
             pr.gate_a[:] = 0.0
             if pr.source == "policy":  # after the hold the path starts again from the follower's pose
                 pr.track.interrupt()
+                pr.takeover_detector.reset()  # and the leader catches up again: not a hand
             elif pr.handback is not None:  # a hand-back ramp starts again from where the hold left it
                 pr.handback, pr.handback_pending = None, True
             self._publish_hold(pr, target, arm)
@@ -381,8 +382,9 @@ class Coordinator:
         if pr.source == "policy" and pr.leader.msg is not None and pr.follower.msg is not None:
             lq = np.asarray(pr.leader.msg.q_rad)
             gap = pr.beta * lq - np.asarray(pr.follower.msg.q_rad)
-            own = np.asarray(pr.leader.msg.current_a) - self._leader_gravity_a(pr, lq)
-            took = pr.takeover_detector.check(own, now, gap)
+            took = pr.takeover_detector.check(
+                np.asarray(pr.leader.msg.current_a), self._mirror_limit_a(pr, lq), now, gap
+            )
             if took:
                 self._take_over(pr, took)
         if pr.source == "policy":
@@ -474,10 +476,7 @@ class Coordinator:
             else:
                 pr.feedforward_a = np.zeros(pr.n)
             goal_q = (np.array(foll.q_rad) / pr.beta).tolist()
-            limit = np.minimum(
-                pr.policy_leader_current_a + np.abs(self._leader_gravity_a(pr, np.asarray(lead.q_rad))),
-                pr.leader_limit_a,
-            )
+            limit = self._mirror_limit_a(pr, np.asarray(lead.q_rad))
             goal_i = limit.tolist()
             pr.gate_a = limit
             servo, source_stamp = "position", foll.stamp_ns
@@ -498,11 +497,13 @@ class Coordinator:
         )
 
     @staticmethod
-    def _leader_gravity_a(pr: PairRuntime, q_rad: np.ndarray) -> np.ndarray:
-        """The current the leader's servos need against gravity at ``q_rad`` (zeros without a model)."""
-        if pr.leader_gravity is None:
-            return np.zeros(pr.n)
-        return pr.leader_gravity.current_a(q_rad)
+    def _mirror_limit_a(pr: PairRuntime, q_rad: np.ndarray) -> np.ndarray:
+        """The leader's current limit in policy source at ``q_rad``: its low limit plus the current
+        its servos need against gravity there (a leader URDF's), at most its full limit."""
+        limit = pr.policy_leader_current_a
+        if pr.leader_gravity is not None:
+            limit = limit + np.abs(pr.leader_gravity.current_a(q_rad))
+        return np.minimum(limit, pr.leader_limit_a)
 
     def _next_seq(self) -> int:
         self.seq += 1

@@ -147,24 +147,47 @@ def test_settings_are_checked() -> None:
 
 
 def test_takeover_needs_the_current_above_its_threshold_for_the_hold_time() -> None:
-    det = TakeoverDetector(np.array([0.2, 0.0]), 0.1, ["shoulder", "elbow"])
-    assert det.check(np.array([0.3, 5.0]), 0.0) == ""  # above, but not yet for 0.1 s
-    assert det.check(np.array([0.1, 5.0]), 0.05) == ""  # dropped below: starts over
-    assert det.check(np.array([-0.3, 0.0]), 0.06) == ""
-    assert det.check(np.array([-0.3, 0.0]), 0.15) == ""
-    why = det.check(np.array([-0.3, 0.0]), 0.17)
-    assert "shoulder" in why and "0.30 A above 0.20 A" in why
-    assert det.check(np.array([0.0, 9.0]), 1.0) == "" and det.check(np.array([0.0, 9.0]), 2.0) == ""  # 0: off
+    det = TakeoverDetector(0.9, 0.1, ["shoulder", "elbow"])
+    limit = np.array([0.25, 0.0])  # 90 %: 0.225 A on the shoulder; a zero limit: off
+    assert det.check(np.array([0.3, 5.0]), limit, 0.0) == ""  # above, but not yet for 0.1 s
+    assert det.check(np.array([0.2, 5.0]), limit, 0.05) == ""  # dropped below: starts over
+    assert det.check(np.array([-0.3, 0.0]), limit, 0.06) == ""
+    assert det.check(np.array([-0.3, 0.0]), limit, 0.15) == ""
+    why = det.check(np.array([-0.3, 0.0]), limit, 0.17)
+    assert "shoulder" in why and "0.30 A above 0.23 A (90% of the mirror's 0.25 A limit)" in why, why
+    det.reset()
+    det.threshold_a = np.array([0.5, 0.0])  # a ControlRequest's: absolute, per joint
+    assert all(det.check(np.array([0.45, 9.0]), limit, t) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert det.check(np.array([0.6, 9.0]), limit, 1.0) == ""
+    assert "0.60 A above 0.50 A," in det.check(np.array([0.6, 9.0]), limit, 1.2)
 
 
 def test_takeover_needs_the_leader_away_from_the_follower_too() -> None:
-    det = TakeoverDetector(np.array([0.1]), 0.1, ["pan"], gap_rad=0.1)
+    det = TakeoverDetector(0.9, 0.1, ["pan"], gap_rad=0.1)
+    limit = np.array([0.12])
     # A leader that starts away from the follower and works to get there: not armed yet.
-    assert all(det.check(np.array([0.5]), t, np.array([0.3])) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert all(det.check(np.array([0.5]), limit, t, np.array([0.3])) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert not det.armed
+    # ... nor while it swings through the follower's pose and past it (overshoot).
+    assert det.check(np.array([0.5]), limit, 1.0, np.array([0.05])) == ""
+    assert all(det.check(np.array([0.5]), limit, t, np.array([-0.15])) == "" for t in np.arange(1.01, 1.5, 0.01))
     assert not det.armed
     # A light leader working hard to keep up with the follower, close to it: no takeover.
-    assert all(det.check(np.array([0.15]), t, np.array([0.05])) == "" for t in np.arange(0.0, 1.0, 0.01))
+    assert all(det.check(np.array([0.15]), limit, t, np.array([0.05])) == "" for t in np.arange(1.5, 2.5, 0.01))
     assert det.armed
     # Held 0.2 rad away by a hand: a takeover after 0.1 s.
-    assert det.check(np.array([0.15]), 2.0, np.array([0.2])) == ""
-    assert "pan" in det.check(np.array([0.15]), 2.11, np.array([-0.2]))
+    assert det.check(np.array([0.15]), limit, 3.0, np.array([0.2])) == ""
+    assert "pan" in det.check(np.array([0.15]), limit, 3.11, np.array([-0.2]))
+    # After a reset (a hold, a switch) it must settle close to the follower again first.
+    det.reset()
+    assert all(det.check(np.array([0.15]), limit, t, np.array([0.2])) == "" for t in np.arange(4.0, 5.0, 0.01))
+
+
+def test_a_leader_lighter_than_its_model_is_no_takeover() -> None:
+    """An emulated Koch leader has no gravity, its URDF says 0.4 A on the shoulder: a current far
+    below the model's is what a free leader draws, not a hand (it tripped CI's rollout test)."""
+    det = TakeoverDetector(0.9, 0.1, ["shoulder_lift"], gap_rad=0.1)
+    limit = np.array([0.27 + 0.42])
+    assert all(det.check(np.array([0.0]), limit, t, np.array([0.0])) == "" for t in np.arange(0.0, 0.5, 0.01))
+    assert det.armed
+    assert all(det.check(np.array([0.05]), limit, t, np.array([0.15])) == "" for t in np.arange(0.5, 1.5, 0.01))

@@ -42,9 +42,11 @@ DEFAULT_LEADER_CURRENT_FRACTION = 0.15
 enough to follow on a free arm, little enough for an operator's hand to stop it."""
 MIN_PERIOD_S = 1e-3
 DEFAULT_TAKEOVER_FRACTION = 0.9
-"""Takeover: a leader current beyond its gravity above this share of its policy-source limit (the
-mirror pushes nearly as hard as it may and still loses: a hand holds the leader; a free xm430
-leader mirrors with a fifth of it, Koch's lagging XL330s with about half) ..."""
+"""Takeover: the leader's current above this share of the mirror's commanded limit (its low limit
+plus its modelled gravity at its pose): the mirror pushes nearly as hard as it may and still loses,
+a hand holds the leader. The measured current, not its excess over a gravity model: a model that
+overrates the leader's weight (an emulated leader without gravity, a real one its gearbox holds)
+would otherwise read as a hand on every joint it loads ..."""
 TAKEOVER_HOLD_S = 0.1
 """... for this long, while the leader is ..."""
 TAKEOVER_GAP_RAD = 0.1
@@ -265,36 +267,45 @@ class PolicyTrack:
 class TakeoverDetector:
     """The operator moving the leader against the policy: on one joint the leader's current above
     its threshold while the leader is more than ``gap_rad`` from the follower, for ``hold_s`` in a
-    row (a threshold <= 0 never trips). Armed only once the leader has come within ``gap_rad`` of
-    the follower on every joint after a :meth:`reset` (a source switch): a leader that starts away
-    from the follower works hard to get there, and that is no takeover."""
+    row. The threshold is ``fraction`` of the mirror's limit passed to :meth:`check`, or per joint
+    :attr:`threshold_a` once set (a ControlRequest's; <= 0 never trips). Armed only once the leader
+    has stayed within ``gap_rad`` of the follower on every joint for ``hold_s`` after a :meth:`reset`
+    (a source switch, a hold): a leader that starts away from the follower, or swings past it on
+    the way, works hard to get there, and that is no takeover."""
 
     def __init__(
         self,
-        threshold_a: np.ndarray,
+        fraction: float,
         hold_s: float,
         names: tuple[str, ...] | list[str] = (),
         gap_rad: float = TAKEOVER_GAP_RAD,
     ) -> None:
-        self.threshold_a = np.asarray(threshold_a, dtype=float)
-        self.names = tuple(names) or tuple(f"joint {k}" for k in range(self.threshold_a.size))
+        self.fraction = fraction
+        self.threshold_a: np.ndarray | None = None
+        """An explicit threshold per joint (A), instead of ``fraction`` of the mirror's limit."""
+        self.names = tuple(names)
         self.hold_s = hold_s
         self.gap_rad = gap_rad
         self._since: float | None = None
+        self._close_since: float | None = None
         self.armed = False
 
     def reset(self) -> None:
         self._since = None
+        self._close_since = None
         self.armed = False
 
-    def check(self, current_a: np.ndarray, t: float, gap_rad: np.ndarray | None = None) -> str:
-        """ "" or why the operator took over; ``gap_rad``: the leader's distance from the follower
-        per joint (in the follower's space; None: not checked)."""
-        over = (self.threshold_a > 0) & (np.abs(np.asarray(current_a, dtype=float)) > self.threshold_a)
+    def check(self, current_a: np.ndarray, limit_a: np.ndarray, t: float, gap_rad: np.ndarray | None = None) -> str:
+        """ "" or why the operator took over; ``limit_a``: the mirror's commanded current limit per
+        joint; ``gap_rad``: the leader's distance from the follower per joint (in the follower's
+        space; None: not checked)."""
+        current = np.abs(np.asarray(current_a, dtype=float))
+        threshold = self.threshold_a if self.threshold_a is not None else self.fraction * np.asarray(limit_a)
+        over = (threshold > 0) & (current > threshold)
         if gap_rad is not None:
             far = np.abs(np.asarray(gap_rad, dtype=float)) > self.gap_rad
             if not self.armed:
-                self.armed = not far.any()
+                self._arm(bool(far.any()), t)
                 return ""
             over &= far
         if not over.any():
@@ -305,9 +316,18 @@ class TakeoverDetector:
         if t - self._since < self.hold_s:
             return ""
         k = int(np.flatnonzero(over)[0])
-        amps = abs(float(current_a[k]))
+        name = self.names[k] if k < len(self.names) else f"joint {k}"
+        of = "" if self.threshold_a is not None else f" ({self.fraction:.0%} of the mirror's {limit_a[k]:.2f} A limit)"
         return (
-            f"the operator moved the leader against the policy ({self.names[k]}: {amps:.2f} A above "
-            f"{self.threshold_a[k]:.2f} A, more than {self.gap_rad:g} rad from the follower, for "
+            f"the operator moved the leader against the policy ({name}: {current[k]:.2f} A above "
+            f"{threshold[k]:.2f} A{of}, more than {self.gap_rad:g} rad from the follower, for "
             f"{self.hold_s * 1e3:.0f} ms)"
         )
+
+    def _arm(self, far: bool, t: float) -> None:
+        if far:
+            self._close_since = None
+            return
+        if self._close_since is None:
+            self._close_since = t
+        self.armed = t - self._close_since >= self.hold_s
