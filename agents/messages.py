@@ -16,6 +16,7 @@ Key expressions are built by :func:`key` from the rig name (docs/protocol.md).
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import secrets
 from collections import Counter, deque
@@ -78,10 +79,12 @@ Stamp = Annotated[int, msgspec.Meta(ge=STAMP_MIN_NS, le=STAMP_MAX_NS)]
 OptStamp = Annotated[int, msgspec.Meta(ge=-1, le=STAMP_MAX_NS)]
 Instance = Annotated[int, msgspec.Meta(ge=1, le=2**63 - 1)]
 Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
-Rad = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+RAD_MAX = 1e6
 """Joint angles: a leader pushed around freely may wind up far, but never past a million radians."""
+AMP_MAX = 1e3
+Rad = Annotated[float, msgspec.Meta(ge=-RAD_MAX, le=RAD_MAX)]
 RadS = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
-Amp = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]
+Amp = Annotated[float, msgspec.Meta(ge=-AMP_MAX, le=AMP_MAX)]
 Joints = Annotated[list[Rad], msgspec.Meta(max_length=MAX_JOINTS)]
 JointsS = Annotated[list[RadS], msgspec.Meta(max_length=MAX_JOINTS)]
 JointsA = Annotated[list[Amp], msgspec.Meta(max_length=MAX_JOINTS)]
@@ -99,10 +102,24 @@ def new_instance() -> int:
 _PROCESS_INSTANCE = new_instance()
 
 
+def within(values: list[float], bound: float) -> bool:
+    """Every value within ``±bound`` (a NaN is not): what a receiver's decoder takes. A sender checks
+    a computed message with it, since building a message checks only that its numbers are finite."""
+    return all(-bound <= v <= bound for v in values)
+
+
 def _check_finite(name: str, values) -> None:
     if not all(map(math.isfinite, values)):  # the loop in C; the slow path only names the culprit
         bad = next(v for v in values if not math.isfinite(v))
         raise ValueError(f"{name} contains a non-finite number ({bad})")
+
+
+def _check_finite_fields(struct: msgspec.Struct, names: tuple[str, ...]) -> None:
+    """Every number in the named list fields of ``struct`` is finite: one pass over all of them
+    (made on every decode and every send), the field named only when one is not."""
+    if not all(map(math.isfinite, itertools.chain.from_iterable(map(struct.__getattribute__, names)))):
+        for name in names:
+            _check_finite(name, getattr(struct, name))
 
 
 def _bounded(t: msgspec.inspect.FloatType) -> bool:
@@ -174,6 +191,8 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
     checks_future: ClassVar[bool] = True
     """Refuse a ``stamp_ns`` ahead of this process's rig clock (not for the clock exchange itself,
     which runs before the clocks agree)."""
+    joint_field_names: ClassVar[tuple[str, ...]] = ()
+    """The fields with one entry per joint: a receiver that knows the arm checks their length."""
 
     def __eq__(self, other: object) -> bool:
         """Field by field; a decoded message (of the strict wire subclass) equals the one sent."""
@@ -186,6 +205,10 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
 
     __hash__ = None  # type: ignore[assignment]  # unhashable on purpose: __eq__ compares fields
 
+    def joint_fields(self) -> dict[str, list]:
+        """The per-joint fields by name (:attr:`joint_field_names`)."""
+        return {n: getattr(self, n) for n in self.joint_field_names}
+
     def __post_init__(self) -> None:
         if self.schema != SCHEMA_VERSION:
             raise ValueError(f"schema {self.schema} is not supported (this build speaks {SCHEMA_VERSION})")
@@ -193,10 +216,24 @@ class _Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, omit_de
             raise ValueError(f"seq must be >= 0, got {self.seq}")
 
 
+_STATE_FLOATS = ("q_rad", "dq_rad_s", "current_a", "goal_position_rad", "goal_current_a")
+"""The float lists of :class:`ArmState`."""
+
+
 class ArmState(_Message):
     """``igbt/<rig>/<arm>/state``: published by an agent every tick."""
 
     wire_required: ClassVar[tuple[str, ...]] = ("*",)
+    joint_field_names: ClassVar[tuple[str, ...]] = (
+        "q_rad",
+        "dq_rad_s",
+        "current_a",
+        "hardware_error",
+        "servo",
+        "torque_on",
+        "goal_position_rad",
+        "goal_current_a",
+    )
 
     arm: Name
     q_rad: Joints
@@ -241,34 +278,20 @@ class ArmState(_Message):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("q_rad", "dq_rad_s", "current_a", "goal_position_rad", "goal_current_a"):
-            _check_finite(name, getattr(self, name))
-        _check_finite("tick_rate_hz", (self.tick_rate_hz,))
+        _check_finite_fields(self, _STATE_FLOATS)
+        if not math.isfinite(self.tick_rate_hz):
+            raise ValueError(f"tick_rate_hz is not a finite number ({self.tick_rate_hz})")
 
     @property
     def n_joints(self) -> int:
         return len(self.q_rad)
-
-    def joint_fields(self) -> dict[str, list]:
-        return {
-            n: getattr(self, n)
-            for n in (
-                "q_rad",
-                "dq_rad_s",
-                "current_a",
-                "hardware_error",
-                "servo",
-                "torque_on",
-                "goal_position_rad",
-                "goal_current_a",
-            )
-        }
 
 
 class ArmCommand(_Message):
     """``igbt/<rig>/<arm>/command``: published by the coordinator for one arm."""
 
     wire_required: ClassVar[tuple[str, ...]] = ("*",)
+    joint_field_names: ClassVar[tuple[str, ...]] = ("goal_position_rad", "goal_current_a")
 
     arm: Name
     servo: ServoIntent
@@ -283,8 +306,7 @@ class ArmCommand(_Message):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_finite("goal_position_rad", self.goal_position_rad)
-        _check_finite("goal_current_a", self.goal_current_a)
+        _check_finite_fields(self, self.joint_field_names)
         if len(self.goal_position_rad) != len(self.goal_current_a):
             raise ValueError(
                 f"goal_position_rad has {len(self.goal_position_rad)} joints but "
@@ -294,9 +316,6 @@ class ArmCommand(_Message):
     @property
     def n_joints(self) -> int:
         return len(self.goal_position_rad)
-
-    def joint_fields(self) -> dict[str, list]:
-        return {"goal_position_rad": self.goal_position_rad, "goal_current_a": self.goal_current_a}
 
 
 class ControlRequest(_Message):
@@ -545,6 +564,7 @@ class PolicyAction(_Message):
     """
 
     wire_required: ClassVar[tuple[str, ...]] = ("*",)
+    joint_field_names: ClassVar[tuple[str, ...]] = ("goal_position_rad",)
 
     arm: Name
     """The follower arm this target is for."""
@@ -557,9 +577,6 @@ class PolicyAction(_Message):
     def __post_init__(self) -> None:
         super().__post_init__()
         _check_finite("goal_position_rad", self.goal_position_rad)
-
-    def joint_fields(self) -> dict[str, list]:
-        return {"goal_position_rad": self.goal_position_rad}
 
 
 SimFaultName = Literal[
@@ -730,6 +747,10 @@ class WireDecoder(Generic[M]):
         self.max_bytes = kind.max_payload_bytes
         self._decoder = msgspec.msgpack.Decoder(_wire_type(kind))
         self.counts: Counter = Counter() if counts is None else counts
+        self._check_floats = bool(_unchecked_fields(kind))
+        """Some float the decoder's bounds do not cover (else msgspec refused NaN and inf already)."""
+        self._joint_names = kind.joint_field_names
+        """Per-joint fields named by the type (no dict per message); else ask ``joint_fields()``."""
 
     def decode(self, payload: bytes) -> M:
         if len(payload) > self.max_bytes:
@@ -740,10 +761,11 @@ class WireDecoder(Generic[M]):
             raise RejectedMessage("invalid", str(exc)) from None
         except msgspec.DecodeError as exc:
             raise RejectedMessage("malformed", str(exc)) from None
-        try:  # every message type, not only those with their own checks (on decode only: a sender's
-            _check_all_finite(msg)  # own status with an inf must not raise inside its publisher)
-        except ValueError as exc:
-            raise RejectedMessage("invalid", str(exc)) from None
+        if self._check_floats:  # every message type, not only those with their own checks (on decode
+            try:  # only: a sender's own status with an inf must not raise inside its publisher)
+                _check_all_finite(msg)
+            except ValueError as exc:
+                raise RejectedMessage("invalid", str(exc)) from None
         ahead_ns = msg.stamp_ns - rig_clock.now_ns()
         if ahead_ns > FUTURE_TOLERANCE_NS and self.kind.checks_future:
             raise RejectedMessage(
@@ -761,10 +783,15 @@ class WireDecoder(Generic[M]):
             raise RejectedMessage(
                 "invalid", f"source_stamp_ns {source} is not -1 and not a stamp at or before the message's own stamp_ns"
             )
-        if self.n_joints is not None and hasattr(msg, "joint_fields"):
-            for name, values in msg.joint_fields().items():
-                if len(values) != self.n_joints:
-                    raise RejectedMessage("joint_count", f"{name} has {len(values)} entries, expected {self.n_joints}")
+        if self.n_joints is not None:
+            n = self.n_joints
+            for name in self._joint_names:
+                if len(getattr(msg, name)) != n:
+                    raise RejectedMessage("joint_count", f"{name} has {len(getattr(msg, name))} entries, expected {n}")
+            if not self._joint_names:
+                for name, values in msg.joint_fields().items():
+                    if len(values) != n:
+                        raise RejectedMessage("joint_count", f"{name} has {len(values)} entries, expected {n}")
         return msg
 
     def try_decode(self, payload: bytes) -> M | None:

@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-import math
 import threading
 import time
 from collections import Counter
@@ -357,10 +356,11 @@ class Coordinator:
 
     def _command(self, pr: PairRuntime, target: str) -> None:
         """Compute and publish the command of ``target`` ("leader" or "follower") of ``pr``; if the
-        computation fails or is not finite (absurd but valid-looking states), gate the pair off."""
+        computation fails or is not finite (absurd but valid-looking states), gate the pair off.
+        (No ``np.errstate`` around it, a third of a law's cost: numpy only warns of an overflow, once
+        per place, and the command's finiteness check holds the pair.)"""
         try:
-            with np.errstate(all="ignore"):
-                self._command_or_hold(pr, target, "")
+            self._command_or_hold(pr, target, "")
         except Exception as exc:  # noqa: BLE001 - never let a state kill the callback: hold instead
             self.counts["Coordinator.command_error"] += 1
             self._command_or_hold(pr, target, f"command not computable ({type(exc).__name__}: {exc})")
@@ -394,8 +394,8 @@ class Coordinator:
         if lead is None or foll is None:  # not reached: _why_not gates on both states
             raise RuntimeError("no state to compute the command from")
         source = foll if target == "leader" else lead
-        leader = ArmReading(np.array(lead.q_rad), np.array(lead.dq_rad_s), np.array(lead.current_a))
-        follower = ArmReading(np.array(foll.q_rad), np.array(foll.dq_rad_s), np.array(foll.current_a))
+        leader = ArmReading(*np.array((lead.q_rad, lead.dq_rad_s, lead.current_a)))  # one array: rows are views
+        follower = ArmReading(*np.array((foll.q_rad, foll.dq_rad_s, foll.current_a)))
         ff = np.zeros(pr.n)
         if self.feedforward and pr.feedforward_enabled and pr.gravity is not None:
             ff = pr.gravity.current_a(follower.q_rad)
@@ -405,11 +405,10 @@ class Coordinator:
             l_cmd = self.links.shape_leader(self.mode, pr.cfg, pr.n, pr.leader_limit_a, l_cmd)
         # Hold the follower while the leader's servos are still switching to what this law needs.
         required = self.mode.leader_servo
-        leader_ready = all(kind == required for kind in lead.servo)
+        leader_ready = all(map(required.__eq__, lead.servo))
         cmd = l_cmd if target == "leader" else f_cmd
         goal_q, goal_i = cmd.goal_position_rad.tolist(), cmd.goal_current_a.tolist()
-        if not all(map(math.isfinite, goal_q + goal_i)):  # lists: a few joints check faster than an array
-            raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
+        self._check_computed(target, goal_q, goal_i)
         if target == "leader":
             pr.gate_a = np.abs(pr.alpha * (follower.current_a - ff))
         elif pr.handback_pending or pr.handback is not None:  # a policy handed back: no jump to the leader
@@ -480,8 +479,7 @@ class Coordinator:
             goal_i = limit.tolist()
             pr.gate_a = limit
             servo, source_stamp = "position", foll.stamp_ns
-        if not all(map(math.isfinite, goal_q + goal_i)):
-            raise ValueError(f"the {target}'s command is not finite (states far out of range?)")
+        self._check_computed(target, goal_q, goal_i)
         self._publish(
             arm,
             wire.ArmCommand(
@@ -504,6 +502,15 @@ class Coordinator:
         if pr.leader_gravity is not None:
             limit = limit + np.abs(pr.leader_gravity.current_a(q_rad))
         return np.minimum(limit, pr.leader_limit_a)
+
+    @staticmethod
+    def _check_computed(target: str, goal_q: list[float], goal_i: list[float]) -> None:
+        """A computed command within the wire's bounds (finite is not enough: a receiver refuses
+        a goal beyond a million radians); lists: a few joints check faster than an array."""
+        if not (wire.within(goal_q, wire.RAD_MAX) and wire.within(goal_i, wire.AMP_MAX)):
+            raise ValueError(
+                f"the {target}'s command is not finite or beyond the wire's bounds (states far out of range?)"
+            )
 
     def _next_seq(self) -> int:
         self.seq += 1

@@ -61,12 +61,17 @@ class GravityModel:
         self.model, self.data, self.idx_q, self.idx_v, self.kt = arm
         self.max_current_a = max_current_a
         self._q = pin.neutral(self.model)
+        n = len(self.idx_q)
+        contiguous = lambda idx: bool(n) and np.array_equal(idx, np.arange(idx[0], idx[0] + n))  # noqa: E731
+        # The joints' entries as slices where they are one run (the usual URDF): cheaper than fancy indexing.
+        self._sel_q = slice(int(self.idx_q[0]), int(self.idx_q[0]) + n) if contiguous(self.idx_q) else self.idx_q
+        self._sel_v = slice(int(self.idx_v[0]), int(self.idx_v[0]) + n) if contiguous(self.idx_v) else self.idx_v
         self.faults = 0
         self.last_fault = ""
 
     def torque_n_m(self, q_rad: np.ndarray) -> np.ndarray:
-        self._q[self.idx_q] = q_rad
-        return pin.computeGeneralizedGravity(self.model, self.data, self._q)[self.idx_v]
+        self._q[self._sel_q] = q_rad
+        return pin.computeGeneralizedGravity(self.model, self.data, self._q)[self._sel_v]
 
     def current_a(self, q_rad: np.ndarray) -> np.ndarray:
         """Feedforward current per joint; zeros (and a counted fault) when the model misbehaves."""
@@ -74,9 +79,10 @@ class GravityModel:
             i = self.torque_n_m(np.asarray(q_rad, dtype=float)) / self.kt
         except Exception as exc:  # noqa: BLE001 - any model failure must fall back safely
             return self._fallback(f"gravity model raised {type(exc).__name__}: {exc}")
-        worst = float(np.abs(i).max()) if i.size else 0.0  # a NaN or an infinity carries through
-        if not math.isfinite(worst):
+        values = i.tolist()  # a few joints: checked in Python, faster than numpy's reductions
+        if not all(map(math.isfinite, values)):
             return self._fallback("gravity model returned a non-finite value")
+        worst = max(map(abs, values), default=0.0)
         if worst > self.max_current_a:
             return self._fallback(
                 f"gravity feedforward {worst:.2f} A exceeds {self.max_current_a:g} A "

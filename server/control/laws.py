@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,17 +59,16 @@ class ControlMode(str, Enum):
 FOLLOWER_SERVO: ServoIntent = "position"
 
 
-@dataclass(frozen=True)
-class ArmReading:
-    """The latest measured state of one arm that a law needs, one entry per joint (SI units)."""
+class ArmReading(NamedTuple):
+    """The latest measured state of one arm that a law needs, one entry per joint (SI units).
+    (Named tuples, not frozen dataclasses: made twice per command, at a third of the cost.)"""
 
     q_rad: np.ndarray
     dq_rad_s: np.ndarray
     current_a: np.ndarray
 
 
-@dataclass(frozen=True)
-class ArmIntent:
+class ArmIntent(NamedTuple):
     """What one arm's servos are to do for the next high-level period."""
 
     servo: ServoIntent
