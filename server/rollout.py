@@ -22,8 +22,11 @@ the pair goes to teleop without a jump and is marked as an intervention; the pol
 called (its actions are kept beside the executed ones, ``--csv``) but drives nothing. ``p`` and
 Enter hands back to the policy, through the start-pose guard.
 
+``--episode DATASET[:N]`` instead replays a recorded episode as the policy (server/rollout_episode.py).
+
 Examples:
   igbt rollout --config xm430_pair --policy examples/sine.py --rate-hz 30 --duration-s 10
+  igbt rollout --config xm430_pair --episode ~/datasets/pick:3 --keys
   igbt rollout --config koch --policy mypkg.policies:reach --pair pair --csv rollout.csv
 """
 
@@ -87,7 +90,10 @@ Policy = Callable[[PolicyObservation], Sequence[float] | np.ndarray | None]
 
 class RolloutConfig(msgspec.Struct, frozen=True, kw_only=True):
     config: str
-    policy: str
+    policy: str = ""
+    """module:function or a file (see the module's docstring); or else ..."""
+    episode: str = ""
+    """... ``DATASET[:N]``: replay episode N's recorded follower goals (server/rollout_episode.py)."""
     pair: str | None = None
     rate_hz: float = 30.0
     duration_s: float = 0.0
@@ -106,11 +112,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", required=True, metavar="RIG.toml", type=cli_types.rig_config, help="the running rig's config"
     )
-    p.add_argument(
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument(
         "--policy",
-        required=True,
         metavar="SPEC",
         help="the policy callable: module:function, path/to/file.py (its `policy`) or path/to/file.py:function",
+    )
+    which.add_argument(
+        "--episode",
+        metavar="DATASET[:N]",
+        help="a scripted policy that replays episode N (default 0) of a recorded dataset: the follower's "
+        "recorded goals in time; the rollout ends with the episode",
     )
     p.add_argument(
         "--pair", metavar="NAME", help="the pair whose follower the policy drives (default: the rig's only pair)"
@@ -142,7 +154,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=cli_types.non_negative_float,
         metavar="A",
         help="a leader current above this (A, per joint, for 0.1 s) takes over from the policy (0: off; "
-        "default: the coordinator's, 40%% of the leader's policy-source limit)",
+        "default: the coordinator's, 90%% of the mirror's commanded limit)",
     )
     p.add_argument(
         "--connect-timeout-s",
@@ -162,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     return main(
         RolloutConfig(
             config=args.config,
-            policy=args.policy,
+            policy=args.policy or "",
+            episode=args.episode or "",
             pair=args.pair,
             rate_hz=args.rate_hz,
             duration_s=args.duration_s,
@@ -365,7 +378,9 @@ def rollout(
         link.control(pair=pair.name, source="policy")
         if not _wait(lambda: getattr(link.pair_status(pair.name), "source", "") == "policy", 5.0, stop):
             raise RolloutError(f"the coordinator did not switch pair {pair.name} to the policy source within 5 s")
-        logger.info("pair %s in policy source: %s at %g Hz", pair.name, cfg.policy, cfg.rate_hz)
+        logger.info(
+            "pair %s in policy source: %s at %g Hz", pair.name, cfg.policy or f"episode {cfg.episode}", cfg.rate_hz
+        )
         if cfg.keys:
             threading.Thread(target=_read_keys, args=(link, pair.name, stop), daemon=True, name="keys").start()
             logger.info("keys: 't' + Enter takes over, 'p' + Enter hands back to the policy")
@@ -445,8 +460,13 @@ def rollout(
 def main(cfg: RolloutConfig, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     rig = load_rig(cfg.config)
-    policy = load_policy(cfg.policy)
-    pair_of(rig, cfg.pair)  # a wrong --pair fails before any connection
+    pair = pair_of(rig, cfg.pair)  # a wrong --pair fails before any connection
+    if cfg.episode:
+        from server.rollout_episode import episode_policy  # pyarrow and av: 1.2 s, only for an episode
+
+        policy: Policy = episode_policy(cfg.episode, rig, pair)
+    else:
+        policy = load_policy(cfg.policy)
     previous = install_stop_handlers(stop)
     session = clock = None
     try:

@@ -47,7 +47,7 @@ def _first_status_ns(traffic: Traffic, pred, after_ns: int = 0) -> int:
         return next(s.stamp_ns for _, s in traffic.statuses if s.stamp_ns > after_ns and pred(s.pairs[0]))
 
 
-def _largest_excess(run: RigRun, t0_ns: int, t1_ns: int) -> float:
+def _largest_excess(run: RigRun, t0_ns: int, t1_ns: int, speed_rad_s: float = RAMP) -> float:
     """Over the follower's states stamped in [t0, t1]: the largest goal change between any two of
     them beyond what the ramp speed allows in the time between them (<= 0 when the goal never moved
     faster than the ramp; a jump, even one the agent's 4 rad/s clamp spreads over ticks, shows)."""
@@ -57,7 +57,7 @@ def _largest_excess(run: RigRun, t0_ns: int, t1_ns: int) -> float:
     assert len(st) > 20
     dg = np.abs(g[None, :] - g[:, None])
     dt = np.abs(t[None, :] - t[:, None])
-    ex = dg - RAMP * dt
+    ex = dg - speed_rad_s * dt
     return float(np.max(ex))
 
 
