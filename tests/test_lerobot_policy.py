@@ -44,7 +44,7 @@ rig_config, endpoint, cal = sys.argv[1], sys.argv[2], Path(sys.argv[3])
 make = RobotConfig.get_choice_class("igbt_follower")
 robot = make_robot_from_config(
     make(rig_config=rig_config, endpoint=endpoint, calibration_dir=cal, connect_timeout_s=60.0,
-         drive="policy", policy_rate_hz=30.0)
+         drive="policy", policy_rate_hz=30.0, dagger_features=True)
 )
 out = {}
 robot.connect()

@@ -33,8 +33,13 @@ class IgbtFollowerConfig(RobotConfig):
     send_action sends nothing) or ``policy`` (connect() switches the pairs to the coordinator's
     policy source, send_action sends each action as the follower's target, through the agents'
     safety, and the leader mirrors the follower with a low current limit; disconnect() hands back
-    to teleop). With policy the observations also hold ``intervention`` (1.0 while the operator has
-    taken over) and per joint ``.executed`` (the follower's goal as its agent wrote it)."""
+    to teleop)."""
+    dagger_features: bool = False
+    """With drive=policy, the observations also hold ``intervention`` (1.0 while the operator has
+    taken over) and per joint ``.executed`` (the follower's goal as its agent wrote it): the data
+    DAgger-style training needs. Off by default: a policy trained on teleop recordings must get the
+    state it was trained on (LeRobot puts every such value into ``observation.state``, and a longer
+    state fails the policy's normalizer); a policy trained with them gets them as inputs."""
     policy_rate_hz: float = 0.0
     """With drive=policy: the rate send_action is called at (LeRobot's --fps), which sets the
     coordinator's interpolation period; 0: the coordinator estimates it from the arrivals."""

@@ -62,11 +62,12 @@ class IgbtFollower(Robot):
                     "features (and the dataset), known before it connects"
                 )
         self.cameras = make_cameras_from_configs({n: camera_source_config(c) for n, c in config.cameras.items()})
+        self._dagger = config.drive == "policy" and config.dagger_features
 
     @property
     def _joint_features(self) -> dict[str, type]:
         feats: dict[str, type] = {f"{j.feature}.{q}": float for j in self.joints for q in ("pos", "vel", "cur", "gate")}
-        if self.config.drive == "policy":  # DAgger data: who drove each frame, and what was executed
+        if self._dagger:  # DAgger data: who drove each frame, and what was executed
             feats |= {f"{j.feature}.executed": float for j in self.joints}
             feats["intervention"] = float
         return feats
@@ -156,9 +157,9 @@ class IgbtFollower(Robot):
             obs[f"{j.feature}.vel"] = float(st.dq_rad_s[j.index])
             obs[f"{j.feature}.cur"] = float(st.current_a[j.index])
             obs[f"{j.feature}.gate"] = float(gate[j.index])
-            if self.config.drive == "policy":
+            if self._dagger:
                 obs[f"{j.feature}.executed"] = float(st.goal_position_rad[j.index])
-        if self.config.drive == "policy":
+        if self._dagger:
             pairs = {p.name: p for p in status.pairs}
             obs["intervention"] = float(any(pairs[p].intervention for p in self._pair_names() if p in pairs))
         for name, cam in self.cameras.items():
