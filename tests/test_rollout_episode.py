@@ -15,15 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from replay_data import FPS, frame, sine_q
+from replay_data import sine_q, write_dataset
 from rig_runner import RigRun, free_tcp_port
 from test_rollout_rig import Traffic
 from test_rollout_takeover import _first_status_ns, _largest_excess, _largest_step
 
-from agents.config import load_rig
 from server.launcher import wait_for
-from server.recording.dataset import DatasetWriter
-from server.recording.features import rig_layout
 from server.rollout_episode import EpisodePolicy, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,21 +28,6 @@ CONFIG = ROOT / "configs" / "xm430_pair.toml"
 EPISODE_S = 9.0
 
 pytestmark = [pytest.mark.slow, pytest.mark.system]
-
-
-def write_episode(root: Path) -> Path:
-    rig = load_rig(CONFIG)
-    layout = rig_layout(rig, camera_shapes={})
-    with DatasetWriter.create(
-        root, repo_id="local/episode", fps=FPS, features=layout.features, robot_type=rig.name
-    ) as w:
-        w.begin_episode(task="the sine", metadata={"mode": "igbt"})
-        for i in range(int(EPISODE_S * FPS)):
-            f = frame(layout, i, camera=False)
-            f["action"][0] = sine_q(i / FPS)
-            w.add_frame(f, timestamp_s=i / FPS)
-        w.end_episode(success=True)
-    return root
 
 
 def test_the_episode_policy_is_the_recorded_goal_in_time() -> None:
@@ -62,7 +44,7 @@ def test_the_episode_policy_is_the_recorded_goal_in_time() -> None:
 
 
 def test_replay_takeover_and_handback_on_the_emulated_pair(tmp_path: Path) -> None:
-    ds = write_episode(tmp_path / "ds")
+    ds = write_dataset(tmp_path / "ds", EPISODE_S, camera=False)  # action: the sine
     with RigRun(CONFIG, f"tcp/127.0.0.1:{free_tcp_port()}", emulator_processes=True, engage_timeout_s=60) as rig:
         traffic = Traffic(rig)
         obs = rig.observer
