@@ -151,3 +151,32 @@ def test_a_refused_torque_box_says_why_next_to_it(setup):
     assert note.visible and "faulted" in note.content
     assert controls.settings_note.visible and "no coordinator answers" in controls.settings_note.content
     assert "faulted" not in controls.torque_notes["leader"].content
+
+
+def test_take_over_and_hand_back_follow_the_policy_source(setup):
+    """Issue 19 part 3: the UI's takeover button and hand-back, enabled by what the status says."""
+    _rig, coord, pub, controls = setup
+    take, back, note = (
+        controls.take_over_button["pair"],
+        controls.hand_back_button["pair"],
+        controls.policy_note["pair"],
+    )
+
+    def synced(pred) -> bool:
+        controls.sync(None)
+        return pred()
+
+    assert wait_for(lambda: synced(lambda: "teleop" in note.content), 10), note.content
+    assert take.disabled and back.disabled  # nothing to take over from
+    pub.send(pair="pair", source="policy")  # what igbt rollout or the plugin's drive=policy sends
+    assert wait_for(lambda: synced(lambda: not take.disabled), 10), note.content
+    assert back.disabled and "<b>policy</b> drives" in note.content
+    controls.take_over("pair")
+    assert wait_for(lambda: synced(lambda: not back.disabled), 10), note.content
+    assert coord.pairs[0].intervention and coord.pairs[0].source == "teleop"
+    assert "<b>operator</b> has taken over" in note.content and "takeover request" in note.content
+    assert take.disabled  # in teleop during the intervention: nothing more to take over
+    controls.hand_back("pair")
+    assert wait_for(lambda: synced(lambda: back.disabled and "<b>policy</b>" in note.content), 10), note.content
+    assert not coord.pairs[0].intervention and coord.pairs[0].source == "policy"
+    assert [m.takeover for m in pub.sent if m.takeover] == [True]

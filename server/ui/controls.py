@@ -19,6 +19,7 @@ viser calls them when Python assigns a value too).
 
 from __future__ import annotations
 
+import html
 import threading
 
 import msgspec
@@ -117,6 +118,28 @@ class Controls:
                 box.on_update(inputs.checkbox(box, lambda _, arm=arm, box=box: self._send(torque={arm: box.value})))
                 self.torque[arm] = box
                 self.torque_notes[arm] = gui.add_html("", visible=False)
+        self.take_over_button: dict[str, viser.GuiButtonHandle] = {}
+        self.hand_back_button: dict[str, viser.GuiButtonHandle] = {}
+        self.policy_note: dict[str, viser.GuiHtmlHandle] = {}
+        """Per pair: what drives its follower (teleop, the policy, the operator after a takeover)."""
+        with gui.add_folder("Policy", expand_by_default=False):
+            for pair in rig.pairs:
+                self.policy_note[pair.name] = gui.add_html(_policy_text(pair.name, None, len(rig.pairs)))
+                take = gui.add_button(
+                    f"Take over {pair.name}" if len(rig.pairs) > 1 else "Take over",
+                    icon=viser.Icon.HAND_STOP,
+                    hint="the leader drives the follower under the law in force (an intervention)",
+                    disabled=True,
+                )
+                take.on_click(inputs.button(take, lambda _, p=pair.name: self.take_over(p)))
+                back = gui.add_button(
+                    f"Hand back {pair.name}" if len(rig.pairs) > 1 else "Hand back to the policy",
+                    icon=viser.Icon.PLAYER_PLAY,
+                    hint="the policy drives the follower again, through the start-pose guard",
+                    disabled=True,
+                )
+                back.on_click(inputs.button(back, lambda _, p=pair.name: self.hand_back(p)))
+                self.take_over_button[pair.name], self.hand_back_button[pair.name] = take, back
         self.alpha: dict[str, list] = {}
         self.beta: dict[str, list] = {}
         for pair in rig.pairs:
@@ -168,6 +191,14 @@ class Controls:
     def release(self) -> None:
         self.pub.send(stop=False)
 
+    def take_over(self, pair: str) -> None:
+        """The operator takes the policy-driven follower of ``pair`` over (ControlRequest.takeover)."""
+        self.pub.send(pair=pair, takeover=True)
+
+    def hand_back(self, pair: str) -> None:
+        """The policy drives ``pair``'s follower again (ControlRequest.source = "policy")."""
+        self.pub.send(pair=pair, source="policy")
+
     def faulted(self) -> list[str]:
         """Arms whose newest state reports a latched fault."""
         return [a for a in self.rig.arms if (st := self.telemetry.state(a)) is not None and st.fault]
@@ -196,6 +227,7 @@ class Controls:
                     if len(handles) == len(values):
                         for h, v in zip(handles, values):
                             self._set(h, float(min(max(v, h.min), h.max)))
+        self._sync_policy()
         faulted = self.faulted()
         if self.recover_button.disabled != (not faulted):
             self.recover_button.disabled = not faulted
@@ -204,6 +236,23 @@ class Controls:
             if st is not None:
                 self._set(box, all(st.torque_on))
         self.show_refusals(settings is not None)
+
+    def _sync_policy(self) -> None:
+        """Take over only while a policy drives; hand back only after a takeover (the status says)."""
+        status = self.telemetry.status()
+        pairs = {p.name: p for p in status.pairs} if status is not None else {}
+        for name, take in self.take_over_button.items():
+            ps = pairs.get(name)
+            policy = ps is not None and ps.source == "policy"
+            intervening = ps is not None and ps.intervention
+            if take.disabled != (not policy):
+                take.disabled = not policy
+            back = self.hand_back_button[name]
+            if back.disabled != (not intervening):
+                back.disabled = not intervening
+            text = _policy_text(name, ps, len(self.rig.pairs))
+            if self.policy_note[name].content != text:
+                self.policy_note[name].content = text
 
     def show_refusals(self, coordinator_answers: bool) -> None:
         """Say, under each control the rig would refuse, why (only sent when the text changed)."""
@@ -217,3 +266,16 @@ class Controls:
                 handle.content = content
             if handle.visible != bool(text):
                 handle.visible = bool(text)
+
+
+def _policy_text(pair: str, ps: wire.PairStatus | None, n_pairs: int) -> str:
+    """One line: who drives ``pair``'s follower, and after a takeover how it came."""
+    who = f"{html.escape(pair)}: " if n_pairs > 1 else ""
+    if ps is None:
+        return f"<small>{who}no status from the coordinator</small>"
+    if ps.intervention:
+        how = f" ({html.escape(ps.takeover)})" if ps.takeover else ""
+        return f"<small>{who}<b>operator</b> has taken over from the policy{how}</small>"
+    if ps.source == "policy":
+        return f"<small>{who}<b>policy</b> drives the follower: {html.escape(ps.policy or 'starting')}</small>"
+    return f"<small>{who}teleop: the leader drives the follower (start a policy with igbt rollout)</small>"
