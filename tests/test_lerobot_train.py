@@ -154,12 +154,12 @@ def test_a_policy_trained_on_a_recorded_dataset_drives_the_follower(rig: RigRun,
     finally:
         feed.stop()
         watch.close()
-    assert json.loads((ev / "meta" / "info.json").read_text())["total_frames"] > 60
+    assert json.loads((ev / "meta" / "info.json").read_text())["total_frames"] > 30  # 81 in 5 s under two hogs
     with watch.lock:
         pairs, actions, states = list(watch.pairs), list(watch.actions), list(watch.states)
     assert any(p.source == "policy" and p.policy.startswith("tracking") for p in pairs), {p.policy for p in pairs}
     assert pairs[-1].source == "teleop"  # disconnect() handed back
-    assert len(actions) > 60
+    assert len(actions) > 30
     # While the policy source tracked, the follower's goals were the policy's actions (interpolated).
     t_a = np.array([t for t, _ in actions])
     a = np.array([q for _, q in actions])

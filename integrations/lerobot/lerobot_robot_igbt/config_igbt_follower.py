@@ -43,6 +43,10 @@ class IgbtFollowerConfig(RobotConfig):
     policy_rate_hz: float = 0.0
     """With drive=policy: the rate send_action is called at (LeRobot's --fps), which sets the
     coordinator's interpolation period; 0: the coordinator estimates it from the arrivals."""
+    camera_timeout_ms: float = 1000.0
+    """How long get_observation waits for each camera's next frame before it raises. LeRobot's own
+    default, 200 ms, ended a recording on this two-core machine under load (a pipe-fed camera,
+    the rig and the policy on the same cores)."""
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
     """LeRobot's own camera configs (opencv, realsense, ...), read by LeRobot's camera classes; each
     needs width and height. An opencv camera may be a video file or named pipe (docs/lerobot.md)."""
@@ -51,5 +55,7 @@ class IgbtFollowerConfig(RobotConfig):
         super().__post_init__()
         if self.drive not in ("teleop", "policy"):
             raise ValueError(f"drive must be 'teleop' or 'policy', got {self.drive!r}")
+        if not (0.0 < self.camera_timeout_ms <= 60_000.0):
+            raise ValueError(f"camera_timeout_ms must be within (0, 60000], got {self.camera_timeout_ms}")
         if not (0.0 <= self.policy_rate_hz <= 1e4):
             raise ValueError(f"policy_rate_hz must be within 0..10000, got {self.policy_rate_hz}")

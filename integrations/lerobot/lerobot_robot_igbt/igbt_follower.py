@@ -163,7 +163,7 @@ class IgbtFollower(Robot):
             pairs = {p.name: p for p in status.pairs}
             obs["intervention"] = float(any(pairs[p].intervention for p in self._pair_names() if p in pairs))
         for name, cam in self.cameras.items():
-            obs[name] = cam.async_read()
+            obs[name] = cam.async_read(timeout_ms=self.config.camera_timeout_ms)
         return obs
 
     def _pair_names(self) -> list[str]:
