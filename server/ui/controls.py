@@ -125,20 +125,21 @@ class Controls:
         with gui.add_folder("Policy", expand_by_default=False):
             for pair in rig.pairs:
                 self.policy_note[pair.name] = gui.add_html(_policy_text(pair.name, None, len(rig.pairs)))
-                take = gui.add_button(
-                    f"Take over {pair.name}" if len(rig.pairs) > 1 else "Take over",
-                    icon=viser.Icon.HAND_STOP,
-                    hint="the leader drives the follower under the law in force (an intervention)",
-                    disabled=True,
+                many = len(rig.pairs) > 1
+                take = self._pair_button(
+                    gui,
+                    f"Take over {pair.name}" if many else "Take over",
+                    viser.Icon.HAND_STOP,
+                    "the leader drives the follower under the law in force (an intervention)",
+                    lambda p=pair.name: self.take_over(p),
                 )
-                take.on_click(inputs.button(take, lambda _, p=pair.name: self.take_over(p)))
-                back = gui.add_button(
-                    f"Hand back {pair.name}" if len(rig.pairs) > 1 else "Hand back to the policy",
-                    icon=viser.Icon.PLAYER_PLAY,
-                    hint="the policy drives the follower again, through the start-pose guard",
-                    disabled=True,
+                back = self._pair_button(
+                    gui,
+                    f"Hand back {pair.name}" if many else "Hand back to the policy",
+                    viser.Icon.PLAYER_PLAY,
+                    "the policy drives the follower again, through the start-pose guard",
+                    lambda p=pair.name: self.hand_back(p),
                 )
-                back.on_click(inputs.button(back, lambda _, p=pair.name: self.hand_back(p)))
                 self.take_over_button[pair.name], self.hand_back_button[pair.name] = take, back
         self.alpha: dict[str, list] = {}
         self.beta: dict[str, list] = {}
@@ -178,6 +179,12 @@ class Controls:
                 s.on_update(
                     inputs.slider(s, lambda _, p=pair.name: self._send(pair=p, beta=[h.value for h in self.beta[p]]))
                 )
+
+    def _pair_button(self, gui, label: str, icon, hint: str, action) -> viser.GuiButtonHandle:
+        """A button that starts disabled (:meth:`sync` enables it) and runs ``action()`` on a click."""
+        button = gui.add_button(label, icon=icon, hint=hint, disabled=True)
+        button.on_click(self.inputs.button(button, lambda _: action()))
+        return button
 
     # -- sending ------------------------------------------------------------------------
     def _send(self, **fields) -> None:
